@@ -3,7 +3,9 @@ Geo6D inputs (7 channels) and ΔABC targets, float32, N valid points.
 
 Implementations compared in the same run:
 
-* ``geo6d``   — ``geo6d.sample`` (the fused numba path)
+* ``geo6d``   — ``geo6d.sample`` (the fused numba path; crops of ≥ 8192 mask
+  pixels are split over numba's threads, 2 here)
+* ``geo6d, 1 thread`` — the same call limited to one numba thread (the serial kernel)
 * ``numpy``   — the plain vectorised numpy a user would write (below)
 * ``torch``   — the same in torch on the CPU (all its threads)
 * ``floor``   — the memory floor: ``np.copy`` of a buffer the size of the
@@ -11,7 +13,9 @@ Implementations compared in the same run:
   the extraction (the outputs are ≥ 10× the crop's input bytes), and, like the
   extraction, must fault in fresh output pages.
 
-and the batch driver ``geo6d.sample_batch`` over 64 crops with 1 and 2 threads.
+and the batch driver ``geo6d.sample_batch`` over 64 crops with 1 and 2 threads,
+writing into fresh memory and into a reused ``geo6d.Workspace`` (a data loader's
+loop), next to ``sample`` crop by crop and the memory floor of the batch's bytes.
 """
 from __future__ import annotations
 
@@ -20,7 +24,9 @@ from scipy.spatial.transform import Rotation
 
 import geo6d
 
-from .harness import timeit
+from geo6d._numba import threads
+
+from .harness import timeit_many
 
 SIZES = (1_024, 4_096, 16_384, 65_536, 262_144)
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
@@ -92,17 +98,43 @@ def run(quick: bool = False) -> dict:
         in_bytes = depth.nbytes + mask.nbytes + R.nbytes + t.nbytes
         out_bytes = sum(a.nbytes for a in (s.points, s.pixels, s.inputs, s.targets, s.t0))
         src = np.ones(out_bytes, np.uint8)
-        times = {
-            "geo6d": timeit(lambda: geo6d.sample(depth, K, mask, R, t)),
-            "numpy": timeit(lambda: numpy_features(depth, mask, K, R, t)),
-            "torch": timeit(lambda: torch_features(td, tm, tK, tR, tt)),
-            "floor": timeit(lambda: src.copy()),
-        }
+
+        def serial():
+            with threads(1):
+                return geo6d.sample(depth, K, mask, R, t)
+
+        times = timeit_many({
+            "geo6d": lambda: geo6d.sample(depth, K, mask, R, t),
+            "geo6d, 1 thread": serial,
+            "numpy": lambda: numpy_features(depth, mask, K, R, t),
+            "torch": lambda: torch_features(td, tm, tK, tR, tt),
+            "floor": lambda: src.copy(),
+        })
         rows.append({"n": n, "bytes_in": in_bytes, "bytes_out": out_bytes, "seconds": times})
-    # batch driver: 64 crops of 16k points, one thread vs all cores
+    return {"rows": rows, "batch": run_batch(quick)}
+
+
+def run_batch(quick: bool = False) -> dict:
+    """64 crops of 16k points: the batched kernel on 1 and 2 threads, fresh memory or a workspace."""
     crops = [make_crop(16_384, seed=k) for k in range(16 if quick else 64)]
     depths, masks, Rs, ts = map(list, zip(*crops))
-    one = timeit(lambda: geo6d.sample_batch(depths, K, masks, Rs, ts, workers=1), repeat=5)
-    two = timeit(lambda: geo6d.sample_batch(depths, K, masks, Rs, ts, workers=2), repeat=5)
-    return {"rows": rows, "batch": {"crops": len(crops), "n": 16_384, "seconds_1_thread": one,
-                                    "seconds_2_threads": two}}
+    ws = {1: geo6d.Workspace(), 2: geo6d.Workspace()}
+
+    def loop():
+        with threads(1):
+            return [geo6d.sample(d, K, m, R_, t_) for d, m, R_, t_ in crops]
+
+    def batch(workers, workspace=None):
+        return lambda: geo6d.sample_batch(depths, K, masks, Rs, ts, workers=workers, workspace=workspace)
+
+    out_bytes = sum(a.nbytes for s in batch(2)() for a in (s.points, s.pixels, s.inputs, s.targets))
+    src = np.ones(out_bytes, np.uint8)
+    # Pairs interleaved separately: calls that map and unmap 70 MB of fresh memory disturb
+    # whatever runs next (page zeroing, TLB shootdowns), so each ratio compares like with like.
+    seconds = {}
+    for group in ({"sample_batch + Workspace, 1 thread": batch(1, ws[1]),
+                   "sample_batch + Workspace, 2 threads": batch(2, ws[2])},
+                  {"sample_batch, 1 thread": batch(1), "sample_batch, 2 threads": batch(2)},
+                  {"sample loop, 1 thread": loop, "floor (fresh copy of the batch's bytes)": lambda: src.copy()}):
+        seconds.update(timeit_many(group, repeat=11, min_time=0.05))
+    return {"crops": len(crops), "n": 16_384, "bytes_out": out_bytes, "seconds": seconds}

@@ -13,25 +13,40 @@ import numpy as np
 
 
 def timeit(fn: Callable[[], Any], *, repeat: int = 15, min_time: float = 0.02, warmup: int = 2) -> float:
-    """Median seconds per call of ``fn``.
+    """Median seconds per call of ``fn`` (see :func:`timeit_many`)."""
+    return timeit_many({"fn": fn}, repeat=repeat, min_time=min_time, warmup=warmup)["fn"]
 
-    ``warmup`` calls run first (JIT compilation, caches) outside the timed
-    region; each of the ``repeat`` samples runs ``fn`` enough times to last at
-    least ``min_time`` so that timer resolution does not matter.
+
+def timeit_many(fns: dict[str, Callable[[], Any]], *, repeat: int = 15, min_time: float = 0.02,
+                warmup: int = 2) -> dict[str, float]:
+    """Median seconds per call of each function, the samples interleaved.
+
+    ``warmup`` calls of each run first (JIT compilation, caches) outside the
+    timed region; each sample runs a function enough times to last at least
+    ``min_time`` so that timer resolution does not matter.  Round k takes
+    sample k of every function in turn, so a slow spell of a shared machine
+    hits all implementations alike instead of whichever was running: the
+    ratios between them are what the benchmarks report.
     """
-    for _ in range(warmup):
-        fn()
-    t0 = time.perf_counter()
-    fn()
-    one = max(time.perf_counter() - t0, 1e-9)
-    inner = max(1, int(min_time / one))
-    samples = [one] if inner == 1 else []  # a slow call is itself a sample
-    while len(samples) < repeat:
-        t0 = time.perf_counter()
-        for _ in range(inner):
+    inner: dict[str, int] = {}
+    samples: dict[str, list[float]] = {}
+    for name, fn in fns.items():
+        for _ in range(warmup):
             fn()
-        samples.append((time.perf_counter() - t0) / inner)
-    return float(np.median(samples))
+        t0 = time.perf_counter()
+        fn()
+        one = max(time.perf_counter() - t0, 1e-9)
+        inner[name] = max(1, int(min_time / one))
+        samples[name] = [one] if inner[name] == 1 else []  # a slow call is itself a sample
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            if len(samples[name]) >= repeat:
+                continue
+            t0 = time.perf_counter()
+            for _ in range(inner[name]):
+                fn()
+            samples[name].append((time.perf_counter() - t0) / inner[name])
+    return {name: float(np.median(v)) for name, v in samples.items()}
 
 
 def cpu_model() -> str:

@@ -14,28 +14,54 @@ def _verdict(ok: bool) -> str:
     return "met" if ok else "**missed**"
 
 
+SERIAL = "geo6d, 1 thread"
+BATCH = ("sample_batch, 1 thread", "sample_batch, 2 threads",
+         "sample_batch + Workspace, 1 thread", "sample_batch + Workspace, 2 threads")
+FRESH_FLOOR = "floor (fresh copy of the batch's bytes)"
+
+
+def _batch_speedups(bt: dict) -> tuple[float, float]:
+    """(fresh memory, reused Workspace) speed-ups of sample_batch on 2 threads over 1."""
+    s = bt["seconds"]
+    return s[BATCH[0]] / s[BATCH[1]], s[BATCH[2]] / s[BATCH[3]]
+
+
 def _features(r: dict, lines: list[str], targets: list[str]) -> None:
     impls = list(r["rows"][0]["seconds"])
     lines += ["## Feature extraction, one crop (float32)", "",
-              "Back-projection + reference point (mean) + 7 Geo6D input channels + ΔABC targets.", "",
-              "| N | " + " | ".join(impls) + " | numpy / geo6d | torch / geo6d | geo6d / floor |",
-              "|---:|" + "---:|" * (len(impls) + 3)]
+              "Back-projection + reference point (mean) + 7 Geo6D input channels + ΔABC targets. "
+              "`geo6d` is the default call (crops of ≥ 8192 mask pixels are split over numba's 2 threads); "
+              f"`{SERIAL}` is the same call on one numba thread (the serial kernel).", "",
+              "| N | " + " | ".join(impls) + " | numpy / geo6d | numpy / 1 thread | torch / geo6d | geo6d / floor "
+              "| 1 thread / floor |",
+              "|---:|" + "---:|" * (len(impls) + 5)]
     for row in r["rows"]:
         s = row["seconds"]
         lines.append(f"| {row['n']:,} | " + " | ".join(_us(s[k]) for k in impls)
-                     + f" | {s['numpy'] / s['geo6d']:.1f}× | {s['torch'] / s['geo6d']:.1f}× | {s['geo6d'] / s['floor']:.1f}× |")
+                     + f" | {s['numpy'] / s['geo6d']:.1f}× | {s['numpy'] / s[SERIAL]:.1f}× "
+                     f"| {s['torch'] / s['geo6d']:.1f}× | {s['geo6d'] / s['floor']:.1f}× | {s[SERIAL] / s['floor']:.1f}× |")
     at = {row["n"]: row["seconds"] for row in r["rows"]}.get(16_384)
     if at:
         a, b, c = at["numpy"] / at["geo6d"], at["torch"] / at["geo6d"], at["geo6d"] / at["floor"]
-        targets.append(f"| features N=16k vs numpy | ≥ 5× | {a:.1f}× | {_verdict(a >= 5)} |")
+        a1, c1 = at["numpy"] / at[SERIAL], at[SERIAL] / at["floor"]
+        targets.append(f"| features N=16k vs numpy | ≥ 5× | {a:.1f}× (1 thread: {a1:.1f}×) | {_verdict(a >= 5)} |")
         targets.append(f"| features N=16k vs torch CPU | ≥ 2× | {b:.1f}× | {_verdict(b >= 2)} |")
-        targets.append(f"| features N=16k vs memory floor | ≤ 3× | {c:.1f}× | {_verdict(c <= 3)} |")
+        targets.append(f"| features N=16k vs memory floor | ≤ 3× | {c:.1f}× (1 thread: {c1:.1f}×) | {_verdict(c <= 3)} |")
     bt = r["batch"]
-    sp = bt["seconds_1_thread"] / bt["seconds_2_threads"]
-    lines += ["", f"Batch driver `geo6d.sample_batch`, {bt['crops']} crops of {bt['n']:,} points: "
-              f"1 thread {_us(bt['seconds_1_thread'])}, 2 threads {_us(bt['seconds_2_threads'])} "
-              f"(speed-up {sp:.2f}×).", ""]
-    targets.append(f"| batch driver, 2 threads vs 1 | > 1× (uses both cores) | {sp:.2f}× | {_verdict(sp > 1.2)} |")
+    fresh, reused = _batch_speedups(bt)
+    lines += ["", f"### Batch driver: {bt['crops']} crops of {bt['n']:,} points "
+              f"({bt['bytes_out'] / 1e6:.0f} MB of outputs per call)", "",
+              "| implementation | time per call | per crop |", "|---|---:|---:|"]
+    for k, v in bt["seconds"].items():
+        lines.append(f"| {k} | {_us(v)} | {_us(v / bt['crops'])} |")
+    at_floor = bt["seconds"][BATCH[1]] / bt["seconds"][FRESH_FLOOR]
+    lines += ["", f"Speed-up of `sample_batch` on 2 threads over 1: {reused:.2f}× writing into a reused "
+              f"`Workspace` (a data loader's loop), {fresh:.2f}× into fresh memory, where 2 threads take "
+              f"{at_floor:.2f}× the time of merely copying the outputs' bytes into fresh memory"
+              + (": the kernel zeroing new pages on first touch, not the extraction, sets that pace." if at_floor <= 1.3
+                 else "."), ""]
+    targets.append(f"| batch driver, 2 threads vs 1 (reused Workspace) | > 1.2× (uses both cores) | {reused:.2f}× "
+                   f"(fresh memory: {fresh:.2f}×, {at_floor:.2f}× its floor) | {_verdict(reused > 1.2)} |")
 
 
 def _adds(r: dict, lines: list[str], targets: list[str]) -> None:
@@ -93,34 +119,30 @@ def _why_missed(results: dict) -> list[str]:
     notes: list[str] = []
     if "features" in results:
         f = {row["n"]: row["seconds"] for row in results["features"]["rows"]}
-        if 16_384 in f:
-            r = lambda n, a, b: f[n][a] / f[n][b] if n in f else float("nan")  # noqa: E731
-            if r(16_384, "numpy", "geo6d") < 5:
-                notes.append(
-                    f"* **Feature extraction vs numpy at N = 16k: {r(16_384, 'numpy', 'geo6d'):.1f}× (wanted 5×).** "
-                    "The compiled path is two passes (back-projection with branch-free compaction, then features "
-                    "and targets with one division per point), but a single 16k-point crop also pays fixed "
-                    "per-call costs (validation, one fresh output buffer whose pages are faulted in) of about a "
-                    f"quarter of its time. The ratio grows with N: {r(65_536, 'numpy', 'geo6d'):.1f}× at 64k, "
-                    f"{r(262_144, 'numpy', 'geo6d'):.1f}× at 256k.")
-            if r(16_384, "geo6d", "floor") > 3:
-                notes.append(
-                    f"* **Feature extraction vs the memory floor at 16k: {r(16_384, 'geo6d', 'floor'):.1f}× "
-                    "(wanted ≤ 3×).** At this size the floor (a fresh copy of the output bytes) runs from cache, "
-                    "while the kernel does about 30 flops, one division and 20 scalar stores per point into "
-                    "row-major (N, C) outputs, which do not vectorise. Out of cache the gap closes: "
-                    f"{r(65_536, 'geo6d', 'floor'):.1f}× at 64k, {r(262_144, 'geo6d', 'floor'):.1f}× at 256k.")
-    if "features" in results:
-        bt = results["features"]["batch"]
-        sp = bt["seconds_1_thread"] / bt["seconds_2_threads"]
-        if sp <= 1.2:
+        r = lambda n, a, b: f[n][a] / f[n][b] if n in f else float("nan")  # noqa: E731
+        if 16_384 in f and r(16_384, "numpy", "geo6d") < 5:
             notes.append(
-                f"* **Batch driver, 2 threads vs 1: {sp:.2f}×.** The two paths differ (1 thread: `sample` "
-                "crop by crop; 2 threads: one parallel kernel over the stacked crops), and both are bound by "
-                f"memory, not arithmetic: each call returns {bt['crops']} × ~1.3 MB of fresh output whose pages "
-                "the kernel faults in, and two cores share one memory bus. Across runs on this machine the "
-                "ratio varied between 0.7× and 2.3×; the batched path with a single numba thread was itself "
-                "faster than the crop-by-crop loop, which is where its gain comes from.")
+                f"* **Feature extraction vs numpy at N = 16k: {r(16_384, 'numpy', 'geo6d'):.1f}× "
+                f"({r(16_384, 'numpy', SERIAL):.1f}× on one thread; wanted 5×).** Besides its two passes "
+                "(branch-free back-projection, then features and targets with one division per point) a "
+                "16k-point crop pays ~20 µs of fixed per-call costs (validation, allocation, the result "
+                f"object): at 1k points that is most of the call. The ratio grows with N: "
+                f"{r(65_536, 'numpy', 'geo6d'):.1f}× at 64k, {r(262_144, 'numpy', 'geo6d'):.1f}× at 256k.")
+        if 16_384 in f and r(16_384, "geo6d", "floor") > 3:
+            notes.append(
+                f"* **Feature extraction vs the memory floor at 16k: {r(16_384, 'geo6d', 'floor'):.1f}× "
+                f"({r(16_384, SERIAL, 'floor'):.1f}× on one thread; wanted ≤ 3×).** At this size the floor "
+                "(a copy of the output bytes into recycled memory) runs from cache, while the kernel does "
+                "about 30 flops, one division and 15 scalar stores per point into row-major (N, C) outputs, "
+                "which LLVM does not vectorise (no fastmath, by policy). Out of cache the gap closes: "
+                f"{r(65_536, 'geo6d', 'floor'):.1f}× at 64k, {r(262_144, 'geo6d', 'floor'):.1f}× at 256k.")
+        bt = results["features"]["batch"]
+        fresh, reused = _batch_speedups(bt)
+        if reused <= 1.2:
+            notes.append(
+                f"* **Batch driver, 2 threads vs 1: {reused:.2f}× with a reused Workspace.** Each call writes "
+                f"{bt['bytes_out'] / 1e6:.0f} MB, far more than the 2 MB L2 caches, so both threads share one "
+                "memory bus. On this shared virtual machine the ratio varies from run to run.")
     if "pose" in results:
         u = results["pose"]["umeyama"][-1]["seconds"]
         ours, o3d, npy = (u[k] for k in u)

@@ -6,6 +6,7 @@ Validation uses ``raise`` (never ``assert``, which ``python -O`` strips).
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -68,8 +69,8 @@ def _all_finite(flat):
 
 
 def require_finite(arr: np.ndarray, name: str) -> np.ndarray:
-    finite = _all_finite(arr.reshape(-1)) if arr.dtype in FLOAT_DTYPES and arr.size > 4096 else \
-        bool(np.all(np.isfinite(arr)))
+    # The compiled scan costs ~0.3 µs at any size; np.isfinite(x).all() ~1.5 µs even for 3 entries.
+    finite = _all_finite(arr.reshape(-1)) if arr.dtype in FLOAT_DTYPES else bool(np.all(np.isfinite(arr)))
     if not finite:
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise ValueError(f"expected finite values in '{name}', got {bad} non-finite entries")
@@ -104,20 +105,30 @@ def same_length(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
         )
 
 
+@jit
+def _rotation_check(R):
+    # One compiled pass over a (3, 3) matrix, in float64: (all finite, max |RᵀR − I|, det R).
+    finite = True
+    for i in range(3):
+        for j in range(3):
+            finite = finite and np.isfinite(R[i, j])
+    dev = 0.0
+    for i in range(3):
+        for j in range(3):
+            g = 0.0
+            for k in range(3):
+                g += np.float64(R[k, i]) * np.float64(R[k, j])
+            dev = max(dev, abs(g - (1.0 if i == j else 0.0)))
+    a, b, c = np.float64(R[0, 0]), np.float64(R[0, 1]), np.float64(R[0, 2])
+    d, e, f = np.float64(R[1, 0]), np.float64(R[1, 1]), np.float64(R[1, 2])
+    g, h, i = np.float64(R[2, 0]), np.float64(R[2, 1]), np.float64(R[2, 2])
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return finite, dev, det
+
+
 def rotation_deviation(R: np.ndarray) -> float:
     """max |RᵀR − I| over the entries (the size of the departure from O(3))."""
-    R64 = np.asarray(R, dtype=np.float64)
-    G = R64.T @ R64
-    G[0, 0] -= 1.0
-    G[1, 1] -= 1.0
-    G[2, 2] -= 1.0
-    return float(np.abs(G).max())
-
-
-def _det3(R: np.ndarray) -> float:
-    # 3×3 determinant in Python floats: a tenth of np.linalg.det's call overhead
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return float(_rotation_check(np.ascontiguousarray(R, dtype=np.float64))[1])
 
 
 def rotation(x: Any, name: str, dtype: np.dtype, tol: float | None = None) -> np.ndarray:
@@ -125,16 +136,16 @@ def rotation(x: Any, name: str, dtype: np.dtype, tol: float | None = None) -> np
     arr = float_array(x, name, dtype)
     if arr.shape != (3, 3):
         raise ValueError(f"expected '{name}' of shape (3, 3), got shape {arr.shape}")
-    require_finite(arr, name)
+    finite, dev, det = _rotation_check(arr)
+    if not finite:
+        require_finite(arr, name)  # raises, counting the bad entries
     tol = ROTATION_TOL[np.dtype(dtype)] if tol is None else tol
-    dev = rotation_deviation(arr)
     if dev > tol:
         raise ValueError(
             f"expected '{name}' to be a rotation matrix, got max |RᵀR − I| = {dev:.3g} "
             f"(tolerance {tol:.0e}); re-orthonormalise slightly-off annotations with "
             f"geo6d.orthonormalize(R)"
         )
-    det = _det3(arr)
     if det < 0:
         raise ValueError(
             f"expected '{name}' to be a proper rotation (det +1), got a reflection (det {det:.3f})"
@@ -185,6 +196,6 @@ def positive_scalar(x: Any, name: str) -> float:
         v = float(x)
     except (TypeError, ValueError) as exc:
         raise TypeError(f"expected a real number for '{name}', got {_describe(x)}") from exc
-    if not np.isfinite(v) or v <= 0:
+    if not math.isfinite(v) or v <= 0:
         raise ValueError(f"expected a finite positive '{name}', got {v}")
     return v

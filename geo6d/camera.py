@@ -11,6 +11,7 @@ or a non-finite value means "no measurement" and the pixel is dropped.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,7 +45,7 @@ class Intrinsics:
             V.positive_scalar(getattr(self, name), name)
         for name in ("cx", "cy"):
             v = getattr(self, name)
-            if not np.isfinite(float(v)):
+            if not math.isfinite(float(v)):
                 raise ValueError(f"expected a finite '{name}', got {v}")
 
     @property
@@ -61,7 +62,7 @@ class Intrinsics:
         if K.shape != (3, 3):
             raise ValueError(f"expected 'K' of shape (3, 3), got shape {K.shape}")
         (fx, s, cx), (z, fy, cy), last = K.tolist()  # Python floats: cheap per-crop checks
-        if not all(np.isfinite([fx, s, cx, z, fy, cy, *last])):
+        if not all(map(math.isfinite, (fx, s, cx, z, fy, cy, *last))):
             raise ValueError(f"expected finite values in 'K', got {K.tolist()}")
         if s != 0 or z != 0 or last != [0.0, 0.0, 1.0]:
             raise ValueError(
@@ -76,33 +77,68 @@ def as_intrinsics(K: Any) -> Intrinsics:
     return K if isinstance(K, Intrinsics) else Intrinsics.from_matrix(K)
 
 
+@jit(inline="always")
+def _depth_metres(raw, m, scale):
+    # (depth in metres, valid): 0, negative or non-finite depth is no measurement.
+    # Bitwise &, not `and`: no branches, so the count loop vectorises.
+    d = raw * scale
+    return d, m & (d > 0) & (d < np.inf)  # False for NaN too
+
+
 @jit
-def _backproject(depth, mask, scale, xs, ys, points, pixels):
+def _count_valid(depth, mask, scale, v0, v1):
+    """Pixels of rows v0..v1 with a mask and valid depth."""
+    n = 0
+    for v in range(v0, v1):
+        for u in range(depth.shape[1]):
+            n += _depth_metres(depth[v, u], mask[v, u], scale)[1]
+    return n
+
+
+@jit(inline="always")
+def _backproject_rows(depth, mask, scale, xs, ys, v0, v1, points, pixels, start, stop, spare):
     # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy come precomputed in the depth's
     # dtype, so float32 images are processed in float32 arithmetic throughout.
     # Branch-free compaction: every pixel is written to slot n and n advances
-    # only for valid ones (random masks would otherwise mispredict constantly);
-    # hence the outputs carry one spare row.  Row-major pixel order.
-    h, w = depth.shape
-    n = 0
-    for v in range(h):
+    # only for valid ones (random masks would otherwise mispredict constantly).
+    # Valid pixels fill slots start..stop−1; once they are full, the invalid
+    # remainder writes to the ``spare`` row, so row ranges handled by different
+    # threads never touch each other's slots.  Row-major pixel order.
+    n = start
+    for v in range(v0, v1):
         yv = ys[v]
-        for u in range(w):
-            d = depth[v, u] * scale
-            ok = mask[v, u] and d > 0 and d < np.inf  # False for NaN too
-            points[n, 0] = xs[u] * d
-            points[n, 1] = yv * d
-            points[n, 2] = d
-            pixels[n, 0] = u
-            pixels[n, 1] = v
+        for u in range(depth.shape[1]):
+            d, ok = _depth_metres(depth[v, u], mask[v, u], scale)
+            k = n if n < stop else spare
+            points[k, 0] = xs[u] * d
+            points[k, 1] = yv * d
+            points[k, 2] = d
+            pixels[k, 0] = u
+            pixels[k, 1] = v
             n += ok
-    return n
+    return n - start
+
+
+@jit
+def _backproject(depth, mask, scale, xs, ys, points, pixels):
+    # The whole image into points/pixels, which have one spare row (the last).
+    spare = points.shape[0] - 1
+    return _backproject_rows(depth, mask, scale, xs, ys, 0, depth.shape[0], points, pixels, 0, spare, spare)
+
+
+@jit
+def _fill_rays(c, f, out):
+    # out[i] = (i − c)/f in float64, rounded once to out's dtype (as numpy's astype would).
+    for i in range(out.shape[0]):
+        out[i] = (i - c) / f
 
 
 def _ray_tables(cam: "Intrinsics", h: int, w: int, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
     """Per-column (u − cx)/fx and per-row (v − cy)/fy, computed in float64 then cast."""
-    xs = ((np.arange(w) - cam.cx) / cam.fx).astype(dtype)
-    ys = ((np.arange(h) - cam.cy) / cam.fy).astype(dtype)
+    xs = np.empty(w, dtype)
+    ys = np.empty(h, dtype)
+    _fill_rays(float(cam.cx), float(cam.fx), xs)
+    _fill_rays(float(cam.cy), float(cam.fy), ys)
     return xs, ys
 
 

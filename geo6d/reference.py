@@ -29,17 +29,38 @@ STRATEGIES = ("mean", "roi_center_mean_depth", "roi_center_nearest_depth", "medi
 MIN_POINTS = 3
 
 
+#: Rows per block of the mean's sum.  The order of summation is part of the
+#: definition (blocks of ``MEAN_BLOCK`` rows, each summed in order, block sums
+#: added in order), so the parallel kernels, which sum blocks on different
+#: threads, give the very same bits as the serial ones.
+MEAN_BLOCK = 2048
+
+
+@jit(inline="always")
+def _block_sums(points, lo, hi):
+    # Accumulate in float64 so float32 crops of 256k points keep full precision.
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    for i in range(lo, hi):
+        sx += np.float64(points[i, 0])
+        sy += np.float64(points[i, 1])
+        sz += np.float64(points[i, 2])
+    return sx, sy, sz
+
+
 @jit
 def _column_mean(points):
-    # Accumulate in float64 so float32 crops of 256k points keep full precision.
+    """Per-column float64 mean of (n, 3) points, summed blockwise (:data:`MEAN_BLOCK`)."""
     n = points.shape[0]
     sx = 0.0
     sy = 0.0
     sz = 0.0
-    for i in range(n):
-        sx += np.float64(points[i, 0])
-        sy += np.float64(points[i, 1])
-        sz += np.float64(points[i, 2])
+    for lo in range(0, n, MEAN_BLOCK):
+        bx, by, bz = _block_sums(points, lo, min(lo + MEAN_BLOCK, n))
+        sx += bx
+        sy += by
+        sz += bz
     return sx / n, sy / n, sz / n
 
 

@@ -8,17 +8,20 @@ import numpy as np
 
 import math
 import os
+import sys
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 
 from . import _validate as V
-from ._numba import jit, jit_parallel, prange, threads
-from .camera import _backproject, _depth_dtype, _ray_tables, as_intrinsics, backproject
+from ._numba import jit, jit_parallel, parallel_allowed, parallel_threads, prange, threads
+from .camera import (_backproject, _backproject_rows, _count_valid, _depth_dtype, _ray_tables, as_intrinsics,
+                     backproject)
 from .constraints import (_features_row, _reference_object_coords, _targets_row, camera_features,
                           feature_names, object_targets, translation_target)
-from .reference import MIN_POINTS, _column_mean, reference_point
+from .reference import MEAN_BLOCK, MIN_POINTS, _block_sums, _column_mean, reference_point
 
-__all__ = ["Sample", "sample", "sample_batch"]
+__all__ = ["Sample", "Workspace", "sample", "sample_batch"]
 
 
 @dataclass(frozen=True)
@@ -55,10 +58,23 @@ class Sample:
         return int(self.points.shape[0])
 
 
+@jit(inline="always")
+def _rows(points, lo, hi, t0, R, t, a0, with_pose, inputs, targets, one):
+    # Features and targets of points lo..hi (one 1/d per point).
+    x0, y0, d0 = t0[0], t0[1], t0[2]
+    inv_d0 = one / d0
+    for i in range(lo, hi):
+        x, y, d = points[i, 0], points[i, 1], points[i, 2]
+        inv_d = one / d
+        _features_row(inputs, i, x, y, d, inv_d, x0, y0, d0, inv_d0)
+        if with_pose:
+            _targets_row(targets, i, x, y, d, inv_d, R, t, a0)
+
+
 @jit
 def _fused_geo6d_mean(depth, mask, scale, xs, ys, R, t, with_pose, points, pixels, inputs, targets, one):
     # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and
-    # two passes: back-projection, then features and targets per point (one 1/d).
+    # two passes: back-projection, then features and targets per point.
     n = _backproject(depth, mask, scale, xs, ys, points, pixels)
     t0 = np.zeros(3, dtype=points.dtype)
     if n < 3:
@@ -67,31 +83,116 @@ def _fused_geo6d_mean(depth, mask, scale, xs, ys, R, t, with_pose, points, pixel
     t0[0] = mx
     t0[1] = my
     t0[2] = mz
-    x0, y0, d0 = t0[0], t0[1], t0[2]
-    inv_d0 = one / d0
-    a0 = _reference_object_coords(R, t, t0)
-    for i in range(n):
-        x, y, d = points[i, 0], points[i, 1], points[i, 2]
-        inv_d = one / d
-        _features_row(inputs, i, x, y, d, inv_d, x0, y0, d0, inv_d0)
-        if with_pose:
-            _targets_row(targets, i, x, y, d, inv_d, R, t, a0)
+    _rows(points, 0, n, t0, R, t, _reference_object_coords(R, t, t0), with_pose, inputs, targets, one)
     return n, t0
 
 
-def _carve(specs: list[tuple[tuple[int, ...], np.dtype]]) -> list[np.ndarray]:
-    """Views of one fresh buffer: one allocation instead of four live ones, which
-    otherwise make malloc grow and trim the heap (page faults) on every crop."""
-    offsets, sizes, total = [], [], 0
+@jit_parallel
+def _fused_geo6d_mean_parallel(depth, mask, scale, xs, ys, R, t, with_pose, points, pixels, inputs, targets, one,
+                               chunks):
+    # The same pipeline with every pass split over ``chunks`` threads: (1) count the
+    # valid pixels of each band of image rows, (2) back-project each band straight
+    # into its final slots (band c has its own spare row, points.shape[0] − chunks + c),
+    # (3) the mean's block sums (MEAN_BLOCK), added in order as _column_mean does,
+    # (4) features and targets of equal point ranges.  Same bits as the serial kernel.
+    h = depth.shape[0]
+    step = -(-h // chunks)
+    offsets = np.empty(chunks + 1, dtype=np.int64)
+    offsets[0] = 0
+    for c in prange(chunks):
+        offsets[c + 1] = _count_valid(depth, mask, scale, min(c * step, h), min(c * step + step, h))
+    for c in range(chunks):
+        offsets[c + 1] += offsets[c]
+    n = offsets[chunks]
+    spare = points.shape[0] - chunks
+    for c in prange(chunks):
+        _backproject_rows(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), points, pixels,
+                          offsets[c], offsets[c + 1], spare + c)
+    t0 = np.empty(3, dtype=points.dtype)
+    t0[0] = t0[1] = t0[2] = 0
+    if n < 3:
+        return n, t0
+    blocks = -(-n // MEAN_BLOCK)
+    sums = np.empty((blocks, 3))
+    for b in prange(blocks):
+        bx, by, bz = _block_sums(points, b * MEAN_BLOCK, min(b * MEAN_BLOCK + MEAN_BLOCK, n))
+        sums[b, 0] = bx
+        sums[b, 1] = by
+        sums[b, 2] = bz
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    for b in range(blocks):
+        sx += sums[b, 0]
+        sy += sums[b, 1]
+        sz += sums[b, 2]
+    t0[0] = sx / n
+    t0[1] = sy / n
+    t0[2] = sz / n
+    a0 = _reference_object_coords(R, t, t0)
+    for c in prange(chunks):
+        _rows(points, c * n // chunks, (c + 1) * n // chunks, t0, R, t, a0, with_pose, inputs, targets, one)
+    return n, t0
+
+
+class Workspace:
+    """Reusable output memory for :func:`sample` and :func:`sample_batch`.
+
+    Fresh memory is not free: the kernel zeroes every new page on first touch,
+    which for a batch of crops costs about as much as the extraction itself.
+    Pass the same workspace to successive calls (a data loader's loop) and each
+    call writes into the memory of an earlier call's outputs, **but only once
+    none of those arrays is referenced any more**: while any array of an
+    earlier result is alive (kept in a list, wrapped by ``torch.from_numpy``, a
+    view of a view), the workspace allocates new memory instead.  Results a
+    caller keeps are therefore never overwritten, and results are identical
+    with or without a workspace.  Safe to share between threads.
+
+    Attributes
+    ----------
+    nbytes : size of the memory currently held (0 before the first call).
+    """
+
+    def __init__(self) -> None:
+        self._buf: np.ndarray | None = None
+        self._lock = threading.Lock()
+
+    @property
+    def nbytes(self) -> int:
+        return 0 if self._buf is None else int(self._buf.nbytes)
+
+    def _carve(self, specs: list[tuple[tuple[int, ...], np.dtype]]) -> list[np.ndarray]:
+        offsets, need = _layout(specs)
+        with self._lock:  # the views exist before another thread can look at the count
+            # Referenced only by self._buf and getrefcount's argument: no earlier view is alive.
+            if self._buf is None or sys.getrefcount(self._buf) > 2 or self._buf.nbytes < need:
+                self._buf = np.empty(need + need // 4, dtype=np.uint8)  # headroom for larger crops
+            buf = self._buf
+            return [np.ndarray(shape, dt, buf, o) for o, (shape, dt) in zip(offsets, specs)]
+
+
+def _layout(specs) -> tuple[list[int], int]:
+    # Byte offsets of each array in one buffer, each on a 64-byte boundary, and the total.
+    offsets, total = [], 0
     for shape, dt in specs:
-        nbytes = math.prod(shape) * dt.itemsize
         offsets.append(total)
-        sizes.append(nbytes)
-        total += -(-nbytes // 64) * 64  # 64-byte aligned slices
-    buf = np.empty(total + 64, dtype=np.uint8)
-    base = -buf.ctypes.data % 64
-    return [buf[base + o: base + o + n].view(dt).reshape(shape)
-            for o, n, (shape, dt) in zip(offsets, sizes, specs)]
+        total += -(-math.prod(shape) * dt.itemsize // 64) * 64
+    return offsets, total
+
+
+def _carve(specs: list[tuple[tuple[int, ...], np.dtype]], workspace: Workspace | None = None) -> list[np.ndarray]:
+    """Views of one buffer (the workspace's, or a fresh one): one allocation instead of
+    four live ones, which otherwise make malloc grow and trim the heap on every crop."""
+    if workspace is not None:
+        return workspace._carve(specs)
+    offsets, total = _layout(specs)
+    buf = np.empty(total, dtype=np.uint8)  # malloc-aligned, so the views are 16-byte aligned at least
+    return [np.ndarray(shape, dt, buf, o) for o, (shape, dt) in zip(offsets, specs)]
+
+
+#: Fewest mask pixels for which :func:`sample` splits one crop over threads: below
+#: it the passes are too short for the threads' start-up (see benchmarks/README.md).
+PARALLEL_MIN_PIXELS = 8192
 
 
 def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float):
@@ -101,7 +202,7 @@ def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float):
             as_intrinsics(K), V.positive_scalar(depth_scale, "depth_scale"))
 
 
-def _fast_sample(depth, K, mask, R, t, depth_scale, exact) -> Sample | None:
+def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample | None:
     """The fused path; returns None where it does not apply (caller falls back)."""
     if not (isinstance(depth, np.ndarray) and depth.ndim == 2 and depth.dtype.kind in "fiu"):
         return None
@@ -116,15 +217,17 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact) -> Sample | None:
     else:
         Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
     n_max = int(np.count_nonzero(mask))
+    chunks = min(parallel_threads(), depth.shape[0]) if n_max >= PARALLEL_MIN_PIXELS else 1
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _carve(
-        [((n_max + 1, 2), np.dtype(np.int64)),  # + the back-projection's spare row
-         ((n_max + 1, 3), dtype),
+        [((n_max + chunks, 2), np.dtype(np.int64)),  # + the back-projection's spare row(s)
+         ((n_max + chunks, 3), dtype),
          ((n_max, len(names)), dtype),
-         ((n_max if with_pose else 0, 3), dtype)])
+         ((n_max if with_pose else 0, 3), dtype)], workspace)
     xs, ys = _ray_tables(cam, *depth.shape, dtype)
-    n, t0 = _fused_geo6d_mean(depth, mask, dtype.type(scale), xs, ys, Rm, tv, with_pose,
-                              points, pixels, inputs, targets, dtype.type(1))
+    args = (depth, mask, dtype.type(scale), xs, ys, Rm, tv, with_pose, points, pixels, inputs, targets,
+            dtype.type(1))
+    n, t0 = _fused_geo6d_mean_parallel(*args, chunks) if chunks > 1 else _fused_geo6d_mean(*args)
     if n < MIN_POINTS:
         _too_few(n, mask)
     return Sample(points[:n], pixels[:n], t0, inputs[:n], names,
@@ -152,6 +255,7 @@ def sample(
     depth_scale: float = 1.0,
     roi: Any = None,
     exact: bool = False,
+    workspace: Workspace | None = None,
 ) -> Sample:
     """Back-project a masked depth crop and compute its Geo6D inputs and targets.
 
@@ -167,6 +271,13 @@ def sample(
     roi : (u0, v0, u1, v1) for the ``roi_center_*`` strategies; default the
         bounding box of the mask's valid pixels
     exact : append the κ channel to the inputs
+    workspace : a :class:`Workspace` whose memory the outputs may reuse (the
+        default kind and strategy); the results are the same without one
+
+    The default kind and strategy run one compiled kernel; crops with at least
+    :data:`PARALLEL_MIN_PIXELS` mask pixels are split over numba's threads
+    (``numba.set_num_threads``; serial in a forked worker), with the very same
+    results as the serial kernel.
 
     Raises
     ------
@@ -179,7 +290,7 @@ def sample(
     if mask is None:
         raise ValueError("expected an object 'mask' of the depth's shape, got None")
     if kind == "geo6d" and strategy == "mean":
-        fast = _fast_sample(depth, K, mask, R, t, depth_scale, exact)
+        fast = _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace)
         if fast is not None:
             return fast
     points, pixels = backproject(depth, K, mask, depth_scale)
@@ -220,7 +331,7 @@ def _stacked(crops: Sequence[Any]) -> np.ndarray | None:
     return np.stack(crops) if first.ndim == 2 else None
 
 
-def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact) -> list[Sample] | None:
+def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list[Sample] | None:
     """All crops in one parallel kernel call (default kind and strategy, equal crop shapes)."""
     D = _stacked(depths)
     M = _stacked(masks)
@@ -243,7 +354,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact) -> list[Sample] | 
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _carve(
         [((total, 2), np.dtype(np.int64)), ((total, 3), dtype), ((total, len(names)), dtype),
-         ((total if with_pose else 0, 3), dtype)])  # without a pose the kernel never writes targets
+         ((total if with_pose else 0, 3), dtype)], workspace)  # without a pose no targets are written
     counts = np.empty(B, dtype=np.int64)
     t0s = np.empty((B, 3), dtype=dtype)
     xs, ys = _ray_tables(cam, D.shape[1], D.shape[2], dtype)
@@ -272,15 +383,18 @@ def sample_batch(
     ts: Sequence[Any] | None = None,
     *,
     workers: int | None = None,
+    workspace: Workspace | None = None,
     **kwargs: Any,
 ) -> list[Sample]:
     """:func:`sample` over many crops, on all cores.
 
     Equal-shaped crops with the default kind and strategy (``"geo6d"``,
-    ``"mean"``) go through one parallel compiled call (crops split over the
+    ``"mean"``) go through one compiled call (crops split over ``workers``
     numba threads, no Python work per crop); anything else runs :func:`sample`
-    on a thread pool (the kernels release the GIL).  Both give exactly the
-    results of :func:`sample` crop by crop.
+    crop by crop, on a thread pool when ``workers > 1`` (the kernels release
+    the GIL).  Both give exactly the results of :func:`sample` crop by crop.
+    In a process forked after geo6d was imported (a DataLoader worker) no
+    parallel kernel runs: GNU OpenMP does not survive ``fork``.
 
     Parameters
     ----------
@@ -288,7 +402,8 @@ def sample_batch(
         the same depth image may be repeated with different object masks)
     K : intrinsics shared by all crops
     Rs, ts : optional per-crop ground-truth poses
-    workers : threads (default: the number of CPUs; 1 = serial, crop by crop)
+    workers : threads (default: the number of CPUs; 1 = serial)
+    workspace : a :class:`Workspace` whose memory the outputs may reuse (see there)
     **kwargs : passed to :func:`sample` (strategy, kind, depth_scale, exact, ...)
 
     Returns
@@ -310,16 +425,18 @@ def sample_batch(
         return []
     default = kwargs.get("kind", "geo6d") == "geo6d" and kwargs.get("strategy", "mean") == "mean" \
         and set(kwargs) <= {"kind", "strategy", "depth_scale", "exact"}
-    if default and workers > 1:
+    if default and parallel_allowed():
         with threads(workers):
-            fast = _batch_fast(depths, K, masks, Rs, ts, kwargs.get("depth_scale", 1.0), kwargs.get("exact", False))
+            fast = _batch_fast(depths, K, masks, Rs, ts, kwargs.get("depth_scale", 1.0), kwargs.get("exact", False),
+                               workspace)
         if fast is not None:
             return fast
 
     def one(k: int) -> Sample:
         R = None if Rs is None else Rs[k]
         t = None if ts is None else ts[k]
-        return sample(depths[k], K, masks[k], R, t, **kwargs)
+        with threads(1):  # crops are the unit of parallelism here: no threads inside a crop
+            return sample(depths[k], K, masks[k], R, t, **kwargs)
 
     if workers == 1 or n < 2:
         return [one(k) for k in range(n)]

@@ -83,3 +83,187 @@ def test_batched_kernel_path_equals_sample(with_pose, dtype):
     with pytest.raises(ValueError, match=r"'masks\[3\]', got [0-2] \(mask has 2 pixels"):
         sample_batch(depths, LINEMOD_K, tiny, workers=2)
     assert sample_batch([], LINEMOD_K, []) == []
+
+
+# --- the parallel single-crop kernel, the fork guard, the workspace ---------------------------------------
+
+import importlib
+import math
+import multiprocessing
+import sys
+
+from geo6d import Workspace
+from geo6d._numba import threads
+
+sample_module = importlib.import_module("geo6d.sample")  # geo6d.sample is also the function
+FIELDS = ("points", "pixels", "t0", "inputs", "targets", "translation_target")
+
+
+def big_crop(seed, dtype, shape=(120, 160)):
+    # ≥ PARALLEL_MIN_PIXELS mask pixels, so sample() splits the crop over threads
+    rng = np.random.default_rng(seed)
+    depth = rng.uniform(0.5, 1.5, shape).astype(dtype)
+    depth[rng.random(shape) < 0.1] = 0
+    depth[rng.random(shape) < 0.02] = np.nan
+    mask = rng.random(shape) < 0.7
+    assert np.count_nonzero(mask) >= sample_module.PARALLEL_MIN_PIXELS
+    R = Rotation.random(random_state=seed).as_matrix()
+    t = np.array([0.0, 0.05, 1.0]) + rng.normal(0, 0.1, 3)
+    return depth, mask, R, t
+
+
+def assert_same_sample(a, b):
+    for f in FIELDS:
+        x, y = getattr(a, f), getattr(b, f)
+        assert (x is None) == (y is None), f
+        if x is not None:
+            np.testing.assert_array_equal(x, y, err_msg=f)
+
+
+@given(st.integers(0, 10_000), st.sampled_from(DTYPES), st.booleans(), st.booleans())
+def test_parallel_crop_equals_serial_and_step_by_step(seed, dtype, exact, with_pose):
+    depth, mask, R, t = big_crop(seed, dtype)
+    pose = (R, t) if with_pose else (None, None)
+    with threads(2):
+        par = sample(depth, LINEMOD_K, mask, *pose, exact=exact)
+    with threads(1):
+        ser = sample(depth, LINEMOD_K, mask, *pose, exact=exact)
+    assert_same_sample(par, ser)
+    pts, pix = backproject(depth, LINEMOD_K, mask)
+    t0 = reference_point(pts)
+    np.testing.assert_array_equal(par.points, pts)
+    np.testing.assert_array_equal(par.pixels, pix)
+    np.testing.assert_array_equal(par.t0, t0)
+    np.testing.assert_array_equal(par.inputs, camera_features(pts, t0, exact=exact))
+    if with_pose:
+        np.testing.assert_array_equal(par.targets, object_targets(pts, R, t, t0))
+
+
+@pytest.mark.parametrize("chunks", [2, 3, 7, 120])
+@pytest.mark.parametrize("layout", ["random", "top_rows_only", "one_band_empty", "bottom_row_only"])
+def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
+    # Called directly with more bands than threads: bands with no valid pixel, bands whose last
+    # pixels are invalid (they write their spare row), and a band per image row.
+    depth, mask, R, t = big_crop(3, np.float64)
+    if layout == "top_rows_only":
+        mask[40:] = False
+    elif layout == "one_band_empty":
+        mask[50:70] = False
+    elif layout == "bottom_row_only":
+        mask[:-1] = False
+    n_max = int(np.count_nonzero(mask))
+    Rm, tv = R.astype(np.float64), t.astype(np.float64)
+
+    def run(kernel, spare, *extra):
+        pix = np.full((n_max + spare, 2), -1, np.int64)
+        pts = np.full((n_max + spare, 3), np.nan)
+        inp = np.full((n_max, 7), np.nan)
+        tgt = np.full((n_max, 3), np.nan)
+        xs, ys = sample_module._ray_tables(geo6d.Intrinsics.from_matrix(LINEMOD_K), *depth.shape, np.dtype(np.float64))
+        n, t0 = kernel(depth, mask, 1.0, xs, ys, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
+        return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
+
+    ser = run(sample_module._fused_geo6d_mean, 1)
+    par = run(sample_module._fused_geo6d_mean_parallel, chunks, chunks)
+    assert par[0] == ser[0] == len(backproject(depth, LINEMOD_K, mask)[0])
+    for a, b in zip(ser[1:], par[1:]):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_mean_is_summed_blockwise():
+    # The blockwise order is the definition: the float64 mean equals the ordered sum of block sums,
+    # and is within a few ulps of math.fsum (exactly rounded) on a long float32 column.
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-3, 3, (3 * sample_module.MEAN_BLOCK + 17, 3)).astype(np.float32)
+    pts[:, 2] += 3.5  # positive depth
+    got = reference_point(pts)
+    B = sample_module.MEAN_BLOCK
+    for k in range(3):
+        col = pts[:, k].astype(np.float64)
+        blocks = [sum(col[lo:lo + B].tolist()) for lo in range(0, len(col), B)]  # sequential sums
+        total = 0.0
+        for s in blocks:
+            total += s
+        assert got[k] == np.float32(total / len(col))
+        assert abs(total - math.fsum(col)) <= 1e-12 * math.fsum(np.abs(col))
+
+
+def _child_sample(conn, depth, mask, R, t):
+    s = sample(depth, LINEMOD_K, mask, R, t)
+    b = sample_batch([depth, depth], LINEMOD_K, [mask, mask], [R, R], [t, t], workers=2)
+    conn.send((s.inputs, s.targets, b[1].inputs, sample_module.parallel_threads()))
+    conn.close()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="fork start method")
+def test_forked_worker_runs_serial_kernels_with_the_same_results():
+    # GNU OpenMP does not survive fork: numba terminates a child that starts a parallel region after
+    # its parent did.  A DataLoader-style forked worker must fall back to the serial kernels.
+    depth, mask, R, t = big_crop(5, np.float32)
+    with threads(2):
+        parent = sample(depth, LINEMOD_K, mask, R, t)  # the parent's OpenMP pool is now running
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child_sample, args=(send, depth, mask, R, t))
+    proc.start()
+    send.close()
+    assert recv.poll(120), "the forked child sent nothing"
+    inputs, targets, batch_inputs, child_threads = recv.recv()
+    proc.join(30)
+    assert proc.exitcode == 0
+    assert child_threads == 1
+    np.testing.assert_array_equal(inputs, parent.inputs)
+    np.testing.assert_array_equal(targets, parent.targets)
+    np.testing.assert_array_equal(batch_inputs, parent.inputs)
+
+
+def test_workspace_reuses_memory_only_when_nothing_refers_to_it():
+    depth, mask, R, t = big_crop(7, np.float32)
+    ws = Workspace()
+    assert ws.nbytes == 0
+    ref = sample(depth, LINEMOD_K, mask, R, t)
+    first = sample(depth, LINEMOD_K, mask, R, t, workspace=ws)
+    assert_same_sample(first, ref)
+    held = ws.nbytes
+    addr = first.inputs.__array_interface__["data"][0]
+    kept_inputs = first.inputs.copy()
+    # `first` is alive: the second call must not write into its memory
+    other_depth = depth * 1.1
+    second = sample(other_depth, LINEMOD_K, mask, R, t, workspace=ws)
+    np.testing.assert_array_equal(first.inputs, kept_inputs)
+    assert second.inputs.__array_interface__["data"][0] != addr
+    # a view of a view keeps it alive too
+    tail = second.targets[5:][::2]
+    del second
+    third = sample(depth, LINEMOD_K, mask, R, t, workspace=ws)
+    assert_same_sample(third, ref)
+    assert tail.base is not None and np.all(np.isfinite(tail))
+    kept_tail = tail.copy()
+    del first, third
+    fourth = sample(depth, LINEMOD_K, mask, R, t, workspace=ws)
+    np.testing.assert_array_equal(tail, kept_tail)  # still untouched: `tail` holds the previous buffer
+    addr4 = fourth.inputs.__array_interface__["data"][0]
+    del fourth, tail
+    fifth = sample(depth, LINEMOD_K, mask, R, t, workspace=ws)  # nothing alive: same memory again
+    assert fifth.inputs.__array_interface__["data"][0] == addr4
+    assert ws.nbytes >= held
+    assert_same_sample(fifth, ref)
+
+
+def test_workspace_shared_by_threads_and_by_the_batch_driver():
+    from concurrent.futures import ThreadPoolExecutor
+
+    crops = [big_crop(k, np.float32) for k in range(8)]
+    refs = [sample(d, LINEMOD_K, m, R, t) for d, m, R, t in crops]
+    ws = Workspace()
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda c: sample(c[0], LINEMOD_K, c[1], c[2], c[3], workspace=ws), crops * 3))
+    for g, r in zip(got, refs * 3):
+        assert_same_sample(g, r)
+    depths, masks, Rs, ts = map(list, zip(*crops))
+    for workers in (1, 2):
+        for _ in range(2):  # the second call reuses the first one's memory once it is dropped
+            batch = sample_batch(depths, LINEMOD_K, masks, Rs, ts, workers=workers, workspace=ws)
+            for b, r in zip(batch, refs):
+                assert_same_sample(b, r)
+            del batch
