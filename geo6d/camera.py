@@ -78,11 +78,23 @@ def as_intrinsics(K: Any) -> Intrinsics:
 
 
 @jit(inline="always")
-def _depth_metres(raw, m, scale):
-    # (depth in metres, valid): 0, negative or non-finite depth is no measurement.
-    # Bitwise &, not `and`: no branches, so the count loop vectorises.
-    d = raw * scale
-    return d, m & (d > 0) & (d < np.inf)  # False for NaN too
+def _valid(m, d):
+    # A mask pixel with a measurement: 0, negative or non-finite depth is none (False
+    # for NaN too).  Bitwise &, so that the counting loop has no branch and vectorises.
+    return m & (d > 0) & (d < np.inf)
+
+
+@jit(inline="always")
+def _put_point(points, pixels, n, u, v, x_ray, y_ray, d):
+    # Row n: [(u − cx)/fx · d, (v − cy)/fy · d, d] and (u, v); returns (x, y).
+    x = x_ray * d
+    y = y_ray * d
+    points[n, 0] = x
+    points[n, 1] = y
+    points[n, 2] = d
+    pixels[n, 0] = u
+    pixels[n, 1] = v
+    return x, y
 
 
 @jit
@@ -91,39 +103,24 @@ def _count_valid(depth, mask, scale, v0, v1):
     n = 0
     for v in range(v0, v1):
         for u in range(depth.shape[1]):
-            n += _depth_metres(depth[v, u], mask[v, u], scale)[1]
+            n += _valid(mask[v, u], depth[v, u] * scale)
     return n
-
-
-@jit(inline="always")
-def _backproject_rows(depth, mask, scale, xs, ys, v0, v1, points, pixels, start, stop, spare):
-    # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy come precomputed in the depth's
-    # dtype, so float32 images are processed in float32 arithmetic throughout.
-    # Branch-free compaction: every pixel is written to slot n and n advances
-    # only for valid ones (random masks would otherwise mispredict constantly).
-    # Valid pixels fill slots start..stop−1; once they are full, the invalid
-    # remainder writes to the ``spare`` row, so row ranges handled by different
-    # threads never touch each other's slots.  Row-major pixel order.
-    n = start
-    for v in range(v0, v1):
-        yv = ys[v]
-        for u in range(depth.shape[1]):
-            d, ok = _depth_metres(depth[v, u], mask[v, u], scale)
-            k = n if n < stop else spare
-            points[k, 0] = xs[u] * d
-            points[k, 1] = yv * d
-            points[k, 2] = d
-            pixels[k, 0] = u
-            pixels[k, 1] = v
-            n += ok
-    return n - start
 
 
 @jit
 def _backproject(depth, mask, scale, xs, ys, points, pixels):
-    # The whole image into points/pixels, which have one spare row (the last).
-    spare = points.shape[0] - 1
-    return _backproject_rows(depth, mask, scale, xs, ys, 0, depth.shape[0], points, pixels, 0, spare, spare)
+    # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy come precomputed in the depth's
+    # dtype, so float32 images are processed in float32 arithmetic throughout.
+    # Row-major pixel order.  A plain branch per pixel: measured as fast as
+    # branch-free compaction on random masks and twice as fast on object masks.
+    n = 0
+    for v in range(depth.shape[0]):
+        for u in range(depth.shape[1]):
+            d = depth[v, u] * scale
+            if _valid(mask[v, u], d):
+                _put_point(points, pixels, n, u, v, xs[u], ys[v], d)
+                n += 1
+    return n
 
 
 @jit
@@ -197,8 +194,8 @@ def backproject(
             mask = mask != 0
         mask = np.ascontiguousarray(mask)
     n_max = int(np.count_nonzero(mask))
-    points = np.empty((n_max + 1, 3), dtype=dtype)  # + the kernel's spare row
-    pixels = np.empty((n_max + 1, 2), dtype=np.int64)
+    points = np.empty((n_max, 3), dtype=dtype)
+    pixels = np.empty((n_max, 2), dtype=np.int64)
     xs, ys = _ray_tables(cam, *depth.shape, dtype)
     n = _backproject(depth, mask, dtype.type(scale), xs, ys, points, pixels)
     return points[:n], pixels[:n]

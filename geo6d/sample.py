@@ -15,8 +15,7 @@ from typing import Sequence
 
 from . import _validate as V
 from ._numba import jit, jit_parallel, parallel_allowed, parallel_threads, prange, threads
-from .camera import (_backproject, _backproject_rows, _count_valid, _depth_dtype, _ray_tables, as_intrinsics,
-                     backproject)
+from .camera import _count_valid, _depth_dtype, _put_point, _ray_tables, _valid, as_intrinsics, backproject
 from .constraints import (_features_row, _reference_object_coords, _targets_row, camera_features,
                           feature_names, object_targets, translation_target)
 from .reference import MEAN_BLOCK, MIN_POINTS, _block_sums, _column_mean, reference_point
@@ -71,18 +70,84 @@ def _rows(points, lo, hi, t0, R, t, a0, with_pose, inputs, targets, one):
             _targets_row(targets, i, x, y, d, inv_d, R, t, a0)
 
 
+@jit(inline="always")
+def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, points, pixels, start, total, sums, done):
+    # Back-project rows v0..v1 into rows start.. of points/pixels and, on the way, sum
+    # the points of each MEAN_BLOCK block of rows that lies wholly in this range
+    # (sums[b], done[b]), exactly as _column_mean sums it.  A block cut by the range's
+    # edges is left to _mean_of_blocks; the range that ends the points (n == total,
+    # or total < 0: the range is the whole image) also completes its last block.
+    n = start
+    first = start  # the first row of the block being summed
+    edge = (start // MEAN_BLOCK + 1) * MEAN_BLOCK
+    bx = 0.0
+    by = 0.0
+    bz = 0.0
+    for v in range(v0, v1):
+        for u in range(depth.shape[1]):
+            d = depth[v, u] * scale
+            if _valid(mask[v, u], d):
+                x, y = _put_point(points, pixels, n, u, v, xs[u], ys[v], d)
+                bx += np.float64(x)
+                by += np.float64(y)
+                bz += np.float64(d)
+                n += 1
+                if n == edge:
+                    if first % MEAN_BLOCK == 0:
+                        b = first // MEAN_BLOCK
+                        sums[b, 0], sums[b, 1], sums[b, 2] = bx, by, bz
+                        done[b] = True
+                    bx = 0.0
+                    by = 0.0
+                    bz = 0.0
+                    first = edge
+                    edge += MEAN_BLOCK
+    if (total < 0 or n == total) and n > first and first % MEAN_BLOCK == 0:
+        b = first // MEAN_BLOCK
+        sums[b, 0], sums[b, 1], sums[b, 2] = bx, by, bz
+        done[b] = True
+    return n - start
+
+
+@jit(inline="always")
+def _mean_of_blocks(points, n, sums, done, t0):
+    # t0 = the blockwise mean of points[:n] (_column_mean's order), from the block sums
+    # the back-projection left, summing here the blocks it could not.
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    for b in range(-(-n // MEAN_BLOCK)):
+        if done[b]:
+            bx, by, bz = sums[b, 0], sums[b, 1], sums[b, 2]
+        else:
+            bx, by, bz = _block_sums(points, b * MEAN_BLOCK, min(b * MEAN_BLOCK + MEAN_BLOCK, n))
+        sx += bx
+        sy += by
+        sz += bz
+    t0[0] = sx / n
+    t0[1] = sy / n
+    t0[2] = sz / n
+
+
+@jit(inline="always")
+def _block_tables(n_max):
+    blocks = n_max // MEAN_BLOCK + 1
+    done = np.empty(blocks, dtype=np.bool_)
+    for b in range(blocks):  # a loop, not np.zeros: no parallel region for it
+        done[b] = False
+    return np.empty((blocks, 3)), done
+
+
 @jit
 def _fused_geo6d_mean(depth, mask, scale, xs, ys, R, t, with_pose, points, pixels, inputs, targets, one):
-    # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and
-    # two passes: back-projection, then features and targets per point.
-    n = _backproject(depth, mask, scale, xs, ys, points, pixels)
+    # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and two
+    # passes: back-projection summing the mean's blocks, then features and targets.
+    sums, done = _block_tables(points.shape[0])
+    n = _backproject_summing(depth, mask, scale, xs, ys, 0, depth.shape[0], points, pixels, 0, -1, sums, done)
     t0 = np.zeros(3, dtype=points.dtype)
     if n < 3:
         return n, t0
-    mx, my, mz = _column_mean(points[:n])
-    t0[0] = mx
-    t0[1] = my
-    t0[2] = mz
+    _mean_of_blocks(points, n, sums, done, t0)
     _rows(points, 0, n, t0, R, t, _reference_object_coords(R, t, t0), with_pose, inputs, targets, one)
     return n, t0
 
@@ -90,11 +155,10 @@ def _fused_geo6d_mean(depth, mask, scale, xs, ys, R, t, with_pose, points, pixel
 @jit_parallel
 def _fused_geo6d_mean_parallel(depth, mask, scale, xs, ys, R, t, with_pose, points, pixels, inputs, targets, one,
                                chunks):
-    # The same pipeline with every pass split over ``chunks`` threads: (1) count the
-    # valid pixels of each band of image rows, (2) back-project each band straight
-    # into its final slots (band c has its own spare row, points.shape[0] − chunks + c),
-    # (3) the mean's block sums (MEAN_BLOCK), added in order as _column_mean does,
-    # (4) features and targets of equal point ranges.  Same bits as the serial kernel.
+    # The same pipeline with its passes split over ``chunks`` threads: (1) count the
+    # valid pixels of each band of image rows, (2) back-project each band straight into
+    # its final rows, summing the mean's blocks, (3) features and targets of equal point
+    # ranges.  The same bits as the serial kernel, whatever ``chunks`` is.
     h = depth.shape[0]
     step = -(-h // chunks)
     offsets = np.empty(chunks + 1, dtype=np.int64)
@@ -104,31 +168,15 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, xs, ys, R, t, with_pose, poin
     for c in range(chunks):
         offsets[c + 1] += offsets[c]
     n = offsets[chunks]
-    spare = points.shape[0] - chunks
+    sums, done = _block_tables(points.shape[0])
     for c in prange(chunks):
-        _backproject_rows(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), points, pixels,
-                          offsets[c], offsets[c + 1], spare + c)
+        _backproject_summing(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), points, pixels,
+                             offsets[c], n, sums, done)
     t0 = np.empty(3, dtype=points.dtype)
     t0[0] = t0[1] = t0[2] = 0
     if n < 3:
         return n, t0
-    blocks = -(-n // MEAN_BLOCK)
-    sums = np.empty((blocks, 3))
-    for b in prange(blocks):
-        bx, by, bz = _block_sums(points, b * MEAN_BLOCK, min(b * MEAN_BLOCK + MEAN_BLOCK, n))
-        sums[b, 0] = bx
-        sums[b, 1] = by
-        sums[b, 2] = bz
-    sx = 0.0
-    sy = 0.0
-    sz = 0.0
-    for b in range(blocks):
-        sx += sums[b, 0]
-        sy += sums[b, 1]
-        sz += sums[b, 2]
-    t0[0] = sx / n
-    t0[1] = sy / n
-    t0[2] = sz / n
+    _mean_of_blocks(points, n, sums, done, t0)
     a0 = _reference_object_coords(R, t, t0)
     for c in prange(chunks):
         _rows(points, c * n // chunks, (c + 1) * n // chunks, t0, R, t, a0, with_pose, inputs, targets, one)
@@ -190,6 +238,11 @@ def _carve(specs: list[tuple[tuple[int, ...], np.dtype]], workspace: Workspace |
     return [np.ndarray(shape, dt, buf, o) for o, (shape, dt) in zip(offsets, specs)]
 
 
+def _check_workspace(workspace: Any) -> None:
+    if workspace is not None and not isinstance(workspace, Workspace):
+        raise TypeError(f"expected a geo6d.Workspace for 'workspace', got {type(workspace).__name__}")
+
+
 #: Fewest mask pixels for which :func:`sample` splits one crop over threads: below
 #: it the passes are too short for the threads' start-up (see benchmarks/README.md).
 PARALLEL_MIN_PIXELS = 8192
@@ -220,8 +273,8 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample 
     chunks = min(parallel_threads(), depth.shape[0]) if n_max >= PARALLEL_MIN_PIXELS else 1
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _carve(
-        [((n_max + chunks, 2), np.dtype(np.int64)),  # + the back-projection's spare row(s)
-         ((n_max + chunks, 3), dtype),
+        [((n_max, 2), np.dtype(np.int64)),
+         ((n_max, 3), dtype),
          ((n_max, len(names)), dtype),
          ((n_max if with_pose else 0, 3), dtype)], workspace)
     xs, ys = _ray_tables(cam, *depth.shape, dtype)
@@ -289,6 +342,7 @@ def sample(
         raise ValueError("expected both 'R' and 't' (a ground-truth pose) or neither")
     if mask is None:
         raise ValueError("expected an object 'mask' of the depth's shape, got None")
+    _check_workspace(workspace)
     if kind == "geo6d" and strategy == "mean":
         fast = _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace)
         if fast is not None:
@@ -312,7 +366,7 @@ def sample(
 @jit_parallel
 def _fused_batch(depths, masks, scale, xs, ys, Rs, ts, with_pose, offsets, points, pixels, inputs, targets,
                  counts, t0s, one):
-    # Crops in parallel; crop b writes rows offsets[b] .. offsets[b+1] (its mask count + the spare row).
+    # Crops in parallel; crop b writes rows offsets[b] .. offsets[b+1] (its mask count).
     for b in prange(depths.shape[0]):
         lo, hi = offsets[b], offsets[b + 1]
         n, t0 = _fused_geo6d_mean(depths[b], masks[b], scale, xs, ys, Rs[b], ts[b], with_pose,
@@ -347,7 +401,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
             raise ValueError(f"expected {B} poses, got {Rb.shape[0]} rotations and {tb.shape[0]} translations")
     else:
         Rb, tb = np.broadcast_to(np.eye(3, dtype=dtype), (B, 3, 3)), np.zeros((B, 3), dtype=dtype)
-    sizes = np.count_nonzero(M.reshape(B, -1), axis=1) + 1  # + each crop's spare row
+    sizes = np.count_nonzero(M.reshape(B, -1), axis=1)
     offsets = np.zeros(B + 1, dtype=np.int64)
     np.cumsum(sizes, out=offsets[1:])
     total = int(offsets[-1])
@@ -366,7 +420,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
         if n < MIN_POINTS:
             raise ValueError(
                 f"expected at least {MIN_POINTS} pixels with valid depth in 'masks[{b}]', got {n} "
-                f"(mask has {int(sizes[b]) - 1} pixels; zero or non-finite depth is dropped)")
+                f"(mask has {int(sizes[b])} pixels; zero or non-finite depth is dropped)")
         sl = slice(lo, lo + n)
         t0 = t0s[b]
         out.append(Sample(points[sl], pixels[sl], t0, inputs[sl], names,
@@ -421,6 +475,7 @@ def sample_batch(
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"expected workers >= 1, got {workers}")
+    _check_workspace(workspace)
     if n == 0:
         return []
     default = kwargs.get("kind", "geo6d") == "geo6d" and kwargs.get("strategy", "mean") == "mean" \

@@ -140,10 +140,10 @@ def test_parallel_crop_equals_serial_and_step_by_step(seed, dtype, exact, with_p
 
 
 @pytest.mark.parametrize("chunks", [2, 3, 7, 120])
-@pytest.mark.parametrize("layout", ["random", "top_rows_only", "one_band_empty", "bottom_row_only"])
+@pytest.mark.parametrize("layout", ["random", "top_rows_only", "one_band_empty", "bottom_row_only", "whole_blocks"])
 def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
-    # Called directly with more bands than threads: bands with no valid pixel, bands whose last
-    # pixels are invalid (they write their spare row), and a band per image row.
+    # Called directly with more bands than threads: bands with no valid pixel, bands that start or
+    # end inside one of the mean's blocks, trailing empty bands, and a band per image row.
     depth, mask, R, t = big_crop(3, np.float64)
     if layout == "top_rows_only":
         mask[40:] = False
@@ -151,21 +151,27 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         mask[50:70] = False
     elif layout == "bottom_row_only":
         mask[:-1] = False
+    elif layout == "whole_blocks":  # exactly 2 blocks of the mean: the last block ends with the points
+        valid = np.flatnonzero(mask & (depth > 0) & np.isfinite(depth))
+        mask[:] = False
+        mask.flat[valid[: 2 * sample_module.MEAN_BLOCK]] = True
     n_max = int(np.count_nonzero(mask))
     Rm, tv = R.astype(np.float64), t.astype(np.float64)
 
-    def run(kernel, spare, *extra):
-        pix = np.full((n_max + spare, 2), -1, np.int64)
-        pts = np.full((n_max + spare, 3), np.nan)
+    def run(kernel, *extra):
+        pix = np.full((n_max, 2), -1, np.int64)
+        pts = np.full((n_max, 3), np.nan)
         inp = np.full((n_max, 7), np.nan)
         tgt = np.full((n_max, 3), np.nan)
         xs, ys = sample_module._ray_tables(geo6d.Intrinsics.from_matrix(LINEMOD_K), *depth.shape, np.dtype(np.float64))
         n, t0 = kernel(depth, mask, 1.0, xs, ys, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
         return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
 
-    ser = run(sample_module._fused_geo6d_mean, 1)
-    par = run(sample_module._fused_geo6d_mean_parallel, chunks, chunks)
-    assert par[0] == ser[0] == len(backproject(depth, LINEMOD_K, mask)[0])
+    ser = run(sample_module._fused_geo6d_mean)
+    par = run(sample_module._fused_geo6d_mean_parallel, chunks)
+    pts, _ = backproject(depth, LINEMOD_K, mask)
+    assert par[0] == ser[0] == len(pts)
+    np.testing.assert_array_equal(ser[1], reference_point(pts))
     for a, b in zip(ser[1:], par[1:]):
         np.testing.assert_array_equal(a, b)
 
@@ -267,3 +273,12 @@ def test_workspace_shared_by_threads_and_by_the_batch_driver():
             for b, r in zip(batch, refs):
                 assert_same_sample(b, r)
             del batch
+
+
+def test_workspace_argument_is_validated():
+    depth, mask, R, t = big_crop(8, np.float32)
+    for call in (lambda: sample(depth, LINEMOD_K, mask, R, t, workspace=bytearray(10)),
+                 lambda: sample_batch([depth] * 2, LINEMOD_K, [mask] * 2, workspace="memory"),
+                 lambda: sample(depth, LINEMOD_K, mask, strategy="median", workspace=1.0)):
+        with pytest.raises(TypeError, match="expected a geo6d.Workspace for 'workspace', got (bytearray|str|float)"):
+            call()

@@ -4,12 +4,13 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, strategies as st
 from scipy.spatial.transform import Rotation
 
 import geo6d
 from geo6d import (camera_features, constraint_residual, object_targets, orthonormalize,
                    reference_point, sample, solve_pose)
-from conftest import LINEMOD_K
+from conftest import DTYPES, LINEMOD_K
 
 RNG = np.random.default_rng(0)
 R = Rotation.random(random_state=0).as_matrix()
@@ -136,3 +137,20 @@ def test_translation_target_and_recovery_validated():
     with pytest.raises(TypeError, match="complex"):
         translation_target(np.array([1j, 0, 0]), [0.0, 0.0, 1.0])
     assert translation_target(np.array([0, 0, 1], np.float32), [0, 0, 0.5]).dtype == np.float32
+
+
+@given(st.integers(0, 10_000), st.sampled_from(DTYPES), st.floats(0, 0.1))
+def test_rotation_check_agrees_with_numpy(seed, dtype, noise):
+    # The compiled (finite, max |RᵀR − I|, det) against numpy's float64 product and LAPACK determinant.
+    from geo6d._validate import _rotation_check, rotation_deviation
+
+    rng = np.random.default_rng(seed)
+    M = (Rotation.random(random_state=seed).as_matrix() + rng.normal(0, noise, (3, 3))).astype(dtype)
+    finite, dev, det = _rotation_check(M)
+    M64 = M.astype(np.float64)
+    assert finite
+    assert dev == pytest.approx(np.abs(M64.T @ M64 - np.eye(3)).max(), rel=1e-12, abs=1e-15)
+    assert det == pytest.approx(np.linalg.det(M64), rel=1e-12, abs=1e-15)
+    assert rotation_deviation(M) == dev
+    M[rng.integers(3), rng.integers(3)] = np.nan
+    assert not _rotation_check(M)[0]

@@ -1,0 +1,50 @@
+"""The benchmark harness and the README renderer (not the timings themselves)."""
+import json
+
+import pytest
+
+from benchmarks.harness import timeit_many
+from benchmarks.render import render_readme
+
+
+def test_timeit_many_interleaves_and_counts_calls():
+    calls = {"a": 0, "b": 0}
+    order = []
+
+    def make(name):
+        def fn():
+            calls[name] += 1
+            order.append(name)
+        return fn
+
+    out = timeit_many({"a": make("a"), "b": make("b")}, repeat=5, min_time=0.0, warmup=1)
+    assert set(out) == {"a", "b"} and all(v > 0 for v in out.values())
+    # warm-up, then the sizing call, which counts as the first sample of a call slower than
+    # min_time; then the 4 other samples of one call each, alternating a, b, a, b, ...
+    assert calls == {"a": 6, "b": 6}
+    assert order == ["a", "a", "b", "b"] + ["a", "b"] * 4
+
+
+def fake_results(numpy_s, floor_s, reused=(0.010, 0.006)):
+    seconds = {"geo6d": 1e-4, "geo6d, 1 thread": 1.6e-4, "numpy": numpy_s, "torch": 8e-4, "floor": floor_s}
+    batch = {"sample_batch + Workspace, 1 thread": reused[0], "sample_batch + Workspace, 2 threads": reused[1],
+             "sample_batch, 1 thread": 0.02, "sample_batch, 2 threads": 0.016, "sample loop, 1 thread": 0.03,
+             "floor (fresh copy of the batch's bytes)": 0.015}
+    return {"machine": {"cpu": "test"}, "quick": True, "started": "now",
+            "features": {"rows": [{"n": 16_384, "bytes_in": 1, "bytes_out": 2, "seconds": seconds}],
+                         "batch": {"crops": 64, "n": 16_384, "bytes_out": 71e6, "seconds": batch}}}
+
+
+@pytest.mark.parametrize("numpy_s, floor_s, reused, verdicts", [
+    (1e-3, 4e-5, (0.010, 0.006), ["met", "met", "met", "met"]),
+    (4e-4, 2e-5, (0.010, 0.009), ["**missed**", "met", "**missed**", "**missed**"]),
+])
+def test_readme_verdicts_follow_the_numbers(tmp_path, numpy_s, floor_s, reused, verdicts):
+    render_readme(fake_results(numpy_s, floor_s, reused), tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| features N=16k") or line.startswith("| batch")]
+    assert [r.rsplit("|", 2)[1].strip() for r in rows] == verdicts
+    assert f"{numpy_s / 1e-4:.1f}× (1 thread: {numpy_s / 1.6e-4:.1f}×)" in text
+    assert ("## Why the missed targets are missed" in text) == ("**missed**" in verdicts)
+    assert (tmp_path / "scaling.png").stat().st_size > 1000
+    json.dumps(fake_results(numpy_s, floor_s))  # results are plain JSON
