@@ -107,12 +107,26 @@ def _count_valid(depth, mask, scale, v0, v1):
     return n
 
 
+@jit(inline="always")
+def _rays(cam, h, w, like):
+    # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy for cam = (fx, fy, cx, cy), computed
+    # in float64 and rounded once to like's dtype (as numpy's astype would), so float32
+    # images are then processed in float32 arithmetic throughout.
+    fx, fy, cx, cy = cam
+    xs = np.empty(w, like.dtype)
+    ys = np.empty(h, like.dtype)
+    for u in range(w):
+        xs[u] = (u - cx) / fx
+    for v in range(h):
+        ys[v] = (v - cy) / fy
+    return xs, ys
+
+
 @jit
-def _backproject(depth, mask, scale, xs, ys, points, pixels):
-    # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy come precomputed in the depth's
-    # dtype, so float32 images are processed in float32 arithmetic throughout.
+def _backproject(depth, mask, scale, cam, points, pixels):
     # Row-major pixel order.  A plain branch per pixel: measured as fast as
     # branch-free compaction on random masks and twice as fast on object masks.
+    xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points)
     n = 0
     for v in range(depth.shape[0]):
         for u in range(depth.shape[1]):
@@ -123,20 +137,9 @@ def _backproject(depth, mask, scale, xs, ys, points, pixels):
     return n
 
 
-@jit
-def _fill_rays(c, f, out):
-    # out[i] = (i − c)/f in float64, rounded once to out's dtype (as numpy's astype would).
-    for i in range(out.shape[0]):
-        out[i] = (i - c) / f
-
-
-def _ray_tables(cam: "Intrinsics", h: int, w: int, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
-    """Per-column (u − cx)/fx and per-row (v − cy)/fy, computed in float64 then cast."""
-    xs = np.empty(w, dtype)
-    ys = np.empty(h, dtype)
-    _fill_rays(float(cam.cx), float(cam.fx), xs)
-    _fill_rays(float(cam.cy), float(cam.fy), ys)
-    return xs, ys
+def _camera_args(cam: "Intrinsics") -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) as Python floats, the kernels' camera argument (one compiled signature)."""
+    return float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)
 
 
 def _depth_dtype(depth: np.ndarray) -> np.dtype:
@@ -196,8 +199,7 @@ def backproject(
     n_max = int(np.count_nonzero(mask))
     points = np.empty((n_max, 3), dtype=dtype)
     pixels = np.empty((n_max, 2), dtype=np.int64)
-    xs, ys = _ray_tables(cam, *depth.shape, dtype)
-    n = _backproject(depth, mask, dtype.type(scale), xs, ys, points, pixels)
+    n = _backproject(depth, mask, dtype.type(scale), _camera_args(cam), points, pixels)
     return points[:n], pixels[:n]
 
 

@@ -15,7 +15,8 @@ from typing import Sequence
 
 from . import _validate as V
 from ._numba import jit, jit_parallel, parallel_allowed, parallel_threads, prange, threads
-from .camera import _count_valid, _depth_dtype, _put_point, _ray_tables, _valid, as_intrinsics, backproject
+from .camera import (_camera_args, _count_valid, _depth_dtype, _put_point, _rays, _valid, as_intrinsics,
+                     backproject)
 from .constraints import (_features_row, _reference_object_coords, _targets_row, camera_features,
                           feature_names, object_targets, translation_target)
 from .reference import MEAN_BLOCK, MIN_POINTS, _block_sums, _column_mean, reference_point
@@ -139,9 +140,10 @@ def _block_tables(n_max):
 
 
 @jit
-def _fused_geo6d_mean(depth, mask, scale, xs, ys, R, t, with_pose, points, pixels, inputs, targets, one):
+def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one):
     # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and two
     # passes: back-projection summing the mean's blocks, then features and targets.
+    xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points)
     sums, done = _block_tables(points.shape[0])
     n = _backproject_summing(depth, mask, scale, xs, ys, 0, depth.shape[0], points, pixels, 0, -1, sums, done)
     t0 = np.zeros(3, dtype=points.dtype)
@@ -153,7 +155,7 @@ def _fused_geo6d_mean(depth, mask, scale, xs, ys, R, t, with_pose, points, pixel
 
 
 @jit_parallel
-def _fused_geo6d_mean_parallel(depth, mask, scale, xs, ys, R, t, with_pose, points, pixels, inputs, targets, one,
+def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one,
                                chunks):
     # The same pipeline with its passes split over ``chunks`` threads: (1) count the
     # valid pixels of each band of image rows, (2) back-project each band straight into
@@ -168,6 +170,7 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, xs, ys, R, t, with_pose, poin
     for c in range(chunks):
         offsets[c + 1] += offsets[c]
     n = offsets[chunks]
+    xs, ys = _rays(cam, h, depth.shape[1], points)
     sums, done = _block_tables(points.shape[0])
     for c in prange(chunks):
         _backproject_summing(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), points, pixels,
@@ -277,8 +280,7 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample 
          ((n_max, 3), dtype),
          ((n_max, len(names)), dtype),
          ((n_max if with_pose else 0, 3), dtype)], workspace)
-    xs, ys = _ray_tables(cam, *depth.shape, dtype)
-    args = (depth, mask, dtype.type(scale), xs, ys, Rm, tv, with_pose, points, pixels, inputs, targets,
+    args = (depth, mask, dtype.type(scale), _camera_args(cam), Rm, tv, with_pose, points, pixels, inputs, targets,
             dtype.type(1))
     n, t0 = _fused_geo6d_mean_parallel(*args, chunks) if chunks > 1 else _fused_geo6d_mean(*args)
     if n < MIN_POINTS:
@@ -364,12 +366,12 @@ def sample(
 
 
 @jit_parallel
-def _fused_batch(depths, masks, scale, xs, ys, Rs, ts, with_pose, offsets, points, pixels, inputs, targets,
+def _fused_batch(depths, masks, scale, cam, Rs, ts, with_pose, offsets, points, pixels, inputs, targets,
                  counts, t0s, one):
     # Crops in parallel; crop b writes rows offsets[b] .. offsets[b+1] (its mask count).
     for b in prange(depths.shape[0]):
         lo, hi = offsets[b], offsets[b + 1]
-        n, t0 = _fused_geo6d_mean(depths[b], masks[b], scale, xs, ys, Rs[b], ts[b], with_pose,
+        n, t0 = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
                                   points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one)
         counts[b] = n
         t0s[b] = t0
@@ -411,8 +413,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
          ((total if with_pose else 0, 3), dtype)], workspace)  # without a pose no targets are written
     counts = np.empty(B, dtype=np.int64)
     t0s = np.empty((B, 3), dtype=dtype)
-    xs, ys = _ray_tables(cam, D.shape[1], D.shape[2], dtype)
-    _fused_batch(D, M, dtype.type(scale), xs, ys, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
+    _fused_batch(D, M, dtype.type(scale), _camera_args(cam), Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
                  counts, t0s, dtype.type(1))
     out = []
     for b in range(B):

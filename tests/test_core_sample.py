@@ -163,8 +163,8 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         pts = np.full((n_max, 3), np.nan)
         inp = np.full((n_max, 7), np.nan)
         tgt = np.full((n_max, 3), np.nan)
-        xs, ys = sample_module._ray_tables(geo6d.Intrinsics.from_matrix(LINEMOD_K), *depth.shape, np.dtype(np.float64))
-        n, t0 = kernel(depth, mask, 1.0, xs, ys, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
+        cam = sample_module._camera_args(geo6d.Intrinsics.from_matrix(LINEMOD_K))
+        n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
         return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
 
     ser = run(sample_module._fused_geo6d_mean)
