@@ -109,7 +109,7 @@ def run(quick: bool = False) -> dict:
             "numpy": lambda: numpy_features(depth, mask, K, R, t),
             "torch": lambda: torch_features(td, tm, tK, tR, tt),
             "floor": lambda: src.copy(),
-        })
+        }, repeat=21, min_time=0.05)
         rows.append({"n": n, "bytes_in": in_bytes, "bytes_out": out_bytes, "seconds": times})
     return {"rows": rows, "batch": run_batch(quick)}
 

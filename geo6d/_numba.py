@@ -31,7 +31,7 @@ import os
 
 import numba
 
-__all__ = ["jit", "jit_parallel", "prange", "NUMBA_VERSION", "threads", "parallel_threads", "parallel_allowed"]
+__all__ = ["jit", "jit_parallel", "prange", "NUMBA_VERSION", "threads", "parallel_allowed"]
 
 NUMBA_VERSION: str = numba.__version__
 prange = numba.prange
@@ -39,7 +39,7 @@ prange = numba.prange
 if not (os.environ.get("NUMBA_THREADING_LAYER") or os.environ.get("NUMBA_THREADING_LAYER_PRIORITY")):
     numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
-#: The process that imported geo6d; see :func:`parallel_threads`.
+#: The process that imported geo6d; see :func:`parallel_allowed`.
 _IMPORT_PID = os.getpid()
 
 _POLICY = dict(cache=True, nogil=True, error_model="numpy", fastmath=False)
@@ -73,20 +73,15 @@ def threads(n: int):
         numba.set_num_threads(prev)
 
 
-def parallel_threads() -> int:
-    """Threads a parallel kernel may use if called now.
-
-    numba's setting for the calling thread (``numba.set_num_threads``,
-    ``NUMBA_NUM_THREADS``, :func:`threads`), except in a process forked from
-    the one that imported geo6d, where it is 1: GNU OpenMP's thread pool does
-    not survive ``fork`` (numba ends such a child on its first parallel call),
-    and forked workers, such as a torch DataLoader's, should not each start
-    threads anyway.  Callers then take their serial kernels, which give the
-    same bits.
-    """
-    return numba.get_num_threads() if parallel_allowed() else 1
-
-
 def parallel_allowed() -> bool:
-    """False in a process forked from the one that imported geo6d (see :func:`parallel_threads`)."""
+    """Whether a parallel kernel may be called from this process.
+
+    False in a process forked from the one that imported geo6d: GNU OpenMP's
+    thread pool does not survive ``fork`` (numba ends such a child on its
+    first parallel call), and forked workers, such as a torch DataLoader's,
+    should not each start threads anyway.  Callers then take their serial
+    kernels, which give the same bits.  Within a process, parallel kernels
+    use numba's setting for the calling thread (``numba.set_num_threads``,
+    ``NUMBA_NUM_THREADS``, :func:`threads`).
+    """
     return os.getpid() == _IMPORT_PID

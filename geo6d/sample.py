@@ -1,25 +1,24 @@
 """Everything a data loader needs for one object crop, in one call."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
-
-import numpy as np
-
 import math
 import os
 import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from typing import Sequence
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numba
+import numpy as np
 
 from . import _validate as V
-from ._numba import jit, jit_parallel, parallel_allowed, parallel_threads, prange, threads
+from ._numba import jit, jit_parallel, parallel_allowed, prange, threads
 from .camera import (_camera_args, _count_valid, _depth_dtype, _put_point, _rays, _valid, as_intrinsics,
                      backproject)
 from .constraints import (_features_row, _reference_object_coords, _targets_row, camera_features,
                           feature_names, object_targets, translation_target)
-from .reference import MEAN_BLOCK, MIN_POINTS, _block_sums, _column_mean, reference_point
+from .reference import MEAN_BLOCK, MIN_POINTS, _block_sums, reference_point
 
 __all__ = ["Sample", "Workspace", "sample", "sample_batch"]
 
@@ -157,10 +156,10 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
 @jit_parallel
 def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one,
                                chunks):
-    # The same pipeline with its passes split over ``chunks`` threads: (1) count the
-    # valid pixels of each band of image rows, (2) back-project each band straight into
-    # its final rows, summing the mean's blocks, (3) features and targets of equal point
-    # ranges.  The same bits as the serial kernel, whatever ``chunks`` is.
+    # The same pipeline with its passes split into ``chunks`` bands (one per thread):
+    # (1) count the valid pixels of each band of image rows, (2) back-project each band
+    # straight into its final rows, summing the mean's blocks, (3) features and targets
+    # of equal point ranges.  The same bits as the serial kernel, whatever ``chunks`` is.
     h = depth.shape[0]
     step = -(-h // chunks)
     offsets = np.empty(chunks + 1, dtype=np.int64)
@@ -273,7 +272,6 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample 
     else:
         Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
     n_max = int(np.count_nonzero(mask))
-    chunks = min(parallel_threads(), depth.shape[0]) if n_max >= PARALLEL_MIN_PIXELS else 1
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _carve(
         [((n_max, 2), np.dtype(np.int64)),
@@ -282,6 +280,9 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample 
          ((n_max if with_pose else 0, 3), dtype)], workspace)
     args = (depth, mask, dtype.type(scale), _camera_args(cam), Rm, tv, with_pose, points, pixels, inputs, targets,
             dtype.type(1))
+    # numba.get_num_threads() costs ~2 µs, so small crops do not ask.
+    chunks = min(numba.get_num_threads(), depth.shape[0]) \
+        if n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() else 1
     n, t0 = _fused_geo6d_mean_parallel(*args, chunks) if chunks > 1 else _fused_geo6d_mean(*args)
     if n < MIN_POINTS:
         _too_few(n, mask)

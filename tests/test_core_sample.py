@@ -197,7 +197,7 @@ def test_mean_is_summed_blockwise():
 def _child_sample(conn, depth, mask, R, t):
     s = sample(depth, LINEMOD_K, mask, R, t)
     b = sample_batch([depth, depth], LINEMOD_K, [mask, mask], [R, R], [t, t], workers=2)
-    conn.send((s.inputs, s.targets, b[1].inputs, sample_module.parallel_threads()))
+    conn.send((s.inputs, s.targets, b[1].inputs, sample_module.parallel_allowed()))
     conn.close()
 
 
@@ -214,10 +214,10 @@ def test_forked_worker_runs_serial_kernels_with_the_same_results():
     proc.start()
     send.close()
     assert recv.poll(120), "the forked child sent nothing"
-    inputs, targets, batch_inputs, child_threads = recv.recv()
+    inputs, targets, batch_inputs, child_parallel = recv.recv()
     proc.join(30)
     assert proc.exitcode == 0
-    assert child_threads == 1
+    assert child_parallel is False
     np.testing.assert_array_equal(inputs, parent.inputs)
     np.testing.assert_array_equal(targets, parent.targets)
     np.testing.assert_array_equal(batch_inputs, parent.inputs)
