@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from .harness import timeit
+from .harness import timeit, timeit_many
 
 
 def model(m: int, seed: int = 0) -> np.ndarray:
@@ -65,10 +65,11 @@ def run(quick: bool = False) -> dict:
             np.testing.assert_allclose(ours, ckdtree_per_pose(Re, te, Rg, tg, pts), rtol=1e-10)
             rep = 3 if b == 1000 else 7
             slow = dict(repeat=1, warmup=0) if b == 1000 and m > 1000 else dict(repeat=rep, warmup=1)
-            rows.append({"b": b, "m": m, "seconds": {
-                "geo6d": timeit(lambda: metrics.adds(Re, te, Rg, tg, pts), repeat=rep),
-                "scipy cKDTree per pose": timeit(lambda: ckdtree_per_pose(Re, te, Rg, tg, pts), repeat=rep, warmup=1),
-                # brute force is O(B m²): at B=1000, m=2600 one call takes minutes, so it is timed once
-                "torch cdist": timeit(lambda: torch_cdist(Re, te, Rg, tg, pts), **slow),
-            }})
+            seconds = timeit_many({
+                "geo6d": lambda: metrics.adds(Re, te, Rg, tg, pts),
+                "scipy cKDTree per pose": lambda: ckdtree_per_pose(Re, te, Rg, tg, pts),
+            }, repeat=rep, warmup=1)
+            # brute force is O(B m²): at B=1000, m=2600 one call takes tens of seconds, so it is timed once
+            seconds["torch cdist"] = timeit(lambda: torch_cdist(Re, te, Rg, tg, pts), **slow)
+            rows.append({"b": b, "m": m, "seconds": seconds})
     return {"rows": rows}

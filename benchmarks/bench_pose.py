@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 import geo6d
 
-from .harness import timeit
+from .harness import timeit_many
 
 
 def _problems(b: int, n: int, seed: int = 0):
@@ -51,11 +51,11 @@ def run(quick: bool = False) -> dict:
         np.testing.assert_allclose(ours.R[0], T0[:3, :3], atol=1e-9)
         rows.append({
             "b": b, "n": 500,
-            "seconds": {
-                "geo6d (verification.umeyama, batched)": timeit(lambda: umeyama(src, dst), repeat=7),
-                "open3d loop": timeit(lambda: [est.compute_transformation(s, d, corr) for s, d in clouds], repeat=7),
-                "numpy SVD loop": timeit(lambda: [numpy_kabsch(s, d) for s, d in zip(src, dst)], repeat=7),
-            },
+            "seconds": timeit_many({
+                "geo6d (verification.umeyama, batched)": lambda: umeyama(src, dst),
+                "open3d loop": lambda: [est.compute_transformation(s, d, corr) for s, d in clouds],
+                "numpy SVD loop": lambda: [numpy_kabsch(s, d) for s, d in zip(src, dst)],
+            }, repeat=9),
         })
     solve = []
     for n in (1_024, 16_384) if quick else (1_024, 4_096, 16_384, 65_536):
@@ -67,9 +67,9 @@ def run(quick: bool = False) -> dict:
         q = geo6d.object_targets(x, R, t, t0)
         solve.append({
             "n": n,
-            "seconds": {
-                "solve_pose": timeit(lambda: geo6d.solve_pose(x, t0, q)),
-                "umeyama (same N)": timeit(lambda: umeyama(src[0], dst[0])),
-            },
+            "seconds": timeit_many({
+                "solve_pose": lambda: geo6d.solve_pose(x, t0, q),
+                "umeyama (same N)": lambda: umeyama(src[0], dst[0]),
+            }),
         })
     return {"umeyama": rows, "solve_pose": solve}

@@ -1,44 +1,58 @@
 """Training throughput of the reference regressor with Geo6D inputs vs absolute XYD.
 
-The same PointNet regressor, data, batch size and thread count; only the input
+The same PointNet regressor, batches, optimiser and thread count; only the input
 kind differs (the Geo6D channels are computed inside the model from the points,
 as a user's data loader would not have to).  Rows: absolute XYD, full Geo6D
 inputs without the Geo head (the paper's "no extra time" claim is about the
 inputs), and full Geo6D with the Geo head (an extra per-point head, shown for
-reference).  samples/s is the median over epochs 2..E (epoch 1 warms up).
+reference).  Each row times ``geo6d.nn.train.train_step`` (forward, loss,
+backward, Adam step) over the same cycle of batches, the rows' samples
+interleaved (``timeit_many``), so a slow spell of the machine hits all alike.
 """
 from __future__ import annotations
 
+import itertools
 import tempfile
 
-import numpy as np
+from .harness import timeit_many
 
 
 def run(quick: bool = False) -> dict:
     import torch
 
-    from geo6d.nn.regressor import ablation_config
-    from geo6d.nn.train import TrainConfig, train
+    from geo6d.nn.losses import Geo6DLoss
+    from geo6d.nn.regressor import ablation_config, build_regressor
+    from geo6d.nn.train import TrainConfig, _batch, _to_tensors, load_data, train_step
 
-    threads = torch.get_num_threads()  # train(threads=1) sets torch's global count; restored below
-    epochs = 3 if quick else 5
-    data = dict(n_train=320 if quick else 960, n_test=32, n_gap=32)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    batch_size, n_batches = 32, 8
+    data = dict(n_train=batch_size * n_batches, n_test=32, n_gap=32)
     rows = {"absolute XYD": dict(inputs="absolute", geo_head=False),
             "Geo6D inputs (no Geo head)": dict(inputs="geo6d", geo_head=False),
             "Geo6D inputs + Geo head": {}}
-    out = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            splits = load_data(TrainConfig(data=data, cache_dir=tmp, out_dir=tmp))
+        tr = _to_tensors(splits["train"], "cpu")
+        batches = [_batch(tr, torch.arange(k * batch_size, (k + 1) * batch_size)) for k in range(n_batches)]
+        steps = {}
         for name, over in rows.items():
-            model = ablation_config("+ t0/(D·d0)", **over).to_dict()
-            cfg = TrainConfig(model=model, data=data, epochs=epochs, batch_size=32, threads=1, seed=0,
-                              out_dir=f"{tmp}/{len(out)}", cache_dir=f"{tmp}/cache", progress=False, plots=False,
-                              eval_every=epochs)
-            res = train(cfg, verbose=False)
-            sps = [h["samples_per_second"] for h in res["history"][1:]]
-            out[name] = {"samples_per_s": float(np.median(sps)),
-                         "steps_per_s": float(np.median(sps)) / cfg.batch_size, "epochs": epochs}
-    torch.set_num_threads(threads)
-    base = out["absolute XYD"]["samples_per_s"]
-    geo = out["Geo6D inputs (no Geo head)"]["samples_per_s"]
-    return {"kinds": out, "overhead": base / geo - 1.0,
-            "description": f"PointNet width 64, batch 32, 1 thread, {data['n_train']} crops, median of epochs 2–{epochs}"}
+            torch.manual_seed(0)
+            mcfg = ablation_config("+ t0/(D·d0)", **over)
+            model = build_regressor(mcfg)
+            model.fit_normalizer(tr["points"], tr["mask"], tr["R"], tr["t"], tr["rgb"], tr["roi"], tr["K"])
+            opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+            cycle = itertools.cycle(batches)
+            loss_fn = Geo6DLoss(mcfg.lambda_geo)
+            steps[name] = (lambda m=model, o=opt, c=cycle, f=loss_fn: train_step(m, m, f, o, dict(next(c))))
+        seconds = timeit_many(steps, repeat=11 if quick else 21, min_time=0.1 if quick else 0.25, warmup=3)
+    finally:
+        torch.set_num_threads(threads)
+    out = {name: {"seconds_per_step": s, "steps_per_s": 1.0 / s, "samples_per_s": batch_size / s}
+           for name, s in seconds.items()}
+    base = seconds["absolute XYD"]
+    geo = seconds["Geo6D inputs (no Geo head)"]
+    return {"kinds": out, "overhead": geo / base - 1.0,
+            "description": f"PointNet width 64, batch {batch_size}, 1 thread, train_step over {n_batches} batches, "
+                           "interleaved medians"}

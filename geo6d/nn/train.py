@@ -301,6 +301,23 @@ def _set_determinism(cfg: TrainConfig) -> None:
     torch.use_deterministic_algorithms(True, warn_only=True)
 
 
+def train_step(net, model: Geo6D, loss_fn: Geo6DLoss, opt: torch.optim.Optimizer, b: dict) -> dict:
+    """One optimisation step on batch ``b`` (a dict of tensors, see ``_batch``); returns the loss parts.
+
+    ``net`` is ``model`` or its DistributedDataParallel wrapper; the Geo head's
+    target is added to ``b`` when the model has the head.
+    """
+    with_geo = model.config.geo_head
+    o = net(b["points"], b["mask"], b["rgb"], b["roi"], b["K"], with_geo=with_geo, pose_source="head")
+    if with_geo:
+        b["geo_target"] = model.geo_target(b["points"], b["mask"], b["R"], b["t"], o.t0)
+    loss, logs = loss_fn(o, b)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return logs
+
+
 def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = None, data=None,
           verbose: bool = True, save_rank_weights: bool = False) -> dict:
     """Train (or resume) a run; returns ``{"history", "eval", "model", "out_dir", "seconds"}``.
@@ -377,15 +394,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
             bar = tqdm(bar, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False)
         for i in bar:
             gidx = order[i * cfg.batch_size : (i + 1) * cfg.batch_size]
-            b = _batch(tr, ddp.shard(gidx, info).to(device))
-            o = net(b["points"], b["mask"], b["rgb"], b["roi"], b["K"], with_geo=mcfg.geo_head,
-                    pose_source="head")
-            if mcfg.geo_head:
-                b["geo_target"] = model.geo_target(b["points"], b["mask"], b["R"], b["t"], o.t0)
-            loss, logs = loss_fn(o, b)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+            logs = train_step(net, model, loss_fn, opt, _batch(tr, ddp.shard(gidx, info).to(device)))
             for k, v in logs.items():
                 sums[k] = sums.get(k, 0.0) + v
         sched.step()
