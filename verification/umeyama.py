@@ -89,23 +89,34 @@ class UmeyamaResult:
 
 
 @jit
-def _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov):
-    # Two passes (means, then centred sums) for precision.
+def _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov, finite):
+    # Two passes (means, then centred sums) for precision; each sum runs in point
+    # order, and the six means share one pass so that their chains overlap.  The
+    # input's finiteness is checked on the way: no separate pass over (B, N, 3).
     N = S.shape[1]
-    for k in range(3):
-        ms = 0.0
-        md = 0.0
-        for n in range(N):
-            ms += wn[b, n] * S[b, n, k]
-            md += wn[b, n] * D[b, n, k]
-        mu_s[b, k] = ms
-        mu_d[b, k] = md
+    m0 = m1 = m2 = 0.0
+    e0 = e1 = e2 = 0.0
+    ok = True
+    for n in range(N):
+        w = wn[b, n]
+        s0, s1, s2 = S[b, n, 0], S[b, n, 1], S[b, n, 2]
+        d0, d1, d2 = D[b, n, 0], D[b, n, 1], D[b, n, 2]
+        ok &= np.isfinite(s0 + s1 + s2 + d0 + d1 + d2)  # inf − inf and NaN both give NaN
+        m0 += w * s0
+        m1 += w * s1
+        m2 += w * s2
+        e0 += w * d0
+        e1 += w * d1
+        e2 += w * d2
+    finite[b] = ok
+    mu_s[b, 0], mu_s[b, 1], mu_s[b, 2] = m0, m1, m2
+    mu_d[b, 0], mu_d[b, 1], mu_d[b, 2] = e0, e1, e2
     v = 0.0
     c = np.zeros((3, 3))
     for n in range(N):
-        s0 = S[b, n, 0] - mu_s[b, 0]
-        s1 = S[b, n, 1] - mu_s[b, 1]
-        s2 = S[b, n, 2] - mu_s[b, 2]
+        s0 = S[b, n, 0] - m0
+        s1 = S[b, n, 1] - m1
+        s2 = S[b, n, 2] - m2
         w = wn[b, n]
         v += w * (s0 * s0 + s1 * s1 + s2 * s2)
         for i in range(3):
@@ -119,13 +130,19 @@ def _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov):
 
 @jit
 def _rms_problem(S, D, wn, R, scale, t, b, out):
-    e = 0.0
+    # One sum per coordinate: three independent chains instead of one.
+    e0 = e1 = e2 = 0.0
+    c = scale[b]
     for n in range(S.shape[1]):
-        for i in range(3):
-            r = D[b, n, i] - t[b, i] - scale[b] * (R[b, i, 0] * S[b, n, 0] + R[b, i, 1] * S[b, n, 1]
-                                                   + R[b, i, 2] * S[b, n, 2])
-            e += wn[b, n] * r * r
-    out[b] = np.sqrt(e)
+        w = wn[b, n]
+        s0, s1, s2 = S[b, n, 0], S[b, n, 1], S[b, n, 2]
+        r0 = D[b, n, 0] - t[b, 0] - c * (R[b, 0, 0] * s0 + R[b, 0, 1] * s1 + R[b, 0, 2] * s2)
+        r1 = D[b, n, 1] - t[b, 1] - c * (R[b, 1, 0] * s0 + R[b, 1, 1] * s1 + R[b, 1, 2] * s2)
+        r2 = D[b, n, 2] - t[b, 2] - c * (R[b, 2, 0] * s0 + R[b, 2, 1] * s1 + R[b, 2, 2] * s2)
+        e0 += w * r0 * r0
+        e1 += w * r1 * r1
+        e2 += w * r2 * r2
+    out[b] = np.sqrt(e0 + e1 + e2)
 
 
 # Serial and parallel loops over the same per-problem work: a parallel region costs
@@ -134,15 +151,15 @@ _PARALLEL_MIN = 200_000  # B·N
 
 
 @jit
-def _moments_serial(S, D, wn, mu_s, mu_d, var_s, cov):
+def _moments_serial(S, D, wn, mu_s, mu_d, var_s, cov, finite):
     for b in range(S.shape[0]):
-        _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov)
+        _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov, finite)
 
 
 @jit_parallel
-def _moments_parallel(S, D, wn, mu_s, mu_d, var_s, cov):
+def _moments_parallel(S, D, wn, mu_s, mu_d, var_s, cov, finite):
     for b in prange(S.shape[0]):
-        _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov)
+        _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov, finite)
 
 
 @jit
@@ -158,10 +175,11 @@ def _rms_parallel(S, D, wn, R, scale, t, out):
 
 
 def _as_points(x: Any, name: str) -> np.ndarray:
+    # Finiteness is checked by the moments kernel, in the same pass over the points.
     arr = _validate.float_array(x, name)
     if arr.ndim not in (2, 3) or arr.shape[-1] != 3:
         raise ValueError(f"expected '{name}' of shape (N, 3) or (B, N, 3), got shape {arr.shape}")
-    return _validate.require_finite(arr, name)
+    return arr
 
 
 def umeyama(
@@ -243,8 +261,12 @@ def umeyama(
 
     mu_s, mu_d = np.empty((B, 3)), np.empty((B, 3))
     var_s, cov = np.empty(B), np.empty((B, 3, 3))
+    finite = np.empty(B, dtype=np.bool_)
     parallel = B * N >= _PARALLEL_MIN
-    (_moments_parallel if parallel else _moments_serial)(S, D, wn, mu_s, mu_d, var_s, cov)  # Σ_ds
+    (_moments_parallel if parallel else _moments_serial)(S, D, wn, mu_s, mu_d, var_s, cov, finite)  # Σ_ds
+    if not finite.all():
+        _validate.require_finite(s, "src")  # raises, counting the bad entries
+        _validate.require_finite(d, "dst")
 
     U, sv, Vt = np.linalg.svd(cov)
     sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
