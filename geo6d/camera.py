@@ -58,18 +58,24 @@ class Intrinsics:
     @classmethod
     def from_matrix(cls, K: Any) -> "Intrinsics":
         """Build from a (3, 3) pinhole matrix (zero skew, last row ``[0, 0, 1]``)."""
+        return cls(*_matrix_camera(K))
+
+
+def _matrix_camera(K: Any) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) of a validated (3, 3) pinhole matrix, as Python floats."""
+    if not (isinstance(K, np.ndarray) and K.dtype == np.float64):
         K = V.float_array(K, "K", np.float64)
-        if K.shape != (3, 3):
-            raise ValueError(f"expected 'K' of shape (3, 3), got shape {K.shape}")
-        (fx, s, cx), (z, fy, cy), last = K.tolist()  # Python floats: cheap per-crop checks
-        if not all(map(math.isfinite, (fx, s, cx, z, fy, cy, *last))):
-            raise ValueError(f"expected finite values in 'K', got {K.tolist()}")
-        if s != 0 or z != 0 or last != [0.0, 0.0, 1.0]:
-            raise ValueError(
-                "expected 'K' = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (zero skew), "
-                f"got {K.tolist()}"
-            )
-        return cls(fx, fy, cx, cy)
+    if K.shape != (3, 3):
+        raise ValueError(f"expected 'K' of shape (3, 3), got shape {K.shape}")
+    (fx, s, cx), (z, fy, cy), last = K.tolist()  # Python floats: cheap per-crop checks
+    if not all(map(math.isfinite, (fx, s, cx, z, fy, cy, *last))):
+        raise ValueError(f"expected finite values in 'K', got {K.tolist()}")
+    if s != 0 or z != 0 or last != [0.0, 0.0, 1.0]:
+        raise ValueError(
+            "expected 'K' = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (zero skew), "
+            f"got {K.tolist()}"
+        )
+    return V.positive_scalar(fx, "fx"), V.positive_scalar(fy, "fy"), cx, cy
 
 
 def as_intrinsics(K: Any) -> Intrinsics:
@@ -137,9 +143,12 @@ def _backproject(depth, mask, scale, cam, points, pixels):
     return n
 
 
-def _camera_args(cam: "Intrinsics") -> tuple[float, float, float, float]:
-    """(fx, fy, cx, cy) as Python floats, the kernels' camera argument (one compiled signature)."""
-    return float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)
+def _camera_args(K: Any) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) of an :class:`Intrinsics` or a (3, 3) matrix as Python floats: the
+    kernels' camera argument (one compiled signature), without building an Intrinsics."""
+    if isinstance(K, Intrinsics):
+        return float(K.fx), float(K.fy), float(K.cx), float(K.cy)
+    return _matrix_camera(K)
 
 
 def _depth_dtype(depth: np.ndarray) -> np.dtype:
@@ -181,7 +190,7 @@ def backproject(
         raise TypeError(f"expected a real numeric 'depth' image, got dtype {depth.dtype}")
     dtype = _depth_dtype(depth)
     depth = np.ascontiguousarray(depth, dtype=dtype)
-    cam = as_intrinsics(K)
+    cam = _camera_args(K)
     scale = V.positive_scalar(depth_scale, "depth_scale")
     if mask is None:
         mask = np.ones(depth.shape, dtype=np.bool_)
@@ -199,7 +208,7 @@ def backproject(
     n_max = int(np.count_nonzero(mask))
     points = np.empty((n_max, 3), dtype=dtype)
     pixels = np.empty((n_max, 2), dtype=np.int64)
-    n = _backproject(depth, mask, dtype.type(scale), _camera_args(cam), points, pixels)
+    n = _backproject(depth, mask, dtype.type(scale), cam, points, pixels)
     return points[:n], pixels[:n]
 
 

@@ -1,7 +1,6 @@
 """Everything a data loader needs for one object crop, in one call."""
 from __future__ import annotations
 
-import math
 import os
 import sys
 import threading
@@ -14,8 +13,7 @@ import numpy as np
 
 from . import _validate as V
 from ._numba import jit, jit_parallel, parallel_allowed, prange, threads
-from .camera import (_camera_args, _count_valid, _depth_dtype, _put_point, _rays, _valid, as_intrinsics,
-                     backproject)
+from .camera import _camera_args, _count_valid, _depth_dtype, _put_point, _rays, _valid, backproject
 from .constraints import (_features_row, _reference_object_coords, _targets_row, camera_features,
                           feature_names, object_targets, translation_target)
 from .reference import MEAN_BLOCK, MIN_POINTS, _block_sums, reference_point
@@ -211,33 +209,38 @@ class Workspace:
     def nbytes(self) -> int:
         return 0 if self._buf is None else int(self._buf.nbytes)
 
-    def _carve(self, specs: list[tuple[tuple[int, ...], np.dtype]]) -> list[np.ndarray]:
-        offsets, need = _layout(specs)
-        with self._lock:  # the views exist before another thread can look at the count
-            # Referenced only by self._buf and getrefcount's argument: no earlier view is alive.
-            if self._buf is None or sys.getrefcount(self._buf) > 2 or self._buf.nbytes < need:
-                self._buf = np.empty(need + need // 4, dtype=np.uint8)  # headroom for larger crops
-            buf = self._buf
-            return [np.ndarray(shape, dt, buf, o) for o, (shape, dt) in zip(offsets, specs)]
+    def _take(self, nbytes: int) -> np.ndarray:
+        # Called under self._lock, which the caller holds until its views exist, so no
+        # other thread can find the count at 2 between this check and those views.
+        # Referenced only by self._buf and getrefcount's argument: no earlier view is alive.
+        if self._buf is None or sys.getrefcount(self._buf) > 2 or self._buf.nbytes < nbytes:
+            self._buf = np.empty(nbytes + nbytes // 4, dtype=np.uint8)  # headroom for larger crops
+        return self._buf
 
 
-def _layout(specs) -> tuple[list[int], int]:
-    # Byte offsets of each array in one buffer, each on a 64-byte boundary, and the total.
-    offsets, total = [], 0
-    for shape, dt in specs:
-        offsets.append(total)
-        total += -(-math.prod(shape) * dt.itemsize // 64) * 64
-    return offsets, total
+_INT64 = np.dtype(np.int64)
 
 
-def _carve(specs: list[tuple[tuple[int, ...], np.dtype]], workspace: Workspace | None = None) -> list[np.ndarray]:
-    """Views of one buffer (the workspace's, or a fresh one): one allocation instead of
-    four live ones, which otherwise make malloc grow and trim the heap on every crop."""
-    if workspace is not None:
-        return workspace._carve(specs)
-    offsets, total = _layout(specs)
-    buf = np.empty(total, dtype=np.uint8)  # malloc-aligned, so the views are 16-byte aligned at least
-    return [np.ndarray(shape, dt, buf, o) for o, (shape, dt) in zip(offsets, specs)]
+def _outputs(n: int, channels: int, dtype: np.dtype, with_pose: bool, workspace: Workspace | None):
+    """(pixels (n, 2) int64, points (n, 3), inputs (n, channels), targets (n or 0, 3)) as views
+    of one buffer, the workspace's or a fresh one: one allocation instead of four, which
+    would make malloc grow and trim the heap on every crop.  Each view starts on a
+    64-byte offset (the buffer itself is malloc-aligned)."""
+    size = dtype.itemsize
+    o1 = -(-16 * n // 64) * 64
+    o2 = o1 + -(-3 * size * n // 64) * 64
+    o3 = o2 + -(-channels * size * n // 64) * 64
+    m = n if with_pose else 0
+    total = o3 + 3 * size * m
+
+    def views(buf):
+        return (np.ndarray((n, 2), _INT64, buf, 0), np.ndarray((n, 3), dtype, buf, o1),
+                np.ndarray((n, channels), dtype, buf, o2), np.ndarray((m, 3), dtype, buf, o3))
+
+    if workspace is None:
+        return views(np.empty(total, dtype=np.uint8))
+    with workspace._lock:
+        return views(workspace._take(total))
 
 
 def _check_workspace(workspace: Any) -> None:
@@ -251,10 +254,10 @@ PARALLEL_MIN_PIXELS = 8192
 
 
 def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float):
-    """Depth in its working dtype and the mask, both C-contiguous; intrinsics; scale."""
+    """Depth in its working dtype and the mask, both C-contiguous; (fx, fy, cx, cy); scale."""
     dtype = _depth_dtype(depth)
     return (np.ascontiguousarray(depth, dtype=dtype), np.ascontiguousarray(mask), dtype,
-            as_intrinsics(K), V.positive_scalar(depth_scale, "depth_scale"))
+            _camera_args(K), V.positive_scalar(depth_scale, "depth_scale"))
 
 
 def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample | None:
@@ -273,12 +276,8 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample 
         Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
     n_max = int(np.count_nonzero(mask))
     names = feature_names("geo6d", exact)
-    pixels, points, inputs, targets = _carve(
-        [((n_max, 2), np.dtype(np.int64)),
-         ((n_max, 3), dtype),
-         ((n_max, len(names)), dtype),
-         ((n_max if with_pose else 0, 3), dtype)], workspace)
-    args = (depth, mask, dtype.type(scale), _camera_args(cam), Rm, tv, with_pose, points, pixels, inputs, targets,
+    pixels, points, inputs, targets = _outputs(n_max, len(names), dtype, with_pose, workspace)
+    args = (depth, mask, dtype.type(scale), cam, Rm, tv, with_pose, points, pixels, inputs, targets,
             dtype.type(1))
     # numba.get_num_threads() costs ~2 µs, so small crops do not ask.
     chunks = min(numba.get_num_threads(), depth.shape[0]) \
@@ -409,12 +408,10 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
     np.cumsum(sizes, out=offsets[1:])
     total = int(offsets[-1])
     names = feature_names("geo6d", exact)
-    pixels, points, inputs, targets = _carve(
-        [((total, 2), np.dtype(np.int64)), ((total, 3), dtype), ((total, len(names)), dtype),
-         ((total if with_pose else 0, 3), dtype)], workspace)  # without a pose no targets are written
+    pixels, points, inputs, targets = _outputs(total, len(names), dtype, with_pose, workspace)
     counts = np.empty(B, dtype=np.int64)
     t0s = np.empty((B, 3), dtype=dtype)
-    _fused_batch(D, M, dtype.type(scale), _camera_args(cam), Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
+    _fused_batch(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
                  counts, t0s, dtype.type(1))
     out = []
     for b in range(B):

@@ -163,7 +163,7 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         pts = np.full((n_max, 3), np.nan)
         inp = np.full((n_max, 7), np.nan)
         tgt = np.full((n_max, 3), np.nan)
-        cam = sample_module._camera_args(geo6d.Intrinsics.from_matrix(LINEMOD_K))
+        cam = sample_module._camera_args(LINEMOD_K)
         n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
         return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
 
@@ -282,3 +282,14 @@ def test_workspace_argument_is_validated():
                  lambda: sample(depth, LINEMOD_K, mask, strategy="median", workspace=1.0)):
         with pytest.raises(TypeError, match="expected a geo6d.Workspace for 'workspace', got (bytearray|str|float)"):
             call()
+
+
+def test_intrinsics_object_and_matrix_give_the_same_sample():
+    depth, mask, R, t = big_crop(9, np.float64)
+    a = sample(depth, geo6d.Intrinsics.from_matrix(LINEMOD_K), mask, R, t)
+    b = sample(depth, LINEMOD_K.tolist(), mask, R, t)  # a nested list is a matrix too
+    assert_same_sample(a, b)
+    bad = np.array(LINEMOD_K, dtype=float)
+    bad[0, 0] = -1
+    with pytest.raises(ValueError, match="expected a finite positive 'fx', got -1.0"):
+        sample(depth, bad, mask, R, t)
