@@ -293,3 +293,14 @@ def test_intrinsics_object_and_matrix_give_the_same_sample():
     bad[0, 0] = -1
     with pytest.raises(ValueError, match="expected a finite positive 'fx', got -1.0"):
         sample(depth, bad, mask, R, t)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_large_mask_with_almost_no_depth_is_an_error(workers):
+    depth, mask, R, t = big_crop(10, np.float32)
+    depth[:] = 0
+    depth[5, 7] = depth[60, 9] = 1.0
+    mask[5, 7] = mask[60, 9] = True
+    with threads(workers), pytest.raises(ValueError, match=r"at least 3 pixels with valid depth in 'mask', got 2 "
+                                                            r"\(mask has \d+ pixels"):
+        sample(depth, LINEMOD_K, mask, R, t)
