@@ -58,8 +58,8 @@ def _features(r: dict, lines: list[str], targets: list[str]) -> None:
     lines += ["", f"Speed-up of `sample_batch` on 2 threads over 1: {reused:.2f}× writing into a reused "
               f"`Workspace` (a data loader's loop), {fresh:.2f}× into fresh memory, where 2 threads take "
               f"{at_floor:.2f}× the time of merely copying the outputs' bytes into fresh memory"
-              + (": the kernel zeroing new pages on first touch, not the extraction, sets that pace." if at_floor <= 1.3
-                 else "."), ""]
+              + (": the kernel zeroing new pages on first touch, not the extraction, sets that pace."
+                 if 0.8 <= at_floor <= 1.3 else "."), ""]
     targets.append(f"| batch driver, 2 threads vs 1 (reused Workspace) | > 1.2× (uses both cores) | {reused:.2f}× "
                    f"(fresh memory: {fresh:.2f}×, {at_floor:.2f}× its floor) | {_verdict(reused > 1.2)} |")
 
