@@ -3,9 +3,9 @@ Geo6D inputs (7 channels) and ΔABC targets, float32, N valid points.
 
 Implementations compared in the same run:
 
-* ``geo6d``   — ``geo6d.sample`` (the fused numba path; crops of ≥ 8192 mask
-  pixels are split over numba's threads, 2 here)
-* ``geo6d, 1 thread`` — the same call limited to one numba thread (the serial kernel)
+* ``geo6d``   — ``geo6d.sample`` (the fused numba path; serial by default)
+* ``geo6d, threads=2`` — ``geo6d.sample(..., threads=2)``: crops of ≥ 8192 mask
+  pixels split over both cores
 * ``numpy``   — the plain vectorised numpy a user would write (below)
 * ``torch``   — the same in torch on the CPU (all its threads)
 * ``floor``   — the memory floor: ``np.copy`` of a buffer the size of the
@@ -23,8 +23,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import geo6d
-
-from geo6d._numba import threads
 
 from .harness import timeit_many
 
@@ -99,19 +97,33 @@ def run(quick: bool = False) -> dict:
         out_bytes = sum(a.nbytes for a in (s.points, s.pixels, s.inputs, s.targets, s.t0))
         src = np.ones(out_bytes, np.uint8)
 
-        def serial():
-            with threads(1):
-                return geo6d.sample(depth, K, mask, R, t)
-
         times = timeit_many({
             "geo6d": lambda: geo6d.sample(depth, K, mask, R, t),
-            "geo6d, 1 thread": serial,
+            "geo6d, threads=2": lambda: geo6d.sample(depth, K, mask, R, t, threads=2),
             "numpy": lambda: numpy_features(depth, mask, K, R, t),
             "torch": lambda: torch_features(td, tm, tK, tR, tt),
             "floor": lambda: src.copy(),
         }, repeat=21, min_time=0.05)
         rows.append({"n": n, "bytes_in": in_bytes, "bytes_out": out_bytes, "seconds": times})
-    return {"rows": rows, "batch": run_batch(quick)}
+    return {"rows": rows, "batch": run_batch(quick), "contention": run_contention()}
+
+
+def run_contention(n: int = 16_384) -> dict:
+    """One crop of n points on 2 threads and on 1 while another process keeps one core busy:
+    a thread-split crop waits for its slowest thread, which now shares its core."""
+    import subprocess
+    import sys
+
+    depth, mask, R, t = make_crop(n)
+    fns = {"geo6d": lambda: geo6d.sample(depth, K, mask, R, t),
+           "geo6d, threads=2": lambda: geo6d.sample(depth, K, mask, R, t, threads=2)}
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        seconds = timeit_many(fns, repeat=21, min_time=0.05)
+    finally:
+        busy.kill()
+        busy.wait()
+    return {"n": n, "busy_processes": 1, "seconds": seconds}
 
 
 def run_batch(quick: bool = False) -> dict:
@@ -121,8 +133,7 @@ def run_batch(quick: bool = False) -> dict:
     ws = {1: geo6d.Workspace(), 2: geo6d.Workspace()}
 
     def loop():
-        with threads(1):
-            return [geo6d.sample(d, K, m, R_, t_) for d, m, R_, t_ in crops]
+        return [geo6d.sample(d, K, m, R_, t_) for d, m, R_, t_ in crops]
 
     def batch(workers, workspace=None):
         return lambda: geo6d.sample_batch(depths, K, masks, Rs, ts, workers=workers, workspace=workspace)

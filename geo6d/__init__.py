@@ -27,7 +27,7 @@ from .constraints import (
 from .reference import STRATEGIES, reference_point
 from .robust import RobustPoseSolution, kappa_variance, solve_pose_debiased, solve_pose_robust
 from .rotation import orthonormalize
-from .sample import Sample, Workspace, sample, sample_batch
+from .sample import PARALLEL_MIN_PIXELS, Sample, Workspace, sample, sample_batch
 
 __version__ = "0.1.0"
 
@@ -57,4 +57,5 @@ __all__ = [
     "sample",
     "sample_batch",
     "Workspace",
+    "PARALLEL_MIN_PIXELS",
 ]

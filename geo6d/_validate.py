@@ -191,6 +191,15 @@ def vectors3(x: Any, name: str, dtype: np.dtype | None = None) -> tuple[np.ndarr
     return np.ascontiguousarray(arr), batched
 
 
+def positive_int(x: Any, name: str) -> int:
+    """An integer ≥ 1 (bools and non-integral floats are refused)."""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
+        raise TypeError(f"expected an integer for '{name}', got {_describe(x)}")
+    if x < 1:
+        raise ValueError(f"expected '{name}' >= 1, got {x}")
+    return int(x)
+
+
 def positive_scalar(x: Any, name: str) -> float:
     try:
         v = float(x)

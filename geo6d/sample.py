@@ -8,11 +8,11 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-import numba
 import numpy as np
 
 from . import _validate as V
-from ._numba import jit, jit_parallel, parallel_allowed, prange, threads
+from ._numba import jit, jit_parallel, parallel_allowed, prange
+from ._numba import threads as numba_threads
 from .camera import _camera_args, _count_valid, _depth_dtype, _put_point, _rays, _valid, backproject
 from .constraints import (_features_row, _reference_object_coords, _targets_row, camera_features,
                           feature_names, object_targets, translation_target)
@@ -260,7 +260,7 @@ def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float):
             _camera_args(K), V.positive_scalar(depth_scale, "depth_scale"))
 
 
-def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample | None:
+def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -> Sample | None:
     """The fused path; returns None where it does not apply (caller falls back)."""
     if not (isinstance(depth, np.ndarray) and depth.ndim == 2 and depth.dtype.kind in "fiu"):
         return None
@@ -279,9 +279,8 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace) -> Sample 
     pixels, points, inputs, targets = _outputs(n_max, len(names), dtype, with_pose, workspace)
     args = (depth, mask, dtype.type(scale), cam, Rm, tv, with_pose, points, pixels, inputs, targets,
             dtype.type(1))
-    # numba.get_num_threads() costs ~2 µs, so small crops do not ask.
-    chunks = min(numba.get_num_threads(), depth.shape[0]) \
-        if n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() else 1
+    chunks = min(threads, depth.shape[0]) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() \
+        else 1
     n, t0 = _fused_geo6d_mean_parallel(*args, chunks) if chunks > 1 else _fused_geo6d_mean(*args)
     if n < MIN_POINTS:
         _too_few(n, mask)
@@ -311,6 +310,7 @@ def sample(
     roi: Any = None,
     exact: bool = False,
     workspace: Workspace | None = None,
+    threads: int = 1,
 ) -> Sample:
     """Back-project a masked depth crop and compute its Geo6D inputs and targets.
 
@@ -328,11 +328,16 @@ def sample(
     exact : append the κ channel to the inputs
     workspace : a :class:`Workspace` whose memory the outputs may reuse (the
         default kind and strategy); the results are the same without one
+    threads : split a crop of at least :data:`geo6d.PARALLEL_MIN_PIXELS` mask
+        pixels into this many bands, run on numba's threads (default 1: serial)
 
-    The default kind and strategy run one compiled kernel; crops with at least
-    :data:`PARALLEL_MIN_PIXELS` mask pixels are split over numba's threads
-    (``numba.set_num_threads``; serial in a forked worker), with the very same
-    results as the serial kernel.
+    The default kind and strategy run one compiled kernel.  With ``threads > 1``
+    its passes are split over threads, with the very same results as the serial
+    kernel; in a process forked after geo6d was imported it stays serial (GNU
+    OpenMP does not survive ``fork``).  Serial is the default because a data
+    loader calls this from many workers at once, and a crop split over threads
+    waits for its slowest one: on a busy machine that is a scheduler time slice
+    (see benchmarks/README.md).
 
     Raises
     ------
@@ -345,8 +350,9 @@ def sample(
     if mask is None:
         raise ValueError("expected an object 'mask' of the depth's shape, got None")
     _check_workspace(workspace)
+    threads = V.positive_int(threads, "threads")
     if kind == "geo6d" and strategy == "mean":
-        fast = _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace)
+        fast = _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads)
         if fast is not None:
             return fast
     points, pixels = backproject(depth, K, mask, depth_scale)
@@ -480,7 +486,7 @@ def sample_batch(
     default = kwargs.get("kind", "geo6d") == "geo6d" and kwargs.get("strategy", "mean") == "mean" \
         and set(kwargs) <= {"kind", "strategy", "depth_scale", "exact"}
     if default and parallel_allowed():
-        with threads(workers):
+        with numba_threads(workers):
             fast = _batch_fast(depths, K, masks, Rs, ts, kwargs.get("depth_scale", 1.0), kwargs.get("exact", False),
                                workspace)
         if fast is not None:
@@ -489,8 +495,7 @@ def sample_batch(
     def one(k: int) -> Sample:
         R = None if Rs is None else Rs[k]
         t = None if ts is None else ts[k]
-        with threads(1):  # crops are the unit of parallelism here: no threads inside a crop
-            return sample(depths[k], K, masks[k], R, t, **kwargs)
+        return sample(depths[k], K, masks[k], R, t, **kwargs)
 
     if workers == 1 or n < 2:
         return [one(k) for k in range(n)]

@@ -26,7 +26,7 @@ def test_timeit_many_interleaves_and_counts_calls():
 
 
 def fake_results(numpy_s, floor_s, reused=(0.010, 0.006)):
-    seconds = {"geo6d": 1e-4, "geo6d, 1 thread": 1.6e-4, "numpy": numpy_s, "torch": 8e-4, "floor": floor_s}
+    seconds = {"geo6d": 1.6e-4, "geo6d, threads=2": 1e-4, "numpy": numpy_s, "torch": 8e-4, "floor": floor_s}
     batch = {"sample_batch + Workspace, 1 thread": reused[0], "sample_batch + Workspace, 2 threads": reused[1],
              "sample_batch, 1 thread": 0.02, "sample_batch, 2 threads": 0.016, "sample loop, 1 thread": 0.03,
              "floor (fresh copy of the batch's bytes)": 0.015}
@@ -36,15 +36,15 @@ def fake_results(numpy_s, floor_s, reused=(0.010, 0.006)):
 
 
 @pytest.mark.parametrize("numpy_s, floor_s, reused, verdicts", [
-    (1e-3, 4e-5, (0.010, 0.006), ["met", "met", "met", "met"]),
-    (4e-4, 2e-5, (0.010, 0.009), ["**missed**", "met", "**missed**", "**missed**"]),
+    (1e-3, 4e-5, (0.010, 0.006), ["met", "met", "met (threads=2)", "met"]),
+    (4e-4, 2e-5, (0.010, 0.009), ["**missed**", "met", "**missed** (threads=2)", "**missed**"]),
 ])
 def test_readme_verdicts_follow_the_numbers(tmp_path, numpy_s, floor_s, reused, verdicts):
     render_readme(fake_results(numpy_s, floor_s, reused), tmp_path)
     text = (tmp_path / "README.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| features N=16k") or line.startswith("| batch")]
     assert [r.rsplit("|", 2)[1].strip() for r in rows] == verdicts
-    assert f"{numpy_s / 1e-4:.1f}× (1 thread: {numpy_s / 1.6e-4:.1f}×)" in text
+    assert f"{numpy_s / 1.6e-4:.1f}× (threads=2: {numpy_s / 1e-4:.1f}×)" in text
     assert ("## Why the missed targets are missed" in text) == ("**missed**" in verdicts)
     assert (tmp_path / "scaling.png").stat().st_size > 1000
     json.dumps(fake_results(numpy_s, floor_s))  # results are plain JSON

@@ -124,11 +124,12 @@ def assert_same_sample(a, b):
 def test_parallel_crop_equals_serial_and_step_by_step(seed, dtype, exact, with_pose):
     depth, mask, R, t = big_crop(seed, dtype)
     pose = (R, t) if with_pose else (None, None)
-    with threads(2):
-        par = sample(depth, LINEMOD_K, mask, *pose, exact=exact)
-    with threads(1):
-        ser = sample(depth, LINEMOD_K, mask, *pose, exact=exact)
+    par = sample(depth, LINEMOD_K, mask, *pose, exact=exact, threads=2)
+    ser = sample(depth, LINEMOD_K, mask, *pose, exact=exact)  # the default: serial
+    with threads(1):  # more bands than numba threads: the bands queue, same bits
+        queued = sample(depth, LINEMOD_K, mask, *pose, exact=exact, threads=3)
     assert_same_sample(par, ser)
+    assert_same_sample(queued, ser)
     pts, pix = backproject(depth, LINEMOD_K, mask)
     t0 = reference_point(pts)
     np.testing.assert_array_equal(par.points, pts)
@@ -195,7 +196,7 @@ def test_mean_is_summed_blockwise():
 
 
 def _child_sample(conn, depth, mask, R, t):
-    s = sample(depth, LINEMOD_K, mask, R, t)
+    s = sample(depth, LINEMOD_K, mask, R, t, threads=2)
     b = sample_batch([depth, depth], LINEMOD_K, [mask, mask], [R, R], [t, t], workers=2)
     conn.send((s.inputs, s.targets, b[1].inputs, sample_module.parallel_allowed()))
     conn.close()
@@ -206,8 +207,7 @@ def test_forked_worker_runs_serial_kernels_with_the_same_results():
     # GNU OpenMP does not survive fork: numba terminates a child that starts a parallel region after
     # its parent did.  A DataLoader-style forked worker must fall back to the serial kernels.
     depth, mask, R, t = big_crop(5, np.float32)
-    with threads(2):
-        parent = sample(depth, LINEMOD_K, mask, R, t)  # the parent's OpenMP pool is now running
+    parent = sample(depth, LINEMOD_K, mask, R, t, threads=2)  # the parent's OpenMP pool is now running
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_child_sample, args=(send, depth, mask, R, t))
@@ -301,6 +301,14 @@ def test_large_mask_with_almost_no_depth_is_an_error(workers):
     depth[:] = 0
     depth[5, 7] = depth[60, 9] = 1.0
     mask[5, 7] = mask[60, 9] = True
-    with threads(workers), pytest.raises(ValueError, match=r"at least 3 pixels with valid depth in 'mask', got 2 "
-                                                            r"\(mask has \d+ pixels"):
-        sample(depth, LINEMOD_K, mask, R, t)
+    with pytest.raises(ValueError, match=r"at least 3 pixels with valid depth in 'mask', got 2 \(mask has \d+ pixels"):
+        sample(depth, LINEMOD_K, mask, R, t, threads=workers)
+
+
+def test_threads_argument_is_validated():
+    depth, mask, R, t = big_crop(11, np.float32)
+    with pytest.raises(ValueError, match="expected 'threads' >= 1, got 0"):
+        sample(depth, LINEMOD_K, mask, R, t, threads=0)
+    for bad in (2.0, True, "2"):
+        with pytest.raises(TypeError, match="expected an integer for 'threads', got"):
+            sample(depth, LINEMOD_K, mask, R, t, threads=bad)
