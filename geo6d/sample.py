@@ -248,8 +248,9 @@ def _check_workspace(workspace: Any) -> None:
         raise TypeError(f"expected a geo6d.Workspace for 'workspace', got {type(workspace).__name__}")
 
 
-#: Fewest mask pixels for which :func:`sample` splits one crop over threads: below
-#: it the passes are too short for the threads' start-up (see benchmarks/README.md).
+#: Fewest mask pixels for which ``sample(..., threads=n)`` splits a crop: below it
+#: the split does not pay for the threads' start-up (~10 µs here; on 2 cores, 2
+#: threads were no faster than 1 at 4k points, 1.2× faster at 8k, 1.5× at 16k).
 PARALLEL_MIN_PIXELS = 8192
 
 
