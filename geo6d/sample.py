@@ -478,9 +478,7 @@ def sample_batch(
         raise ValueError("expected both 'Rs' and 'ts' (per-crop poses) or neither")
     if Rs is not None and (len(Rs) != n or len(ts) != n):
         raise ValueError(f"expected {n} poses, got {len(Rs)} rotations and {len(ts)} translations")
-    workers = (os.cpu_count() or 1) if workers is None else int(workers)
-    if workers < 1:
-        raise ValueError(f"expected workers >= 1, got {workers}")
+    workers = (os.cpu_count() or 1) if workers is None else V.positive_int(workers, "workers")
     _check_workspace(workspace)
     if n == 0:
         return []

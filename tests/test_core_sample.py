@@ -57,8 +57,10 @@ def test_sample_batch_equals_loop_and_validates():
         np.testing.assert_array_equal(b.targets, ref.targets)
     with pytest.raises(ValueError, match="one mask per depth crop, got 5 masks for 6 crops"):
         sample_batch(depths, LINEMOD_K, masks[:5])
-    with pytest.raises(ValueError, match="workers >= 1"):
+    with pytest.raises(ValueError, match="expected 'workers' >= 1, got 0"):
         sample_batch(depths, LINEMOD_K, masks, workers=0)
+    with pytest.raises(TypeError, match="expected an integer for 'workers', got float"):
+        sample_batch(depths, LINEMOD_K, masks, workers=2.5)
 
 
 @pytest.mark.parametrize("with_pose", [True, False])
