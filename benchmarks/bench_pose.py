@@ -1,9 +1,10 @@
 """Closed-form pose estimators.
 
 * Umeyama/Kabsch over B problems of N = 500 correspondences:
-  ``verification.umeyama`` on (B, N, 3) (one batched SVD) against a Python loop
+  ``verification.umeyama`` on (B, N, 3) (one compiled call) against a Python loop
   of Open3D ``TransformationEstimationPointToPoint`` and a loop of the plain
-  numpy SVD recipe.
+  numpy SVD recipe; and, for one problem, the call against its compiled kernel
+  alone (what the call's validation and result building cost).
 * ``geo6d.solve_pose`` for one crop of N points against ``verification.umeyama``
   on the same N (the issue asks for "the same order").
 """
@@ -57,6 +58,15 @@ def run(quick: bool = False) -> dict:
                 "numpy SVD loop": lambda: [numpy_kabsch(s, d) for s, d in zip(src, dst)],
             }, repeat=9),
         })
+    from verification.umeyama import _umeyama_serial
+
+    src, dst = _problems(1, 500)
+    wn = np.broadcast_to(1.0 / 500, (1, 500))
+    out = (np.empty((1, 3, 3)), np.empty((1, 3)), np.empty(1), np.empty(1), np.empty((1, 3)), np.empty(1, bool))
+    one = timeit_many({
+        "umeyama, one problem": lambda: umeyama(src[0], dst[0]),
+        "its kernel alone": lambda: _umeyama_serial(src, dst, wn, False, *out),
+    }, repeat=9)
     solve = []
     for n in (1_024, 16_384) if quick else (1_024, 4_096, 16_384, 65_536):
         src, dst = _problems(1, n)
@@ -72,4 +82,4 @@ def run(quick: bool = False) -> dict:
                 "umeyama (same N)": lambda: umeyama(src[0], dst[0]),
             }),
         })
-    return {"umeyama": rows, "solve_pose": solve}
+    return {"umeyama": rows, "umeyama_one": one, "solve_pose": solve}

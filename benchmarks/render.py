@@ -131,18 +131,20 @@ def _why_missed(results: dict) -> list[str]:
             notes.append(
                 f"* **Feature extraction vs numpy at N = 16k: {r(16_384, 'numpy', 'geo6d'):.1f}× "
                 f"({r(16_384, 'numpy', PAR):.1f}× with threads=2; wanted 5×).** Besides its two passes "
-                "(branch-free back-projection, then features and targets with one division per point) a "
+                "(back-projection summing the mean on the way, then features and targets with one division per point) a "
                 "16k-point crop pays ~20 µs of fixed per-call costs (validation, allocation, the result "
                 f"object): at 1k points that is most of the call. The ratio grows with N: "
                 f"{r(65_536, 'numpy', 'geo6d'):.1f}× at 64k, {r(262_144, 'numpy', 'geo6d'):.1f}× at 256k.")
-        if 16_384 in f and r(16_384, PAR, "floor") > 3:
+        if 16_384 in f and r(16_384, "geo6d", "floor") > 3:
             notes.append(
-                f"* **Feature extraction vs the memory floor at 16k: {r(16_384, PAR, 'floor'):.1f}× with threads=2 "
-                f"({r(16_384, 'geo6d', 'floor'):.1f}× serial; wanted ≤ 3×).** At this size the floor "
+                f"* **Feature extraction vs the memory floor at 16k: {r(16_384, PAR, 'floor'):.1f}× with threads=2, "
+                f"{r(16_384, 'geo6d', 'floor'):.1f}× for the default serial call (wanted ≤ 3×).** At this size the floor "
                 "(a copy of the output bytes into recycled memory) runs from cache, while the kernel does "
                 "about 30 flops, one division and 15 scalar stores per point into row-major (N, C) outputs, "
                 "which LLVM does not vectorise (no fastmath, by policy). Out of cache the gap closes: "
-                f"{r(65_536, PAR, 'floor'):.1f}× at 64k, {r(262_144, PAR, 'floor'):.1f}× at 256k.")
+                f"{r(65_536, PAR, 'floor'):.1f}× at 64k, {r(262_144, PAR, 'floor'):.1f}× at 256k. The default "
+                "stays serial all the same, for the contention measured above: a data loader calls it from "
+                "many workers at once.")
         bt = results["features"]["batch"]
         fresh, reused = _batch_speedups(bt)
         if reused <= 1.2:
@@ -151,16 +153,22 @@ def _why_missed(results: dict) -> list[str]:
                 f"{bt['bytes_out'] / 1e6:.0f} MB, far more than the 2 MB L2 caches, so both threads share one "
                 "memory bus. On this shared virtual machine the ratio varies from run to run.")
     if "pose" in results:
-        u = results["pose"]["umeyama"][-1]["seconds"]
-        ours, o3d, npy = (u[k] for k in u)
-        if o3d <= ours:
+        rows = results["pose"]["umeyama"]
+        slower = [(row["b"], row["seconds"]) for row in rows if row["seconds"]["open3d loop"] <= next(iter(row["seconds"].values()))]
+        if slower:
+            cells = ", ".join(f"B = {b}: {_us(next(iter(s.values())))} against {_us(s['open3d loop'])}" for b, s in slower)
+            one = results["pose"].get("umeyama_one")
+            split = "" if one is None else (
+                f" For one problem the call takes {_us(one['umeyama, one problem'])}, its compiled kernel "
+                f"alone {_us(one['its kernel alone'])}: the rest is the call's validation and result "
+                "building in Python.")
             notes.append(
-                f"* **Umeyama over {results['pose']['umeyama'][-1]['b']} problems vs a loop of Open3D: "
-                f"{o3d / ours:.2f}× (wanted > 1×).** The batched path now costs the B 3×3 SVDs of numpy's "
-                "batched LAPACK call plus two passes over the points; Open3D's per-problem C++ call is about "
-                f"10 µs including Python. It beats the numpy SVD loop by {npy / ours:.1f}×.")
+                f"* **Umeyama vs a loop of Open3D is slower for small batches ({cells}).** Open3D's C++ "
+                "(Eigen) estimate of one problem costs about as much as our kernel's float64 moments, "
+                f"LAPACK 3×3 SVD and residual pass.{split} From B = {min(r['b'] for r in rows if r['b'] not in dict(slower))} "
+                "on the batch is one call, over both cores, and wins.")
     if notes:
-        notes = ["## Why the missed targets are missed", ""] + notes + [""]
+        notes = ["## Where a target is missed, and why", ""] + notes + [""]
     return notes
 
 

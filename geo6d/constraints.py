@@ -161,16 +161,35 @@ def _geo6d_targets(points, R, t, t0, out, one):
         _targets_row(out, i, points[i, 0], points[i, 1], d, one / d, R, t, a0)
 
 
+@jit(inline="always")
+def _residual_row(x, y, d, x0, y0, d0, q0, q1, q2, R, t):
+    # r = [Δx, Δy, 0] − (R q − κ t), κ = (d − d0)/(d d0): the identity of DESIGN §3
+    k = (d - d0) / (d * d0)
+    r0 = (x / d - x0 / d0) - (R[0, 0] * q0 + R[0, 1] * q1 + R[0, 2] * q2 - k * t[0])
+    r1 = (y / d - y0 / d0) - (R[1, 0] * q0 + R[1, 1] * q1 + R[1, 2] * q2 - k * t[1])
+    r2 = 0.0 - (R[2, 0] * q0 + R[2, 1] * q1 + R[2, 2] * q2 - k * t[2])
+    return r0, r1, r2
+
+
 @jit
 def _residual(points, t0, dabc, R, t, out):
     x0, y0, d0 = t0[0], t0[1], t0[2]
     for i in range(points.shape[0]):
-        x, y, d = points[i, 0], points[i, 1], points[i, 2]
-        k = (d - d0) / (d * d0)
-        q0, q1, q2 = dabc[i, 0], dabc[i, 1], dabc[i, 2]
-        out[i, 0] = (x / d - x0 / d0) - (R[0, 0] * q0 + R[0, 1] * q1 + R[0, 2] * q2 - k * t[0])
-        out[i, 1] = (y / d - y0 / d0) - (R[1, 0] * q0 + R[1, 1] * q1 + R[1, 2] * q2 - k * t[1])
-        out[i, 2] = 0.0 - (R[2, 0] * q0 + R[2, 1] * q1 + R[2, 2] * q2 - k * t[2])
+        out[i, 0], out[i, 1], out[i, 2] = _residual_row(
+            points[i, 0], points[i, 1], points[i, 2], x0, y0, d0, dabc[i, 0], dabc[i, 1], dabc[i, 2], R, t)
+
+
+@jit
+def _weighted_square_residual(points, t0, dabc, w, R, t):
+    """Σ w_i ‖r_i‖² in float64 (R, t float64; t = 0 drops the κ terms)."""
+    x0, y0, d0 = np.float64(t0[0]), np.float64(t0[1]), np.float64(t0[2])
+    total = 0.0
+    for i in range(points.shape[0]):
+        r0, r1, r2 = _residual_row(
+            np.float64(points[i, 0]), np.float64(points[i, 1]), np.float64(points[i, 2]), x0, y0, d0,
+            np.float64(dabc[i, 0]), np.float64(dabc[i, 1]), np.float64(dabc[i, 2]), R, t)
+        total += np.float64(w[i]) * (r0 * r0 + r1 * r1 + r2 * r2)
+    return total
 
 
 @jit
@@ -434,20 +453,10 @@ def solve_pose(
     Vm = Vt.T
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vm @ U.T)) or 1.0])
     R = Vm @ D @ U.T
-    q64 = q.astype(np.float64)
-    d = pts[:, 2].astype(np.float64)
-    kappa = (d - ref[2]) / (d * ref[2])
-    u = np.zeros((n, 3))
-    u[:, 0] = pts[:, 0] / d - ref[0] / ref[2]
-    u[:, 1] = pts[:, 1] / d - ref[1] / ref[2]
-    Rq = q64 @ R.T
-    if observable:
-        t = (R @ qbar - ubar) / S
-        r = Rq - kappa[:, None] * t - u
-    else:
-        t = None
-        r = Rq - u
-    rms = float(np.sqrt(np.sum(w * np.sum(r * r, axis=1)) / Wsum))
+    t = (R @ qbar - ubar) / S if observable else None
+    # unobservable: the residual with the κ terms dropped, i.e. at t = 0
+    sq = _weighted_square_residual(pts, ref, q, w, R, np.zeros(3) if t is None else t)
+    rms = float(np.sqrt(sq / Wsum))
     return PoseSolution(
         R=R.astype(pts.dtype),
         t=None if t is None else t.astype(pts.dtype),

@@ -45,6 +45,20 @@ def test_readme_verdicts_follow_the_numbers(tmp_path, numpy_s, floor_s, reused, 
     rows = [line for line in text.splitlines() if line.startswith("| features N=16k") or line.startswith("| batch")]
     assert [r.rsplit("|", 2)[1].strip() for r in rows] == verdicts
     assert f"{numpy_s / 1.6e-4:.1f}× (threads=2: {numpy_s / 1e-4:.1f}×)" in text
-    assert ("## Why the missed targets are missed" in text) == ("**missed**" in verdicts)
+    assert ("## Where a target is missed, and why" in text) == (verdicts != ["met"] * 4)
     assert (tmp_path / "scaling.png").stat().st_size > 1000
     json.dumps(fake_results(numpy_s, floor_s))  # results are plain JSON
+
+
+def test_readme_names_the_batches_where_open3d_wins(tmp_path):
+    def row(b, ours, o3d):
+        return {"b": b, "n": 500, "seconds": {"geo6d": ours, "open3d loop": o3d, "numpy SVD loop": 1.0}}
+
+    pose = {"umeyama": [row(1, 3e-5, 1e-5), row(100, 5e-4, 9e-4), row(1000, 6e-3, 1e-2)],
+            "umeyama_one": {"umeyama, one problem": 3e-5, "its kernel alone": 1e-5},
+            "solve_pose": [{"n": 1024, "seconds": {"solve_pose": 1e-4, "umeyama (same N)": 3e-5}}]}
+    render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "pose": pose}, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "| Umeyama B=1000 vs open3d loop | > 1× | 1.7× | met |" in text
+    assert "slower for small batches (B = 1: 30 µs against 10 µs)" in text
+    assert "its compiled kernel alone 10 µs" in text and "From B = 100 on" in text

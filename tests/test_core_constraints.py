@@ -190,10 +190,15 @@ def test_solve_pose_reports_unobservable_translation():
     x = np.c_[rng.uniform(-0.05, 0.05, (100, 2)), np.full(100, 0.8)]
     R, t = Rotation.from_euler("z", 30, degrees=True).as_matrix(), np.array([0.0, 0.0, 0.8])
     t0 = reference_point(x)
-    sol = solve_pose(x, t0, object_targets(x, R, t, t0))
+    q = object_targets(x, R, t, t0) + rng.normal(0, 1e-3, (100, 3))
+    sol = solve_pose(x, t0, q)
     assert not sol.observable and sol.t is None
     assert sol.depth_spread < 1e-12
-    assert np.isfinite(sol.rms)
+    # rms with the κ terms dropped: ‖R q − u‖, u = [x/d − x0/d0, y/d − y0/d0, 0]
+    u = np.c_[x[:, :2] / x[:, 2:] - t0[:2] / t0[2], np.zeros(100)]
+    r = q @ sol.R.T - u
+    np.testing.assert_allclose(sol.rms, np.sqrt(np.mean(np.sum(r * r, 1))), rtol=1e-12)
+    assert 1e-4 < sol.rms < 1e-2
 
 
 def test_solve_pose_degenerate_and_bad_weights():

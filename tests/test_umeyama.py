@@ -98,6 +98,28 @@ def test_batched_equals_loop_and_shapes():
     assert bat.matrix.shape == (7, 4, 4)
 
 
+def test_parallel_batch_equals_problems_one_by_one():
+    # A batch large enough for the threaded loop gives each problem's own bits,
+    # and a non-finite point in one problem of it is still reported.
+    from verification.umeyama import _PARALLEL_MIN
+
+    B, N = 64, 500
+    assert B * N >= _PARALLEL_MIN
+    rng = np.random.default_rng(3)
+    src = rng.normal(size=(B, N, 3))
+    dst = src @ Rotation.random(B, random_state=3).as_matrix().transpose(0, 2, 1) + rng.normal(0, 0.01, (B, N, 3))
+    bat = umeyama(src, dst, with_scale=True)
+    for b in (0, 17, B - 1):
+        one = umeyama(src[b], dst[b], with_scale=True)
+        assert np.array_equal(one.R, bat.R[b]) and np.array_equal(one.t, bat.t[b])
+        assert one.scale == bat.scale[b] and one.rms == bat.rms[b]
+        resid = dst[b] - (one.scale * src[b] @ one.R.T + one.t)
+        assert one.rms == pytest.approx(np.sqrt(np.mean(np.sum(resid**2, axis=1))), rel=1e-12)
+    src[40, 7, 1] = np.inf
+    with pytest.raises(ValueError, match="finite"):
+        umeyama(src, dst)
+
+
 def test_matches_open3d_point_to_point():
     pytest.importorskip("open3d")
     from verification.icp import o3d_point_to_point

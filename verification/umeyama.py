@@ -31,9 +31,11 @@ picks (one of the minimisers), ``scale = 1`` where ``σ_s² = 0`` (and
 problem in ``UmeyamaResult.degenerate``.  Neither path ever returns a
 reflection or NaN.
 
-The batch path ((B, N, 3) inputs) is fully vectorised: one batched
-``np.linalg.svd`` on (B, 3, 3) matrices, no Python loop over problems.
-Arithmetic is float64 internally; outputs keep the input float dtype.
+The batch path ((B, N, 3) inputs) is one compiled call: each problem's
+moments, 3×3 SVD (LAPACK ``gesdd``, as ``np.linalg.svd``), rotation, scale,
+translation and residual, with no Python loop and no (B, 3, 3) temporaries;
+large batches run over numba's threads.  Arithmetic is float64 internally;
+outputs keep the input float dtype.
 """
 from __future__ import annotations
 
@@ -88,11 +90,20 @@ class UmeyamaResult:
         return T
 
 
+@jit(inline="always")
+def _det3(A):
+    return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+            - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+            + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]))
+
+
 @jit
-def _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov, finite):
-    # Two passes (means, then centred sums) for precision; each sum runs in point
-    # order, and the six means share one pass so that their chains overlap.  The
-    # input's finiteness is checked on the way: no separate pass over (B, N, 3).
+def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
+    # Problem b, whole: moments, SVD, R, c, t and the residual, so that a batch is one
+    # compiled call with no (B, 3, 3) temporaries.  Two passes over the points (means,
+    # then centred sums) for precision; each sum runs in point order, and the six means
+    # share one pass so that their chains overlap.  The input's finiteness is checked
+    # on the way; a non-finite problem is left for the caller to report.
     N = S.shape[1]
     m0 = m1 = m2 = 0.0
     e0 = e1 = e2 = 0.0
@@ -109,69 +120,74 @@ def _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov, finite):
         e1 += w * d1
         e2 += w * d2
     finite[b] = ok
-    mu_s[b, 0], mu_s[b, 1], mu_s[b, 2] = m0, m1, m2
-    mu_d[b, 0], mu_d[b, 1], mu_d[b, 2] = e0, e1, e2
+    if not ok:
+        return
     v = 0.0
-    c = np.zeros((3, 3))
+    c00 = c01 = c02 = c10 = c11 = c12 = c20 = c21 = c22 = 0.0
     for n in range(N):
         s0 = S[b, n, 0] - m0
         s1 = S[b, n, 1] - m1
         s2 = S[b, n, 2] - m2
         w = wn[b, n]
         v += w * (s0 * s0 + s1 * s1 + s2 * s2)
-        for i in range(3):
-            di = w * (D[b, n, i] - mu_d[b, i])
-            c[i, 0] += di * s0
-            c[i, 1] += di * s1
-            c[i, 2] += di * s2
-    var_s[b] = v
-    cov[b] = c
-
-
-@jit
-def _rms_problem(S, D, wn, R, scale, t, b, out):
+        d0 = w * (D[b, n, 0] - e0)
+        d1 = w * (D[b, n, 1] - e1)
+        d2 = w * (D[b, n, 2] - e2)
+        c00 += d0 * s0
+        c01 += d0 * s1
+        c02 += d0 * s2
+        c10 += d1 * s0
+        c11 += d1 * s1
+        c12 += d1 * s2
+        c20 += d2 * s0
+        c21 += d2 * s1
+        c22 += d2 * s2
+    # Σ_ds = U diag(σ) Vᵀ (LAPACK gesdd, as numpy's); R = U diag(1, 1, s) Vᵀ, s = sign det(U Vᵀ)
+    c = np.array([[c00, c01, c02], [c10, c11, c12], [c20, c21, c22]])
+    U, sig, Vt = np.linalg.svd(c)
+    sign = 1.0 if _det3(U) * _det3(Vt) >= 0 else -1.0
+    for i in range(3):
+        for j in range(3):
+            R[b, i, j] = U[i, 0] * Vt[0, j] + U[i, 1] * Vt[1, j] + sign * U[i, 2] * Vt[2, j]
+    sv[b, 0], sv[b, 1], sv[b, 2] = sig[0], sig[1], sig[2]
+    k = 1.0
+    if with_scale and v > 0:
+        # tr(DS) = σ1 + σ2 ± σ3 ≥ 0, so c ≥ 0; c = 0 only when dst is coincident.
+        k = (sig[0] + sig[1] + sign * sig[2]) / v
+    scale[b] = k
+    for i, mi in ((0, e0), (1, e1), (2, e2)):
+        t[b, i] = mi - k * (R[b, i, 0] * m0 + R[b, i, 1] * m1 + R[b, i, 2] * m2)
     # One sum per coordinate: three independent chains instead of one.
-    e0 = e1 = e2 = 0.0
-    c = scale[b]
-    for n in range(S.shape[1]):
+    r0s = r1s = r2s = 0.0
+    for n in range(N):
         w = wn[b, n]
         s0, s1, s2 = S[b, n, 0], S[b, n, 1], S[b, n, 2]
-        r0 = D[b, n, 0] - t[b, 0] - c * (R[b, 0, 0] * s0 + R[b, 0, 1] * s1 + R[b, 0, 2] * s2)
-        r1 = D[b, n, 1] - t[b, 1] - c * (R[b, 1, 0] * s0 + R[b, 1, 1] * s1 + R[b, 1, 2] * s2)
-        r2 = D[b, n, 2] - t[b, 2] - c * (R[b, 2, 0] * s0 + R[b, 2, 1] * s1 + R[b, 2, 2] * s2)
-        e0 += w * r0 * r0
-        e1 += w * r1 * r1
-        e2 += w * r2 * r2
-    out[b] = np.sqrt(e0 + e1 + e2)
+        r0 = D[b, n, 0] - t[b, 0] - k * (R[b, 0, 0] * s0 + R[b, 0, 1] * s1 + R[b, 0, 2] * s2)
+        r1 = D[b, n, 1] - t[b, 1] - k * (R[b, 1, 0] * s0 + R[b, 1, 1] * s1 + R[b, 1, 2] * s2)
+        r2 = D[b, n, 2] - t[b, 2] - k * (R[b, 2, 0] * s0 + R[b, 2, 1] * s1 + R[b, 2, 2] * s2)
+        r0s += w * r0 * r0
+        r1s += w * r1 * r1
+        r2s += w * r2 * r2
+    rms[b] = np.sqrt(r0s + r1s + r2s)
 
 
-# Serial and parallel loops over the same per-problem work: a parallel region costs
-# a thread wake-up (up to ms on a busy machine), worth it only for large batches.
-_PARALLEL_MIN = 200_000  # B·N
-
-
-@jit
-def _moments_serial(S, D, wn, mu_s, mu_d, var_s, cov, finite):
-    for b in range(S.shape[0]):
-        _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov, finite)
-
-
-@jit_parallel
-def _moments_parallel(S, D, wn, mu_s, mu_d, var_s, cov, finite):
-    for b in prange(S.shape[0]):
-        _moments_problem(S, D, wn, b, mu_s, mu_d, var_s, cov, finite)
+# Serial and parallel loops over the same per-problem work (numba caches per function,
+# hence two functions, not a flag).  A parallel region costs a thread wake-up, up to
+# a time slice on a busy machine, so only batches of ~0.5 ms of serial work or more
+# take it: on 2 idle cores, B·N = 5k took 101 µs serial / 68 µs parallel, 50k 829 / 476.
+_PARALLEL_MIN = 25_000  # B·N
 
 
 @jit
-def _rms_serial(S, D, wn, R, scale, t, out):
+def _umeyama_serial(S, D, wn, with_scale, R, t, scale, rms, sv, finite):
     for b in range(S.shape[0]):
-        _rms_problem(S, D, wn, R, scale, t, b, out)
+        _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite)
 
 
 @jit_parallel
-def _rms_parallel(S, D, wn, R, scale, t, out):
+def _umeyama_parallel(S, D, wn, with_scale, R, t, scale, rms, sv, finite):
     for b in prange(S.shape[0]):
-        _rms_problem(S, D, wn, R, scale, t, b, out)
+        _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite)
 
 
 def _as_points(x: Any, name: str) -> np.ndarray:
@@ -259,24 +275,17 @@ def umeyama(
         wn = w / W[:, None]
         n_pos = np.count_nonzero(w > 0, axis=1)
 
-    mu_s, mu_d = np.empty((B, 3)), np.empty((B, 3))
-    var_s, cov = np.empty(B), np.empty((B, 3, 3))
+    R, t = np.empty((B, 3, 3)), np.empty((B, 3))
+    scale, rms, sv = np.empty(B), np.empty(B), np.empty((B, 3))
     finite = np.empty(B, dtype=np.bool_)
-    parallel = B * N >= _PARALLEL_MIN
-    (_moments_parallel if parallel else _moments_serial)(S, D, wn, mu_s, mu_d, var_s, cov, finite)  # Σ_ds
+    solve = _umeyama_parallel if B * N >= _PARALLEL_MIN else _umeyama_serial
+    solve(S, D, wn, bool(with_scale), R, t, scale, rms, sv, finite)
     if not finite.all():
         _validate.require_finite(s, "src")  # raises, counting the bad entries
         _validate.require_finite(d, "dst")
 
-    U, sv, Vt = np.linalg.svd(cov)
-    sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
-    sign[sign == 0] = 1.0  # det of an orthogonal SVD factor is ±1; guard anyway
-    diag = np.ones((B, 3))
-    diag[:, 2] = sign
-    R = (U * diag[:, None, :]) @ Vt
-
     degenerate = (n_pos < 3) | (sv[:, 0] <= 0) | (sv[:, 1] <= rank_tol * sv[:, 0])
-    if np.any(degenerate) and not allow_degenerate:
+    if not allow_degenerate and degenerate.any():
         b = int(np.argmax(degenerate))
         where = f" (problem {b})" if batched else ""
         if n_pos[b] < 3:
@@ -289,16 +298,6 @@ def umeyama(
             f"expected at least 3 non-collinear corresponding points{where}, got {why}; "
             f"the rotation is not unique (pass allow_degenerate=True to get one of the minimisers)"
         )
-
-    if with_scale:
-        trace = np.einsum("bi,bi->b", sv, diag)
-        # tr(DS) = D1 + D2 ± D3 ≥ 0, so c ≥ 0; c = 0 only when dst is coincident.
-        scale = np.where(var_s > 0, trace / np.where(var_s > 0, var_s, 1.0), 1.0)
-    else:
-        scale = np.ones(B)
-    t = mu_d - scale[:, None] * (R @ mu_s[:, :, None])[:, :, 0]
-    rms = np.empty(B)
-    (_rms_parallel if parallel else _rms_serial)(S, D, wn, R, scale, t, rms)
 
     R = R.astype(dtype)
     t = t.astype(dtype)
