@@ -142,9 +142,15 @@ def _why_missed(results: dict) -> list[str]:
                 "(a copy of the output bytes into recycled memory) runs from cache, while the kernel does "
                 "about 30 flops, one division and 15 scalar stores per point into row-major (N, C) outputs, "
                 "which LLVM does not vectorise (no fastmath, by policy). Out of cache the gap closes: "
-                f"{r(65_536, PAR, 'floor'):.1f}× at 64k, {r(262_144, PAR, 'floor'):.1f}× at 256k. The default "
-                "stays serial all the same, for the contention measured above: a data loader calls it from "
-                "many workers at once.")
+                f"{r(65_536, PAR, 'floor'):.1f}× at 64k, {r(262_144, PAR, 'floor'):.1f}× at 256k."
+                + ("" if r(16_384, "geo6d", PAR) > 1 else
+                   f" In this run the thread split did not pay at 16k (serial / threads=2: "
+                   f"{r(16_384, 'geo6d', PAR):.2f}×; {r(65_536, 'geo6d', PAR):.2f}× at 64k, "
+                   f"{r(262_144, 'geo6d', PAR):.2f}× at 256k): a split crop finishes when its slower "
+                   "thread does, and on a shared virtual machine the second thread may start late, "
+                   "the effect measured under contention below.")
+                + " The default stays serial, for that contention: a data loader calls it from many "
+                "workers at once.")
         bt = results["features"]["batch"]
         fresh, reused = _batch_speedups(bt)
         if reused <= 1.2:

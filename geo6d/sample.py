@@ -249,8 +249,9 @@ def _check_workspace(workspace: Any) -> None:
 
 
 #: Fewest mask pixels for which ``sample(..., threads=n)`` splits a crop: below it
-#: the split does not pay for the threads' start-up (~10 µs here; on 2 cores, 2
-#: threads were no faster than 1 at 4k points, 1.2× faster at 8k, 1.5× at 16k).
+#: the split cannot pay for the threads' start-up (3–10 µs per parallel region on
+#: these 2-core VMs: 2 threads were no faster than 1 at 4k points, 1.2× faster at
+#: 8k, 1.5× at 16k on one VM; on another, busier one only from 64k–256k points).
 PARALLEL_MIN_PIXELS = 8192
 
 

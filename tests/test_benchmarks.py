@@ -62,3 +62,13 @@ def test_readme_names_the_batches_where_open3d_wins(tmp_path):
     assert "| Umeyama B=1000 vs open3d loop | > 1× | 1.7× | met |" in text
     assert "slower for small batches (B = 1: 30 µs against 10 µs)" in text
     assert "its compiled kernel alone 10 µs" in text and "From B = 100 on" in text
+
+
+def test_readme_says_when_the_thread_split_did_not_pay(tmp_path):
+    res = fake_results(1e-3, 4e-5)
+    seconds = res["features"]["rows"][0]["seconds"]
+    render_readme(res, tmp_path)
+    assert "did not pay" not in (tmp_path / "README.md").read_text()
+    seconds["geo6d, threads=2"] = 2e-4  # slower than the serial 1.6e-4
+    render_readme(res, tmp_path)
+    assert "did not pay at 16k (serial / threads=2: 0.80×" in (tmp_path / "README.md").read_text()
