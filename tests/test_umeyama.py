@@ -176,6 +176,7 @@ def test_degenerate_problem_named_in_batch():
         (dict(src=P, dst=P, weights=np.ones(3)), ValueError, "'weights' of shape"),
         (dict(src=P, dst=P, weights=np.zeros(10)), ValueError, "positive weight"),
         (dict(src=P, dst=P.astype(np.float32)), TypeError, "same dtype"),
+        (dict(src=P * 1e200, dst=P), ValueError, r"squares fit in float64, got \|src\| up to .*e\+200"),
     ],
 )
 def test_validation(kwargs, exc, match):

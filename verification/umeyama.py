@@ -103,7 +103,8 @@ def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
     # compiled call with no (B, 3, 3) temporaries.  Two passes over the points (means,
     # then centred sums) for precision; each sum runs in point order, and the six means
     # share one pass so that their chains overlap.  The input's finiteness is checked
-    # on the way; a non-finite problem is left for the caller to report.
+    # on the way; a non-finite problem (input, or moments that overflow) is left for
+    # the caller to report.
     N = S.shape[1]
     m0 = m1 = m2 = 0.0
     e0 = e1 = e2 = 0.0
@@ -142,8 +143,11 @@ def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
         c20 += d2 * s0
         c21 += d2 * s1
         c22 += d2 * s2
-    # Σ_ds = U diag(σ) Vᵀ (LAPACK gesdd, as numpy's); R = U diag(1, 1, s) Vᵀ, s = sign det(U Vᵀ)
     c = np.array([[c00, c01, c02], [c10, c11, c12], [c20, c21, c22]])
+    if not (np.isfinite(v) and np.all(np.isfinite(c))):
+        finite[b] = False  # finite input whose moments overflow: the caller reports it
+        return
+    # Σ_ds = U diag(σ) Vᵀ (LAPACK gesdd, as numpy's); R = U diag(1, 1, s) Vᵀ, s = sign det(U Vᵀ)
     U, sig, Vt = np.linalg.svd(c)
     sign = 1.0 if _det3(U) * _det3(Vt) >= 0 else -1.0
     for i in range(3):
@@ -283,6 +287,10 @@ def umeyama(
     if not finite.all():
         _validate.require_finite(s, "src")  # raises, counting the bad entries
         _validate.require_finite(d, "dst")
+        b = int(np.argmin(finite))
+        raise ValueError(
+            f"expected coordinates whose squares fit in float64, got |src| up to {np.abs(S[b]).max():.3g} "
+            f"and |dst| up to {np.abs(D[b]).max():.3g}{f' in problem {b}' if batched else ''}: the moments overflow")
 
     degenerate = (n_pos < 3) | (sv[:, 0] <= 0) | (sv[:, 1] <= rank_tol * sv[:, 0])
     if not allow_degenerate and degenerate.any():
