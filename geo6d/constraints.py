@@ -434,6 +434,11 @@ def solve_pose(
     if n_pos < MIN_POINTS:
         raise ValueError(f"expected at least {MIN_POINTS} points with positive weight, got {n_pos}")
     Wsum, S, qbar, ubar, M = _solver_moments(pts, ref.astype(np.float64), q, w)
+    if not np.isfinite(np.r_[Wsum, S, qbar, ubar, M.ravel()]).all():
+        raise ValueError(
+            "expected points, weights and 'dabc' whose moments fit in float64 (κ = Δd/(d d0) and x/d grow "
+            f"as 1/d), got min depth {float(pts[:, 2].min()):.3g}, max |dabc| {float(np.abs(q).max()):.3g}, "
+            f"max weight {float(w.max()):.3g}")
     tol = 1e3 * float(np.finfo(pts.dtype).eps) if tol is None else float(tol)
     reliable = True
     if kappa_variance is not None:

@@ -216,6 +216,10 @@ def test_solve_pose_degenerate_and_bad_weights():
         solve_pose(good, t0, q, -np.ones(10))
     with pytest.raises(ValueError, match=r"'weights' of shape \(10,\)"):
         solve_pose(good, t0, q, np.ones(9))
+    tiny = good.copy()
+    tiny[3, 2] = 1e-300  # κ ~ 1e300: S overflows (LAPACK would fail to converge)
+    with pytest.raises(ValueError, match=r"moments fit in float64 .* got min depth 1e-300"):
+        solve_pose(tiny, reference_point(good), q)
 
 
 def test_solve_pose_kappa_variance_option():
