@@ -149,8 +149,8 @@ def _why_missed(results: dict) -> list[str]:
                    f"{r(262_144, 'geo6d', PAR):.2f}× at 256k): a split crop finishes when its slower "
                    "thread does, and on a shared virtual machine the second thread may start late, "
                    "the effect measured under contention below.")
-                + " The default stays serial, for that contention: a data loader calls it from many "
-                "workers at once.")
+                + " The default stays serial for the contention measured below: a data loader calls it "
+                "from many workers at once.")
         bt = results["features"]["batch"]
         fresh, reused = _batch_speedups(bt)
         if reused <= 1.2:
@@ -165,9 +165,9 @@ def _why_missed(results: dict) -> list[str]:
             cells = ", ".join(f"B = {b}: {_us(next(iter(s.values())))} against {_us(s['open3d loop'])}" for b, s in slower)
             one = results["pose"].get("umeyama_one")
             split = "" if one is None else (
-                f" For one problem the call takes {_us(one['umeyama, one problem'])}, its compiled kernel "
-                f"alone {_us(one['its kernel alone'])}: the rest is the call's validation and result "
-                "building in Python.")
+                f" Timed side by side, one problem's call took {_us(one['umeyama, one problem'])} and its "
+                f"compiled kernel alone {_us(one['its kernel alone'])}: the rest is the call's validation "
+                "and result building in Python.")
             notes.append(
                 f"* **Umeyama vs a loop of Open3D is slower for small batches ({cells}).** Open3D's C++ "
                 "(Eigen) estimate of one problem costs about as much as our kernel's float64 moments, "

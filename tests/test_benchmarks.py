@@ -61,7 +61,7 @@ def test_readme_names_the_batches_where_open3d_wins(tmp_path):
     text = (tmp_path / "README.md").read_text()
     assert "| Umeyama B=1000 vs open3d loop | > 1× | 1.7× | met |" in text
     assert "slower for small batches (B = 1: 30 µs against 10 µs)" in text
-    assert "its compiled kernel alone 10 µs" in text and "From B = 100 on" in text
+    assert "compiled kernel alone 10 µs" in text and "From B = 100 on" in text
 
 
 def test_readme_says_when_the_thread_split_did_not_pay(tmp_path):
