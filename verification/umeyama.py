@@ -123,27 +123,20 @@ def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
     finite[b] = ok
     if not ok:
         return
+    mu_d = np.array([e0, e1, e2])
     v = 0.0
-    c00 = c01 = c02 = c10 = c11 = c12 = c20 = c21 = c22 = 0.0
+    c = np.zeros((3, 3))
     for n in range(N):
         s0 = S[b, n, 0] - m0
         s1 = S[b, n, 1] - m1
         s2 = S[b, n, 2] - m2
         w = wn[b, n]
         v += w * (s0 * s0 + s1 * s1 + s2 * s2)
-        d0 = w * (D[b, n, 0] - e0)
-        d1 = w * (D[b, n, 1] - e1)
-        d2 = w * (D[b, n, 2] - e2)
-        c00 += d0 * s0
-        c01 += d0 * s1
-        c02 += d0 * s2
-        c10 += d1 * s0
-        c11 += d1 * s1
-        c12 += d1 * s2
-        c20 += d2 * s0
-        c21 += d2 * s1
-        c22 += d2 * s2
-    c = np.array([[c00, c01, c02], [c10, c11, c12], [c20, c21, c22]])
+        for i in range(3):
+            di = w * (D[b, n, i] - mu_d[i])
+            c[i, 0] += di * s0
+            c[i, 1] += di * s1
+            c[i, 2] += di * s2
     if not (np.isfinite(v) and np.all(np.isfinite(c))):
         finite[b] = False  # finite input whose moments overflow: the caller reports it
         return
@@ -159,8 +152,8 @@ def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
         # tr(DS) = σ1 + σ2 ± σ3 ≥ 0, so c ≥ 0; c = 0 only when dst is coincident.
         k = (sig[0] + sig[1] + sign * sig[2]) / v
     scale[b] = k
-    for i, mi in ((0, e0), (1, e1), (2, e2)):
-        t[b, i] = mi - k * (R[b, i, 0] * m0 + R[b, i, 1] * m1 + R[b, i, 2] * m2)
+    for i in range(3):
+        t[b, i] = mu_d[i] - k * (R[b, i, 0] * m0 + R[b, i, 1] * m1 + R[b, i, 2] * m2)
     # One sum per coordinate: three independent chains instead of one.
     r0s = r1s = r2s = 0.0
     for n in range(N):
