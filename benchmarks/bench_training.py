@@ -21,8 +21,10 @@ def run(quick: bool = False) -> dict:
     import torch
 
     from geo6d.nn.losses import Geo6DLoss
-    from geo6d.nn.regressor import ablation_config, build_regressor
-    from geo6d.nn.train import TrainConfig, _batch, _to_tensors, load_data, train_step
+    from geo6d.nn.head import ModelConfig
+    from geo6d.nn.regressor import build_regressor
+    from geo6d.nn.batches import make_source
+    from geo6d.nn.train import TrainConfig, load_data, train_step
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -34,17 +36,18 @@ def run(quick: bool = False) -> dict:
     try:
         with tempfile.TemporaryDirectory() as tmp:
             splits = load_data(TrainConfig(data=data, cache_dir=tmp, out_dir=tmp))
-        tr = _to_tensors(splits["train"], "cpu")
-        batches = [_batch(tr, torch.arange(k * batch_size, (k + 1) * batch_size)) for k in range(n_batches)]
+        src = make_source(splits["train"], "cpu")
+        tr = src.batch(torch.arange(len(src)))
+        batches = [src.batch(torch.arange(k * batch_size, (k + 1) * batch_size)) for k in range(n_batches)]
         steps = {}
         for name, over in rows.items():
             torch.manual_seed(0)
-            mcfg = ablation_config("+ t0/(D·d0)", **over)
+            mcfg = ModelConfig(**over)  # the full Geo6D global host, then the row
             model = build_regressor(mcfg)
             model.fit_normalizer(tr["points"], tr["mask"], tr["R"], tr["t"], tr["rgb"], tr["roi"], tr["K"])
             opt = torch.optim.Adam(model.parameters(), lr=1e-3)
             cycle = itertools.cycle(batches)
-            loss_fn = Geo6DLoss(mcfg.lambda_geo)
+            loss_fn = Geo6DLoss.from_config(mcfg)
             steps[name] = (lambda m=model, o=opt, c=cycle, f=loss_fn: train_step(m, m, f, o, dict(next(c))))
         seconds = timeit_many(steps, repeat=11 if quick else 21, min_time=0.1 if quick else 0.25, warmup=3)
     finally:

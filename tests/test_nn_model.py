@@ -2,6 +2,8 @@
 the Geo6D plug-in, the reference regressor and its ablation switches."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -15,7 +17,7 @@ from geo6d.nn import losses as L  # noqa: E402
 from geo6d.nn.head import Geo6D, ModelConfig  # noqa: E402
 from geo6d.nn.regressor import ABLATIONS, TABLE5, TABLE6, PointNetBackbone, ablation_config, build_regressor  # noqa: E402
 from geo6d.nn.rotation import (matrix_to_rotation_6d, project_to_so3, quaternion_to_matrix,  # noqa: E402
-                               rotation_6d_to_matrix)
+                               ray_rotation, rotation_6d_to_matrix)
 
 torch.set_num_threads(1)
 
@@ -140,6 +142,27 @@ def _crops(seed=0, B=4, N=40):
     return pts, mask, rgb, R, t, roi, K
 
 
+def _expected_inputs(cfg, pts, mask, t0, rgb):
+    """The row's input channels recomputed from the channel definitions (DESIGN §4), per point."""
+    if cfg.frame == "allocentric":
+        Rr = ray_rotation(t0)
+        pts, t0 = torch.einsum("bji,bnj->bni", Rr, pts), torch.einsum("bji,bj->bi", Rr, t0)
+    x, x0 = pts, t0[:, None, :]
+    d, d0 = pts[..., 2:3], t0[:, None, 2:3]
+    base = {"absolute": x, "offset": x - x0,
+            "geo6d": torch.cat([x[..., :2] / d - x0[..., :2] / d0, d - d0], -1)}[cfg.inputs]
+    chans = [base]
+    if cfg.use_dd0:
+        chans.append(d * d0)
+    if cfg.use_t0_over_dd0:
+        chans.append(x0 / (d * d0))
+    if cfg.exact_kappa:
+        chans.append((d - d0) / (d * d0))
+    if cfg.rgb:
+        chans.append(rgb)
+    return torch.where(mask[..., None], torch.cat(chans, -1), torch.zeros(()).double())
+
+
 @pytest.mark.parametrize("name", list(ABLATIONS))
 def test_every_ablation_row_runs_and_selects_its_channels(name):
     cfg = ablation_config(name, width=16, hidden=16)
@@ -152,29 +175,70 @@ def test_every_ablation_row_runs_and_selects_its_channels(name):
     assert (out.dabc is not None) == cfg.geo_head
     t0 = F.reference_point(pts, mask, cfg.strategy, roi=roi, K=K)
     assert torch.allclose(out.t0, t0)
-    raw = model.raw_inputs(pts, mask, t0, rgb)
-    assert raw.shape[-1] == cfg.in_channels
-    full = F.camera_features(pts, t0, mask, cfg.inputs, exact=cfg.inputs == "geo6d")
-    assert torch.equal(raw[..., : len(cfg.channels)], full[..., cfg.channels])
-    if cfg.rgb:
-        assert torch.equal(raw[..., -3:][mask], rgb[mask])
+    P, t0f, _ = model.to_frame(pts, t0)
+    raw = model.raw_inputs(P, mask, t0f, rgb)
+    assert raw.shape[-1] == cfg.in_channels == len(cfg.channel_names) + 3 * cfg.rgb
+    assert torch.allclose(raw, _expected_inputs(cfg, pts, mask, t0, rgb), atol=1e-12)
     # translation: offset mode adds t0 back
     if cfg.translation_mode == "offset":
         assert torch.allclose(out.t_head, out.dt + t0)
     else:
         assert torch.allclose(out.t_head, out.dt)
-    # the Geo head is off at inference
+    # the Geo head is off at inference unless the pose comes from it
     model.eval()
-    assert model(pts, mask, rgb, roi, K).dabc is None
+    assert (model(pts, mask, rgb, roi, K).dabc is None) == (cfg.pose_source == "head")
 
 
 def test_table_rows_follow_the_paper():
-    assert [ablation_config(n).inputs for n in TABLE5] == ["absolute", "offset", "geo6d", "geo6d", "geo6d"]
-    assert [len(ablation_config(n).channels) for n in TABLE5] == [3, 3, 3, 4, 7]
-    assert [ablation_config(n).geo_head for n in TABLE5] == [False, False, True, True, True]
-    assert ablation_config("absolute XYD").translation_mode == "absolute"
-    assert {ablation_config(n).strategy for n in TABLE6} == {"mean", "roi_center_mean_depth", "roi_center_nearest_depth"}
-    assert ablation_config("+ exact κ").in_channels == 8 and ablation_config("+ RGB").in_channels == 10
+    """Each row against the paper's definition (Table 5 of Chen et al. 2024), one switch per step."""
+    c = {n: ablation_config(n) for n in ABLATIONS}
+    names = lambda n: c[n].channel_names  # noqa: E731
+    assert names("(1) absolute XYD") == ["x", "y", "d"] and c["(1) absolute XYD"].translation_mode == "absolute"
+    assert names("(1) offset XYD") == ["x−x0", "y−y0", "d−d0"] and c["(1) offset XYD"].translation_mode == "offset"
+    assert not c["(1) absolute XYD"].geo_head and not c["(1) offset XYD"].geo_head
+    for n, target in (("(2) + Geo head a", "absolute"), ("(2) + Geo head a−a0", "offset"),
+                      ("(2) + Geo head ΔABC", "relative")):
+        assert names(n) == names("(1) offset XYD") and c[n].geo_head and c[n].geo_target == target
+    assert names("(3) vanilla XYD + D·d0") == ["x−x0", "y−y0", "d−d0", "d·d0"]
+    assert names("(3) proposed ΔXYD + D·d0") == ["Δx", "Δy", "Δd", "d·d0"]
+    assert names("(4) + t0/(D·d0)") == ["Δx", "Δy", "Δd", "d·d0", "x0/(d·d0)", "y0/(d·d0)", "d0/(d·d0)"]
+    for n in ("(3) vanilla XYD + D·d0", "(3) proposed ΔXYD + D·d0", "(4) + t0/(D·d0)"):
+        assert c[n].geo_head and c[n].geo_target == "relative"
+    # RGB on in every row but (5), which is (4) without it
+    assert all(c[n].rgb for n in ABLATIONS if n != "(5) − RGB") and not c["(5) − RGB"].rgb
+    assert replace(c["(5) − RGB"], rgb=True) == c["(4) + t0/(D·d0)"]
+    # consecutive rows of the ladder differ in exactly one thing
+    def diff(a, b):
+        return {k for k in c[a].to_dict() if c[a].to_dict()[k] != c[b].to_dict()[k]}
+    assert diff("(1) absolute XYD", "(1) offset XYD") == {"inputs", "translation"}  # x vs x − t0 (and its t)
+    assert diff("(1) offset XYD", "(2) + Geo head ΔABC") == {"geo_head"}
+    assert diff("(2) + Geo head ΔABC", "(3) vanilla XYD + D·d0") == {"dd0"}
+    assert diff("(3) vanilla XYD + D·d0", "(3) proposed ΔXYD + D·d0") == {"inputs"}
+    assert diff("(3) proposed ΔXYD + D·d0", "(4) + t0/(D·d0)") == {"t0_over_dd0"}
+    assert {c[n].strategy for n in TABLE6} == {"mean", "roi_center_mean_depth", "roi_center_nearest_depth"}
+    assert all(diff(n, "(4) + t0/(D·d0)") <= {"strategy"} for n in TABLE6)
+    assert diff("pose from solver", "(4) + t0/(D·d0)") == {"pose_source"}
+    assert diff("+ exact κ", "(4) + t0/(D·d0)") == {"exact_kappa"} and c["+ exact κ"].in_channels == 11
+    assert diff("allocentric (4)", "(4) + t0/(D·d0)") == {"frame"}
+    assert diff("allocentric offset XYD + Geo ΔABC", "(2) + Geo head ΔABC") == {"frame"}
+
+
+def test_any_switch_combination_is_honoured_or_refused():
+    # dd0 / t0/(d·d0) / κ with offset or absolute inputs are honoured (the paper's row 3 needs it)
+    assert ModelConfig(inputs="offset", dd0=True).channel_names[-1] == "d·d0"
+    assert ModelConfig(inputs="absolute", t0_over_dd0=True, exact_kappa=True).in_channels == 3 + 3 + 1
+    assert ModelConfig(inputs="geo6d", dd0=False).channel_names == ["Δx", "Δy", "Δd", "x0/(d·d0)", "y0/(d·d0)",
+                                                                     "d0/(d·d0)"]
+    with pytest.raises(ValueError, match="geo_head=True for geo_target"):
+        ModelConfig(geo_head=False, geo_target="offset")
+    with pytest.raises(ValueError, match="geo_head=True for lambda_geo"):
+        ModelConfig(geo_head=False, lambda_geo=0.5)
+    with pytest.raises(ValueError, match="translation 'offset' for frame 'allocentric'"):
+        ModelConfig(inputs="absolute", frame="allocentric")
+    with pytest.raises(ValueError, match="'host'"):
+        ModelConfig(host="cnn")
+    with pytest.raises(ValueError, match="'dd0' as True, False or None"):
+        ModelConfig(dd0=1)
 
 
 class _ExactGeo(torch.nn.Module):
@@ -239,8 +303,6 @@ def test_plugin_wraps_any_backbone_and_learns():
 def test_config_validation():
     with pytest.raises(ValueError, match="'inputs'"):
         ModelConfig(inputs="xyz")
-    with pytest.raises(ValueError, match="exact_kappa=False"):
-        ModelConfig(inputs="offset", exact_kappa=True)
     with pytest.raises(ValueError, match="geo_target='relative'"):
         ModelConfig(geo_target="absolute", pose_source="solver")
     with pytest.raises(ValueError, match="unknown"):

@@ -138,12 +138,16 @@ def test_cli_precedence(tmp_path):
     cli.register(sub)
     f = tmp_path / "c.json"
     f.write_text(json.dumps({"epochs": 7, "model": {"width": 32, "lambda_geo": 0.5}, "data": {"n_train": 10}}))
-    args = p.parse_args(["train", "--config", str(f), "--row", "offset", "--lambda-geo", "2", "--n-train", "20",
+    args = p.parse_args(["train", "--config", str(f), "--row", "(2) + Geo head ΔABC", "--lambda-geo", "2", "--n-train", "20",
                          "--train-fraction", "0.1", "--out", str(tmp_path / "o")])
     cfg = cli.config_from_args(args)
     assert cfg.epochs == 7 and cfg.train_fraction == 0.1 and cfg.data["n_train"] == 20
     m = cfg.model_config
-    assert m.inputs == "offset" and not m.geo_head and m.width == 32 and m.lambda_geo == 2.0
+    assert m.inputs == "offset" and m.geo_head and m.width == 32 and m.lambda_geo == 2.0
+    # a switch the row cannot honour is refused, never ignored
+    args = p.parse_args(["train", "--row", "(1) offset XYD", "--lambda-geo", "2"])
+    with pytest.raises(ValueError, match="geo_head=True for lambda_geo"):
+        cli.config_from_args(args)
     with pytest.raises(ValueError, match="train_fraction"):
         TrainConfig(train_fraction=0.0)
 

@@ -39,6 +39,7 @@ import numpy as np
 from .._config import DictConfig
 
 __all__ = ["build_crop", "SyntheticConfig", "PoseData", "generate", "load_or_generate", "load", "save", "SPLITS",
+           "BENCHMARKS", "load_benchmark",
            "BASE_K", "load_bop_models"]
 
 SPLITS = ("train", "test", "gap")
@@ -381,3 +382,21 @@ def load_or_generate(cfg: SyntheticConfig | None = None, cache_dir: str | os.Pat
         print(f"[synthetic] rendered {sum(len(s) for s in splits.values())} crops in "
               f"{time.perf_counter() - t0:.1f} s -> {path}")
     return splits
+
+
+#: The benchmarks by name: the point-subset one of this module and the image-grid,
+#: LM-O-like one of :mod:`geo6d.data.lmo_like` (the dense host needs grids).
+BENCHMARKS = ("points", "lmo_like")
+
+
+def load_benchmark(name: str, config: dict | None = None, cache_dir: str | os.PathLike | None = None, *,
+                   progress: bool = False, verbose: bool = False) -> dict:
+    """The cached splits of benchmark ``name`` (:data:`BENCHMARKS`) with config fields ``config``."""
+    if name not in BENCHMARKS:
+        raise ValueError(f"expected a benchmark in {BENCHMARKS}, got {name!r}")
+    if name == "points":
+        return load_or_generate(SyntheticConfig.from_dict(config or {}), cache_dir, progress=progress, verbose=verbose)
+    from . import lmo_like
+
+    return lmo_like.load_or_generate(lmo_like.LmoLikeConfig.from_dict(config or {}), cache_dir, progress=progress,
+                                     verbose=verbose)

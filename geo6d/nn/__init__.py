@@ -22,7 +22,7 @@ Minimal use with your own network::
     model.fit_normalizer(points, mask, R, t)          # training statistics
     out = model(points, mask)                         # out.R, out.t, out.dabc
     batch["geo_target"] = model.geo_target(points, mask, R, t, out.t0)
-    loss, logs = Geo6DLoss(cfg.lambda_geo)(out, batch)
+    loss, logs = Geo6DLoss.from_config(cfg)(out, batch)
 """
 from __future__ import annotations
 

@@ -20,11 +20,11 @@ __all__ = ["register", "main", "config_from_args"]
 _MODEL_FLAGS = {  # flag dest -> ModelConfig field
     "inputs": "inputs", "strategy": "strategy", "translation": "translation", "geo_target": "geo_target",
     "lambda_geo": "lambda_geo", "rotation": "rotation", "width": "width", "hidden": "hidden",
-    "pose_source": "pose_source",
+    "pose_source": "pose_source", "host": "host", "frame": "frame", "input_scaling": "input_scaling",
 }
 _DATA_FLAGS = {"n_train": "n_train", "n_test": "n_test", "n_gap": "n_gap", "n_points": "n_points",
                "models_dir": "models_dir", "rotation_range": "rotation_range", "data_seed": "seed"}
-_TRAIN_FLAGS = ("epochs", "batch_size", "lr", "seed", "device", "threads", "train_fraction", "cache_dir")
+_TRAIN_FLAGS = ("epochs", "batch_size", "lr", "seed", "device", "threads", "train_fraction", "cache_dir", "benchmark")
 
 
 def _add_model_flags(p: argparse.ArgumentParser) -> None:
@@ -33,7 +33,10 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model (ablation switches; default: full Geo6D)")
     g.add_argument("--row", choices=list(ABLATIONS), help="start from this ablation row of Tables 5-6")
     g.add_argument("--inputs", choices=("geo6d", "offset", "absolute"))
+    g.add_argument("--dd0", dest="dd0", action="store_true", default=None, help="add the d·d0 channel (any inputs)")
     g.add_argument("--no-dd0", dest="dd0", action="store_false", default=None, help="drop the d·d0 channel")
+    g.add_argument("--t0-over-dd0", dest="t0_over_dd0", action="store_true", default=None,
+                   help="add the t0/(d·d0) channels (any inputs)")
     g.add_argument("--no-t0-over-dd0", dest="t0_over_dd0", action="store_false", default=None,
                    help="drop the t0/(d·d0) channels")
     g.add_argument("--exact-kappa", action="store_true", default=None, help="add the exact κ channel")
@@ -48,11 +51,16 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--width", type=int)
     g.add_argument("--hidden", type=int)
     g.add_argument("--pose-source", choices=("head", "solver", "fused"))
+    g.add_argument("--host", choices=("global", "dense"), help="global PointNet or the dense ES6D-style CNN")
+    g.add_argument("--frame", choices=("camera", "allocentric"), help="the crop's input frame")
+    g.add_argument("--input-scaling", choices=("standardised", "raw"))
 
 
 def _add_data_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("data (synthetic benchmark, rendered once and cached)")
     g.add_argument("--data", dest="data_path", help="an .npz written by geo6d.data.synthetic.save")
+    g.add_argument("--benchmark", choices=("points", "lmo_like"),
+                   help="the point-subset benchmark or the LM-O-like image-grid one (dense host)")
     g.add_argument("--cache-dir", help="render cache folder (default $GEO6D_CACHE or ~/.cache/geo6d)")
     g.add_argument("--n-train", type=int)
     g.add_argument("--n-test", type=int)
@@ -115,7 +123,8 @@ def _cmd_eval(args) -> int:
 
     from geo6d import metrics
 
-    from .train import (_atomic_write_text, _to_tensors, accuracy_curve, evaluate, load_data,
+    from .batches import make_source
+    from .train import (_atomic_write_text, accuracy_curve, evaluate, load_data,
                         model_from_checkpoint, plot_accuracy_curves)
 
     if getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None):
@@ -135,7 +144,7 @@ def _cmd_eval(args) -> int:
         if s not in splits:
             print(f"error: expected a split in {sorted(splits)}, got {s!r}", file=sys.stderr)
             return 2
-        r = evaluate(model, _to_tensors(splits[s], args.device), pose_source=args.pose_source)
+        r = evaluate(model, make_source(splits[s], args.device), pose_source=args.pose_source)
         curves[s] = accuracy_curve(r["errors"], r["diameters"])
         report[s] = {"acc": r["acc"], "adds_mean": r["adds_mean"], "rot_part": r["rot_part"],
                      "trans_part": r["trans_part"], "n": int(len(r["errors"])),

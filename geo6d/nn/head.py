@@ -26,31 +26,48 @@ import torch
 from torch import nn
 
 from . import functional as F
-from .rotation import REPRESENTATIONS, project_to_so3, rotation_dim, to_matrix
+from .rotation import REPRESENTATIONS, project_to_so3, ray_rotation, rotation_dim, to_matrix
 from .._config import DictConfig
 
-__all__ = ["ModelConfig", "Geo6DOutput", "Geo6DHead", "Geo6D", "masked_pool", "GEO_TARGETS", "POSE_SOURCES"]
+__all__ = ["ModelConfig", "Geo6DOutput", "Geo6DHead", "Geo6D", "masked_pool", "GEO_TARGETS", "POSE_SOURCES", "HOSTS",
+           "FRAMES", "SCALINGS"]
 
 #: Geo-head targets; "relative" is the paper's name for ΔABC (kind "geo6d").
 GEO_TARGETS = ("relative", "offset", "absolute")
 _GEO_KIND = {"relative": "geo6d", "offset": "offset", "absolute": "absolute"}
 POSE_SOURCES = ("head", "solver", "fused")
+HOSTS = ("global", "dense")
+FRAMES = ("camera", "allocentric")
+SCALINGS = ("standardised", "raw")
 
 
 @dataclass
 class ModelConfig(DictConfig):
-    """Every ablation switch of the paper's Tables 5–6 (defaults: full Geo6D).
+    """Every ablation switch of the paper's Tables 5–6 (defaults: full Geo6D, global host).
+
+    Every combination of switches is honoured or refused; none is silently ignored.
 
     Attributes
     ----------
     inputs : {"geo6d", "offset", "absolute"}
-        Camera-frame input kind (:func:`geo6d.camera_features`).
-    dd0, t0_over_dd0 : bool
-        Keep the ``d·d0`` channel / the three ``t0/(d·d0)`` channels (geo6d only).
+        The three base channels: ``Δx, Δy, Δd`` (:func:`geo6d.camera_features` kind
+        "geo6d"), the vanilla offset ``x − t0``, or the absolute ``x``.
+    dd0, t0_over_dd0 : bool or None
+        Append the ``d·d0`` channel / the three ``t0/(d·d0)`` channels.  ``None`` (default):
+        on for ``inputs="geo6d"``, off otherwise; ``True`` adds them to any base (the paper's
+        row (3) "vanilla XYD + D·d0" is ``inputs="offset", dd0=True``).
     exact_kappa : bool
-        Append ``κ = Δd/(d·d0)`` (geo6d only).
+        Append ``κ = Δd/(d·d0)``, the exact coefficient of ``t`` (any base).
     rgb : bool
         Concatenate per-point RGB (0–1) to the inputs.
+    frame : {"camera", "allocentric"}
+        ``"allocentric"`` rotates each crop by ``R_rayᵀ`` (:func:`geo6d.nn.rotation.ray_rotation`:
+        the ray through ``t0`` becomes the optical axis) before the features are computed,
+        regresses the rotation and ``Δt`` in that frame and rotates them back.  The identity
+        holds in any rotated frame (it is algebra on ``x = R a + t``), so the Geo head keeps
+        its meaning, while the channels that carry the crop's lateral position (``x0/d0``,
+        ``t0/(d·d0)``'s x, y) become 0: a lateral shift changes the inputs only through the
+        perspective of occlusion and sampling.
     strategy : str
         Reference-point strategy (:data:`geo6d.STRATEGIES`).
     translation : {"offset", "absolute", "auto"}
@@ -58,57 +75,87 @@ class ModelConfig(DictConfig):
     geo_head : bool
         Train with the per-point Geo head.
     geo_target : {"relative", "offset", "absolute"}
-        Its target: ΔABC, ``a_i − a_0`` or ``a_i``.
-    lambda_geo : float
-        Weight λ of the Geo loss.
-    rotation : {"6d", "quaternion"}
+        Its target: ΔABC, ``a_i − a_0`` or ``a_i`` (needs ``geo_head``).
+    lambda_geo : float or None
+        Weight λ of the Geo loss; ``None`` = 1.0 (the official weight).  Needs ``geo_head``.
+    rotation : {"6d", "quaternion"}; ``None`` = quaternion for the dense host (as the
+        paper's hosts), 6D for the global one.
+    host : {"global", "dense"}
+        ``"global"``: the PointNet of :mod:`geo6d.nn.regressor` with one pooled pose;
+        ``"dense"``: the ES6D-style CNN of :mod:`geo6d.nn.dense` (points must be an S×S grid).
+    input_scaling : {"standardised", "raw"} or None
+        Standardise each input channel with training statistics, or feed the raw channels
+        (the official code); ``None`` = raw for the dense host, standardised for the global.
     width, hidden : int
         Backbone feature width and head hidden width.
     pose_source : {"head", "solver", "fused"}
         Which pose inference returns (solver/fused need ``geo_target == "relative"``).
+    score_weight, top_k, loss_pixels, loss_model_points :
+        Dense host: ``w`` of the loss ``mean(ADD·s − w log s)``, the k of the inference rule,
+        the valid pixels per crop and the model points the loss uses.
     """
 
     inputs: str = "geo6d"
-    dd0: bool = True
-    t0_over_dd0: bool = True
+    dd0: bool | None = None
+    t0_over_dd0: bool | None = None
     exact_kappa: bool = False
     rgb: bool = False
+    frame: str = "camera"
     strategy: str = "mean"
     translation: str = "auto"
     geo_head: bool = True
     geo_target: str = "relative"
-    lambda_geo: float = 1.0
-    rotation: str = "6d"
+    lambda_geo: float | None = None
+    rotation: str | None = None
+    host: str = "global"
+    input_scaling: str | None = None
     width: int = 128
     hidden: int = 128
     pose_source: str = "head"
+    score_weight: float = 0.01
+    top_k: int = 32
+    loss_pixels: int = 48
+    loss_model_points: int = 128
 
     def __post_init__(self):
-        if self.inputs not in F.KINDS:
-            raise ValueError(f"expected 'inputs' in {F.KINDS}, got {self.inputs!r}")
-        # dd0 / t0_over_dd0 select geo6d channels and are ignored for the other kinds
-        if self.inputs != "geo6d" and self.exact_kappa:
-            raise ValueError(f"expected exact_kappa=False for inputs {self.inputs!r} (a geo6d channel), got True")
-        if self.strategy not in F.STRATEGIES:
-            raise ValueError(f"expected 'strategy' in {F.STRATEGIES}, got {self.strategy!r}")
-        if self.translation not in ("offset", "absolute", "auto"):
-            raise ValueError(f"expected 'translation' in ('offset', 'absolute', 'auto'), got {self.translation!r}")
-        if self.geo_target not in GEO_TARGETS:
-            raise ValueError(f"expected 'geo_target' in {GEO_TARGETS}, got {self.geo_target!r}")
-        if self.rotation not in REPRESENTATIONS:
-            raise ValueError(f"expected 'rotation' in {REPRESENTATIONS}, got {self.rotation!r}")
-        if self.pose_source not in POSE_SOURCES:
-            raise ValueError(f"expected 'pose_source' in {POSE_SOURCES}, got {self.pose_source!r}")
+        def choice(name, options):
+            if getattr(self, name) not in options:
+                raise ValueError(f"expected '{name}' in {options}, got {getattr(self, name)!r}")
+
+        choice("inputs", F.KINDS)
+        choice("host", HOSTS)
+        choice("frame", FRAMES)
+        choice("strategy", F.STRATEGIES)
+        choice("translation", ("offset", "absolute", "auto"))
+        choice("geo_target", GEO_TARGETS)
+        choice("pose_source", POSE_SOURCES)
+        if self.rotation is not None:
+            choice("rotation", REPRESENTATIONS)
+        if self.input_scaling is not None:
+            choice("input_scaling", SCALINGS)
+        for name in ("dd0", "t0_over_dd0"):
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, bool):
+                raise ValueError(f"expected '{name}' as True, False or None, got {v!r}")
+        if not self.geo_head and self.geo_target != "relative":
+            raise ValueError(f"expected geo_head=True for geo_target {self.geo_target!r} (a Geo-head target), got False")
+        if not self.geo_head and self.lambda_geo is not None:
+            raise ValueError(f"expected geo_head=True for lambda_geo={self.lambda_geo} (the Geo loss weight), got False")
         if self.pose_source != "head" and not (self.geo_head and self.geo_target == "relative"):
             raise ValueError(
                 f"expected geo_head=True and geo_target='relative' for pose_source {self.pose_source!r} "
                 f"(the solver needs ΔABC), got geo_head={self.geo_head}, geo_target={self.geo_target!r}"
             )
-        if not float(self.lambda_geo) >= 0:
+        if self.frame == "allocentric" and self.translation_mode != "offset":
+            raise ValueError("expected translation 'offset' for frame 'allocentric' (Δt is regressed in the "
+                             f"crop's frame), got {self.translation_mode!r}")
+        if self.lambda_geo is not None and not float(self.lambda_geo) >= 0:
             raise ValueError(f"expected a non-negative 'lambda_geo', got {self.lambda_geo}")
-        for name in ("width", "hidden"):
+        for name in ("width", "hidden", "top_k", "loss_pixels", "loss_model_points"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"expected a positive '{name}', got {getattr(self, name)}")
+        if not float(self.score_weight) >= 0:
+            raise ValueError(f"expected a non-negative 'score_weight', got {self.score_weight}")
 
     @property
     def translation_mode(self) -> str:
@@ -117,26 +164,53 @@ class ModelConfig(DictConfig):
         return "absolute" if self.inputs == "absolute" else "offset"
 
     @property
-    def channels(self) -> list[int]:
-        """Indices kept from :func:`geo6d.nn.functional.camera_features` (kind ``inputs``)."""
-        if self.inputs != "geo6d":
-            return [0, 1, 2]
-        idx = [0, 1, 2] + ([3] if self.dd0 else []) + ([4, 5, 6] if self.t0_over_dd0 else [])
-        return idx + ([7] if self.exact_kappa else [])
+    def use_dd0(self) -> bool:
+        return self.inputs == "geo6d" if self.dd0 is None else self.dd0
+
+    @property
+    def use_t0_over_dd0(self) -> bool:
+        return self.inputs == "geo6d" if self.t0_over_dd0 is None else self.t0_over_dd0
+
+    @property
+    def rotation_repr(self) -> str:
+        return self.rotation or ("quaternion" if self.host == "dense" else "6d")
+
+    @property
+    def scaling(self) -> str:
+        return self.input_scaling or ("raw" if self.host == "dense" else "standardised")
+
+    @property
+    def geo_weight(self) -> float:
+        return 1.0 if self.lambda_geo is None else float(self.lambda_geo)
+
+    @property
+    def channel_names(self) -> list[str]:
+        """The input channels in order (before RGB)."""
+        base = {"geo6d": ["Δx", "Δy", "Δd"], "offset": ["x−x0", "y−y0", "d−d0"], "absolute": ["x", "y", "d"]}
+        names = list(base[self.inputs])
+        if self.use_dd0:
+            names.append("d·d0")
+        if self.use_t0_over_dd0:
+            names += ["x0/(d·d0)", "y0/(d·d0)", "d0/(d·d0)"]
+        if self.exact_kappa:
+            names.append("κ")
+        return names
 
     @property
     def in_channels(self) -> int:
-        return len(self.channels) + (3 if self.rgb else 0)
-
+        return len(self.channel_names) + (3 if self.rgb else 0)
 
 
 class Geo6DOutput(NamedTuple):
-    """What :class:`Geo6D` returns (batch B, points N).
+    """What :class:`Geo6D` returns (batch B, points N), all in the camera frame.
 
     R (B,3,3), t (B,3): the pose (from ``pose_source``); t0 (B,3); dt (B,3) the
-    translation head's output in metres (``Δt`` or ``t``); rot (B,6|4) raw
-    rotation output; dabc (B,N,3) Geo head output or None; R_head, t_head: the
-    heads' pose; solver: a :class:`~geo6d.nn.functional.TorchPoseSolution` or None.
+    translation head's ``Δt`` (or ``t``) in metres; rot: raw rotation output (B,6|4), or
+    per pixel (B,N,6|4) for the dense host; dabc (B,N,3) Geo head output (in the crop's
+    frame) or None; R_head, t_head: the heads' pose; solver: a
+    :class:`~geo6d.nn.functional.TorchPoseSolution` (in the crop's frame) or None;
+    dense host only (else None): R_pix (B,N,3,3), t_pix (B,N,3) per-pixel poses and
+    score (B,N) per-pixel confidences in (0, 1).
     """
 
     R: torch.Tensor
@@ -148,6 +222,9 @@ class Geo6DOutput(NamedTuple):
     R_head: torch.Tensor
     t_head: torch.Tensor
     solver: F.TorchPoseSolution | None
+    R_pix: torch.Tensor | None = None
+    t_pix: torch.Tensor | None = None
+    score: torch.Tensor | None = None
 
 
 def masked_pool(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -194,17 +271,26 @@ class Geo6D(nn.Module):
         ``backbone(inputs (B,N,C), mask (B,N)) -> (B,N,feat_dim)``, C = ``config.in_channels``.
     feat_dim : int
     config : ModelConfig
+        ``host="dense"`` uses :class:`geo6d.nn.dense.DenseHead` (per-pixel pose, vote and
+        confidence), ``"global"`` :class:`Geo6DHead`.
 
     Call ``fit_normalizer`` on training batches before training (or load a
-    checkpoint): inputs and targets are standardised with its statistics.
+    checkpoint): inputs (when ``config.scaling == "standardised"``) and targets are
+    scaled with its statistics.
     """
 
     def __init__(self, backbone: nn.Module, feat_dim: int, config: ModelConfig | None = None):
         super().__init__()
         self.config = config or ModelConfig()
+        c = self.config
         self.backbone = backbone
-        self.head = Geo6DHead(feat_dim, self.config.hidden, self.config.rotation, self.config.geo_head)
-        C = self.config.in_channels
+        if c.host == "dense":
+            from .dense import DenseHead
+
+            self.head = DenseHead(feat_dim, c.hidden, c.rotation_repr, c.geo_head)
+        else:
+            self.head = Geo6DHead(feat_dim, c.hidden, c.rotation_repr, c.geo_head)
+        C = c.in_channels
         self.register_buffer("in_mean", torch.zeros(C))
         self.register_buffer("in_std", torch.ones(C))
         self.register_buffer("t_mean", torch.zeros(3))
@@ -215,11 +301,27 @@ class Geo6D(nn.Module):
     def reference(self, points, mask, roi=None, K=None) -> torch.Tensor:
         return F.reference_point(points, mask, self.config.strategy, roi=roi, K=K)
 
+    def to_frame(self, points, t0):
+        """``(points', t0', R_ray)``: the crop in its input frame (``R_ray`` None for the camera frame)."""
+        if self.config.frame == "camera":
+            return points, t0, None
+        Rr = ray_rotation(t0)
+        return torch.einsum("bji,bnj->bni", Rr, points), torch.einsum("bji,bj->bi", Rr, t0), Rr
+
     def raw_inputs(self, points, mask, t0, rgb=None) -> torch.Tensor:
-        """(B,N,C) unstandardised input channels (0 at padded points)."""
+        """(B,N,C) unscaled input channels (``config.channel_names``, then RGB) of points
+        already in the input frame; 0 at padded points."""
         c = self.config
-        feats = F.camera_features(points, t0, mask, c.inputs, exact=c.exact_kappa and c.inputs == "geo6d")
-        feats = feats[..., c.channels]
+        feats = [F.camera_features(points, t0, mask, c.inputs)[..., :3]]
+        if c.use_dd0 or c.use_t0_over_dd0 or c.exact_kappa:
+            g = F.camera_features(points, t0, mask, "geo6d", exact=c.exact_kappa)
+            if c.use_dd0:
+                feats.append(g[..., 3:4])
+            if c.use_t0_over_dd0:
+                feats.append(g[..., 4:7])
+            if c.exact_kappa:
+                feats.append(g[..., 7:8])
+        feats = torch.cat(feats, -1)
         if c.rgb:
             if rgb is None:
                 raise ValueError("expected 'rgb' (B, N, 3) for a model with config.rgb=True, got None")
@@ -232,17 +334,31 @@ class Geo6D(nn.Module):
         return F.translation_target(t, t0) if self.config.translation_mode == "offset" else t
 
     def geo_target(self, points, mask, R, t, t0) -> torch.Tensor:
-        """(B,N,3) the Geo head's target (``config.geo_target``)."""
-        return F.object_targets(points, R, t, t0, mask, _GEO_KIND[self.config.geo_target])
+        """(B,N,3) the Geo head's target (``config.geo_target``) in the crop's input frame;
+        ``points``, ``R``, ``t`` and ``t0`` in the camera frame."""
+        P, t0f, Rr = self.to_frame(points, t0)
+        if Rr is not None:
+            R, t = Rr.mT @ R, torch.einsum("bji,bj->bi", Rr, t)
+        return F.object_targets(P, R, t, t0f, mask, _GEO_KIND[self.config.geo_target])
+
+    def _translation_stats(self, P, mask, t_f, t0f):
+        """What the translation output is scaled by: Δt (global, offset), t (absolute) or the
+        per-pixel vote residual ``t − x_i`` (dense, offset)."""
+        if self.config.host == "dense" and self.config.translation_mode == "offset":
+            return (t_f[:, None, :] - P)[mask]
+        return self.translation_target(t_f, t0f)
 
     @torch.no_grad()
     def fit_normalizer(self, points, mask, R, t, rgb=None, roi=None, K=None) -> None:
         """Fit the per-channel input statistics and the target scales on training data."""
         t0 = self.reference(points, mask, roi, K)
-        x = self.raw_inputs(points, mask, t0, rgb)[mask]
-        self.in_mean.copy_(x.mean(0).to(self.in_mean))
-        self.in_std.copy_(x.std(0).clamp_min(1e-6).to(self.in_std))
-        dt = self.translation_target(t, t0)
+        P, t0f, Rr = self.to_frame(points, t0)
+        t_f = t if Rr is None else torch.einsum("bji,bj->bi", Rr, t)
+        if self.config.scaling == "standardised":
+            x = self.raw_inputs(P, mask, t0f, rgb)[mask]
+            self.in_mean.copy_(x.mean(0).to(self.in_mean))
+            self.in_std.copy_(x.std(0).clamp_min(1e-6).to(self.in_std))
+        dt = self._translation_stats(P, mask, t_f, t0f)
         self.t_mean.copy_(dt.mean(0).to(self.t_mean))
         self.t_std.copy_(dt.std(0).clamp_min(1e-6).to(self.t_std) if dt.shape[0] > 1 else torch.ones(3))
         g = self.geo_target(points, mask, R, t, t0)[mask]
@@ -255,7 +371,8 @@ class Geo6D(nn.Module):
 
         Parameters
         ----------
-        points : (B,N,3) camera-frame points (metres); mask : (B,N) bool
+        points : (B,N,3) camera-frame points (metres); mask : (B,N) bool.  The dense host
+            takes an S×S grid in row-major order (N = S²), mask = the valid pixels.
         rgb : (B,N,3) in [0, 1] when ``config.rgb``; roi (B,4), K: for ROI strategies
         with_geo : evaluate the Geo head (default: in training mode, or when the pose needs it)
         pose_source : override ``config.pose_source``
@@ -271,17 +388,32 @@ class Geo6D(nn.Module):
         if with_geo is None:
             with_geo = self.training or source != "head"
         t0 = self.reference(points, mask, roi, K)
-        x = (self.raw_inputs(points, mask, t0, rgb) - self.in_mean) / self.in_std
+        P, t0f, Rr = self.to_frame(points, t0)
+        x = (self.raw_inputs(P, mask, t0f, rgb) - self.in_mean) / self.in_std
         x = torch.where(mask[..., None], x, torch.zeros_like(x))
         feats = self.backbone(x.to(self.in_mean.dtype), mask)
-        dt_n, rot, geo_n = self.head(feats, mask, with_geo)
-        dt = (dt_n * self.t_std + self.t_mean).to(points.dtype)
-        R_head = to_matrix(rot, c.rotation).to(points.dtype)
-        t_head = F.recover_translation(dt, t0) if c.translation_mode == "offset" else dt
+        R_pix = t_pix = score = None
+        if c.host == "dense":
+            from .dense import dense_pose
+
+            from .dense import grid_side
+
+            rot, tr, logit, geo_n = self.head(feats, grid_side(points.shape[1]), with_geo)
+            R_pix = to_matrix(rot, c.rotation_repr).to(points.dtype)
+            o = (tr * self.t_std + self.t_mean).to(points.dtype)
+            t_pix = P + o if c.translation_mode == "offset" else o  # the vote: own point + head output
+            score = torch.sigmoid(logit).to(points.dtype)
+            R_head, t_head = dense_pose(R_pix, t_pix, score, mask, c.top_k)
+            dt = t_head - t0f if c.translation_mode == "offset" else t_head
+        else:
+            dt_n, rot, geo_n = self.head(feats, mask, with_geo)
+            dt = (dt_n * self.t_std + self.t_mean).to(points.dtype)
+            R_head = to_matrix(rot, c.rotation_repr).to(points.dtype)
+            t_head = F.recover_translation(dt, t0f) if c.translation_mode == "offset" else dt
         dabc = None if geo_n is None else (geo_n * self.geo_std).to(points.dtype)
         R, t, solver = R_head, t_head, None
         if source != "head":
-            solver = F.solve_pose(points, t0, dabc, mask)
+            solver = F.solve_pose(P, t0f, dabc, mask)
             ok = solver.observable[:, None]
             if source == "solver":
                 R = solver.R
@@ -289,4 +421,11 @@ class Geo6D(nn.Module):
             else:
                 R = project_to_so3(R_head + solver.R)
                 t = torch.where(ok, 0.5 * (t_head + torch.nan_to_num(solver.t)), t_head)
-        return Geo6DOutput(R, t, t0, dt, rot, dabc, R_head, t_head, solver)
+        if Rr is not None:  # back from the crop's frame to the camera's
+            R, R_head = Rr @ R, Rr @ R_head
+            t, t_head = torch.einsum("bij,bj->bi", Rr, t), torch.einsum("bij,bj->bi", Rr, t_head)
+            dt = torch.einsum("bij,bj->bi", Rr, dt)
+            if R_pix is not None:
+                R_pix = Rr[:, None] @ R_pix
+                t_pix = torch.einsum("bij,bnj->bni", Rr, t_pix)
+        return Geo6DOutput(R, t, t0, dt, rot, dabc, R_head, t_head, solver, R_pix, t_pix, score)

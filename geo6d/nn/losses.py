@@ -14,9 +14,12 @@ Definitions (DESIGN.md §6), per sample, over ``M`` model points ``p``:
                                     (rotation)         (translation)   (cross)
 
 * Geo loss = mean over the valid points of ‖ΔABĈ_i − ΔABC_i‖ (an L2 norm per
-  point, in the target's units).
+  point, in the target's units); for the dense host the official masked squared
+  error :func:`geo_squared_loss` (summed over the 3 channels, averaged over the
+  valid pixels of the batch).
 
-The training loss is ``mean_batch ADD(S) + λ · mean_batch Geo``.  These are
+The training loss is ``mean_batch ADD(S) + λ · mean_batch Geo`` (global host) or
+the dense host's ``mean(ADD_i·s_i − w·log s_i) + λ · Geo`` (:func:`geo6d.nn.dense.dense_loss`).  These are
 torch twins of the numpy metrics; ``tests/test_nn_model.py`` checks them
 against :mod:`geo6d.metrics`.
 """
@@ -24,7 +27,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["add", "adds", "add_or_adds", "add_loss_decomposition", "geo_loss", "Geo6DLoss"]
+__all__ = ["add", "adds", "add_or_adds", "add_loss_decomposition", "geo_loss", "geo_squared_loss", "Geo6DLoss"]
 
 
 def _check(R_pred, t_pred, R_gt, t_gt, points):
@@ -101,6 +104,18 @@ def geo_loss(pred, target, mask=None) -> torch.Tensor:
     return (dist * w).sum(-1) / w.sum(-1).clamp_min(1.0)
 
 
+def geo_squared_loss(pred, target, mask) -> torch.Tensor:
+    """Scalar: ``Σ_valid ‖pred_i − target_i‖² / n_valid`` over the whole batch (the official
+    Geo6D loss: squared error summed over the 3 channels, averaged over valid pixels)."""
+    if not isinstance(pred, torch.Tensor) or not isinstance(target, torch.Tensor) or pred.shape != target.shape:
+        raise ValueError(
+            f"expected 'pred' and 'target' tensors of the same shape (B, N, 3), got "
+            f"{tuple(getattr(pred, 'shape', ()))} and {tuple(getattr(target, 'shape', ()))}"
+        )
+    w = mask.to(pred.dtype)[..., None]
+    return (((pred - target) ** 2) * w).sum() / w.sum().clamp_min(1.0)
+
+
 class Geo6DLoss(torch.nn.Module):
     """``mean ADD(S) + λ · mean Geo L2`` with the ADD-loss decomposition logged.
 
@@ -116,20 +131,46 @@ class Geo6DLoss(torch.nn.Module):
     ``loss``, ``add_s``, ``geo``, ``rot_part``, ``trans_part``, ``cross_part``.
     """
 
-    def __init__(self, lambda_geo: float = 1.0):
+    def __init__(self, lambda_geo: float = 1.0, *, score_weight: float = 0.01, pixels: int = 48,
+                 model_points: int | None = None):
         super().__init__()
         if not float(lambda_geo) >= 0:
             raise ValueError(f"expected a non-negative 'lambda_geo', got {lambda_geo}")
         self.lambda_geo = float(lambda_geo)
+        self.score_weight, self.pixels = float(score_weight), int(pixels)
+        self.model_points = None if model_points is None else int(model_points)
+
+    @classmethod
+    def from_config(cls, config) -> "Geo6DLoss":
+        """The loss a :class:`geo6d.nn.head.ModelConfig` trains with."""
+        return cls(config.geo_weight, score_weight=config.score_weight, pixels=config.loss_pixels,
+                   model_points=config.loss_model_points)
 
     def forward(self, out, batch):
-        pose = add_or_adds(out.R, out.t, batch["R"], batch["t"], batch["model_points"], batch["symmetric"])
-        loss = pose.mean()
-        logs = {"add_s": float(pose.detach().mean())}
-        if out.dabc is not None and "geo_target" in batch:
-            g = geo_loss(out.dabc, batch["geo_target"], batch["mask"]).mean()
-            loss = loss + self.lambda_geo * g
-            logs["geo"] = float(g.detach())
+        if out.dabc is not None and "geo_target" not in batch:
+            raise ValueError("expected batch['geo_target'] for a model with a Geo head (see "
+                             "Geo6D.geo_target), got none: the Geo loss would be silently dropped")
+        if out.score is not None:  # dense host
+            from .dense import dense_loss
+
+            pts = batch["model_points"]
+            if self.model_points is not None:
+                pts = pts[:, : self.model_points]  # surface samples in random order: a random subset
+            loss, pix_add = dense_loss(out.R_pix, out.t_pix, out.score, batch["mask"], batch["R"], batch["t"], pts,
+                                       batch["symmetric"], pixels=self.pixels, score_weight=self.score_weight)
+            logs = {"add_s": float(pix_add.detach())}
+            if out.dabc is not None:
+                g = geo_squared_loss(out.dabc, batch["geo_target"], batch["mask"])
+                loss = loss + self.lambda_geo * g
+                logs["geo"] = float(g.detach())
+        else:
+            pose = add_or_adds(out.R, out.t, batch["R"], batch["t"], batch["model_points"], batch["symmetric"])
+            loss = pose.mean()
+            logs = {"add_s": float(pose.detach().mean())}
+            if out.dabc is not None:
+                g = geo_loss(out.dabc, batch["geo_target"], batch["mask"]).mean()
+                loss = loss + self.lambda_geo * g
+                logs["geo"] = float(g.detach())
         with torch.no_grad():
             parts = add_loss_decomposition(out.R, out.t, batch["R"], batch["t"], batch["model_points"])
         logs.update(rot_part=float(parts["rotation"].mean()), trans_part=float(parts["translation"].mean()),

@@ -7,17 +7,22 @@ and a second shared MLP on ``[local, global]`` (2W → W).  Wrapped by
 spirit, small enough to train on a CPU in seconds.
 
 :data:`ABLATIONS` names a :class:`ModelConfig` for every row of the paper's
-Tables 5–6 and for the other switches of the issue (Geo-head target, RGB,
-exact κ).  Table 5's ladder (LM-O ADD(S)-0.1d in the paper)::
+Tables 5–6, as the paper defines them, one switch per step (Table 5: LM-O
+ADD(S)-0.1d, 10 % training data, Uni6Dv2 host, RGB + XYD inputs)::
 
-    absolute XYD 8.5 → offset 70.7 → + Geo head 72.8 → + D·d0 73.7 → + t0/(D·d0) 74.2
+    (1) absolute XYD 8.5     absolute x inputs, absolute t
+    (1) offset XYD 70.7      x − t0 inputs, Δt target
+    (2) + Geo head a / a−a0 / ΔABC 70.8 / 71.1 / 72.8
+                             offset inputs plus the Geo head with that target
+    (3) vanilla XYD + D·d0 73.1 / proposed ΔXYD + D·d0 73.7
+                             (x − t0 or Δx, Δy, Δd) plus d·d0, Geo head ΔABC
+    (4) + t0/(D·d0) 74.2     the full Geo6D input, Geo head ΔABC
+    (5) − RGB 73.7           (4) without RGB
 
-Our reading of the ladder: "absolute" feeds ``x`` and regresses ``t``;
-"offset" feeds ``x − t0`` and regresses ``Δt``; "+ Geo head" switches to the
-normalised ``Δx, Δy, Δd`` channels and adds the ΔABC Geo head; the last two
-rows add the ``d·d0`` and ``t0/(d·d0)`` channels (the full Geo6D input).
-Table 6 (reference strategies, full Geo6D): ROI centre + nearest depth 66.7,
-ROI centre + mean depth 72.7, mean 74.2.
+RGB is on in every row but (5), as in the paper.  Table 6 (reference strategies on
+(4)): ROI centre + nearest depth 66.7, ROI centre + mean depth 72.7, mean 74.2.
+Beyond the paper (:data:`EXTRA`): the closed-form pose from the Geo head (solver /
+fused), the exact κ channel, and two allocentric rows (:class:`ModelConfig` ``frame``).
 """
 from __future__ import annotations
 
@@ -28,7 +33,8 @@ from torch import nn
 
 from .head import Geo6D, ModelConfig
 
-__all__ = ["PointNetBackbone", "build_regressor", "ABLATIONS", "TABLE5", "TABLE6", "EXTRA", "ablation_config"]
+__all__ = ["PointNetBackbone", "build_regressor", "ABLATIONS", "TABLE5", "TABLE6", "EXTRA", "SAME_AS", "INFERENCE_ONLY",
+           "ablation_config"]
 
 
 class PointNetBackbone(nn.Module):
@@ -50,34 +56,59 @@ class PointNetBackbone(nn.Module):
 
 
 def build_regressor(config: ModelConfig | None = None) -> Geo6D:
-    """The reference regressor: :class:`PointNetBackbone` inside :class:`Geo6D`."""
+    """The reference regressor inside :class:`Geo6D`: :class:`PointNetBackbone` for
+    ``host="global"``, :class:`geo6d.nn.dense.DenseBackbone` for ``host="dense"``."""
     config = config or ModelConfig()
+    if config.host == "dense":
+        from .dense import DenseBackbone
+
+        bb = DenseBackbone(config.in_channels, config.width)
+        return Geo6D(bb, bb.out_dim, config)
     return Geo6D(PointNetBackbone(config.in_channels, config.width), config.width, config)
 
 
-_FULL: dict = {}
+def _row(inputs, *, geo_head, geo_target="relative", dd0=False, t0=False, rgb=True, translation="offset",
+         **extra) -> dict:
+    # every switch spelled out: a row is its definition, not "the defaults plus something"
+    return dict(inputs=inputs, geo_head=geo_head, geo_target=geo_target, dd0=dd0, t0_over_dd0=t0, rgb=rgb,
+                translation=translation, **extra)
+
+
+_FULL = _row("geo6d", geo_head=True, dd0=True, t0=True)
+
+#: The paper's Table 5 ladder (LM-O, 10 % data, Uni6Dv2 host, RGB + XYD), one switch per step.
 TABLE5: dict[str, dict] = {
-    "absolute XYD": dict(inputs="absolute", geo_head=False),
-    "offset": dict(inputs="offset", geo_head=False),
-    "+ Geo head": dict(inputs="geo6d", dd0=False, t0_over_dd0=False, geo_head=True),
-    "+ D·d0": dict(inputs="geo6d", dd0=True, t0_over_dd0=False, geo_head=True),
-    "+ t0/(D·d0)": _FULL,
+    "(1) absolute XYD": _row("absolute", geo_head=False, translation="absolute"),
+    "(1) offset XYD": _row("offset", geo_head=False),
+    "(2) + Geo head a": _row("offset", geo_head=True, geo_target="absolute"),
+    "(2) + Geo head a−a0": _row("offset", geo_head=True, geo_target="offset"),
+    "(2) + Geo head ΔABC": _row("offset", geo_head=True, geo_target="relative"),
+    "(3) vanilla XYD + D·d0": _row("offset", geo_head=True, dd0=True),
+    "(3) proposed ΔXYD + D·d0": _row("geo6d", geo_head=True, dd0=True),
+    "(4) + t0/(D·d0)": _FULL,
+    "(5) − RGB": {**_FULL, "rgb": False},
 }
+#: Table 6: reference strategies on row (4).
 TABLE6: dict[str, dict] = {
-    "ROI centre + nearest depth": dict(strategy="roi_center_nearest_depth"),
-    "ROI centre + mean depth": dict(strategy="roi_center_mean_depth"),
-    "mean of points": dict(strategy="mean"),
+    "ROI centre + nearest depth": {**_FULL, "strategy": "roi_center_nearest_depth"},
+    "ROI centre + mean depth": {**_FULL, "strategy": "roi_center_mean_depth"},
+    "mean of points": {**_FULL, "strategy": "mean"},
 }
+#: Beyond the paper.  "pose from solver" / "pose fused" are row (4) evaluated with the closed-form
+#: pose from its Geo head (the same trained weights: an inference switch).  The allocentric rows
+#: express the crop in the frame whose optical axis is the ray through t0 (ModelConfig.frame).
 EXTRA: dict[str, dict] = {
-    "Geo6D inputs, no Geo head": dict(geo_head=False),
-    "Geo target absolute": dict(geo_target="absolute"),
-    "Geo target offset": dict(geo_target="offset"),
-    "Geo target relative (ΔABC)": dict(geo_target="relative"),
-    "+ RGB": dict(rgb=True),
-    "+ exact κ": dict(exact_kappa=True),
-    "median reference": dict(strategy="median"),
+    "pose from solver": {**_FULL, "pose_source": "solver"},
+    "pose fused": {**_FULL, "pose_source": "fused"},
+    "+ exact κ": {**_FULL, "exact_kappa": True},
+    "allocentric offset XYD + Geo ΔABC": _row("offset", geo_head=True, frame="allocentric"),
+    "allocentric (4)": {**_FULL, "frame": "allocentric"},
 }
 ABLATIONS: dict[str, dict] = {**TABLE5, **TABLE6, **EXTRA}
+#: The paper's row (4) is Table 6's "mean of points": the same configuration.
+SAME_AS = {"mean of points": "(4) + t0/(D·d0)"}
+#: Rows that differ from another row only in an inference switch (no training of their own).
+INFERENCE_ONLY = {"pose from solver": "(4) + t0/(D·d0)", "pose fused": "(4) + t0/(D·d0)"}
 
 
 def ablation_config(name: str, base: ModelConfig | None = None, **overrides) -> ModelConfig:

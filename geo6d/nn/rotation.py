@@ -26,6 +26,7 @@ __all__ = [
     "quaternion_to_matrix",
     "to_matrix",
     "project_to_so3",
+    "ray_rotation",
 ]
 
 REPRESENTATIONS = ("6d", "quaternion")
@@ -97,3 +98,25 @@ def project_to_so3(M: torch.Tensor) -> torch.Tensor:
     det = torch.where(det == 0, torch.ones_like(det), det)
     D = torch.diag_embed(torch.stack([torch.ones_like(det), torch.ones_like(det), det], dim=-1))
     return U @ D @ Vh
+
+
+def ray_rotation(t0: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 3) the smallest rotation ``R_ray`` with ``R_ray · e_z = t0/‖t0‖``.
+
+    The allocentric frame of a crop (the viewpoint normalisation of CDPN / GDR-Net):
+    in ``R_rayᵀ``-rotated camera coordinates the ray through ``t0`` is the optical axis,
+    so a lateral shift of the object changes the rotated points only through
+    perspective of occlusion and sampling.  Rodrigues about ``v = e_z × n`` with
+    ``cos = n_z``: ``R = I + [v]× + [v]×² / (1 + n_z)``; defined for every ``t0`` with
+    ``t0_z > 0`` (in front of the camera), which is checked.
+    """
+    if not isinstance(t0, torch.Tensor) or t0.ndim != 2 or t0.shape[-1] != 3:
+        raise ValueError(f"expected 't0' as a (B, 3) tensor, got {tuple(getattr(t0, 'shape', ()))}")
+    if not bool((t0[:, 2] > 0).all()):
+        raise ValueError(f"expected t0[:, 2] > 0 (in front of the camera), got minimum {float(t0[:, 2].min()):.3g}")
+    n = t0 / t0.norm(dim=-1, keepdim=True)
+    zero = torch.zeros_like(n[:, 0])
+    vx, vy = -n[:, 1], n[:, 0]  # e_z × n = (−n_y, n_x, 0)
+    Kx = torch.stack([zero, zero, vy, zero, zero, -vx, -vy, vx, zero], dim=-1).view(-1, 3, 3)
+    eye = torch.eye(3, dtype=t0.dtype, device=t0.device).expand_as(Kx)
+    return eye + Kx + (Kx @ Kx) / (1.0 + n[:, 2])[:, None, None]

@@ -33,6 +33,7 @@ import torch
 from . import ddp
 from .head import Geo6D, ModelConfig
 from .losses import Geo6DLoss
+from .batches import make_source
 from .regressor import build_regressor
 from .._config import DictConfig
 
@@ -47,13 +48,18 @@ THRESHOLDS = np.linspace(0.005, 0.2, 40)  # fractions of the object diameter
 class TrainConfig(DictConfig):
     """Everything a run depends on (saved as ``config.json``).
 
-    ``data`` is a :class:`geo6d.data.synthetic.SyntheticConfig` as a dict (rendered
-    once and cached in ``cache_dir``), or ``data_path`` an ``.npz`` written by
-    :func:`geo6d.data.synthetic.save`.  ``train_fraction`` < 1 trains on a
-    fixed random subset (the paper's 10 % setting).
+    ``benchmark`` names the data (:data:`geo6d.data.synthetic.BENCHMARKS`): ``"points"``
+    (the point-subset benchmark of :mod:`geo6d.data.synthetic`) or ``"lmo_like"`` (the
+    image-grid benchmark of :mod:`geo6d.data.lmo_like`, which the dense host needs);
+    ``data`` is its config as a dict (rendered once and cached in ``cache_dir``), or
+    ``data_path`` an ``.npz`` written by :func:`geo6d.data.synthetic.save`.
+    ``train_fraction`` < 1 trains on a fixed random subset (the paper's 10 % setting)
+    drawn from ``subset_seed`` (default: the data's seed), so every row and every
+    training seed sees the same subset.  ``eval_splits`` None = every split but train.
     """
 
     model: dict = field(default_factory=dict)
+    benchmark: str = "points"
     data: dict = field(default_factory=dict)
     data_path: str | None = None
     cache_dir: str | None = None
@@ -65,7 +71,8 @@ class TrainConfig(DictConfig):
     weight_decay: float = 0.0
     seed: int = 0
     train_fraction: float = 1.0
-    eval_splits: tuple = ("test", "gap")
+    subset_seed: int | None = None
+    eval_splits: tuple | None = None
     eval_every: int = 1
     device: str = "cpu"
     threads: int | None = None
@@ -73,7 +80,13 @@ class TrainConfig(DictConfig):
     plots: bool = True
 
     def __post_init__(self):
-        ModelConfig.from_dict(self.model)  # validates
+        mc = ModelConfig.from_dict(self.model)  # validates
+        from geo6d.data.synthetic import BENCHMARKS
+
+        if self.benchmark not in BENCHMARKS:
+            raise ValueError(f"expected 'benchmark' in {tuple(BENCHMARKS)}, got {self.benchmark!r}")
+        if mc.host == "dense" and self.benchmark != "lmo_like" and self.data_path is None:
+            raise ValueError(f"expected benchmark 'lmo_like' (image grids) for the dense host, got {self.benchmark!r}")
         if not 0 < float(self.train_fraction) <= 1:
             raise ValueError(f"expected 'train_fraction' in (0, 1], got {self.train_fraction}")
         for name in ("epochs", "batch_size", "eval_every"):
@@ -81,7 +94,8 @@ class TrainConfig(DictConfig):
                 raise ValueError(f"expected a positive '{name}', got {getattr(self, name)}")
         if not float(self.lr) > 0:
             raise ValueError(f"expected a positive 'lr', got {self.lr}")
-        self.eval_splits = tuple(self.eval_splits)
+        if self.eval_splits is not None:
+            self.eval_splits = tuple(self.eval_splits)
 
     @property
     def model_config(self) -> ModelConfig:
@@ -133,40 +147,22 @@ def _write_metrics(out: Path, history: list[dict]) -> None:
 
 # ----------------------------------------------------------------------------- data
 def load_data(cfg: TrainConfig):
-    """The splits of ``cfg`` as :class:`geo6d.data.synthetic.PoseData`."""
+    """The splits of ``cfg`` (:class:`~geo6d.data.synthetic.PoseData` or
+    :class:`~geo6d.data.lmo_like.GridData`, memory-mapped)."""
     from geo6d.data import synthetic
 
     if cfg.data_path is not None:
         return synthetic.load(cfg.data_path)
-    return synthetic.load_or_generate(synthetic.SyntheticConfig.from_dict(cfg.data), cfg.cache_dir)
-
-
-def _to_tensors(d, device, dtype=torch.float32) -> dict:
-    T = lambda x, dt=dtype: torch.as_tensor(np.ascontiguousarray(x), dtype=dt, device=device)  # noqa: E731
-    obj = torch.as_tensor(d.obj, device=device)
-    return {
-        "points": T(d.points), "mask": torch.as_tensor(d.mask, device=device), "rgb": T(d.rgb),
-        "R": T(d.R), "t": T(d.t), "roi": T(d.roi), "K": T(d.K), "obj": obj,
-        "table_points": T(d.model_points), "table_symmetric": torch.as_tensor(d.symmetric, device=device),
-        "table_diameter": T(d.diameter, torch.float64),
-    }
-
-
-def _batch(data: dict, idx: torch.Tensor) -> dict:
-    obj = data["obj"][idx]
-    return {
-        "points": data["points"][idx], "mask": data["mask"][idx], "rgb": data["rgb"][idx],
-        "R": data["R"][idx], "t": data["t"][idx], "roi": data["roi"][idx], "K": data["K"],
-        "model_points": data["table_points"][obj], "symmetric": data["table_symmetric"][obj],
-        "diameter": data["table_diameter"][obj],
-    }
+    return synthetic.load_benchmark(cfg.benchmark, cfg.data, cfg.cache_dir)
 
 
 def _train_indices(n: int, cfg: TrainConfig) -> torch.Tensor:
-    """The fixed training subset (all of it unless ``train_fraction`` < 1)."""
+    """The fixed training subset (all of it unless ``train_fraction`` < 1), drawn from
+    ``subset_seed`` or the data's seed — never from the training seed."""
     if cfg.train_fraction >= 1:
         return torch.arange(n)
-    g = torch.Generator().manual_seed(int(cfg.seed) * 7919 + 17)
+    seed = cfg.subset_seed if cfg.subset_seed is not None else int(cfg.data.get("seed", 0))
+    g = torch.Generator().manual_seed(int(seed) * 7919 + 17)
     k = max(1, int(round(cfg.train_fraction * n)))
     return torch.sort(torch.randperm(n, generator=g)[:k]).values
 
@@ -189,23 +185,28 @@ def accuracy_curve(errors: np.ndarray, diameters: np.ndarray, thresholds=THRESHO
 
 
 @torch.no_grad()
-def evaluate(model: Geo6D, data: dict, *, pose_source: str | None = None, batch_size: int = 256) -> dict:
+def evaluate(model: Geo6D, source, *, pose_source: str | None = None, batch_size: int = 256) -> dict:
     """ADD(S) of every sample (metres) and the accuracy at 0.1·diameter.
 
+    ``source``: a :func:`geo6d.nn.batches.make_source` (or a split, wrapped here).
     Errors are :func:`geo6d.metrics.add_s` (ADD-S, ``gt_to_pred``, for the symmetric
     objects, ADD otherwise) in float64 on the benchmark's model points; ``acc`` is
     :func:`geo6d.metrics.accuracy` (ADD(S) < 0.1 d).  Also ``adds_mean``, ``errors`` (S,),
-    ``diameters`` (S,) and ``rot_part`` / ``trans_part``, the means of
+    ``diameters`` (S,), ``correct`` (S,) bool and ``rot_part`` / ``trans_part``, the means of
     :func:`geo6d.metrics.add_loss_decomposition` (m²).
     """
     from geo6d import metrics, orthonormalize
 
+    from .batches import make_source
+
+    if not hasattr(source, "batch"):
+        source = make_source(source, next(model.parameters()).device)
     was = model.training
     model.eval()
-    n = data["points"].shape[0]
+    n = len(source)
     Rs, ts = [], []
     for s in range(0, n, batch_size):
-        b = _batch(data, torch.arange(s, min(n, s + batch_size), device=data["points"].device))
+        b = source.batch(torch.arange(s, min(n, s + batch_size)))
         out = model(b["points"], b["mask"], b["rgb"], b["roi"], b["K"], pose_source=pose_source)
         Rs.append(out.R.double().cpu())
         ts.append(out.t.double().cpu())
@@ -213,17 +214,15 @@ def evaluate(model: Geo6D, data: dict, *, pose_source: str | None = None, batch_
     # The network's rotations are float32 (orthonormal to ~1e-6); the metrics check
     # float64 rotations to 1e-6, so project them onto SO(3) in float64 first.
     R, t = orthonormalize(torch.cat(Rs).numpy()), torch.cat(ts).numpy()
-    Rg, tg = data["R"].double().cpu().numpy(), data["t"].double().cpu().numpy()
-    obj = data["obj"].cpu().numpy()
-    pts = data["table_points"].double().cpu().numpy()
-    sym = data["table_symmetric"].cpu().numpy()
+    Rg, tg, obj = orthonormalize(source.R), source.t, source.obj
     errors, rot, trans = np.zeros(n), np.zeros(n), np.zeros(n)
     for k in np.unique(obj):
         sel = np.nonzero(obj == k)[0]
-        errors[sel] = metrics.add_s(R[sel], t[sel], Rg[sel], tg[sel], pts[k], bool(sym[k]))
-        parts = metrics.add_loss_decomposition(R[sel], t[sel], Rg[sel], tg[sel], pts[k])
+        pts = source.model_points[k]
+        errors[sel] = metrics.add_s(R[sel], t[sel], Rg[sel], tg[sel], pts, bool(source.symmetric[k]))
+        parts = metrics.add_loss_decomposition(R[sel], t[sel], Rg[sel], tg[sel], pts)
         rot[sel], trans[sel] = parts.rotation, parts.translation
-    diam = data["table_diameter"][data["obj"]].cpu().numpy()
+    diam = source.diameter[obj]
     return {
         "acc": _accuracy(errors, diam, 0.1),
         "adds_mean": float(errors.mean()),
@@ -302,7 +301,7 @@ def _set_determinism(cfg: TrainConfig) -> None:
 
 
 def train_step(net, model: Geo6D, loss_fn: Geo6DLoss, opt: torch.optim.Optimizer, b: dict) -> dict:
-    """One optimisation step on batch ``b`` (a dict of tensors, see ``_batch``); returns the loss parts.
+    """One optimisation step on batch ``b`` (a dict of tensors, see :mod:`geo6d.nn.batches`); returns the loss parts.
 
     ``net`` is ``model`` or its DistributedDataParallel wrapper; the Geo head's
     target is added to ``b`` when the model has the head.
@@ -341,17 +340,20 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
         out.mkdir(parents=True, exist_ok=True)
     mcfg = cfg.model_config
     splits = load_data(cfg) if data is None else data
-    tr = _to_tensors(splits["train"], device)
-    evals = {s: _to_tensors(splits[s], device) for s in cfg.eval_splits if s in splits}
-    train_idx = _train_indices(tr["points"].shape[0], cfg)
+    tr = make_source(splits["train"], device)
+    names = cfg.eval_splits if cfg.eval_splits is not None else [s for s in splits if s != "train"]
+    evals = {s: make_source(splits[s], device) for s in names if s in splits and len(splits[s])}
+    train_idx = _train_indices(len(tr), cfg)
 
     torch.manual_seed(cfg.seed)
     model = build_regressor(mcfg).to(device)
-    sub = _batch(tr, train_idx.to(device))
+    # training statistics from (at most) 2000 crops of the training subset: bounded memory
+    fit_idx = train_idx[torch.linspace(0, len(train_idx) - 1, min(len(train_idx), 2000)).round().long()]
+    sub = tr.batch(fit_idx)
     model.fit_normalizer(sub["points"], sub["mask"], sub["R"], sub["t"], sub["rgb"], sub["roi"], sub["K"])
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr_min)
-    loss_fn = Geo6DLoss(mcfg.lambda_geo)
+    loss_fn = Geo6DLoss.from_config(mcfg)
     history: list[dict] = []
     start = 0
     ck_path = out / CHECKPOINT
@@ -394,7 +396,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
             bar = tqdm(bar, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False)
         for i in bar:
             gidx = order[i * cfg.batch_size : (i + 1) * cfg.batch_size]
-            logs = train_step(net, model, loss_fn, opt, _batch(tr, ddp.shard(gidx, info).to(device)))
+            logs = train_step(net, model, loss_fn, opt, tr.batch(ddp.shard(gidx, info)))
             for k, v in logs.items():
                 sums[k] = sums.get(k, 0.0) + v
         sched.step()
@@ -433,7 +435,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
             r = evaluate(model, d)
             curves[s] = accuracy_curve(r["errors"], r["diameters"])
             final[s] = {"acc": r["acc"], "adds_mean": r["adds_mean"], "errors": r["errors"].tolist(),
-                        "diameters": r["diameters"].tolist(), "curve": curves[s].tolist()}
+                        "diameters": r["diameters"].tolist(), "curve": curves[s].tolist(),
+                        "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
         final["thresholds"] = THRESHOLDS.tolist()
         result["eval"] = final
         _atomic_write_text(out / "eval.json", json.dumps(final))

@@ -1,0 +1,189 @@
+"""The dense host: an ES6D-style per-pixel regressor over the resized RGB-D crop.
+
+The official Geo6D code plugs into ES6D, which is *dense*: a CNN over the crop
+resized to ``S × S`` predicts at every pixel a rotation, a translation vote and
+a confidence, and (for Geo6D) the Geo head's ``ΔABC``.  This module holds that
+host, small enough for a CPU:
+
+* :class:`DenseBackbone`: ``(B, S·S, C)`` per-pixel inputs in row-major grid
+  order (plus the validity mask as one more channel) → ``(B, (S/2)², F)``
+  features at stride 2.  Conv 3×3 + BatchNorm + ReLU: a stride-2 encoder
+  (S → S/2 → S/4), one skip-connected decoder step back to S/2, and the
+  masked mean of the deepest features broadcast to every pixel (the global
+  context ES6D gets from its point branch).
+* :class:`DenseHead`: 1×1 heads (per-point linear layers) at stride 2 for the
+  rotation (quaternion by default, as the paper's hosts; 6D optional), the
+  translation output, the confidence logit and the Geo head, upsampled
+  (nearest) to the S × S input grid so that every input pixel has its own
+  prediction (ES6D too predicts at a stride and resamples).
+* :func:`dense_loss`: the official ``mean_i(ADD_i·s_i − w·log s_i)`` over a
+  subset of valid pixels of each crop (ADD-S for symmetric objects; ES6D takes
+  every k-th valid pixel, as here), ``w = 0.01``.
+* :func:`dense_pose`: the official inference rule — the rotation of the
+  best-scoring valid pixel, the score-weighted mean of the translations of the
+  ``k`` best-scoring valid pixels (``k = 32`` in the official code).
+
+The translation vote (how :class:`geo6d.nn.head.Geo6D` uses the translation
+output ``o_i``): offset mode ``t_i = t0 + (x_i − t0) + o_i`` (head output plus
+the pixel's own offset input, as the official ``pred_t = tx + xyz``); absolute
+mode ``t_i = o_i`` (the paper's "absolute t" row).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .rotation import rotation_dim
+
+__all__ = ["DenseBackbone", "DenseHead", "dense_pose", "dense_loss", "grid_side", "loss_pixels"]
+
+
+def grid_side(n: int) -> int:
+    """``S`` with ``S·S = n`` (points are a row-major ``S × S`` grid); raises otherwise."""
+    s = math.isqrt(int(n))
+    if s * s != int(n) or s < 4:
+        raise ValueError(f"expected the dense host's points as an S×S grid (N = S², S ≥ 4), got N = {n}")
+    return s
+
+
+def _block(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(cout),
+                         nn.ReLU(inplace=True))
+
+
+class DenseBackbone(nn.Module):
+    """Small U-shaped CNN: per-pixel features with global context (see the module docstring)."""
+
+    def __init__(self, in_channels: int, width: int = 32):
+        super().__init__()
+        if in_channels < 1 or width < 4:
+            raise ValueError(f"expected 'in_channels' ≥ 1 and 'width' ≥ 4, got {in_channels} and {width}")
+        w = int(width)
+        self.enc1 = nn.Sequential(_block(in_channels + 1, w, 2), _block(w, w))          # S/2
+        self.enc2 = nn.Sequential(_block(w, 2 * w, 2), _block(2 * w, 2 * w))            # S/4
+        self.dec = _block(3 * w, 2 * w)                                                   # S/2
+        self.out_dim = 4 * w  # local (2w) + global (2w)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        B, N, C = x.shape
+        S = grid_side(N)
+        m = mask.to(x.dtype).view(B, 1, S, S)
+        img = torch.cat([x.transpose(1, 2).reshape(B, C, S, S), m], dim=1)
+        e1 = self.enc1(img)
+        e2 = self.enc2(e1)
+        up = nn.functional.interpolate(e2, size=e1.shape[-2:], mode="nearest")
+        d = self.dec(torch.cat([up, e1], dim=1))
+        # masked mean of the deepest features: the crop's global context
+        m2 = nn.functional.adaptive_max_pool2d(m, e2.shape[-2:])
+        g = (e2 * m2).sum((2, 3)) / m2.sum((2, 3)).clamp_min(1.0)
+        h, w = d.shape[-2:]
+        feats = torch.cat([d, g[:, :, None, None].expand(-1, -1, h, w)], dim=1)
+        return feats.flatten(2).transpose(1, 2)  # (B, (S/2)², F)
+
+
+class DenseHead(nn.Module):
+    """Per-pixel heads: ``forward(features (B,n,F), side, with_geo) -> (rot (B,N,R), trans (B,N,3),
+    score_logit (B,N), geo (B,N,3) | None)`` with ``N = side²``: features on a coarser
+    square grid (n = (side/2)²) are upsampled (nearest); outputs in standardised units."""
+
+    def __init__(self, feat_dim: int, hidden: int = 64, rotation: str = "quaternion", geo_head: bool = True):
+        super().__init__()
+        self.rotation = rotation
+
+        def mlp(out):
+            return nn.Sequential(nn.Linear(feat_dim, hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+        self.rot = mlp(rotation_dim(rotation))
+        self.trans = mlp(3)
+        self.score = mlp(1)
+        self.geo = mlp(3) if geo_head else None
+        with torch.no_grad():  # start every pixel's rotation near the identity
+            last = self.rot[-1]
+            last.weight.mul_(0.1)
+            last.bias.copy_(torch.tensor([1.0, 0, 0, 0, 1, 0] if rotation == "6d" else [1.0, 0, 0, 0]))
+
+    def forward(self, features: torch.Tensor, side: int, with_geo: bool = True):
+        outs = [self.rot(features), self.trans(features), self.score(features)]
+        if with_geo and self.geo is not None:
+            outs.append(self.geo(features))
+        sizes = [o.shape[-1] for o in outs]
+        B, n, _ = features.shape
+        h = grid_side(n) if n >= 16 else math.isqrt(n)
+        y = torch.cat(outs, -1).transpose(1, 2).reshape(B, -1, h, h)
+        if h != side:
+            y = nn.functional.interpolate(y, size=(side, side), mode="nearest")
+        rot, trans, score, *geo = torch.split(y.flatten(2).transpose(1, 2), sizes, dim=-1)
+        return rot, trans, score[..., 0], (geo[0] if geo else None)
+
+
+def dense_pose(R_pix: torch.Tensor, t_pix: torch.Tensor, score: torch.Tensor, mask: torch.Tensor, k: int = 32):
+    """The official inference rule.
+
+    Parameters
+    ----------
+    R_pix : (B, N, 3, 3) per-pixel rotations; t_pix : (B, N, 3) per-pixel translations
+    score : (B, N) confidences in (0, 1); mask : (B, N) bool valid pixels (≥ 1 per row)
+    k : the number of best-scoring valid pixels whose translations are averaged
+
+    Returns
+    -------
+    R (B, 3, 3) of the best-scoring valid pixel; t (B, 3) = Σ s_i t_i / Σ s_i over the
+    ``min(k, n_valid)`` best-scoring valid pixels.
+    """
+    if int(k) < 1:
+        raise ValueError(f"expected a positive 'k', got {k}")
+    B, N = score.shape
+    s = torch.where(mask, score, torch.full_like(score, -1.0))  # scores are > 0: invalid never wins
+    best = s.argmax(dim=1)
+    R = R_pix[torch.arange(B, device=score.device), best]
+    kk = min(int(k), N)
+    top_s, top_i = s.topk(kk, dim=1)
+    w = top_s.clamp_min(0.0)  # invalid pixels (−1) beyond n_valid get weight 0
+    t_top = torch.gather(t_pix, 1, top_i[..., None].expand(-1, -1, 3))
+    t = (w[..., None] * t_top).sum(1) / w.sum(1, keepdim=True).clamp_min(torch.finfo(w.dtype).tiny)
+    return R, t
+
+
+def loss_pixels(mask: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every k-th valid pixel of each crop (k = ceil(n_valid / n)), at most ``n``: ``(index (B, n),
+    valid (B, n))`` — ES6D's deterministic loss subsample."""
+    rank = torch.cumsum(mask.to(torch.long), dim=1) - 1
+    n_valid = mask.sum(1)
+    stride = torch.clamp((n_valid + n - 1) // n, min=1)
+    chosen = mask & (rank % stride[:, None] == 0)
+    pri = torch.where(chosen, -rank.to(torch.float32), torch.full_like(rank, -1e9, dtype=torch.float32))
+    top, idx = pri.topk(min(n, mask.shape[1]), dim=1)
+    return idx, top > -1e8
+
+
+def dense_loss(R_pix, t_pix, score, mask, R_gt, t_gt, model_points, symmetric, *, pixels: int = 48,
+               score_weight: float = 0.01):
+    """``mean_b mean_i (ADD_i·s_i − w·log s_i)`` over up to ``pixels`` valid pixels per crop.
+
+    ADD_i is the ADD of pixel i's pose (ADD-S, ground truth → estimate, for symmetric
+    objects). Returns ``(loss, mean pixel ADD)``, both scalars.
+    """
+    idx, ok = loss_pixels(mask, pixels)
+    B, P = idx.shape
+    R = torch.gather(R_pix, 1, idx[..., None, None].expand(-1, -1, 3, 3))
+    t = torch.gather(t_pix, 1, idx[..., None].expand(-1, -1, 3))
+    s = torch.gather(score, 1, idx)
+    pred = torch.einsum("bpij,bmj->bpmi", R, model_points) + t[:, :, None, :]
+    gt = torch.einsum("bij,bmj->bmi", R_gt, model_points) + t_gt[:, None, :]
+    diff = pred - gt[:, None]
+    add = torch.sqrt((diff * diff).sum(-1) + 1e-20).mean(-1)  # (B, P); sqrt(·+tiny): finite gradient at 0
+    sym = torch.as_tensor(symmetric, dtype=torch.bool, device=add.device)
+    if bool(sym.any()):
+        M = model_points.shape[1]
+        gs = gt[sym][:, None].expand(-1, P, -1, -1).reshape(-1, M, 3)
+        ps = pred[sym].reshape(-1, M, 3)
+        adds = torch.cdist(gs, ps).min(dim=-1).values.mean(-1).view(-1, P)
+        add = add.clone()
+        add[sym] = adds
+    okf = ok.to(add.dtype)
+    per = (add * s - score_weight * torch.log(s.clamp_min(1e-12))) * okf
+    n = okf.sum(1).clamp_min(1.0)
+    loss = (per.sum(1) / n).mean()
+    return loss, ((add * okf).sum(1) / n).mean()
