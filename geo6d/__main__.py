@@ -1,3 +1,6 @@
+"""``python -m geo6d``."""
 from .cli import main
 
-raise SystemExit(main())
+# the guard matters: a spawn worker (the study, the renderer) re-imports the main module
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from geo6d import orthonormalize
@@ -369,13 +370,12 @@ def test_lmo_poses_follow_gt(lmo):
         v = mesh.vertices @ d.R[i].T + d.t[i]
         u = d.K[i][0, 0] * v[:, 0] / v[:, 2] + d.K[i][0, 2]
         w = d.K[i][1, 1] * v[:, 1] / v[:, 2] + d.K[i][1, 2]
-        x0, y0, side, _ = d.crop[i]
-        # grid cell of each projected vertex: cell j covers image pixels x0 + ⌈j·side/S − ½⌉ …
-        jj = np.floor((np.round(u) - x0 + 0.5) * S / side).astype(int)
-        ii = np.floor((np.round(w) - y0 + 0.5) * S / side).astype(int)
-        ok = (jj >= 0) & (jj < S) & (ii >= 0) & (ii < S)
-        foot = np.zeros((S, S), bool)
-        foot[ii[ok], jj[ok]] = True
+        # footprint: grid pixels whose sampled image pixel lies within 1.5 px of a projected
+        # vertex (a dilated point footprint of the full silhouette, at the grid's own samples)
+        cols, rows = _grid_pixels(d.crop[i], S)
+        near, _ = cKDTree(np.stack([u, w], axis=1)).query(
+            np.stack(np.broadcast_arrays(cols[None, :], rows[:, None]), axis=-1).reshape(-1, 2))
+        foot = (near <= 1.5).reshape(S, S)
         m = d.mask[i]
         cover.append((m & foot).sum() / max(m.sum(), 1))
         if d.visib_fract[i] > 0.9:
@@ -391,12 +391,13 @@ def test_lmo_poses_follow_gt(lmo):
 
             images[t_key] = read_rgb(SCENE / "rgb" / f"{int(t_key):06d}.png")
         img = images[t_key]
-        cols, rows = _grid_pixels(d.crop[i], S)
         inside = ((rows >= 0) & (rows < img.shape[0]))[:, None] & ((cols >= 0) & (cols < img.shape[1]))[None]
         want = img[np.clip(rows, 0, img.shape[0] - 1)][:, np.clip(cols, 0, img.shape[1] - 1)]
         np.testing.assert_array_equal(d.rgb[i], np.where(inside[..., None], want, 0))
     cover, ious = np.array(cover), np.array(ious)
-    assert cover.min() > 0.9 and np.median(cover) > 0.98, (cover.min(), np.median(cover))
+    assert cover.min() > 0.97 and np.median(cover) > 0.99, (cover.min(), np.median(cover))
+    print(f"\n[lmo_like] lmo_poses footprint: mask coverage min {cover.min():.3f} median {np.median(cover):.3f}; "
+          f"IoU (visib > 0.9, n={len(ious)}) min {ious.min():.3f} median {np.median(ious):.3f}")
     assert ious.min() > 0.6 and len(ious) > 50, (ious.min(), len(ious))
 
 

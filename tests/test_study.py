@@ -1,8 +1,9 @@
-"""geo6d study: a tiny study runs end to end, writes the paper-layout table with
-mean ± std over seeds, the loss-balance plot, and does not retrain finished runs."""
+"""geo6d study: a tiny study runs end to end (tuning on val, paired intervals, claims, plots), reuses
+finished runs, shares one 10 % subset across rows and seeds, and the README section is generated."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,50 +11,122 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from geo6d.nn import cli  # noqa: E402
-from geo6d.nn.study import PAPER_LMO, StudyConfig, markdown_table, run_study  # noqa: E402
+from geo6d.nn.regressor import TABLE5  # noqa: E402
+from geo6d.nn.stats import paired_bootstrap  # noqa: E402
+from geo6d.nn.study import (BASELINE, PAPER_LMO, README_MARKERS, StudyConfig, render_markdown,  # noqa: E402
+                            render_readme, run_study)
+from geo6d.nn.train import TrainConfig, _train_indices  # noqa: E402
 
-torch.set_num_threads(1)
-DATA = dict(n_train=40, n_test=10, n_gap=10, n_points=24, n_model_points=48, seed=7)
+ROOT = Path(__file__).resolve().parents[1]
+DATA = dict(n_train=40, n_val=8, n_test=8, n_gap=8, size=16, n_model_points=64, lmo_root=None, seed=3)
+ROWS = ("(1) absolute XYD", BASELINE, "(4) + t0/(D·d0)", "pose from solver", "mean of points")
 
 
-def test_tiny_study_end_to_end(tmp_path):
-    cfg = StudyConfig(rows=("absolute XYD", "+ t0/(D·d0)"), seeds=(0, 1), scenarios=("full", "low_data"),
-                      data=DATA, model=dict(width=8, hidden=8), epochs=1, batch_size=8,
-                      cache_dir=str(tmp_path / "cache"), out_dir=str(tmp_path / "study"), threads=1)
-    res = run_study(cfg, progress=False, verbose=False)
-    r = res["results"]
-    assert set(r) == set(cfg.rows)
-    for row in cfg.rows:
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("study")
+    cfg = StudyConfig(rows=ROWS, seeds=(0, 1), scenarios=("low_data", "full"), data=DATA,
+                      model=dict(host="dense", width=8, hidden=8), steps=10, batch_size=4, tune_lr=(1e-3, 3e-3),
+                      tune_lambda=(0.5, 1.0), workers=2, cache_dir=str(tmp / "cache"), out_dir=str(tmp / "out"),
+                      n_boot=500)
+    return cfg, run_study(cfg, progress=False, verbose=False), tmp
+
+
+def test_tiny_study_end_to_end(tiny):
+    cfg, res, tmp = tiny
+    doc = json.loads((tmp / "out" / "results.json").read_text())
+    assert doc["splits"] == ["test", "gap_lateral", "gap_depth"]  # no LM-O splits without lmo_root
+    r = doc["results"]
+    for row in ROWS:
         for sc in cfg.scenarios:
-            assert len(r[row][sc]["test"]) == 2 and len(r[row][sc]["gap"]) == 2
-            assert all(0 <= a <= 1 for a in r[row][sc]["test"] + r[row][sc]["gap"])
-    # the low-data runs take the same number of steps: 10 × the epochs on 10 % of the crops
-    hist = json.loads((tmp_path / "study/runs/low_data/plus-t0-dxd0/seed0/metrics.json").read_text())
-    assert len(hist) == 10
-    md = (tmp_path / "study" / "results.md").read_text()
-    assert "| method |" in md and "unseen t (gap)" in md and "10 % data" in md
-    a = np.array(r["+ t0/(D·d0)"]["full"]["test"]) * 100
-    assert f"{a.mean():.1f} ± {a.std(ddof=1):.1f}" in md
-    assert f"{PAPER_LMO['+ t0/(D·d0)']:.1f}" in md
-    assert (tmp_path / "study" / "loss_balance.png").stat().st_size > 0
-    # a second run reuses the finished runs (no training: the checkpoints stay untouched)
-    ck = tmp_path / "study/runs/full/absolute-xyd/seed0/checkpoint.pt"
+            for split in doc["splits"]:
+                cell = r[row][sc][split]
+                assert len(cell["acc"]) == 2 and all(0 <= a <= 1 for a in cell["acc"])
+                assert [np.mean([c == "1" for c in s]) for s in cell["correct"]] == pytest.approx(cell["acc"])
+                if row != BASELINE:  # the paired interval is the bootstrap of the stored correctness
+                    want = paired_bootstrap(np.array([[c == "1" for c in s] for s in cell["correct"]], float),
+                                            np.array([[c == "1" for c in s] for s in r[BASELINE][sc][split]["correct"]],
+                                                     float), n_boot=500, seed=0)
+                    assert cell["vs_baseline"] == want.to_dict()
+    # "mean of points" is row (4) and the solver row is (4)'s weights: no runs of their own
+    for sc in cfg.scenarios:
+        for split in doc["splits"]:
+            assert r["mean of points"][sc][split]["correct"] == r["(4) + t0/(D·d0)"][sc][split]["correct"]
+    assert not (tmp / "out" / "runs" / "full" / "mean-of-points").exists()
+    assert not (tmp / "out" / "runs" / "full" / "pose-from-solver").exists()
+    # tuning: on val only, the grid reported, the choice from the grid
+    tune = doc["tuning"]
+    assert tune["split"] == "val" and len(tune["grid"]) == 2 + 2 * 2  # offset: 2 lr; (4): 2 lr × 2 λ
+    assert tune["lr"] in cfg.tune_lr and tune["lambda_geo"] in cfg.tune_lambda
+    saved = json.loads((tmp / "out/runs/full/4-plus-t0-dxd0/seed1/config.json").read_text())
+    assert saved["lr"] == tune["lr"] and saved["model"]["lambda_geo"] == tune["lambda_geo"]
+    assert "lambda_geo" not in json.loads((tmp / "out/runs/full/1-offset-xyd/seed0/config.json").read_text())["model"]
+    # every run takes the same number of steps: 10 % of 40 crops = 4 = 1 batch → 10 epochs; all → 1 epoch
+    assert len(json.loads((tmp / "out/runs/low_data/1-offset-xyd/seed0/metrics.json").read_text())) == 10
+    assert len(json.loads((tmp / "out/runs/full/1-offset-xyd/seed0/metrics.json").read_text())) == 1
+    md = (tmp / "out" / "results.md").read_text()
+    a = np.array(r["(4) + t0/(D·d0)"]["low_data"]["test"]["acc"]) * 100
+    assert f"| (4) + t0/(D·d0) | {a.mean():.1f} ± {a.std(ddof=1):.1f} |" in md
+    assert f"{PAPER_LMO['(4) + t0/(D·d0)']:.1f}" in md and "not comparable" in md and "Paired difference" in md
+    assert md.strip() == render_markdown(doc).strip()
+    assert {c["claim"] for c in doc["claims"]} >= {"offset inputs beat absolute inputs (Table 5, row 1)"}
+    for png in ("loss_balance.png", "accuracy_threshold.png"):
+        assert (tmp / "out" / png).stat().st_size > 10_000
+
+
+def test_finished_runs_are_reused(tiny):
+    cfg, res, tmp = tiny
+    ck = tmp / "out/runs/full/1-absolute-xyd/seed0/checkpoint.pt"
     before = ck.stat().st_mtime_ns
-    again = run_study(cfg, progress=False, verbose=False)
-    assert ck.stat().st_mtime_ns == before and again["results"] == r
+    again = run_study(StudyConfig(**{**cfg.__dict__, "workers": 1}), progress=False, verbose=False)
+    assert ck.stat().st_mtime_ns == before
+    assert again["results"] == json.loads((tmp / "out" / "results.json").read_text())["results"]
 
 
-def test_markdown_layout_and_cli(tmp_path):
-    cfg = StudyConfig(rows=("offset",), seeds=(0,), scenarios=("full",))
-    md = markdown_table({"offset": {"full": {"test": [0.5], "gap": [0.25]}}}, cfg)
-    assert md.splitlines()[2] == "| offset | 50.0 | 25.0 | 70.7 |"
+def test_one_ten_percent_subset_for_every_row_and_seed():
+    a = _train_indices(400, TrainConfig(train_fraction=0.1, seed=0, data={"seed": 5}))
+    b = _train_indices(400, TrainConfig(train_fraction=0.1, seed=3, data={"seed": 5}, model={"inputs": "offset"}))
+    c = _train_indices(400, TrainConfig(train_fraction=0.1, seed=0, data={"seed": 6}))
+    assert len(a) == 40 and torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_config_errors_and_quick_definition():
     with pytest.raises(ValueError, match="unknown"):
         StudyConfig(rows=("nope",))
+    with pytest.raises(ValueError, match="whole number of epochs"):
+        from geo6d.nn.study import _epochs
+
+        _epochs(StudyConfig(steps=7, batch_size=4), 40, 1.0)
     q = StudyConfig.quick()
-    assert len(q.rows) == 5 and len(q.seeds) >= 3 and set(q.scenarios) == {"full", "low_data"}
+    assert q.rows == tuple(TABLE5) and len(q.seeds) >= 3 and q.model["host"] == "dense"
+    assert q.benchmark == "lmo_like" and q.scenarios == ("low_data",)
+    assert len(StudyConfig().seeds) >= 5
     import argparse
 
     p = argparse.ArgumentParser()
     cli.register(p.add_subparsers())
-    args = p.parse_args(["study", "--quick", "--seeds", "0", "1", "--rows", "offset", "--scenarios", "full"])
-    assert args.quick and args.seeds == [0, 1] and args.rows == ["offset"]
+    args = p.parse_args(["study", "--quick", "--seeds", "0", "1", "--rows", BASELINE, "--scenarios", "full",
+                         "--steps", "20", "--workers", "1"])
+    assert args.quick and args.seeds == [0, 1] and args.rows == [BASELINE] and args.steps == 20
+
+
+def test_render_readme_between_markers(tiny, tmp_path):
+    cfg, res, tmp = tiny
+    readme = tmp_path / "README.md"
+    begin, end = README_MARKERS
+    readme.write_text(f"# x\n\n{begin}\nSTALE-TEXT\n{end}\n\ntail\n")
+    assert not render_readme(tmp / "out" / "results.json", readme, check=True)
+    render_readme(tmp / "out" / "results.json", readme)
+    text = readme.read_text()
+    assert text.startswith("# x\n\n") and text.endswith("\n\ntail\n") and "STALE-TEXT" not in text
+    assert render_readme(tmp / "out" / "results.json", readme, check=True)
+    with pytest.raises(ValueError, match="markers"):
+        render_readme(tmp / "out" / "results.json", tmp / "out" / "results.md")
+
+
+def test_readme_study_section_is_the_rendering_of_the_committed_results():
+    results = ROOT / "docs" / "study" / "results.json"
+    if not results.is_file():
+        pytest.skip("no committed study results")
+    assert render_readme(results, ROOT / "README.md", check=True), \
+        "README's study section differs from `geo6d study --render-readme README.md` (never edit it by hand)"

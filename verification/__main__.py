@@ -3,4 +3,6 @@ import sys
 
 from .cli import main
 
-sys.exit(main())
+# the guard matters: a spawn worker re-imports the main module
+if __name__ == "__main__":
+    sys.exit(main())

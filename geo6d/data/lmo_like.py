@@ -42,7 +42,11 @@ Splits (:data:`SPLITS`):
 * ``gap_depth``: ``t_z`` in ``gap_z`` (1.3–1.6 m), off-axis as in training;
 * ``lmo_poses`` (semi-real, needs ``lmo_root``): every GT instance of the 21 LM-O
   scene-2 images with GT, rendered in its whole GT scene with the real GT poses
-  and the training sensor noise, coloured with the *real* RGB image;
+  and the training sensor noise, coloured with the *real* RGB image (pixels outside
+  the image 0).  Its ``visib_fract`` comes from this render, so it knows only the
+  occlusion by GT objects, not by the scene's un-modelled clutter (the benchvise):
+  157 of the 159 instances pass ``min_visib_fract = 0.1`` (BOP's values: 154).
+  Instances truncated by the image border are kept (no redraw is possible);
 * ``real`` (needs ``lmo_root``): the real RGB-D frames (image 3 — the only one
   with depth), masks ``mask_visib_derived``, through the same crop rule.
 
@@ -61,7 +65,8 @@ plus the target alone (amodal) → visible mask, ``roi`` (end-inclusive) and
 ``visib_fract``; pass 2 renders the square crop window with the sensor noise
 (``depth_noise``, ``missing_fraction``, ``min_incidence``) and hands it to
 :func:`crop_to_grid`.  Each split draws from its own generator
-``np.random.default_rng([seed, SPLITS.index(split)])``: deterministic.
+``np.random.default_rng([seed, SPLITS.index(split), chunk])`` per chunk of 250
+samples (the unit of :func:`generate`'s ``workers``): deterministic.
 
 Everything is in metres.  :func:`load_or_generate` caches the splits as one
 ``.npy`` per array (memory-mapped on load) in ``lmo_like-<key>``, written
@@ -79,8 +84,6 @@ import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
 import numpy as np
 
 from .._config import DictConfig
@@ -215,7 +218,8 @@ class LmoLikeConfig(DictConfig):
         z0, z1 = _pair(self, "train_z")
         g0, g1 = _pair(self, "gap_z")
         if not (0 < z0 < z1 and 0 < g0 < g1):
-            raise ValueError(f"expected positive, non-empty depth ranges, got train_z {self.train_z}, gap_z {self.gap_z}")
+            raise ValueError(f"expected positive, non-empty depth ranges, got train_z {self.train_z}, "
+                             f"gap_z {self.gap_z}")
         if not (g0 > z1 or g1 < z0):
             raise ValueError(f"expected 'gap_z' disjoint from 'train_z' {self.train_z}, got {self.gap_z}")
         off = _float(self, "train_offaxis_deg", 0.0, 90.0, hi_open=True)
@@ -360,7 +364,8 @@ def crop_to_grid(depth_m, rgb, mask, K, roi, size: int, margin: float = 1.25) ->
             raise ValueError(f"expected 'rgb' as uint8 of shape {(H, W, 3)}, got shape {rgb.shape} dtype {rgb.dtype}")
     if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
         raise ValueError(f"expected a positive integer 'size', got {size!r}")
-    if not (np.isfinite(margin) and margin >= 1.0):
+    if isinstance(margin, bool) or not isinstance(margin, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(margin) and margin >= 1.0):
         raise ValueError(f"expected a finite 'margin' >= 1, got {margin!r}")
     r = np.asarray(roi, dtype=np.float64).reshape(-1)
     if r.shape != (4,) or not np.all(np.isfinite(r)) or r[2] < r[0] or r[3] < r[1]:
@@ -540,8 +545,10 @@ def _box(mesh, R, t, K) -> tuple[int, int, int, int] | None:
 
 def _cull(meshes, poses, boxes, x0, y0, x1, y1):
     """The target (index 0) and the scene objects whose projection can reach the window."""
-    keep = [0] + [k for k in range(1, len(meshes))
-                  if boxes[k] is None or not (boxes[k][2] < x0 or boxes[k][0] > x1 or boxes[k][3] < y0 or boxes[k][1] > y1)]
+    def reaches(b):  # None: partly behind the camera, keep it to be safe
+        return b is None or not (b[2] < x0 or b[0] > x1 or b[3] < y0 or b[1] > y1)
+
+    keep = [0] + [k for k in range(1, len(meshes)) if reaches(boxes[k])]
     return [meshes[k] for k in keep], [poses[k] for k in keep]
 
 
@@ -716,11 +723,11 @@ def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
 
 
 def _read_real(cfg, ids, stats=None):
+    from .bop import read_json
     from .images import read_depth, read_mask, read_rgb
 
     root = Path(cfg.lmo_root)
     scene, images, gt, cam = _scene_frames(root)
-    from .bop import read_json
 
     info = read_json(scene / "scene_gt_info.json")
     table = {oid: k for k, oid in enumerate(ids)}
@@ -765,15 +772,31 @@ def _read_real(cfg, ids, stats=None):
     return out
 
 
-def generate(cfg: LmoLikeConfig | None = None, *, progress: bool = False, stats: dict | None = None
-             ) -> dict[str, GridData]:
-    """Render every split of ``cfg`` (deterministic in ``cfg.seed``).
+_CHUNK = 250  # samples per rendering task: the unit of the generators and of the parallelism
+
+
+def _render_chunk(task):
+    """One task of :func:`generate` (top level: picklable for a spawn pool)."""
+    cfg_dict, split, chunk, n = task
+    cfg = LmoLikeConfig.from_dict(cfg_dict)
+    meshes, _, _ = _objects(cfg)
+    K, W, H = _camera(cfg)
+    rng = np.random.default_rng([cfg.seed, SPLITS.index(split), chunk])
+    stats: dict = {}
+    return split, chunk, _render_split(cfg, split, n, meshes, K, W, H, rng, None, stats), stats
+
+
+def generate(cfg: LmoLikeConfig | None = None, *, progress: bool = False, stats: dict | None = None,
+             workers: int = 1) -> dict[str, GridData]:
+    """Render every split of ``cfg`` (deterministic in ``cfg.seed``, whatever ``workers``).
 
     Parameters
     ----------
     cfg : LmoLikeConfig (default: the defaults)
     progress : show a tqdm bar over the synthetic splits
     stats : optional dict, filled per split with the accepted count and the rejection reasons
+    workers : processes (spawn) rendering the synthetic splits' chunks of 250 samples; each
+        chunk draws from ``np.random.default_rng([seed, split index, chunk index])``
 
     Returns
     -------
@@ -781,6 +804,8 @@ def generate(cfg: LmoLikeConfig | None = None, *, progress: bool = False, stats:
     with ``cfg.lmo_root``.
     """
     cfg = cfg or LmoLikeConfig()
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"expected a positive integer 'workers', got {workers!r}")
     meshes, ids, _ = _objects(cfg)
     K, W, H = _camera(cfg)
     rng = np.random.default_rng(cfg.seed)
@@ -793,20 +818,41 @@ def generate(cfg: LmoLikeConfig | None = None, *, progress: bool = False, stats:
     )
     counts = {"train": cfg.n_train, "val": cfg.n_val, "test": cfg.n_test, "gap_lateral": cfg.n_gap,
               "gap_depth": cfg.n_gap}
+    tasks = [(cfg.to_dict(), split, c, min(_CHUNK, n - c * _CHUNK))
+             for split, n in counts.items() for c in range(max(1, math.ceil(n / _CHUNK)))]
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=sum(counts.values()), desc="render lmo_like", leave=False)
-    splits = {}
+    parts: dict = {}
     try:
-        for split, n in counts.items():
-            split_rng = np.random.default_rng([cfg.seed, SPLITS.index(split)])
-            arrays = _render_split(cfg, split, n, meshes, K, W, H, split_rng, bar, stats)
-            splits[split] = GridData(**arrays, **table)
+        if workers == 1:
+            results = map(_render_chunk, tasks)
+            pool = None
+        else:
+            import multiprocessing as mp
+
+            pool = mp.get_context("spawn").Pool(min(workers, len(tasks)))
+            results = pool.imap_unordered(_render_chunk, tasks)
+        for split, chunk, arrays, st in results:
+            parts.setdefault(split, {})[chunk] = arrays
+            if stats is not None:
+                agg = stats.setdefault(split, {})
+                for k, v in st.get(split, {}).items():
+                    agg[k] = agg.get(k, 0) + v
+            if bar is not None:
+                bar.update(len(arrays["obj"]))
+        if pool is not None:
+            pool.close()
+            pool.join()
     finally:
         if bar is not None:
             bar.close()
+    splits = {}
+    for split in counts:
+        chunks = [parts[split][c] for c in sorted(parts[split])]
+        splits[split] = GridData(**{k: np.concatenate([ch[k] for ch in chunks]) for k in chunks[0]}, **table)
     if cfg.lmo_root is not None:
         rng_l = np.random.default_rng([cfg.seed, SPLITS.index("lmo_poses")])
         splits["lmo_poses"] = GridData(**_render_lmo_poses(cfg, ids, W, H, rng_l, stats), **table)
@@ -848,15 +894,23 @@ def save(splits: dict[str, GridData], folder: str | os.PathLike, cfg: LmoLikeCon
                 "splits": {name: len(d) for name, d in splits.items()}, "files": files}
         with open(tmp / "config.json", "w") as fh:  # written last: its presence marks completeness
             json.dump(meta, fh, indent=1, default=list)
-        old = None
-        if folder.exists():
-            old = folder.with_name(f".{folder.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-            os.replace(folder, old)
-        os.replace(tmp, folder)
+        olds = []
+        for attempt in range(3):
+            # a directory cannot replace a non-empty one: move the old folder aside first (a
+            # concurrent writer may put a new one there in between, hence the retries)
+            if folder.exists():
+                olds.append(folder.with_name(f".{folder.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"))
+                os.replace(folder, olds[-1])
+            try:
+                os.replace(tmp, folder)
+                break
+            except OSError:
+                if attempt == 2:
+                    raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if old is not None:
+    for old in olds:
         shutil.rmtree(old, ignore_errors=True)
     return folder
 
@@ -886,7 +940,8 @@ def load(folder: str | os.PathLike, mmap: bool = True) -> dict[str, GridData]:
         except (OSError, ValueError, EOFError) as exc:
             raise ValueError(f"expected a readable {path}, got {exc}") from exc
         if list(arr.shape) != spec["shape"] or arr.dtype.str != spec["dtype"]:
-            raise ValueError(f"expected {path} of shape {spec['shape']} {spec['dtype']}, got {arr.shape} {arr.dtype.str}")
+            raise ValueError(f"expected {path} of shape {spec['shape']} {spec['dtype']}, "
+                             f"got {arr.shape} {arr.dtype.str}")
         return arr
 
     table = {k: get(f"table.{k}", False) for k in _TABLE}  # small: kept in memory
@@ -902,7 +957,7 @@ def load(folder: str | os.PathLike, mmap: bool = True) -> dict[str, GridData]:
 
 
 def load_or_generate(cfg: LmoLikeConfig | None = None, cache_dir: str | os.PathLike | None = None,
-                     *, progress: bool = False, verbose: bool = False) -> dict[str, GridData]:
+                     *, progress: bool = False, verbose: bool = False, workers: int = 1) -> dict[str, GridData]:
     """The cached splits of ``cfg``, rendered (once) when the cache lacks them.
 
     ``cache_dir`` defaults to ``$GEO6D_CACHE`` or ``~/.cache/geo6d``; the folder is
@@ -925,7 +980,7 @@ def load_or_generate(cfg: LmoLikeConfig | None = None, cache_dir: str | os.PathL
                 print(f"[lmo_like] damaged cache {folder} ({exc}); rendering again")
     t0 = time.perf_counter()
     stats: dict = {}
-    splits = generate(cfg, progress=progress, stats=stats)
+    splits = generate(cfg, progress=progress, stats=stats, workers=workers)
     save(splits, folder, cfg)
     if verbose:
         n = sum(len(s) for s in splits.values())

@@ -390,8 +390,9 @@ BENCHMARKS = ("points", "lmo_like")
 
 
 def load_benchmark(name: str, config: dict | None = None, cache_dir: str | os.PathLike | None = None, *,
-                   progress: bool = False, verbose: bool = False) -> dict:
-    """The cached splits of benchmark ``name`` (:data:`BENCHMARKS`) with config fields ``config``."""
+                   progress: bool = False, verbose: bool = False, workers: int = 1) -> dict:
+    """The cached splits of benchmark ``name`` (:data:`BENCHMARKS`) with config fields ``config``
+    (``workers``: rendering processes, lmo_like only)."""
     if name not in BENCHMARKS:
         raise ValueError(f"expected a benchmark in {BENCHMARKS}, got {name!r}")
     if name == "points":
@@ -399,4 +400,4 @@ def load_benchmark(name: str, config: dict | None = None, cache_dir: str | os.Pa
     from . import lmo_like
 
     return lmo_like.load_or_generate(lmo_like.LmoLikeConfig.from_dict(config or {}), cache_dir, progress=progress,
-                                     verbose=verbose)
+                                     verbose=verbose, workers=workers)

@@ -159,22 +159,39 @@ def _cmd_eval(args) -> int:
 
 
 def _cmd_study(args) -> int:
-    from .study import StudyConfig, run_study
+    from .study import StudyConfig, find_lmo_root, render_readme, run_study
 
-    cfg = StudyConfig.quick() if args.quick else StudyConfig()
-    for k in ("seeds", "epochs", "threads", "cache_dir"):
-        if getattr(args, k, None) is not None:
-            setattr(cfg, k, getattr(args, k))
+    if args.render_readme:
+        src = Path(args.results or Path(args.out or "docs/study") / "results.json")
+        if not src.is_file():
+            raise SystemExit(f"error: expected a study results.json at {src}, got no such file")
+        same = render_readme(src, args.render_readme, check=args.check)
+        if args.check and not same:
+            print(f"error: the study section of {args.render_readme} is not the rendering of {src}", file=sys.stderr)
+            return 1
+        print(f"[study] {'checked' if args.check else 'rendered'} {args.render_readme} from {src}")
+        return 0
+    over = {k: getattr(args, k) for k in ("steps", "workers", "threads", "cache_dir", "device", "lr", "lambda_geo",
+                                          "batch_size") if getattr(args, k, None) is not None}
+    if args.seeds:
+        over["seeds"] = tuple(args.seeds)
     if args.rows:
-        cfg.rows = tuple(args.rows)
+        over["rows"] = tuple(args.rows)
     if args.scenarios:
-        cfg.scenarios = tuple(args.scenarios)
+        over["scenarios"] = tuple(args.scenarios)
     if args.out:
-        cfg.out_dir = args.out
+        over["out_dir"] = args.out
+    if args.host:
+        over["model"] = {**StudyConfig().model, "host": args.host}
+    cfg = StudyConfig.quick(**over) if args.quick else StudyConfig(**over)
+    data = dict(cfg.data)
     if args.n_train is not None:
-        cfg.data = {**cfg.data, "n_train": args.n_train}
-    if args.models_dir is not None:
-        cfg.data = {**cfg.data, "models_dir": args.models_dir}
+        data["n_train"] = args.n_train
+    if args.lmo_root is not None:
+        data["lmo_root"] = args.lmo_root or None
+    elif "lmo_root" not in data:
+        data["lmo_root"] = find_lmo_root()
+    cfg.data = data
     res = run_study(cfg, progress=not args.no_progress)
     print(res["markdown"])
     print(f"[study] wrote {res['out_dir']} ({res['seconds']:.0f} s wall)")
@@ -238,18 +255,28 @@ def register(subparsers) -> None:
     r.add_argument("--batch-size", type=int, default=64)
     e.set_defaults(func=_cmd_eval)
 
-    s = subparsers.add_parser("study", help="train the ablation rows over seeds; write the markdown table")
-    s.add_argument("--quick", action="store_true", help="the quick version (≈10 min on 2 CPU cores)")
-    s.add_argument("--out")
+    s = subparsers.add_parser("study", help="the paper's ablation study: tune, train the rows over seeds, "
+                              "paired intervals, the tables (geo6d.nn.study)")
+    s.add_argument("--quick", action="store_true", help="the Table 5 ladder, 3 seeds, 10 %% data (≤ 15 min, 2 CPUs)")
+    s.add_argument("--out", help="output folder (default runs/study or runs/study-quick)")
     s.add_argument("--seeds", type=int, nargs="+")
     s.add_argument("--rows", nargs="+", help="ablation row names (geo6d.nn.regressor.ABLATIONS)")
-    s.add_argument("--scenarios", nargs="+", choices=("full", "low_data"))
-    s.add_argument("--epochs", type=int)
+    s.add_argument("--scenarios", nargs="+", choices=("low_data", "full"))
+    s.add_argument("--steps", type=int, help="optimisation steps per run")
+    s.add_argument("--batch-size", type=int)
+    s.add_argument("--lr", type=float, help="fix the learning rate (default: tuned on val)")
+    s.add_argument("--lambda-geo", type=float, help="fix λ_geo (default: tuned on val)")
+    s.add_argument("--host", choices=("dense", "global"), help="default dense")
     s.add_argument("--n-train", type=int)
-    s.add_argument("--models-dir", help="a BOP models folder (e.g. LM-O models_eval) instead of the procedural objects")
-    s.add_argument("--threads", type=int)
+    s.add_argument("--lmo-root", help="the LM-O folder (default: $GEO6D_DATA/lmo or ../shared/data/lmo; '' = none)")
+    s.add_argument("--workers", type=int, help="training processes (default 2)")
+    s.add_argument("--threads", type=int, help="torch threads per process (default 1)")
+    s.add_argument("--device", help="cpu (default), cuda, ...")
     s.add_argument("--cache-dir")
     s.add_argument("--no-progress", action="store_true")
+    s.add_argument("--render-readme", metavar="README", help="only write README's study section from --results")
+    s.add_argument("--results", help="results.json for --render-readme (default docs/study/results.json)")
+    s.add_argument("--check", action="store_true", help="with --render-readme: fail if the section differs")
     s.set_defaults(func=_cmd_study)
 
 

@@ -1,25 +1,44 @@
-"""The ablation study: does Geo6D make a direct regressor robust to unseen
-translations and to little data (the paper's Tables 5–6)?
+"""The ablation study: does Geo6D make a direct RGB-D regressor more accurate, with
+little data and under a translation gap (the paper's Tables 5–6)?
 
-Every requested ablation row (:data:`geo6d.nn.regressor.ABLATIONS`) is trained
-with several seeds in each scenario and evaluated on two test splits of the
-synthetic benchmark (:mod:`geo6d.data.synthetic`):
+What it runs, and why each choice (one factor at a time):
 
-* ``test``: translations from the training range,
-* ``gap``: translations outside it (the translation distribution gap),
+* **Rows** — :data:`geo6d.nn.regressor.ABLATIONS`, the paper's ladder exactly, one
+  switch per row (RGB on but in row (5)).  "mean of points" *is* row (4) and
+  "pose from solver" / "pose fused" are row (4)'s weights with another inference
+  rule, so they reuse row (4)'s runs instead of retraining.
+* **Host** — the dense ES6D-style CNN (:mod:`geo6d.nn.dense`) by default, the kind of
+  host the official code plugs into, with its raw (unstandardised) inputs.
+* **Data** — the LM-O-like image-grid benchmark (:mod:`geo6d.data.lmo_like`): the
+  real LM-O meshes, LineMOD-like training poses; test splits ``test`` (the training
+  distribution), ``lmo_poses`` (the real LM-O scene-2 GT poses rendered with their
+  mutual occlusion and the real RGB: semi-real), ``real`` (the one real LM-O RGB-D
+  frame, tiny), and two stress tests reported separately: ``gap_lateral`` (lateral
+  position out of range, depth in range — the LM-O-like shift) and ``gap_depth``.
+* **Scenarios** — ``low_data`` (one fixed 10 % subset drawn from the data seed and
+  shared by every row and seed: the paper's Table 5 setting) and ``full``; every run
+  takes the same number of optimisation steps (``steps``).
+* **Tuning** — the learning rate and λ_geo are chosen on the ``val`` split (never on a
+  test split) from small grids, on the baseline ``(1) offset XYD`` and the full
+  ``(4)``; the chosen values apply to every row (λ only where a row has a Geo head).
+* **Statistics** — per row mean ± std over seeds, and the paired difference to
+  ``(1) offset XYD`` with a 95 % bootstrap interval over seeds *and* test instances
+  (:func:`geo6d.nn.stats.paired_bootstrap`); a difference is called real only when
+  its interval excludes 0.  The paper's claims are checked the same way (:data:`CLAIMS`).
 
-with the scenarios ``full`` (all training crops) and ``low_data`` (a fixed 10 %
-subset, trained for the same number of optimisation steps).  The table reports
-ADD(S) < 0.1·diameter accuracy in %, mean ± std over seeds, next to the
-paper's LM-O numbers for the rows it has.  Runs are resumable: a finished run
-(its ``eval.json`` present) is not trained again.
-
-:func:`quick_study` is the ~1-minute version the demo calls.
+Runs are resumable (a finished run is read back, not retrained) and run in
+``workers`` processes (``spawn``; one torch thread each by default).  Outputs in
+``out_dir``: ``results.json`` (everything, incl. per-instance correctness),
+``results.md`` (:func:`render_markdown`), ``loss_balance.png`` (the paper's Fig. 3)
+and ``accuracy_threshold.png`` (one panel per split).  :func:`render_readme`
+writes the README's study section from ``results.json`` between markers.
 """
 from __future__ import annotations
 
 import json
 import math
+import os
+import platform
 import re
 import time
 from dataclasses import asdict, dataclass, field
@@ -27,89 +46,517 @@ from pathlib import Path
 
 import numpy as np
 
-from .regressor import ABLATIONS, TABLE5
+from .regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
 
-__all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "markdown_table", "PAPER_LMO"]
+__all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "render_markdown", "render_readme",
+           "find_lmo_root", "PAPER_LMO", "BASELINE", "CLAIMS", "SPLIT_LABELS", "README_MARKERS"]
 
-#: The paper's LM-O ADD(S)-0.1d (%) for the rows it reports (Tables 5 and 6).
-PAPER_LMO = {"absolute XYD": 8.5, "offset": 70.7, "+ Geo head": 72.8, "+ D·d0": 73.7, "+ t0/(D·d0)": 74.2,
+#: The paper's LM-O ADD(S)-0.1d (%) for its rows (Tables 5 and 6): Uni6Dv2 host, real
+#: LM-O data, 10 % of the training data — printed for reference, not comparable.
+PAPER_LMO = {"(1) absolute XYD": 8.5, "(1) offset XYD": 70.7, "(2) + Geo head a": 70.8,
+             "(2) + Geo head a−a0": 71.1, "(2) + Geo head ΔABC": 72.8, "(3) vanilla XYD + D·d0": 73.1,
+             "(3) proposed ΔXYD + D·d0": 73.7, "(4) + t0/(D·d0)": 74.2, "(5) − RGB": 73.7,
              "ROI centre + nearest depth": 66.7, "ROI centre + mean depth": 72.7, "mean of points": 74.2}
+BASELINE = "(1) offset XYD"
+SCENARIOS = {"low_data": 0.1, "full": 1.0}
+SCENARIO_LABELS = {"low_data": "10 % of the training data (the paper's Table 5 setting)",
+                   "full": "all the training data"}
+SPLIT_LABELS = {"test": "in-distribution", "lmo_poses": "LM-O poses (semi-real)", "real": "real LM-O frame",
+                "gap_lateral": "stress: lateral gap", "gap_depth": "stress: depth gap"}
+#: The paper's claims as (text, row A, row B): "A is more accurate than B".
+CLAIMS = (
+    ("offset inputs beat absolute inputs (Table 5, row 1)", "(1) offset XYD", "(1) absolute XYD"),
+    ("the Geo head (ΔABC) helps the offset host (row 2)", "(2) + Geo head ΔABC", "(1) offset XYD"),
+    ("ΔABC is a better Geo target than a (row 2)", "(2) + Geo head ΔABC", "(2) + Geo head a"),
+    ("ΔABC is a better Geo target than a − a0 (row 2)", "(2) + Geo head ΔABC", "(2) + Geo head a−a0"),
+    ("D·d0 helps (row 3 vanilla vs row 2)", "(3) vanilla XYD + D·d0", "(2) + Geo head ΔABC"),
+    ("with D·d0, Δx, Δy, Δd beat x − t0 (row 3)", "(3) proposed ΔXYD + D·d0", "(3) vanilla XYD + D·d0"),
+    ("t0/(D·d0) helps (row 4 vs row 3)", "(4) + t0/(D·d0)", "(3) proposed ΔXYD + D·d0"),
+    ("full Geo6D beats the offset baseline (row 4 vs row 1)", "(4) + t0/(D·d0)", "(1) offset XYD"),
+    ("RGB helps (row 4 vs row 5)", "(4) + t0/(D·d0)", "(5) − RGB"),
+    ("mean reference beats ROI centre + nearest depth (Table 6)", "(4) + t0/(D·d0)", "ROI centre + nearest depth"),
+    ("mean reference beats ROI centre + mean depth (Table 6)", "(4) + t0/(D·d0)", "ROI centre + mean depth"),
+)
+README_MARKERS = ("<!-- study:begin (generated by `geo6d study --render-readme`; do not edit) -->",
+                  "<!-- study:end -->")
 
-SCENARIOS = {"full": 1.0, "low_data": 0.1}
+
+def find_lmo_root() -> str | None:
+    """The shared LM-O folder: ``$GEO6D_DATA/lmo`` or ``<repo>/../shared/data/lmo``; None when absent."""
+    for base in (os.environ.get("GEO6D_DATA"), Path(__file__).resolve().parents[3] / "shared" / "data"):
+        if base and (Path(base) / "lmo" / "models" / "models_info.json").is_file():
+            return str(Path(base) / "lmo")
+    return None
 
 
 @dataclass
 class StudyConfig:
-    """What the study trains.
+    """What the study trains (see the module docstring for why).
 
     Attributes
     ----------
-    rows : ablation row names; seeds : training seeds (the data seed is fixed)
-    scenarios : subset of ``("full", "low_data")``
-    data : :class:`geo6d.data.synthetic.SyntheticConfig` fields
-    model : :class:`geo6d.nn.head.ModelConfig` fields applied to every row (e.g. width)
-    epochs : epochs of the ``full`` scenario (``low_data`` runs the same number of steps)
+    rows : ablation row names; seeds : training seeds (the data seed is ``data["seed"]``)
+    scenarios : subset of ``("low_data", "full")``
+    benchmark, data : the benchmark name and its config fields (``lmo_root`` absent: found
+        with :func:`find_lmo_root`; None → the procedural objects, no LM-O splits)
+    model : :class:`geo6d.nn.head.ModelConfig` fields applied to every row (host, width ...)
+    steps : optimisation steps of every run (must be a whole number of epochs in each scenario)
+    batch_size
+    lr, lambda_geo : fixed values, or None to tune them on ``val`` over ``tune_lr`` × ``tune_lambda``
+        with the rows ``tune_rows`` (seed ``seeds[0]``, the first scenario)
+    splits : test splits reported (those the benchmark has)
+    workers, threads : processes, and torch threads per process
+    n_boot : bootstrap replicates of the paired intervals
     """
 
     rows: tuple = tuple(ABLATIONS)
-    seeds: tuple = (0, 1, 2)
-    scenarios: tuple = ("full", "low_data")
-    data: dict = field(default_factory=lambda: dict(n_train=2000, n_test=400, n_gap=400))
-    model: dict = field(default_factory=lambda: dict(width=64, hidden=64))
-    epochs: int = 20
-    batch_size: int = 32
-    lr: float = 3e-3
-    threads: int | None = None
+    seeds: tuple = (0, 1, 2, 3, 4)
+    scenarios: tuple = ("low_data", "full")
+    benchmark: str = "lmo_like"
+    data: dict = field(default_factory=lambda: dict(n_train=4000, n_val=400, n_test=400, n_gap=400, size=32))
+    model: dict = field(default_factory=lambda: dict(host="dense", width=32, hidden=64))
+    steps: int = 600
+    batch_size: int = 40
+    lr: float | None = None
+    lambda_geo: float | None = None
+    tune_lr: tuple = (1e-3, 3e-3)
+    tune_lambda: tuple = (0.1, 1.0)
+    tune_rows: tuple = (BASELINE, "(4) + t0/(D·d0)")
+    splits: tuple = ("test", "lmo_poses", "real", "gap_lateral", "gap_depth")
+    workers: int = 2
+    threads: int = 1
     cache_dir: str | None = None
     out_dir: str = "runs/study"
     device: str = "cpu"
+    n_boot: int = 10000
 
     @classmethod
-    def quick(cls) -> "StudyConfig":
-        """Table 5's five rows, 3 seeds, both scenarios, small data (≈10 min on 2 CPU cores)."""
-        return cls(rows=tuple(TABLE5), data=dict(n_train=1000, n_test=300, n_gap=300), epochs=12,
-                   out_dir="runs/study-quick")
+    def quick(cls, **over) -> "StudyConfig":
+        """The Table 5 ladder, dense host, LM-O-like data, 3 seeds, 10 % data (≤ 15 min on 2 CPU cores)."""
+        return cls(**{**dict(rows=tuple(TABLE5), seeds=(0, 1, 2), scenarios=("low_data",), steps=300,
+                             out_dir="runs/study-quick"), **over})
 
     def __post_init__(self):
-        bad = [r for r in self.rows if r not in ABLATIONS]
+        self.rows, self.seeds, self.scenarios = tuple(self.rows), tuple(self.seeds), tuple(self.scenarios)
+        self.tune_lr, self.tune_lambda, self.tune_rows = tuple(self.tune_lr), tuple(self.tune_lambda), tuple(self.tune_rows)
+        self.splits = tuple(self.splits)
+        bad = [r for r in self.rows + self.tune_rows if r not in ABLATIONS]
         if bad:
             raise ValueError(f"expected rows from {list(ABLATIONS)}, got unknown {bad}")
         bad = [s for s in self.scenarios if s not in SCENARIOS]
-        if bad:
-            raise ValueError(f"expected scenarios from {list(SCENARIOS)}, got {bad}")
+        if bad or not self.scenarios:
+            raise ValueError(f"expected scenarios from {list(SCENARIOS)}, got {list(self.scenarios)}")
         if not self.seeds:
             raise ValueError("expected at least one seed, got none")
-        self.rows, self.seeds, self.scenarios = tuple(self.rows), tuple(self.seeds), tuple(self.scenarios)
+        bad = [s for s in self.splits if s not in SPLIT_LABELS]
+        if bad:
+            raise ValueError(f"expected report splits from {list(SPLIT_LABELS)}, got unknown {bad}")
+        for name in ("steps", "batch_size", "workers", "threads", "n_boot"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"expected a positive '{name}', got {getattr(self, name)}")
+        if self.lr is None and not self.tune_lr:
+            raise ValueError("expected 'lr' or a non-empty 'tune_lr', got neither")
+        if self.lambda_geo is None and not self.tune_lambda:
+            raise ValueError("expected 'lambda_geo' or a non-empty 'tune_lambda', got neither")
 
 
+class StudyResult(dict):
+    """``{"results", "markdown", "seconds", "out_dir", ...}``; ``str()`` gives the tables and the wall time."""
+
+    def __str__(self) -> str:
+        return f"{self['markdown']}\n(wall time {self['seconds']:.0f} s; files in {self['out_dir']})"
+
+
+# ----------------------------------------------------------------------------- runs
 def _slug(name: str) -> str:
-    s = name.replace("·", "x").replace("Δ", "d").replace("κ", "kappa").replace("+", "plus")
+    s = name.replace("·", "x").replace("Δ", "d").replace("κ", "kappa").replace("+", "plus").replace("−", "minus")
     return re.sub(r"[^A-Za-z0-9]+", "-", s).strip("-").lower()
 
 
-def _fmt(values) -> str:
+def _epochs(cfg: StudyConfig, n_train: int, fraction: float) -> int:
+    n = n_train if fraction >= 1 else max(1, int(round(fraction * n_train)))
+    per_epoch = n // cfg.batch_size
+    if per_epoch < 1 or cfg.steps % per_epoch:
+        raise ValueError(f"expected 'steps' ({cfg.steps}) to be a whole number of epochs of {per_epoch} batches "
+                         f"({n} crops, batch {cfg.batch_size}); choose steps, batch_size or n_train to fit")
+    return cfg.steps // per_epoch
+
+
+def _model(cfg: StudyConfig, row: str, lr_lambda: float | None) -> dict:
+    m = {**cfg.model, **ABLATIONS[row]}
+    if m.get("geo_head", True) and lr_lambda is not None:
+        m["lambda_geo"] = float(lr_lambda)
+    return m
+
+
+def _train_config(cfg: StudyConfig, row: str, scenario: str, seed: int, lr: float, lam, run_dir: Path,
+                  n_train: int, eval_splits) -> dict:
+    from .train import TrainConfig
+
+    frac = SCENARIOS[scenario]
+    tc = TrainConfig(model=_model(cfg, row, lam), benchmark=cfg.benchmark, data=cfg.data, cache_dir=cfg.cache_dir,
+                     out_dir=str(run_dir), epochs=_epochs(cfg, n_train, frac), batch_size=cfg.batch_size, lr=lr,
+                     seed=seed, train_fraction=frac, eval_splits=tuple(eval_splits),
+                     eval_every=_epochs(cfg, n_train, frac), threads=cfg.threads, progress=False, plots=False,
+                     device=cfg.device)
+    return tc.to_dict()
+
+
+def _curve(errors, diameters) -> list:
+    from .train import accuracy_curve
+
+    return accuracy_curve(np.asarray(errors), np.asarray(diameters)).tolist()
+
+
+def run_job(spec: dict) -> dict:
+    """Train (or read back) one run and evaluate it on its splits for each pose source.
+
+    ``spec``: ``train`` (a TrainConfig dict), ``splits``, ``pose_sources``; returns
+    ``{pose_source: {split: {"acc", "correct", "curve", "n"}}, "history", "seconds"}``
+    and writes it to ``<out_dir>/study_eval.json`` (atomic), which a later call reuses.
+    """
+    import torch
+
+    from geo6d._io import atomic_write_text
+    from geo6d.data.synthetic import load_benchmark
+
+    from .batches import make_source
+    from .train import TrainConfig, evaluate, train
+
+    tc = TrainConfig.from_dict(spec["train"])
+    run_dir = Path(tc.out_dir)
+    done = run_dir / "study_eval.json"
+    key = json.dumps({"train": tc.to_dict(), "splits": list(spec["splits"]), "sources": list(spec["pose_sources"])},
+                     sort_keys=True, default=list)
+    if done.is_file():
+        try:
+            saved = json.loads(done.read_text())
+            if saved.get("key") == key:
+                return saved
+        except (OSError, ValueError):
+            pass  # a damaged record: train / evaluate again
+    torch.set_num_threads(int(tc.threads or 1))
+    t0 = time.perf_counter()
+    data = load_benchmark(tc.benchmark, tc.data, tc.cache_dir)
+    res = train(tc, resume=True, data=data, verbose=False)
+    model = res["model"]
+    out = {"key": key, "history": res["history"]}
+    for source in spec["pose_sources"]:
+        per = {}
+        for split in spec["splits"]:
+            if split not in data or not len(data[split]):
+                continue
+            r = evaluate(model, make_source(data[split], tc.device), pose_source=source)
+            correct = r["errors"] < 0.1 * r["diameters"]
+            per[split] = {"acc": float(correct.mean()), "correct": "".join("1" if c else "0" for c in correct),
+                          "curve": _curve(r["errors"], r["diameters"]), "n": int(correct.size),
+                          "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
+        out[source] = per
+    out["seconds"] = time.perf_counter() - t0
+    atomic_write_text(done, json.dumps(out))
+    return out
+
+
+def _map(jobs: list[dict], cfg: StudyConfig, bar) -> list[dict]:
+    """``run_job`` over ``jobs``: inline for one worker, else a spawn pool (fork-safe, one thread each)."""
+    if not jobs:
+        return []
+    if cfg.workers <= 1 or len(jobs) == 1:
+        out = []
+        for j in jobs:
+            out.append(run_job(j))
+            if bar is not None:
+                bar.update(1)
+        return out
+    import multiprocessing as mp
+
+    results: list = [None] * len(jobs)
+    with mp.get_context("spawn").Pool(min(cfg.workers, len(jobs))) as pool:
+        for i, r in pool.imap_unordered(_indexed, list(enumerate(jobs))):
+            results[i] = r
+            if bar is not None:
+                bar.update(1)
+    return results
+
+
+def _indexed(item):
+    i, job = item
+    return i, run_job(job)
+
+
+# ----------------------------------------------------------------------------- the study
+def _resolved_data(cfg: StudyConfig) -> dict:
+    data = dict(cfg.data)
+    if cfg.benchmark == "lmo_like" and "lmo_root" not in data:  # an explicit None means: no LM-O data
+        data["lmo_root"] = find_lmo_root()
+    return data
+
+
+def _tune(cfg: StudyConfig, n_train: int, out: Path, bar) -> dict:
+    """Grid over the learning rate (and λ for rows with a Geo head) on ``val``; the choice and the grid."""
+    scenario, seed = cfg.scenarios[0], cfg.seeds[0]
+    lrs = (cfg.lr,) if cfg.lr is not None else cfg.tune_lr
+    lams = (cfg.lambda_geo,) if cfg.lambda_geo is not None else cfg.tune_lambda
+    jobs, keys = [], []
+    for row in cfg.tune_rows:
+        geo = _model(cfg, row, None).get("geo_head", True)
+        for lr in lrs:
+            for lam in (lams if geo else (None,)):
+                d = out / "tune" / _slug(row) / f"lr{lr:g}_lambda{lam if lam is not None else 'none'}"
+                jobs.append({"train": _train_config(cfg, row, scenario, seed, lr, lam, d, n_train, ("val",)),
+                             "splits": ("val",), "pose_sources": ("head",)})
+                keys.append((row, lr, lam))
+    res = _map(jobs, cfg, bar)
+    grid = [{"row": r, "lr": lr, "lambda_geo": lam, "val_acc": x["head"]["val"]["acc"]}
+            for (r, lr, lam), x in zip(keys, res)]
+
+    def best(row, lr):  # a row's best val accuracy at this lr (over λ)
+        return max(g["val_acc"] for g in grid if g["row"] == row and g["lr"] == lr)
+
+    lr_best = max(lrs, key=lambda lr: (np.mean([best(r, lr) for r in cfg.tune_rows]), -lr))
+    geo_rows = [r for r in cfg.tune_rows if _model(cfg, r, None).get("geo_head", True)]
+    lam_best = None
+    if geo_rows:
+        lam_best = max(lams, key=lambda lam: (np.mean([g["val_acc"] for g in grid if g["row"] in geo_rows
+                                                       and g["lr"] == lr_best and g["lambda_geo"] == lam]), -lam))
+    return {"lr": float(lr_best), "lambda_geo": None if lam_best is None else float(lam_best), "grid": grid,
+            "scenario": scenario, "seed": seed, "split": "val",
+            "rule": "lr maximises the mean val accuracy of the tuning rows (each at its best λ); λ then "
+                    "maximises the val accuracy of the Geo-head tuning rows at that lr; ties go to the smaller value"}
+
+
+def _trained_row(row: str) -> str:
+    return SAME_AS.get(row) or INFERENCE_ONLY.get(row) or row
+
+
+def _pose_source(row: str) -> str:
+    return ABLATIONS[row].get("pose_source", "head")
+
+
+def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose: bool = True) -> StudyResult:
+    """Tune, train every (row, scenario, seed), evaluate, compare; write the outputs (module docstring)."""
+    from geo6d._io import atomic_write_text
+    from geo6d.data.synthetic import load_benchmark
+
+    cfg = cfg or StudyConfig()
+    t_start = time.perf_counter()
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = StudyConfig(**{**asdict(cfg), "data": _resolved_data(cfg)})
+    splits = load_benchmark(cfg.benchmark, cfg.data, cfg.cache_dir, progress=progress, verbose=verbose,
+                            workers=cfg.workers if cfg.benchmark == "lmo_like" else 1)
+    t_data = time.perf_counter() - t_start
+    n_train = len(splits["train"])
+    report_splits = [s for s in cfg.splits if s in splits and len(splits[s])]
+    for sc in cfg.scenarios:
+        _epochs(cfg, n_train, SCENARIOS[sc])  # fail early on a step budget that does not fit
+    trained = sorted({_trained_row(r) for r in cfg.rows}, key=list(ABLATIONS).index)
+    sources = {r: sorted({_pose_source(x) for x in cfg.rows if _trained_row(x) == r} | {"head"}) for r in trained}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(desc="study runs", total=0)
+
+    def grow(n):
+        if bar is not None:
+            bar.total += n
+            bar.refresh()
+
+    n_tune = sum(len((cfg.lr,) if cfg.lr is not None else cfg.tune_lr)
+                 * (len((cfg.lambda_geo,) if cfg.lambda_geo is not None else cfg.tune_lambda)
+                    if _model(cfg, r, None).get("geo_head", True) else 1) for r in cfg.tune_rows)
+    grow(n_tune)
+    t1 = time.perf_counter()
+    tuning = _tune(cfg, n_train, out, bar)
+    t_tune = time.perf_counter() - t1
+    jobs, keys = [], []
+    for sc in cfg.scenarios:
+        for row in trained:
+            for seed in cfg.seeds:
+                d = out / "runs" / sc / _slug(row) / f"seed{seed}"
+                jobs.append({"train": _train_config(cfg, row, sc, seed, tuning["lr"], tuning["lambda_geo"], d,
+                                                    n_train, ("val",)),
+                             "splits": tuple(report_splits), "pose_sources": tuple(sources[row])})
+                keys.append((row, sc, seed))
+    grow(len(jobs))
+    t2 = time.perf_counter()
+    runs = dict(zip(keys, _map(jobs, cfg, bar)))
+    t_runs = time.perf_counter() - t2
+    if bar is not None:
+        bar.close()
+    results = _collect(cfg, runs, report_splits)
+    _compare(cfg, results, report_splits)
+    seconds = time.perf_counter() - t_start
+    doc = {
+        "config": asdict(cfg), "tuning": tuning, "results": results, "splits": report_splits,
+        "n": {s: len(splits[s]) for s in splits},
+        "claims": _claims(cfg, results, report_splits),
+        "timing": {"seconds": seconds, "data_seconds": t_data, "tune_seconds": t_tune, "runs_seconds": t_runs,
+                   "runs": len(jobs), "tune_runs": n_tune,
+                   "run_seconds_mean": float(np.mean([r["seconds"] for r in runs.values()])) if runs else 0.0},
+        "machine": _machine(cfg),
+    }
+    md = render_markdown(doc)
+    atomic_write_text(out / "results.json", json.dumps(doc, indent=1, default=list))
+    atomic_write_text(out / "results.md", md + "\n")
+    histories = {row: runs[(row, cfg.scenarios[0], cfg.seeds[0])]["history"] for row in trained
+                 if (row, cfg.scenarios[0], cfg.seeds[0]) in runs}
+    if histories:
+        _plot_loss_balance(histories, out / "loss_balance.png")
+        _plot_accuracy(results, cfg, report_splits, out / "accuracy_threshold.png")
+    return StudyResult(results=results, markdown=md, seconds=seconds, out_dir=str(out), tuning=tuning,
+                       claims=doc["claims"])
+
+
+def _machine(cfg: StudyConfig) -> dict:
+    import torch
+
+    info = {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
+            "cpu_count": os.cpu_count(), "device": cfg.device, "workers": cfg.workers, "threads": cfg.threads}
+    if str(cfg.device).startswith("cuda") and torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def _collect(cfg: StudyConfig, runs: dict, report_splits) -> dict:
+    """``results[row][scenario][split] = {"acc": [per seed], "correct": [per seed], "curve": mean curve}``."""
+    results: dict = {}
+    for row in cfg.rows:
+        src_row, source = _trained_row(row), _pose_source(row)
+        for sc in cfg.scenarios:
+            per = {}
+            for split in report_splits:
+                recs = [runs[(src_row, sc, s)][source][split] for s in cfg.seeds]
+                per[split] = {"acc": [r["acc"] for r in recs], "correct": [r["correct"] for r in recs],
+                              "n": recs[0]["n"], "curve": np.mean([r["curve"] for r in recs], axis=0).tolist()}
+            per["seconds"] = [runs[(src_row, sc, s)]["seconds"] for s in cfg.seeds]
+            results.setdefault(row, {})[sc] = per
+    return results
+
+
+def _bits(strings) -> np.ndarray:
+    return np.array([[c == "1" for c in s] for s in strings], dtype=np.float64)
+
+
+def _paired(cfg: StudyConfig, results: dict, a: str, b: str, sc: str, split: str):
+    from .stats import paired_bootstrap
+
+    return paired_bootstrap(_bits(results[a][sc][split]["correct"]), _bits(results[b][sc][split]["correct"]),
+                            n_boot=cfg.n_boot, seed=0)
+
+
+def _compare(cfg: StudyConfig, results: dict, report_splits) -> None:
+    if BASELINE not in results:
+        return
+    for row in cfg.rows:
+        for sc in cfg.scenarios:
+            for split in report_splits:
+                cell = results[row][sc][split]
+                cell["vs_baseline"] = None if row == BASELINE else _paired(cfg, results, row, BASELINE, sc, split).to_dict()
+
+
+def _claims(cfg: StudyConfig, results: dict, report_splits) -> list[dict]:
+    out = []
+    for text, a, b in CLAIMS:
+        if a not in results or b not in results:
+            continue
+        for sc in cfg.scenarios:
+            per = {split: _paired(cfg, results, a, b, sc, split).to_dict() for split in report_splits}
+            out.append({"claim": text, "a": a, "b": b, "scenario": sc, "splits": per})
+    return out
+
+
+# ----------------------------------------------------------------------------- rendering
+def _pct(values) -> str:
     v = np.asarray(values, dtype=float) * 100
     if v.size == 0:
         return "–"
-    if v.size == 1:
-        return f"{v[0]:.1f}"
-    return f"{v.mean():.1f} ± {v.std(ddof=1):.1f}"
+    return f"{v[0]:.1f}" if v.size == 1 else f"{v.mean():.1f} ± {v.std(ddof=1):.1f}"
 
 
-def markdown_table(results: dict, cfg: StudyConfig) -> str:
-    """The paper-layout table: one line per row, ADD(S)-0.1d % (mean ± std over seeds)."""
-    cols = [(sc, sp) for sc in cfg.scenarios for sp in ("test", "gap")]
-    names = {("full", "test"): "in-range t", ("full", "gap"): "unseen t (gap)",
-             ("low_data", "test"): "10 % data, in-range t", ("low_data", "gap"): "10 % data, unseen t"}
-    head = "| method | " + " | ".join(names[c] for c in cols) + " | paper (LM-O) |"
-    lines = [head, "|" + "---|" * (len(cols) + 2)]
-    for row in cfg.rows:
-        cells = [_fmt(results.get(row, {}).get(sc, {}).get(sp, [])) for sc, sp in cols]
-        paper = PAPER_LMO.get(row)
-        lines.append(f"| {row} | " + " | ".join(cells) + f" | {'' if paper is None else f'{paper:.1f}'} |")
-    return "\n".join(lines)
+def _interval(d: dict | None) -> str:
+    if d is None:
+        return "(baseline)"
+    s = f"{d['mean'] * 100:+.1f} [{d['lo'] * 100:+.1f}, {d['hi'] * 100:+.1f}]"
+    return f"**{s}**" if d["verdict"] != "unresolved" else s
 
 
+_VERDICT = {"better": "supported", "worse": "contradicted", "unresolved": "not resolved"}
+
+
+def render_markdown(doc: dict) -> str:
+    """The study's tables from its ``results.json`` document (accuracy, paired differences, claims)."""
+    cfg, results, splits, n = doc["config"], doc["results"], doc["splits"], doc["n"]
+    rows = [r for r in cfg["rows"] if r in results]
+    cols = [f"{SPLIT_LABELS[s]} (N={n[s]})" for s in splits]
+    t = doc["timing"]
+    tune = doc["tuning"]
+    lam = "–" if tune["lambda_geo"] is None else f"{tune['lambda_geo']:g}"
+    host = cfg["model"].get("host", "global")
+    lines = [
+        f"ADD(S)-0.1d accuracy (%) on the {cfg['benchmark']} benchmark, {host} host, mean ± std over seeds "
+        f"{list(cfg['seeds'])}; {cfg['steps']} optimisation steps of batch {cfg['batch_size']} per run; "
+        f"lr {tune['lr']:g} and λ_geo {lam} tuned on the val split (grid: lr {list(cfg['tune_lr'])}, "
+        f"λ {list(cfg['tune_lambda'])}, rows {list(cfg['tune_rows'])}). {t['runs']} runs + {t['tune_runs']} tuning "
+        f"runs in {t['seconds']:.0f} s wall ({t['run_seconds_mean']:.0f} s per run; device {doc['machine']['device']}"
+        f"{', ' + doc['machine']['gpu'] if doc['machine'].get('gpu') else ''}, {doc['machine']['workers']} workers × "
+        f"{doc['machine']['threads']} threads). The paper column is the paper's LM-O result (Uni6Dv2 host, real "
+        "data): printed for reference, not comparable.", ""]
+    for sc in cfg["scenarios"]:
+        lines += [f"**{SCENARIO_LABELS[sc]}**", "",
+                  "| row | " + " | ".join(cols) + " | paper (LM-O, Uni6Dv2) |", "|" + "---|" * (len(cols) + 2)]
+        for r in rows:
+            cells = [_pct(results[r][sc][s]["acc"]) for s in splits]
+            paper = PAPER_LMO.get(r)
+            same = f" (= {SAME_AS[r]})" if r in SAME_AS else ""
+            lines.append(f"| {r}{same} | " + " | ".join(cells) + f" | {'' if paper is None else f'{paper:.1f}'} |")
+        if BASELINE in results:
+            lines += ["", f"Paired difference to `{BASELINE}` (points; 95 % bootstrap interval over seeds and test "
+                          "instances; **bold** where it excludes 0):", "",
+                      "| row | " + " | ".join(SPLIT_LABELS[s] for s in splits) + " |", "|" + "---|" * (len(splits) + 1)]
+            for r in rows:
+                if r == BASELINE:
+                    continue
+                lines.append(f"| {r} | " + " | ".join(_interval(results[r][sc][s].get("vs_baseline")) for s in splits)
+                             + " |")
+        lines.append("")
+    if doc["claims"]:
+        lines += ["The paper's claims, each as a paired comparison of two rows (points, 95 % interval; "
+                  "verdict on the LM-O-like test splits, stress tests beside):", "",
+                  "| claim | data | " + " | ".join(SPLIT_LABELS[s] for s in splits) + " |",
+                  "|" + "---|" * (len(splits) + 2)]
+        for c in doc["claims"]:
+            cells = [f"{_VERDICT[c['splits'][s]['verdict']]} {_interval(c['splits'][s])}" for s in splits]
+            lines.append(f"| {c['claim']} | {'10 %' if c['scenario'] == 'low_data' else 'all'} | "
+                         + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+def render_readme(results_json: str | os.PathLike, readme: str | os.PathLike, *, check: bool = False) -> bool:
+    """Write the study section of ``readme`` (between :data:`README_MARKERS`) from ``results_json``.
+
+    With ``check=True`` nothing is written; returns whether the section already matches.
+    """
+    from geo6d._io import atomic_write_text
+
+    doc = json.loads(Path(results_json).read_text())
+    text = Path(readme).read_text()
+    begin, end = README_MARKERS
+    if begin not in text or end not in text:
+        raise ValueError(f"expected the markers {begin!r} and {end!r} in {readme}, got none")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    new = f"{head}{begin}\n{render_markdown(doc)}\n{end}{tail}"
+    if check:
+        return new == text
+    if new != text:
+        atomic_write_text(Path(readme), new)
+    return True
+
+
+# ----------------------------------------------------------------------------- plots
 def _plot_loss_balance(histories: dict[str, list[dict]], path: Path) -> None:
     import matplotlib
 
@@ -118,100 +565,59 @@ def _plot_loss_balance(histories: dict[str, list[dict]], path: Path) -> None:
 
     from .train import _save_fig
 
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     for i, (name, h) in enumerate(histories.items()):
         ep = [r["epoch"] for r in h]
-        c = f"C{i}"
+        c = f"C{i % 10}"
         ax[0].plot(ep, [r["train_rot_part"] for r in h], color=c, label=f"{name}: rotation")
-        ax[0].plot(ep, [r["train_trans_part"] for r in h], color=c, ls="--", label=f"{name}: translation")
+        ax[0].plot(ep, [r["train_trans_part"] for r in h], color=c, ls="--")
         ax[1].plot(ep, [r["train_trans_part"] / max(r["train_rot_part"] + r["train_trans_part"], 1e-30) for r in h],
                    color=c, label=name)
     ax[0].set_yscale("log")
-    ax[0].set_title("ADD² loss parts (Eq. 7), training, m²")
+    ax[0].set_title("ADD² loss parts (Eq. 7), training, m²\nsolid: rotation, dashed: translation", fontsize=9)
     ax[0].set_xlabel("epoch")
-    ax[0].legend(fontsize=7)
-    ax[1].set_title("translation share of the ADD² loss")
+    ax[0].legend(fontsize=6)
+    ax[1].set_title("translation share of the ADD² loss", fontsize=9)
     ax[1].set_xlabel("epoch")
     ax[1].set_ylim(0, 1)
-    ax[1].legend(fontsize=7)
+    ax[1].legend(fontsize=6)
     fig.tight_layout()
     _save_fig(fig, path)
     plt.close(fig)
 
 
-class StudyResult(dict):
-    """``{"results", "markdown", "seconds", "out_dir"}``; ``str()`` gives the table and the wall time."""
+def _plot_accuracy(results: dict, cfg: StudyConfig, splits, path: Path) -> None:
+    import matplotlib
 
-    def __str__(self) -> str:
-        return f"{self['markdown']}\n(wall time {self['seconds']:.0f} s; files in {self['out_dir']})"
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
+    from .train import THRESHOLDS, _save_fig
 
-def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose: bool = True) -> dict:
-    """Train every (row, scenario, seed); write ``results.json``, ``results.md`` and
-    ``loss_balance.png`` to ``cfg.out_dir``; return ``{"results", "markdown", "seconds", "out_dir"}``."""
-    from geo6d.data import synthetic
-
-    from .train import TrainConfig, _atomic_write_text, train
-
-    cfg = cfg or StudyConfig()
-    t_start = time.perf_counter()
-    out = Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    data = synthetic.load_or_generate(synthetic.SyntheticConfig.from_dict(cfg.data), cfg.cache_dir,
-                                      progress=progress, verbose=verbose)
-    results: dict = {}
-    histories: dict = {}
-    jobs = [(r, sc, s) for sc in cfg.scenarios for r in cfg.rows for s in cfg.seeds]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(jobs), desc="study")
-    for row, sc, seed in jobs:
-        frac = SCENARIOS[sc]
-        epochs = cfg.epochs if frac >= 1 else int(math.ceil(cfg.epochs / frac))
-        run_dir = out / "runs" / sc / _slug(row) / f"seed{seed}"
-        tc = TrainConfig(model={**cfg.model, **ABLATIONS[row]}, data=cfg.data, cache_dir=cfg.cache_dir,
-                         out_dir=str(run_dir), epochs=epochs, batch_size=cfg.batch_size, lr=cfg.lr, seed=seed,
-                         train_fraction=frac, eval_every=epochs, threads=cfg.threads, progress=False,
-                         plots=False, device=cfg.device)
-        ev = run_dir / "eval.json"
-        saved = run_dir / "config.json"
-        if ev.is_file() and saved.is_file() and json.loads(saved.read_text()) == json.loads(
-                json.dumps(tc.to_dict(), default=list)):
-            final = json.loads(ev.read_text())
-            hist = json.loads((run_dir / "metrics.json").read_text())
-        else:
-            res = train(tc, resume=True, data=data, verbose=False)
-            final, hist = res["eval"], res["history"]
-        for split in ("test", "gap"):
-            results.setdefault(row, {}).setdefault(sc, {}).setdefault(split, []).append(final[split]["acc"])
-        results[row][sc].setdefault("seconds", []).append(sum(h["epoch_seconds"] for h in hist))
-        if sc == cfg.scenarios[0] and seed == cfg.seeds[0]:
-            histories[row] = hist
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix_str(f"{row} [{sc}] seed {seed}: test {final['test']['acc']:.2f} gap {final['gap']['acc']:.2f}")
-    if bar is not None:
-        bar.close()
-    md = markdown_table(results, cfg)
-    seconds = time.perf_counter() - t_start
-    header = (f"ADD(S)-0.1d accuracy (%), mean ± std over seeds {list(cfg.seeds)}; synthetic benchmark "
-              f"({cfg.data}), {cfg.epochs} epochs (10 % data: same number of steps); wall time {seconds:.0f} s.\n\n")
-    _atomic_write_text(out / "results.md", header + md + "\n")
-    _atomic_write_text(out / "results.json", json.dumps({"config": asdict(cfg), "results": results,
-                                                         "seconds": seconds}, indent=1, default=list))
-    if histories:
-        _plot_loss_balance(histories, out / "loss_balance.png")
-    return StudyResult(results=results, markdown=md, seconds=seconds, out_dir=str(out))
+    sc = cfg.scenarios[0]
+    fig, axes = plt.subplots(1, len(splits), figsize=(3.6 * len(splits), 3.6), squeeze=False)
+    for ax, split in zip(axes[0], splits):
+        for i, row in enumerate(cfg.rows):
+            ax.plot(THRESHOLDS, results[row][sc][split]["curve"], color=f"C{i % 10}",
+                    ls="-" if i < 10 else "--", label=row)
+        ax.axvline(0.1, color="grey", lw=0.8, ls=":")
+        ax.set_title(f"{SPLIT_LABELS[split]} ({sc})", fontsize=9)
+        ax.set_xlabel("ADD(S) threshold / diameter")
+        ax.set_ylim(0, 1)
+    axes[0][0].set_ylabel("accuracy (mean over seeds)")
+    axes[0][-1].legend(fontsize=6, loc="lower right")
+    fig.tight_layout()
+    _save_fig(fig, path)
+    plt.close(fig)
 
 
 def quick_study(out_dir: str = "runs/demo-study", *, seed: int = 0, cache_dir: str | None = None,
-                progress: bool = True, threads: int | None = None) -> "StudyResult":
-    """The ~1-minute study for ``geo6d demo``: absolute vs offset vs full Geo6D, one seed,
-    a small benchmark, full data (the numbers are noisy; run ``geo6d study --quick`` for seeds).
-    ``print()`` the result for the table."""
-    cfg = StudyConfig(rows=("absolute XYD", "offset", "+ t0/(D·d0)"), seeds=(int(seed),), scenarios=("full",),
-                      data=dict(n_train=600, n_test=150, n_gap=150), epochs=10, out_dir=out_dir,
-                      cache_dir=cache_dir, threads=threads)
+                progress: bool = True, workers: int = 2) -> StudyResult:
+    """The ~1-minute study for ``geo6d demo``: (1) absolute, (1) offset and (4) on a small
+    LM-O-like benchmark (procedural objects when the LM-O data is absent), one seed, 10 %
+    data, fixed lr and λ (not tuned: too few runs for a verdict; run ``geo6d study --quick``)."""
+    cfg = StudyConfig(rows=("(1) absolute XYD", BASELINE, "(4) + t0/(D·d0)"), seeds=(int(seed),),
+                      scenarios=("low_data",), data=dict(n_train=800, n_val=40, n_test=100, n_gap=100, size=32),
+                      steps=100, batch_size=20, lr=3e-3, lambda_geo=1.0, out_dir=out_dir, cache_dir=cache_dir,
+                      workers=workers, n_boot=2000)
     return run_study(cfg, progress=progress)

@@ -36,6 +36,7 @@ from .losses import Geo6DLoss
 from .batches import make_source
 from .regressor import build_regressor
 from .._config import DictConfig
+from .._io import atomic_write_bytes, atomic_write_text
 
 __all__ = ["TrainConfig", "train", "evaluate", "load_checkpoint", "load_data", "accuracy_curve",
            "CHECKPOINT", "plot_loss_balance", "plot_accuracy_curves"]
@@ -109,17 +110,11 @@ class TrainConfig(DictConfig):
 
 # ----------------------------------------------------------------------------- io
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, data)
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    _atomic_write_bytes(path, text.encode())
+    atomic_write_text(path, text)
 
 
 def _save_checkpoint(path: Path, state: dict) -> None:

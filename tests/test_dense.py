@@ -1,0 +1,230 @@
+"""The dense (ES6D-style) host: its inference rule against hand-worked cases, its loss against a
+brute-force loop, forward/backward on a tiny grid batch, gradcheck of its differentiable parts, and
+the allocentric frame (ray rotation, equivariance, the identity in the rotated frame)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from geo6d.nn import functional as F  # noqa: E402
+from geo6d.nn.dense import DenseBackbone, dense_loss, dense_pose, grid_side, loss_pixels  # noqa: E402
+from geo6d.nn.head import ModelConfig  # noqa: E402
+from geo6d.nn.losses import Geo6DLoss, geo_squared_loss  # noqa: E402
+from geo6d.nn.regressor import ablation_config, build_regressor  # noqa: E402
+from geo6d.nn.rotation import ray_rotation  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+def test_dense_pose_hand_worked():
+    # 1 crop, 5 pixels; pixel 3 is invalid and has the highest score (must be ignored)
+    R_pix = torch.as_tensor(Rotation.random(5, random_state=0).as_matrix())[None]
+    t_pix = torch.tensor([[[1.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0], [9.0, 9, 9], [4.0, 4, 4]]], dtype=torch.float64)
+    score = torch.tensor([[0.2, 0.6, 0.4, 0.99, 0.1]], dtype=torch.float64)
+    mask = torch.tensor([[True, True, True, False, True]])
+    R, t = dense_pose(R_pix, t_pix, score, mask, k=2)
+    assert torch.equal(R[0], R_pix[0, 1])  # best valid score 0.6
+    # top-2 valid: pixels 1 (0.6) and 2 (0.4): (0.6·(0,2,0) + 0.4·(0,0,3)) / 1.0
+    assert torch.allclose(t[0], torch.tensor([0.0, 1.2, 1.2], dtype=torch.float64))
+    # k beyond the valid count: the invalid pixel still gets no weight
+    _, t_all = dense_pose(R_pix, t_pix, score, mask, k=5)
+    want = (0.2 * t_pix[0, 0] + 0.6 * t_pix[0, 1] + 0.4 * t_pix[0, 2] + 0.1 * t_pix[0, 4]) / 1.3
+    assert torch.allclose(t_all[0], want)
+    with pytest.raises(ValueError, match="positive 'k'"):
+        dense_pose(R_pix, t_pix, score, mask, k=0)
+
+
+def test_loss_pixels_every_kth_valid_pixel():
+    mask = torch.zeros(2, 12, dtype=torch.bool)
+    mask[0, [1, 2, 4, 5, 7, 8, 10]] = True  # 7 valid → stride ceil(7/3) = 3 → valid ranks 0, 3, 6
+    mask[1, [0, 3]] = True  # 2 valid ≤ 3 → both, and one empty slot
+    idx, ok = loss_pixels(mask, 3)
+    assert sorted(idx[0][ok[0]].tolist()) == [1, 5, 10]
+    assert sorted(idx[1][ok[1]].tolist()) == [0, 3] and int(ok[1].sum()) == 2
+
+
+def _brute_dense_loss(R_pix, t_pix, score, mask, R, t, pts, sym, pixels, w):
+    idx, ok = loss_pixels(mask, pixels)
+    losses, adds = [], []
+    for b in range(mask.shape[0]):
+        per, a_all = [], []
+        for j in range(idx.shape[1]):
+            if not ok[b, j]:
+                continue
+            i = int(idx[b, j])
+            est = pts[b] @ R_pix[b, i].T + t_pix[b, i]
+            gt = pts[b] @ R[b].T + t[b]
+            if sym[b]:
+                a = min_dist = torch.stack([(est - g).norm(dim=-1).min() for g in gt]).mean()
+                del min_dist
+            else:
+                a = (est - gt).norm(dim=-1).mean()
+            per.append(a * score[b, i] - w * torch.log(score[b, i]))
+            a_all.append(a)
+        losses.append(torch.stack(per).mean())
+        adds.append(torch.stack(a_all).mean())
+    return torch.stack(losses).mean(), torch.stack(adds).mean()
+
+
+def test_dense_loss_matches_a_loop():
+    g = np.random.default_rng(1)
+    B, N, M = 3, 16, 20
+    R_pix = torch.as_tensor(Rotation.random(B * N, random_state=1).as_matrix()).view(B, N, 3, 3)
+    t_pix = torch.as_tensor(g.normal(size=(B, N, 3)) * 0.05 + [0, 0, 0.8])
+    score = torch.as_tensor(g.uniform(0.05, 0.95, size=(B, N)))
+    mask = torch.as_tensor(g.uniform(size=(B, N)) < 0.7)
+    R = torch.as_tensor(Rotation.random(B, random_state=2).as_matrix())
+    t = torch.as_tensor(g.normal(size=(B, 3)) * 0.05 + [0, 0, 0.8])
+    pts = torch.as_tensor(g.uniform(-0.05, 0.05, size=(B, M, 3)))
+    sym = torch.tensor([False, True, False])
+    got = dense_loss(R_pix, t_pix, score, mask, R, t, pts, sym, pixels=5, score_weight=0.01)
+    want = _brute_dense_loss(R_pix, t_pix, score, mask, R, t, pts, sym, 5, 0.01)
+    assert torch.allclose(got[0], want[0], atol=1e-12) and torch.allclose(got[1], want[1], atol=1e-12)
+
+
+def test_geo_squared_loss_is_the_official_masked_mse():
+    pred = torch.tensor([[[1.0, 2, 3], [5, 5, 5]], [[0, 0, 0], [1, 1, 1]]])
+    target = torch.zeros_like(pred)
+    mask = torch.tensor([[True, False], [True, True]])
+    # (1+4+9) + 0 + 3 over 3 valid pixels
+    assert float(geo_squared_loss(pred, target, mask)) == pytest.approx(17.0 / 3)
+
+
+def _grid_batch(B=4, S=8, seed=0):
+    g = np.random.default_rng(seed)
+    R = torch.as_tensor(Rotation.random(B, random_state=seed).as_matrix())
+    t = torch.as_tensor(np.c_[g.uniform(-0.05, 0.05, (B, 2)), g.uniform(0.7, 0.9, B)])
+    a = torch.as_tensor(g.uniform(-0.04, 0.04, size=(B, S * S, 3)))
+    pts = torch.einsum("bij,bnj->bni", R, a) + t[:, None]
+    mask = torch.as_tensor(g.uniform(size=(B, S * S)) < 0.6)
+    rgb = torch.as_tensor(g.uniform(size=(B, S * S, 3)))
+    mp = torch.as_tensor(g.uniform(-0.04, 0.04, size=(B, 30, 3)))
+    return pts, mask, rgb, R, t, mp
+
+
+@pytest.mark.parametrize("row", ["(1) absolute XYD", "(1) offset XYD", "(4) + t0/(D·d0)", "allocentric (4)"])
+def test_dense_forward_backward_and_vote(row):
+    torch.manual_seed(0)
+    cfg = ablation_config(row, host="dense", width=8, hidden=8, top_k=4)
+    assert cfg.rotation_repr == "quaternion" and cfg.scaling == "raw"  # the official host's conventions
+    pts, mask, rgb, R, t, mp = _grid_batch()
+    model = build_regressor(cfg).double()
+    model.fit_normalizer(pts, mask, R, t, rgb)
+    assert torch.equal(model.in_mean, torch.zeros_like(model.in_mean))  # raw inputs: nothing standardised
+    out = model(pts, mask, rgb)
+    assert out.R_pix.shape == (4, 64, 3, 3) and out.t_pix.shape == (4, 64, 3) and out.score.shape == (4, 64)
+    assert bool(((out.score > 0) & (out.score < 1)).all())
+    # the pose is the official rule applied to the per-pixel outputs
+    R0, t0 = dense_pose(out.R_pix, out.t_pix, out.score, mask, cfg.top_k)
+    assert torch.allclose(out.R, R0, atol=1e-12) and torch.allclose(out.t, t0, atol=1e-12)
+    if cfg.translation_mode == "offset" and cfg.frame == "camera":  # the vote: own point + head output
+        _, tr, _, _ = model.head(model.backbone(
+            model.raw_inputs(pts, mask, out.t0, rgb).to(model.in_mean.dtype), mask), 8, False)
+        assert torch.allclose(out.t_pix, pts + tr * model.t_std + model.t_mean, atol=1e-12)
+    batch = {"R": R, "t": t, "model_points": mp, "symmetric": torch.tensor([False, True, False, False]),
+             "mask": mask}
+    if cfg.geo_head:
+        batch["geo_target"] = model.geo_target(pts, mask, R, t, out.t0)
+    loss, logs = Geo6DLoss.from_config(cfg)(out, batch)
+    loss.backward()
+    grads = [p.grad for p in model.parameters() if p.requires_grad]
+    assert all(g is not None and bool(torch.isfinite(g).all()) for g in grads)
+    assert set(logs) >= {"add_s", "rot_part", "trans_part", "loss"} and (("geo" in logs) == cfg.geo_head)
+
+
+def test_a_geo_head_batch_without_target_is_an_error():
+    cfg = ModelConfig(host="dense", width=8, hidden=8, rgb=False)
+    pts, mask, rgb, R, t, mp = _grid_batch()
+    model = build_regressor(cfg).double()
+    out = model(pts, mask)
+    with pytest.raises(ValueError, match="geo_target"):
+        Geo6DLoss.from_config(cfg)(out, {"R": R, "t": t, "model_points": mp, "mask": mask,
+                                          "symmetric": torch.zeros(4, dtype=torch.bool)})
+
+
+def test_dense_parts_gradcheck():
+    g = np.random.default_rng(3)
+    B, N, M = 2, 6, 5
+    R_pix = torch.as_tensor(Rotation.random(B * N, random_state=3).as_matrix()).view(B, N, 3, 3)
+    mask = torch.tensor([[True, True, False, True, True, True], [True, False, True, True, False, True]])
+    R = torch.as_tensor(Rotation.random(B, random_state=4).as_matrix())
+    t = torch.as_tensor(g.normal(size=(B, 3)) * 0.05 + [0, 0, 0.8])
+    pts = torch.as_tensor(g.uniform(-0.05, 0.05, size=(B, M, 3)))
+    t_pix = torch.as_tensor(g.normal(size=(B, N, 3)) * 0.05 + [0, 0, 0.8]).requires_grad_(True)
+    s = torch.as_tensor(g.uniform(0.2, 0.8, size=(B, N))).requires_grad_(True)
+    sym = torch.tensor([False, False])
+    assert torch.autograd.gradcheck(lambda tp, sc: dense_loss(R_pix, tp, sc, mask, R, t, pts, sym, pixels=4)[0],
+                                    (t_pix, s))
+    w = torch.as_tensor(g.uniform(0.2, 0.8, size=(B, N))).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda sc, tp: dense_pose(R_pix, tp, sc, mask, k=3)[1], (w, t_pix))
+    t0 = torch.tensor([[0.2, -0.1, 0.9], [0.0, 0.05, 0.7]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(ray_rotation, (t0,))
+
+
+def test_backbone_grid_contract():
+    bb = DenseBackbone(5, 8).double()
+    with pytest.raises(ValueError, match="S×S grid"):
+        bb(torch.zeros(2, 50, 5, dtype=torch.float64), torch.ones(2, 50, dtype=torch.bool))
+    assert grid_side(64) == 8
+    out = bb(torch.zeros(2, 64, 5, dtype=torch.float64), torch.ones(2, 64, dtype=torch.bool))
+    assert out.shape == (2, 16, bb.out_dim)  # stride 2: (S/2)² pixels
+
+
+# ----------------------------------------------------------------------------- allocentric frame
+def test_ray_rotation_is_the_smallest_rotation_onto_the_ray():
+    g = np.random.default_rng(5)
+    t0 = torch.as_tensor(np.c_[g.uniform(-0.5, 0.5, (50, 2)), g.uniform(0.3, 1.5, 50)])
+    Rr = ray_rotation(t0)
+    n = t0 / t0.norm(dim=-1, keepdim=True)
+    assert torch.allclose(Rr[..., 2], n, atol=1e-12)
+    assert torch.allclose(Rr.mT @ Rr, torch.eye(3, dtype=torch.float64).expand(50, 3, 3), atol=1e-12)
+    assert torch.allclose(torch.linalg.det(Rr), torch.ones(50, dtype=torch.float64), atol=1e-12)
+    # smallest: its angle equals the angle between e_z and the ray (scipy as the oracle)
+    ang = Rotation.from_matrix(Rr.numpy()).magnitude()
+    assert np.allclose(ang, np.arccos(n[:, 2].numpy()), atol=1e-9)
+    # and its axis is perpendicular to both (no twist about the ray)
+    axis = Rotation.from_matrix(Rr.numpy()).as_rotvec()
+    assert np.allclose(axis[:, 2], 0, atol=1e-12)
+    with pytest.raises(ValueError, match="in front of the camera"):
+        ray_rotation(torch.tensor([[0.0, 0.0, -1.0]]))
+
+
+@pytest.mark.parametrize("host", ["global", "dense"])
+def test_allocentric_model_is_equivariant_to_moving_the_object_off_axis(host):
+    """A crop whose t0 lies on the optical axis, swung about the camera centre onto another ray by
+    exactly that ray's rotation, gives the same allocentric inputs: the pose swings with it."""
+    torch.manual_seed(0)
+    pts, mask, rgb, R, t, _ = _grid_batch(B=2, S=8, seed=7)
+    t0 = F.reference_point(pts, mask)
+    # re-centre each crop so that t0 lies exactly on the optical axis
+    Rc = ray_rotation(t0)
+    pts, R, t = torch.einsum("bji,bnj->bni", Rc, pts), Rc.mT @ R, torch.einsum("bji,bj->bi", Rc, t)
+    model = build_regressor(ablation_config("allocentric (4)", host=host, width=8, hidden=8)).double().eval()
+    model.fit_normalizer(pts, mask, R, t, rgb)
+    d = torch.tensor([[0.35, -0.2, 1.0], [-0.3, 0.25, 1.0]], dtype=torch.float64)
+    Rs = ray_rotation(d)
+    moved = torch.einsum("bij,bnj->bni", Rs, pts)
+    a, b = model(pts, mask, rgb), model(moved, mask, rgb)
+    assert torch.allclose(b.R, Rs @ a.R, atol=1e-9) and torch.allclose(b.t, torch.einsum("bij,bj->bi", Rs, a.t), atol=1e-9)
+    # the camera-frame model does see the move (its t0/(d·d0) channels carry the lateral position)
+    cam = build_regressor(ablation_config("(4) + t0/(D·d0)", host=host, width=8, hidden=8)).double().eval()
+    x1 = cam.raw_inputs(pts, mask, F.reference_point(pts, mask), rgb)
+    x2 = cam.raw_inputs(moved, mask, F.reference_point(moved, mask), rgb)
+    assert not torch.allclose(x1, x2, atol=1e-6)
+
+
+def test_identity_holds_for_the_allocentric_geo_target():
+    pts, mask, rgb, R, t, _ = _grid_batch(B=3, S=8, seed=9)
+    model = build_regressor(ablation_config("allocentric (4)", width=8, hidden=8)).double()
+    t0 = F.reference_point(pts, mask)
+    q = model.geo_target(pts, mask, R, t, t0)
+    P, t0f, Rr = model.to_frame(pts, t0)
+    r = F.constraint_residual(P, t0f, q, Rr.mT @ R, torch.einsum("bji,bj->bi", Rr, t), mask)
+    assert float(r.abs().max()) < 1e-12
+    # and the solver recovers the camera-frame pose from it after rotating back
+    sol = F.solve_pose(P, t0f, q, mask)
+    assert torch.allclose(Rr @ sol.R, R, atol=1e-9)
+    assert torch.allclose(torch.einsum("bij,bj->bi", Rr, sol.t), t, atol=1e-9)

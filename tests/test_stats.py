@@ -1,0 +1,52 @@
+"""The paired bootstrap of the study against hand-computed cases."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from geo6d.nn.stats import paired_bootstrap
+
+
+def test_seed_only_case_by_hand():
+    # per-seed differences 0.1 and 0.3, constant over instances: a replicate's mean is 0.1, 0.2 or 0.3
+    # with probabilities 1/4, 1/2, 1/4, so the 2.5 % and 97.5 % quantiles are 0.1 and 0.3
+    a = np.array([[0.6] * 5, [0.8] * 5])
+    b = np.array([[0.5] * 5, [0.5] * 5])
+    d = paired_bootstrap(a, b, n_boot=4000)
+    assert d.mean == pytest.approx(0.2)
+    assert d.lo == pytest.approx(0.1) and d.hi == pytest.approx(0.3)
+    assert d.verdict == "better" and d.n_seeds == 2 and d.n_instances == 5
+    assert paired_bootstrap(b, a, n_boot=4000).verdict == "worse"
+
+
+def test_instance_case_by_hand():
+    # one seed, differences (1, 1, 0, 0): a replicate is Binomial(4, 1/2)/4; P(0) = P(1) = 1/16 > 2.5 %,
+    # so the 95 % interval is [0, 1] and contains 0: not a resolved difference
+    d = paired_bootstrap([[1, 1, 0, 0]], [[0, 0, 0, 0]], n_boot=20000)
+    assert d.mean == 0.5 and d.lo == 0.0 and d.hi == 1.0 and d.verdict == "unresolved"
+    # at the 80 % level the interval is the 10 % / 90 % quantiles: 0.25 and 0.75 (P(≤0) = 1/16, P(≤0.25) = 5/16)
+    d80 = paired_bootstrap([[1, 1, 0, 0]], [[0, 0, 0, 0]], n_boot=20000, level=0.8)
+    assert d80.lo == 0.25 and d80.hi == 0.75
+
+
+def test_pairing_cancels_what_the_rows_share():
+    g = np.random.default_rng(0)
+    hard = g.uniform(size=(3, 400)) < 0.5  # instances both rows get right or wrong together
+    a, b = hard.copy(), hard.copy()
+    a[:, :20] = True
+    b[:, :20] = False  # a is better on exactly 20 instances (5 points)
+    d = paired_bootstrap(a, b, n_boot=4000)
+    assert d.mean == pytest.approx(0.05) and d.verdict == "better" and d.lo > 0.02
+    # unpaired, the shared noise would swamp it: shuffling b's instances breaks the pairing
+    assert paired_bootstrap(a, b[:, g.permutation(400)], n_boot=4000).hi - paired_bootstrap(a, b, n_boot=4000).hi > 0
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="same shape"):
+        paired_bootstrap(np.ones((2, 3)), np.ones((3, 3)))
+    with pytest.raises(ValueError, match="'level'"):
+        paired_bootstrap([1.0], [0.0], level=1.0)
+    with pytest.raises(ValueError, match="finite"):
+        paired_bootstrap([[np.nan]], [[0.0]])
+    with pytest.raises(ValueError, match="n_boot"):
+        paired_bootstrap([1.0], [0.0], n_boot=10)
