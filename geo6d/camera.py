@@ -1,6 +1,6 @@
 """Pinhole camera model: intrinsics, back-projection of depth, projection.
 
-Conventions (DESIGN §2): ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``; pixel
+Conventions (docs/design.md §2): ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``; pixel
 ``(u, v)`` (column, row) with depth ``d`` back-projects to
 
     x = (u − cx)·d / fx,   y = (v − cy)·d / fy,   z = d.

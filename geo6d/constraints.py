@@ -1,7 +1,7 @@
 """Geo6D constraints: camera-frame features, object-frame targets, the
 corrected identity's residual and the closed-form pose it implies.
 
-The identity (DESIGN §3)
+The identity (docs/design.md §3)
 ------------------------
 For a visible point ``x_i = (x_i, y_i, d_i)`` with object coordinates
 ``a_i = Rᵀ(x_i − t)`` and a reference point ``t0 = (x0, y0, d0)`` with
@@ -18,7 +18,7 @@ the factor ``Δd_i`` is missing.  The printed form leaves a residual
 ``(1 − Δd_i)·t0/(d_i d0)``-sized error (order 1 on generic data) while the
 corrected form holds to rounding.  :func:`constraint_residual` implements the
 corrected identity; :func:`paper_eq3_residual` evaluates the printed one so
-that the erratum can be demonstrated (tests/test_identity.py).
+that the erratum can be demonstrated (tests/test_core_constraints.py).
 """
 from __future__ import annotations
 
@@ -163,7 +163,7 @@ def _geo6d_targets(points, R, t, t0, out, one):
 
 @jit(inline="always")
 def _residual_row(x, y, d, x0, y0, d0, q0, q1, q2, R, t):
-    # r = [Δx, Δy, 0] − (R q − κ t), κ = (d − d0)/(d d0): the identity of DESIGN §3
+    # r = [Δx, Δy, 0] − (R q − κ t), κ = (d − d0)/(d d0): the identity of docs/design.md §3
     k = (d - d0) / (d * d0)
     r0 = (x / d - x0 / d0) - (R[0, 0] * q0 + R[0, 1] * q1 + R[0, 2] * q2 - k * t[0])
     r1 = (y / d - y0 / d0) - (R[1, 0] * q0 + R[1, 1] * q1 + R[1, 2] * q2 - k * t[1])
@@ -194,7 +194,7 @@ def _weighted_square_residual(points, t0, dabc, w, R, t):
 
 @jit
 def _solver_moments(points, t0, dabc, w):
-    """Float64 sums of DESIGN §5: W, S, q̄, ū and Σ w q uᵀ (u = [Δx, Δy, 0])."""
+    """Float64 sums of docs/design.md §5: W, S, q̄, ū and Σ w q uᵀ (u = [Δx, Δy, 0])."""
     x0, y0, d0 = t0[0], t0[1], t0[2]
     Wsum = 0.0
     S = 0.0
@@ -224,7 +224,7 @@ def _solver_moments(points, t0, dabc, w):
 # --------------------------------------------------------------------------- features and targets
 
 def camera_features(points: Any, t0: Any, kind: str = "geo6d", *, exact: bool = False) -> np.ndarray:
-    """Camera-frame input channels of a crop (DESIGN §4, the paper's Eq. 4).
+    """Camera-frame input channels of a crop (docs/design.md §4, the paper's Eq. 4).
 
     ``kind="geo6d"`` gives, per point, in this order::
 
@@ -258,7 +258,7 @@ def camera_features(points: Any, t0: Any, kind: str = "geo6d", *, exact: bool = 
 
 
 def object_targets(points: Any, R: Any, t: Any, t0: Any, kind: str = "geo6d") -> np.ndarray:
-    """Object-frame regression targets of the Geo head (DESIGN §4).
+    """Object-frame regression targets of the Geo head (docs/design.md §4).
 
     With ``a_i = Rᵀ(x_i − t)`` and ``a_0 = Rᵀ(t0 − t)``:
     ``"geo6d"`` → ``ΔABC_i = a_i/d_i − a_0/d0``; ``"offset"`` → ``a_i − a_0``;
@@ -387,7 +387,7 @@ def solve_pose(
     tol: float | None = None,
     kappa_variance: Any = None,
 ) -> PoseSolution:
-    """Closed-form pose from the identity, given per-point ``ΔABC`` (DESIGN §5).
+    """Closed-form pose from the identity, given per-point ``ΔABC`` (docs/design.md §5).
 
     Minimises ``Σ w_i ‖R q_i − κ_i t − u_i‖²`` over ``R ∈ SO(3)`` and ``t``
     exactly, with ``u_i = [Δx_i, Δy_i, 0]`` and ``q_i = ΔABC_i``::

@@ -1,4 +1,4 @@
-"""Reference-point strategies ``t0 = (x0, y0, d0)`` (DESIGN §4, the paper's Table 6).
+"""Reference-point strategies ``t0 = (x0, y0, d0)`` (docs/design.md §4, the paper's Table 6).
 
 | strategy                   | x0, y0                               | d0                     |
 |----------------------------|--------------------------------------|------------------------|

@@ -1,7 +1,7 @@
 """Robust and noise-aware pose from the Geo6D identity (beyond the paper).
 
 :func:`geo6d.solve_pose` is the exact least-squares solution of
-``Σ w_i ‖R q_i − κ_i t − u_i‖²`` (DESIGN §5).  On real crops two things
+``Σ w_i ‖R q_i − κ_i t − u_i‖²`` (docs/design.md §5).  On real crops two things
 break least squares:
 
 1. **Gross outliers.**  Background or occluder pixels inside a mask carry
@@ -32,7 +32,7 @@ break least squares:
    about ``Σ w var κ / S`` (for a crop at depth ``d`` with depth spread
    ``std(d)``: ``≈ σ²|t| / var(d)``, 1–50 mm at σ = 1–2 mm).  The classical
    corrected score subtracts the noise term, ``J' = J − ‖t‖² Σ w var κ_i``;
-   eliminating ``t`` exactly as in DESIGN §5 gives the same closed form with
+   eliminating ``t`` exactly as in docs/design.md §5 gives the same closed form with
    ``S`` replaced by
 
        S' = S − Σ w_i var κ_i                          (must stay > 0)

@@ -1,6 +1,6 @@
 """Slow, readable numpy twins (``_naive``) of the numba kernels: the test oracles.
 
-Each is written straight from the formula in DESIGN.md, independently of the
+Each is written straight from the formula in docs/design.md, independently of the
 library's kernels, and used only to check them.
 """
 from __future__ import annotations

@@ -366,7 +366,7 @@ def test_lmo_identity_holds_on_real_crops(lmo_insts):
         s = inst.sample
         res = geo6d.constraint_residual(s.points, s.t0, s.targets, inst.R, inst.t)
         assert np.max(np.abs(res)) < 1e-12
-        # the same identity written out independently (DESIGN §3)
+        # the same identity written out independently (docs/design.md §3)
         x, t0, R, t = s.points, s.t0, inst.R, inst.t
         d, d0 = x[:, 2:3], t0[2]
         a, a0 = (x - t) @ R, R.T @ (t0 - t)

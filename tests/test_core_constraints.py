@@ -49,7 +49,7 @@ def test_printed_eq3_does_not_hold_but_corrected_does():
     q = object_targets(x, R, t, t0)
     printed = np.abs(paper_eq3_residual(x, t0, q, R, t)).max()
     corrected = np.abs(constraint_residual(x, t0, q, R, t)).max()
-    assert printed > 1e-3 and printed > 0.5   # order one, as DESIGN §3 says (≈1.6 there)
+    assert printed > 1e-3 and printed > 0.5   # order one, as docs/design.md §3 says (≈1.6 there)
     assert corrected <= 1e-12
     # and the printed residual is exactly the missing-factor term (1 − Δd)·t0/(d d0)
     d = x[:, 2:3]

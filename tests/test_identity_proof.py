@@ -24,7 +24,7 @@ def test_printed_eq3_fails_with_the_named_term(proof):
     # the named term is (Δd − 1)·t0/(d_i d_0)
     d, d0, t0 = sp.symbols("d_i d_0 t_0")
     assert sp.simplify(sp.sympify(proof.named_term) - (d - d0 - 1) * t0 / (d * d0)) == 0
-    assert proof.witness_value == pytest.approx(1.59, abs=0.01)  # DESIGN §3: "≈1.6 on a generic example"
+    assert proof.witness_value == pytest.approx(1.59, abs=0.01)  # docs/design.md §3: "≈1.6 on a generic example"
     assert proof.ok
 
 

@@ -143,7 +143,7 @@ def _crops(seed=0, B=4, N=40):
 
 
 def _expected_inputs(cfg, pts, mask, t0, rgb):
-    """The row's input channels recomputed from the channel definitions (DESIGN §4), per point."""
+    """The row's input channels recomputed from the channel definitions (docs/design.md §4), per point."""
     if cfg.frame == "allocentric":
         Rr = ray_rotation(t0)
         pts, t0 = torch.einsum("bji,bnj->bni", Rr, pts), torch.einsum("bji,bj->bi", Rr, t0)

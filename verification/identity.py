@@ -1,4 +1,4 @@
-"""Symbolic proof (sympy) of the corrected identity of DESIGN §3, and of the paper's erratum.
+"""Symbolic proof (sympy) of the corrected identity of docs/design.md §3, and of the paper's erratum.
 
 Setting: ``R`` is a *generic* 3×3 matrix (nine free symbols; the identity
 needs no orthogonality), ``t``, ``a_i``, ``a_0`` are free 3-vectors, and the

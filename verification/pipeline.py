@@ -6,7 +6,7 @@ Groups (see ``python -m verification`` for the table):
   ``Rotation.align_vectors`` (an independent Kabsch), Open3D's
   ``TransformationEstimationPointToPoint``; reflections, coplanar and
   degenerate inputs; batch = loop.
-* ``identity`` -- the sympy proof of DESIGN §3 and the erratum, and the
+* ``identity`` -- the sympy proof of docs/design.md §3 and the erratum, and the
   library's residuals on rendered crops.
 * ``render`` -- the renderer against the mesh (depth points lie on it), the
   library's camera model (``geo6d.project`` of the hit points lands on the
@@ -310,7 +310,7 @@ def check_identity(cases: list[Case]) -> list[Row]:
     rows = []
     proof = prove_identity()
     n_bad = sum(e != 0 for e in proof.residuals["corrected"])
-    rows.append(Row("identity", "sympy: corrected identity (DESIGN §3) cancels to 0", 3, n_bad, 0, "components"))
+    rows.append(Row("identity", "sympy: corrected identity (docs/design.md §3) cancels to 0", 3, n_bad, 0, "components"))
     n_bad = sum(e != 0 for e in proof.residuals["printed_minus_named"])
     rows.append(Row("identity", f"sympy: printed Eq.3 − lhs = {proof.named_term}", 3, n_bad, 0, "components"))
     rows.append(Row("identity", "sympy: printed Eq.3 residual at a rational witness", 1, proof.witness_value, 1e-2,

@@ -1,6 +1,6 @@
 """Reader for datasets in the BOP format (LM, LM-O, YCB-V, T-LESS, …) yielding Geo6D samples.
 
-Layout read (see the BOP toolkit's ``docs/bop_datasets_format.md``)::
+Layout read (see ``bop_datasets_format.md`` in the BOP toolkit's docs)::
 
     ROOT/camera.json                        optional; fallback for depth_scale
     ROOT/<models_dir>/models_info.json      per obj_id: diameter (mm), symmetries_*

@@ -5,7 +5,7 @@ A symmetry ``S = (S_R, S_t)`` maps the model onto itself:
 indistinguishable from every ``(R S_R, R S_t + t)``, which is what ADD-S and a
 symmetry-aware loss (minimum over the set) need.
 
-BOP stores two kinds (see the BOP toolkit's ``docs/bop_datasets_format.md``):
+BOP stores two kinds (see ``bop_datasets_format.md`` in the BOP toolkit's docs):
 
 * ``symmetries_discrete``: a list of row-major 4×4 matrices, translation in mm;
 * ``symmetries_continuous``: a list of ``{"axis": [3], "offset": [3] (mm)}``,

@@ -140,7 +140,7 @@ def _cmd_eval(args) -> int:
         cfg.cache_dir = args.cache_dir
     splits = load_data(cfg)
     report, curves = {}, {}
-    for s in args.split:
+    for s in args.split or [name for name in splits if name != "train"]:
         if s not in splits:
             print(f"error: expected a split in {sorted(splits)}, got {s!r}", file=sys.stderr)
             return 2
@@ -222,7 +222,7 @@ def register(subparsers) -> None:
 
     e = subparsers.add_parser("eval", help="evaluate a checkpoint (ADD(S) accuracy, accuracy-threshold curve)")
     e.add_argument("checkpoint")
-    e.add_argument("--split", nargs="+", default=["test", "gap"])
+    e.add_argument("--split", nargs="+", help="splits to evaluate (default: every split but train)")
     e.add_argument("--pose-source", choices=("head", "solver", "fused"), help="default: the model's config")
     e.add_argument("--out", help="report JSON (default next to the checkpoint); a PNG curve beside it")
     e.add_argument("--device", default="cpu")

@@ -337,6 +337,11 @@ def main_from_args(args) -> int:
     t_start = time.perf_counter()
     model, cfg = model_from_checkpoint(args.checkpoint, args.device)
     mc = model.config
+    if mc.host == "dense" or cfg.benchmark != "points":
+        print(f"error: expected a checkpoint of the global host on the point benchmark for --bop-root / --ycbv-root, "
+              f"got host {mc.host!r} on benchmark {cfg.benchmark!r}: evaluate it on its benchmark's real split "
+              f"(geo6d eval CKPT --split real lmo_poses)", file=sys.stderr)
+        return 2
     crop_cfg = training_crops(cfg)
     min_points = int(args.min_points) if args.min_points is not None else int(crop_cfg.min_visible)
     common = dict(min_points=min_points, strategy=mc.strategy, with_rgb=bool(mc.rgb))

@@ -1,7 +1,7 @@
 """Batched, masked, differentiable torch versions of the Geo6D core.
 
 Every function here mirrors a numpy function of :mod:`geo6d` (same name,
-same formula, same channel order; see ``DESIGN.md`` §3–§5) but works on a
+same formula, same channel order; see ``docs/design.md`` §3–§5) but works on a
 *batch* of padded object crops:
 
 * ``points``: (B, N, 3) camera-frame points (x, y, d) in metres,
@@ -15,7 +15,7 @@ produced there, so gradients through padded rows stay finite.  The numpy core
 is the reference: ``tests/test_nn_functional.py`` checks agreement to 1e-10
 (float64) and 1e-5 (float32) and runs ``torch.autograd.gradcheck``.
 
-The identity (with the paper's Eq. (3) erratum, DESIGN.md §3)::
+The identity (with the paper's Eq. (3) erratum, docs/design.md §3)::
 
     [Δx_i, Δy_i, 0]ᵀ = R·ΔABC_i − κ_i·t,   κ_i = Δd_i / (d_i d_0)
 
@@ -222,7 +222,7 @@ def _intrinsics(K, like: torch.Tensor) -> torch.Tensor:
 # ----------------------------------------------------------------------------- reference point
 def reference_point(points, mask=None, strategy: str = "mean", *, roi=None, K=None,
                     trim: float = 0.1) -> torch.Tensor:
-    """Reference point ``t0 = (x0, y0, d0)`` of each crop (DESIGN.md §4 table).
+    """Reference point ``t0 = (x0, y0, d0)`` of each crop (docs/design.md §4 table).
 
     Parameters
     ----------
@@ -284,7 +284,7 @@ def feature_count(kind: str = "geo6d", exact: bool = False) -> int:
 
 
 def camera_features(points, t0, mask=None, kind: str = "geo6d", *, exact: bool = False) -> torch.Tensor:
-    """Camera-frame input channels (the paper's Eq. 4, DESIGN.md §4).
+    """Camera-frame input channels (the paper's Eq. 4, docs/design.md §4).
 
     ``kind="geo6d"``: ``[Δx, Δy, Δd, d·d0, t0/(d·d0) (3), κ (if exact)]`` with
     ``Δx = x/d − x0/d0``, ``Δy = y/d − y0/d0``, ``Δd = d − d0``, ``κ = Δd/(d·d0)``;
@@ -331,7 +331,7 @@ def kappa(points, t0, mask=None) -> torch.Tensor:
 
 
 def object_targets(points, R, t, t0, mask=None, kind: str = "geo6d") -> torch.Tensor:
-    """Object-frame Geo-head targets (DESIGN.md §4).
+    """Object-frame Geo-head targets (docs/design.md §4).
 
     With ``a_i = Rᵀ(x_i − t)`` and ``a_0 = Rᵀ(t0 − t)``: ``"geo6d"`` →
     ``ΔABC_i = a_i/d_i − a_0/d_0``; ``"offset"`` → ``a_i − a_0``; ``"absolute"`` → ``a_i``.
@@ -435,7 +435,7 @@ class TorchPoseSolution(NamedTuple):
 
 
 def solve_pose(points, t0, dabc, mask=None, weights=None) -> TorchPoseSolution:
-    """Closed-form least-squares pose from the identity (DESIGN.md §5), batched.
+    """Closed-form least-squares pose from the identity (docs/design.md §5), batched.
 
     Minimises ``Σ_i w_i ‖R q_i − κ_i t − u_i‖²`` with ``q_i = ΔABC_i``,
     ``u_i = [Δx_i, Δy_i, 0]``::

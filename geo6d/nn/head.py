@@ -13,7 +13,7 @@
    absolute object coordinates for the ablation).
 
 The Geo head is a training signal: at inference it is not evaluated unless
-``pose_source`` is ``"solver"`` (the closed-form pose of DESIGN.md §5 from
+``pose_source`` is ``"solver"`` (the closed-form pose of docs/design.md §5 from
 its output) or ``"fused"`` (the chordal mean of the head's and the solver's
 rotations, the mean of their translations).
 """
@@ -114,8 +114,8 @@ class ModelConfig(DictConfig):
     pose_source: str = "head"
     score_weight: float = 0.01
     top_k: int = 32
-    loss_pixels: int = 48
-    loss_model_points: int = 128
+    loss_pixels: int = 24  # ES6D takes every 20th valid pixel: ~15 of a 300-pixel crop
+    loss_model_points: int = 64
 
     def __post_init__(self):
         def choice(name, options):

@@ -1,6 +1,6 @@
 """Training losses: ADD / ADD-S on model points plus ``λ·`` the Geo head's L2 loss.
 
-Definitions (DESIGN.md §6), per sample, over ``M`` model points ``p``:
+Definitions (docs/design.md §6), per sample, over ``M`` model points ``p``:
 
 * ADD   = mean_p ‖(R̂p + t̂) − (R̄p + t̄)‖
 * ADD-S = mean_p min_q ‖(R̄p + t̄) − (R̂q + t̂)‖ — for each *ground-truth*-posed

@@ -115,7 +115,7 @@ class StudyConfig:
     benchmark: str = "lmo_like"
     data: dict = field(default_factory=lambda: dict(n_train=4000, n_val=400, n_test=400, n_gap=400, size=32))
     model: dict = field(default_factory=lambda: dict(host="dense", width=32, hidden=64))
-    steps: int = 600
+    steps: int = 300
     batch_size: int = 40
     lr: float | None = None
     lambda_geo: float | None = None
@@ -133,7 +133,7 @@ class StudyConfig:
     @classmethod
     def quick(cls, **over) -> "StudyConfig":
         """The Table 5 ladder, dense host, LM-O-like data, 3 seeds, 10 % data (≤ 15 min on 2 CPU cores)."""
-        return cls(**{**dict(rows=tuple(TABLE5), seeds=(0, 1, 2), scenarios=("low_data",), steps=300,
+        return cls(**{**dict(rows=tuple(TABLE5), seeds=(0, 1, 2), scenarios=("low_data",), steps=200,
                              out_dir="runs/study-quick"), **over})
 
     def __post_init__(self):
