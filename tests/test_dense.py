@@ -58,8 +58,7 @@ def _brute_dense_loss(R_pix, t_pix, score, mask, R, t, pts, sym, pixels, w):
             est = pts[b] @ R_pix[b, i].T + t_pix[b, i]
             gt = pts[b] @ R[b].T + t[b]
             if sym[b]:
-                a = min_dist = torch.stack([(est - g).norm(dim=-1).min() for g in gt]).mean()
-                del min_dist
+                a = torch.stack([(est - g).norm(dim=-1).min() for g in gt]).mean()
             else:
                 a = (est - gt).norm(dim=-1).mean()
             per.append(a * score[b, i] - w * torch.log(score[b, i]))
@@ -228,3 +227,12 @@ def test_identity_holds_for_the_allocentric_geo_target():
     sol = F.solve_pose(P, t0f, q, mask)
     assert torch.allclose(Rr @ sol.R, R, atol=1e-9)
     assert torch.allclose(torch.einsum("bij,bj->bi", Rr, sol.t), t, atol=1e-9)
+
+
+def test_ray_rotation_twins_agree():
+    """The benchmark's numpy ray rotation (which places the objects) and the model's torch one
+    (which builds the allocentric frame) are the same function."""
+    from geo6d.data.lmo_like import _ray_rotation
+
+    t = np.random.default_rng(11).normal(size=(20, 3)) * [0.4, 0.4, 0.1] + [0, 0, 1.0]
+    assert np.allclose(_ray_rotation(t), ray_rotation(torch.as_tensor(t)).numpy(), atol=1e-14)

@@ -15,7 +15,7 @@ import geo6d  # noqa: E402
 from geo6d.nn import functional as F  # noqa: E402
 from geo6d.nn import losses as L  # noqa: E402
 from geo6d.nn.head import Geo6D, ModelConfig  # noqa: E402
-from geo6d.nn.regressor import ABLATIONS, TABLE5, TABLE6, PointNetBackbone, ablation_config, build_regressor  # noqa: E402
+from geo6d.nn.regressor import ABLATIONS, TABLE6, PointNetBackbone, ablation_config, build_regressor  # noqa: E402
 from geo6d.nn.rotation import (matrix_to_rotation_6d, project_to_so3, quaternion_to_matrix,  # noqa: E402
                                ray_rotation, rotation_6d_to_matrix)
 

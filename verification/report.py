@@ -12,7 +12,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -111,20 +110,10 @@ class Report:
         return json.dumps(self.to_dict(), indent=indent, ensure_ascii=False)
 
     def write_json(self, path: str | os.PathLike) -> None:
-        """Write :meth:`to_json` atomically (temporary file + ``os.replace``)."""
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".verify-", suffix=".json", dir=folder)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(self.to_json())
-                fh.write("\n")
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        """Write :meth:`to_json` atomically (:func:`geo6d._io.atomic_write_text`)."""
+        from geo6d._io import atomic_write_text
+
+        atomic_write_text(path, self.to_json() + "\n")
 
     def format(self, color: bool | None = None) -> str:
         """The table: group, check, cases, worst error, tolerance, status (failures in red)."""

@@ -17,9 +17,7 @@ instance: "gt_index obj_id reason: detail").
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 
 import numpy as np
 
@@ -50,20 +48,14 @@ def register(subparsers) -> None:
 
 
 def write_npz_atomic(path: str, arrays: dict) -> None:
-    """``np.savez`` into a temporary file of the target folder, then ``os.replace`` it into place."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """``np.savez`` of ``arrays`` to ``path``, atomically (:func:`geo6d._io.atomic_write_bytes`)."""
+    import io
+
+    from geo6d._io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _collect(args):

@@ -346,11 +346,13 @@ def save(splits: dict[str, PoseData], path: str | os.PathLike, cfg: SyntheticCon
         for k in _FIELDS:
             arrays[f"{name}.{k}"] = getattr(d, k)
     arrays["config"] = np.array(json.dumps(cfg.to_dict() if cfg else {}, default=list))
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path)
-    return path
+    import io
+
+    from .._io import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def load(path: str | os.PathLike) -> dict[str, PoseData]:

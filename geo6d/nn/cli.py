@@ -124,7 +124,8 @@ def _cmd_eval(args) -> int:
     from geo6d import metrics
 
     from .batches import make_source
-    from .train import (_atomic_write_text, accuracy_curve, evaluate, load_data,
+    from .._io import atomic_write_text
+    from .train import (accuracy_curve, evaluate, load_data,
                         model_from_checkpoint, plot_accuracy_curves)
 
     if getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None):
@@ -152,7 +153,7 @@ def _cmd_eval(args) -> int:
                      "auc_exact_0.1m": float(metrics.auc_exact(r["errors"]))}
         print(f"[eval] {s}: ADD(S)-0.1d {r['acc']:.3f}  mean ADD(S) {r['adds_mean'] * 1000:.1f} mm  (n={len(r['errors'])})")
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.pose_source or 'config'}.json")
-    _atomic_write_text(out, json.dumps(report, indent=1))
+    atomic_write_text(out, json.dumps(report, indent=1))
     plot_accuracy_curves(curves, out.with_suffix(".png"))
     print(f"[eval] wrote {out} and {out.with_suffix('.png')}")
     return 0

@@ -330,7 +330,8 @@ def main_from_args(args) -> int:
     from geo6d.data import BopDataset, YcbvDataset
     from geo6d.data.images import DataFileError
 
-    from .train import _atomic_write_text, model_from_checkpoint
+    from .._io import atomic_write_text
+    from .train import model_from_checkpoint
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -376,7 +377,7 @@ def main_from_args(args) -> int:
     if rep["table"]:
         print(rep["table"])
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_real_{kind}.json")
-    _atomic_write_text(out, json.dumps(_finite_or_null(rep), indent=1, allow_nan=False))
+    atomic_write_text(out, json.dumps(_finite_or_null(rep), indent=1, allow_nan=False))
     print(f"[eval] wrote {out}")
     if not s["evaluated"] and not s["failures_counted"]:
         print("error: expected at least one instance to evaluate, got none (see the skips above; "

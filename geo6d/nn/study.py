@@ -36,7 +36,6 @@ writes the README's study section from ``results.json`` between markers.
 from __future__ import annotations
 
 import json
-import math
 import os
 import platform
 import re
@@ -114,12 +113,12 @@ class StudyConfig:
     scenarios: tuple = ("low_data", "full")
     benchmark: str = "lmo_like"
     data: dict = field(default_factory=lambda: dict(n_train=4000, n_val=400, n_test=400, n_gap=400, size=32))
-    model: dict = field(default_factory=lambda: dict(host="dense", width=32, hidden=64))
-    steps: int = 300
+    model: dict = field(default_factory=lambda: dict(host="dense", width=32, hidden=64, input_scaling="standardised"))
+    steps: int = 400
     batch_size: int = 40
     lr: float | None = None
     lambda_geo: float | None = None
-    tune_lr: tuple = (1e-3, 3e-3)
+    tune_lr: tuple = (1e-3, 3e-3, 1e-2)
     tune_lambda: tuple = (0.1, 1.0)
     tune_rows: tuple = (BASELINE, "(4) + t0/(D·d0)")
     splits: tuple = ("test", "lmo_poses", "real", "gap_lateral", "gap_depth")
@@ -134,7 +133,7 @@ class StudyConfig:
     def quick(cls, **over) -> "StudyConfig":
         """The Table 5 ladder, dense host, LM-O-like data, 3 seeds, 10 % data (≤ 15 min on 2 CPU cores)."""
         return cls(**{**dict(rows=tuple(TABLE5), seeds=(0, 1, 2), scenarios=("low_data",), steps=200,
-                             out_dir="runs/study-quick"), **over})
+                             tune_lr=(1e-3, 3e-3), tune_lambda=(0.1, 1.0), out_dir="runs/study-quick"), **over})
 
     def __post_init__(self):
         self.rows, self.seeds, self.scenarios = tuple(self.rows), tuple(self.seeds), tuple(self.scenarios)

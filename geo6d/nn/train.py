@@ -109,18 +109,10 @@ class TrainConfig(DictConfig):
 
 
 # ----------------------------------------------------------------------------- io
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    atomic_write_bytes(path, data)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_text(path, text)
-
-
 def _save_checkpoint(path: Path, state: dict) -> None:
     buf = io.BytesIO()
     torch.save(state, buf)
-    _atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path, map_location="cpu") -> dict:
@@ -129,7 +121,7 @@ def load_checkpoint(path, map_location="cpu") -> dict:
 
 
 def _write_metrics(out: Path, history: list[dict]) -> None:
-    _atomic_write_text(out / "metrics.json", json.dumps(history, indent=1))
+    atomic_write_text(out / "metrics.json", json.dumps(history, indent=1))
     keys: list[str] = []
     for row in history:
         keys += [k for k in row if k not in keys]
@@ -137,7 +129,7 @@ def _write_metrics(out: Path, history: list[dict]) -> None:
     w = csv.DictWriter(s, fieldnames=keys)
     w.writeheader()
     w.writerows(history)
-    _atomic_write_text(out / "metrics.csv", s.getvalue())
+    atomic_write_text(out / "metrics.csv", s.getvalue())
 
 
 # ----------------------------------------------------------------------------- data
@@ -283,7 +275,7 @@ def plot_accuracy_curves(curves: dict[str, np.ndarray], path, thresholds=THRESHO
 def _save_fig(fig, path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
-    _atomic_write_bytes(Path(path), buf.getvalue())
+    atomic_write_bytes(Path(path), buf.getvalue())
 
 
 # ----------------------------------------------------------------------------- training
@@ -372,7 +364,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
         net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
     if info.is_main:
-        _atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=1, default=list))
+        atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=1, default=list))
 
     t_start = time.perf_counter()
     epochs_run = 0
@@ -434,7 +426,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
                         "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
         final["thresholds"] = THRESHOLDS.tolist()
         result["eval"] = final
-        _atomic_write_text(out / "eval.json", json.dumps(final))
+        atomic_write_text(out / "eval.json", json.dumps(final))
         if cfg.plots and history:
             plot_loss_balance(history, out / "loss_balance.png")
             if curves:
