@@ -294,6 +294,9 @@ def _resolved_data(cfg: StudyConfig) -> dict:
 def _tune(cfg: StudyConfig, n_train: int, out: Path, bar) -> dict:
     """Grid over the learning rate (and λ for rows with a Geo head) on ``val``; the choice and the grid."""
     scenario, seed = cfg.scenarios[0], cfg.seeds[0]
+    if cfg.lr is not None and cfg.lambda_geo is not None:
+        return {"lr": float(cfg.lr), "lambda_geo": float(cfg.lambda_geo), "grid": [], "scenario": scenario,
+                "seed": seed, "split": "val", "rule": "fixed by the configuration (not tuned)"}
     lrs = (cfg.lr,) if cfg.lr is not None else cfg.tune_lr
     lams = (cfg.lambda_geo,) if cfg.lambda_geo is not None else cfg.tune_lambda
     jobs, keys = [], []
@@ -362,7 +365,8 @@ def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose:
             bar.total += n
             bar.refresh()
 
-    n_tune = sum(len((cfg.lr,) if cfg.lr is not None else cfg.tune_lr)
+    n_tune = 0 if cfg.lr is not None and cfg.lambda_geo is not None else sum(
+        len((cfg.lr,) if cfg.lr is not None else cfg.tune_lr)
                  * (len((cfg.lambda_geo,) if cfg.lambda_geo is not None else cfg.tune_lambda)
                     if _model(cfg, r, None).get("geo_head", True) else 1) for r in cfg.tune_rows)
     grow(n_tune)
@@ -492,13 +496,19 @@ def render_markdown(doc: dict) -> str:
     t = doc["timing"]
     tune = doc["tuning"]
     lam = "–" if tune["lambda_geo"] is None else f"{tune['lambda_geo']:g}"
-    host = cfg["model"].get("host", "global")
+    from .head import ModelConfig
+
+    mc = ModelConfig.from_dict({k: v for k, v in cfg["model"].items()})
+    tuned = (f"lr {tune['lr']:g} and λ_geo {lam} tuned on the val split (grid: lr {list(cfg['tune_lr'])}, "
+             f"λ {list(cfg['tune_lambda'])}, rows {list(cfg['tune_rows'])})" if tune["grid"]
+             else f"lr {tune['lr']:g} and λ_geo {lam} fixed (not tuned)")
     lines = [
-        f"ADD(S)-0.1d accuracy (%) on the {cfg['benchmark']} benchmark, {host} host, mean ± std over seeds "
+        f"ADD(S)-0.1d accuracy (%) on the {cfg['benchmark']} benchmark, {mc.host} host ({mc.scaling} inputs, "
+        f"{mc.rotation_repr} rotation), mean ± std over seeds "
         f"{list(cfg['seeds'])}; {cfg['steps']} optimisation steps of batch {cfg['batch_size']} per run; "
-        f"lr {tune['lr']:g} and λ_geo {lam} tuned on the val split (grid: lr {list(cfg['tune_lr'])}, "
-        f"λ {list(cfg['tune_lambda'])}, rows {list(cfg['tune_rows'])}). {t['runs']} runs + {t['tune_runs']} tuning "
-        f"runs in {t['seconds']:.0f} s wall ({t['run_seconds_mean']:.0f} s per run; device {doc['machine']['device']}"
+        f"{tuned}. {t['runs']} runs + {t['tune_runs']} tuning "
+        f"runs in {t['seconds']:.0f} s wall ({t['data_seconds']:.0f} s of it loading or rendering the data; "
+        f"{t['run_seconds_mean']:.0f} s per run; device {doc['machine']['device']}"
         f"{', ' + doc['machine']['gpu'] if doc['machine'].get('gpu') else ''}, {doc['machine']['workers']} workers × "
         f"{doc['machine']['threads']} threads). The paper column is the paper's LM-O result (Uni6Dv2 host, real "
         "data): printed for reference, not comparable.", ""]
