@@ -130,3 +130,13 @@ def test_readme_study_section_is_the_rendering_of_the_committed_results():
         pytest.skip("no committed study results")
     assert render_readme(results, ROOT / "README.md", check=True), \
         "README's study section differs from `geo6d study --render-readme README.md` (never edit it by hand)"
+
+
+def test_cli_bad_input_is_one_line_and_exit_2(capsys):
+    from geo6d.cli import main
+
+    assert main(["study", "--rows", "nope", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: expected rows from") and err.count("\n") == 1 and "Traceback" not in err
+    with pytest.raises(ValueError, match="expected rows"):
+        main(["--debug", "study", "--rows", "nope", "--no-progress"])
