@@ -140,3 +140,13 @@ def test_cli_bad_input_is_one_line_and_exit_2(capsys):
     assert err.startswith("error: expected rows from") and err.count("\n") == 1 and "Traceback" not in err
     with pytest.raises(ValueError, match="expected rows"):
         main(["--debug", "study", "--rows", "nope", "--no-progress"])
+
+
+def test_a_changed_configuration_is_refused_before_training(tiny):
+    cfg, res, tmp = tiny
+    ck = tmp / "out/runs/full/1-absolute-xyd/seed0/checkpoint.pt"
+    before = ck.stat().st_mtime_ns
+    changed = StudyConfig(**{**cfg.__dict__, "lr": 5e-4, "lambda_geo": 1.0, "workers": 1})
+    with pytest.raises(ValueError, match="choose another --out"):
+        run_study(changed, progress=False, verbose=False)
+    assert ck.stat().st_mtime_ns == before  # nothing saved was touched

@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import save_figure
 from .regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
 
 __all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "render_markdown", "render_readme",
@@ -256,10 +257,26 @@ def run_job(spec: dict) -> dict:
     return out
 
 
+def _check_run_dirs(jobs: list[dict]) -> None:
+    """Refuse, before anything trains, a run folder that holds a run of another configuration
+    (it would neither be reused nor overwritten: nothing saved is lost)."""
+    from .train import TrainConfig, config_differences
+
+    for j in jobs:
+        tc = TrainConfig.from_dict(j["train"])
+        saved = Path(tc.out_dir) / "config.json"
+        if saved.is_file():
+            diff = config_differences(tc, json.loads(saved.read_text()))
+            if diff:
+                raise ValueError(f"expected {saved.parent} to hold a run of this study's configuration, got one "
+                                 f"that differs in {diff}: choose another --out (or remove that folder)")
+
+
 def _map(jobs: list[dict], cfg: StudyConfig, bar) -> list[dict]:
     """``run_job`` over ``jobs``: inline for one worker, else a spawn pool (fork-safe, one thread each)."""
     if not jobs:
         return []
+    _check_run_dirs(jobs)
     if cfg.workers <= 1 or len(jobs) == 1:
         out = []
         for j in jobs:
@@ -572,8 +589,6 @@ def _plot_loss_balance(histories: dict[str, list[dict]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .train import _save_fig
-
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
     for i, (name, h) in enumerate(histories.items()):
         ep = [r["epoch"] for r in h]
@@ -591,7 +606,7 @@ def _plot_loss_balance(histories: dict[str, list[dict]], path: Path) -> None:
     ax[1].set_ylim(0, 1)
     ax[1].legend(fontsize=6)
     fig.tight_layout()
-    _save_fig(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -601,7 +616,7 @@ def _plot_accuracy(results: dict, cfg: StudyConfig, splits, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .train import THRESHOLDS, _save_fig
+    from .train import THRESHOLDS
 
     sc = cfg.scenarios[0]
     fig, axes = plt.subplots(1, len(splits), figsize=(3.6 * len(splits), 3.6), squeeze=False)
@@ -616,7 +631,7 @@ def _plot_accuracy(results: dict, cfg: StudyConfig, splits, path: Path) -> None:
     axes[0][0].set_ylabel("accuracy (mean over seeds)")
     axes[0][-1].legend(fontsize=6, loc="lower right")
     fig.tight_layout()
-    _save_fig(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 

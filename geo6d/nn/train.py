@@ -36,7 +36,7 @@ from .losses import Geo6DLoss
 from .batches import make_source
 from .regressor import build_regressor
 from .._config import DictConfig
-from .._io import atomic_write_bytes, atomic_write_text
+from .._io import atomic_write_bytes, atomic_write_text, save_figure
 
 __all__ = ["TrainConfig", "train", "evaluate", "load_checkpoint", "load_data", "accuracy_curve",
            "CHECKPOINT", "plot_loss_balance", "plot_accuracy_curves"]
@@ -248,7 +248,7 @@ def plot_loss_balance(history: list[dict], path) -> None:
     ax[1].set_xlabel("epoch")
     ax[1].legend(fontsize=8)
     fig.tight_layout()
-    _save_fig(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
@@ -268,14 +268,8 @@ def plot_accuracy_curves(curves: dict[str, np.ndarray], path, thresholds=THRESHO
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _save_fig(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
-
-
-def _save_fig(fig, path) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(Path(path), buf.getvalue())
 
 
 # ----------------------------------------------------------------------------- training
@@ -285,6 +279,14 @@ def _set_determinism(cfg: TrainConfig) -> None:
     if str(cfg.device).startswith("cuda"):
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def config_differences(cfg: TrainConfig, saved: dict) -> list[str]:
+    """The fields of ``cfg`` that a run saved with config ``saved`` cannot be resumed across
+    (everything but ``epochs``, ``progress``, ``threads`` and ``plots``)."""
+    mine = cfg.to_dict()
+    return sorted(k for k in mine if k not in ("epochs", "progress", "threads", "plots")
+                  and json.dumps(mine[k], default=list) != json.dumps(saved.get(k), default=list))
 
 
 def train_step(net, model: Geo6D, loss_fn: Geo6DLoss, opt: torch.optim.Optimizer, b: dict) -> dict:
@@ -347,9 +349,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     if resume and ck_path.is_file():
         ck = load_checkpoint(ck_path, map_location=device)
         saved = json.loads(ck["config"])
-        mine = cfg.to_dict()
-        diff = sorted(k for k in mine if k not in ("epochs", "progress", "threads", "plots")
-                      and json.dumps(mine[k], default=list) != json.dumps(saved.get(k), default=list))
+        diff = config_differences(cfg, saved)
         if diff:
             raise ValueError(f"expected the checkpoint's config for --resume, got different {diff} in {ck_path}")
         model.load_state_dict(ck["model"])
