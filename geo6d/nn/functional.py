@@ -453,7 +453,8 @@ def solve_pose(points, t0, dabc, mask=None, weights=None) -> TorchPoseSolution:
     Returns
     -------
     :class:`TorchPoseSolution`; ``t`` is NaN where ``S`` is negligible (no depth
-    variation: translation unobservable), flagged by ``observable``.
+    variation: translation unobservable), flagged by ``observable``.  A row whose
+    rotation is not unique (rank(M) < 2, e.g. all-zero ΔABC) raises, as the numpy twin.
     """
     points = _points(points)
     mask = _mask(mask, points)
@@ -486,7 +487,13 @@ def solve_pose(points, t0, dabc, mask=None, weights=None) -> TorchPoseSolution:
     M = torch.einsum("bn,bni,bnj->bij", w, q, u)
     M = M - torch.where(observable[:, None, None], qbar[:, :, None] * ubar[:, None, :] / S_safe[:, None, None],
                         torch.zeros_like(M))
-    U, _, Vh = torch.linalg.svd(M)
+    U, sv, Vh = torch.linalg.svd(M)
+    # the numpy twin's rule: a rotation is unique only for rank(M) ≥ 2
+    bad = ~(sv[:, 1] > 1e-12 * sv[:, 0].clamp_min(1e-300)) | (sv[:, 0] == 0)
+    if bool(bad.any()):
+        rows = torch.nonzero(bad).flatten().tolist()
+        raise ValueError(f"degenerate configuration in rows {rows}: rank(M) < 2 (collinear or coincident points / "
+                         f"ΔABC), the rotation is not unique; singular values of M: {sv[bad].tolist()}")
     V = Vh.mT
     det = torch.sign(torch.linalg.det(V @ U.mT))  # ±1; sign() keeps its gradient exactly 0
     det = torch.where(det == 0, torch.ones_like(det), det)
