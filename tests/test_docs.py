@@ -40,7 +40,11 @@ def test_no_table_appears_twice_in_the_readme():
     tables = [t for t in _tables(README) if t.count("\n") >= 2]
     dupes = {t.splitlines()[0] for t in tables if tables.count(t) > 1}
     assert not dupes, f"tables pasted more than once: {sorted(dupes)}"
-    assert "|5`" not in README and "|6`" not in README  # the old corruption: a table pasted into a sentence
+    rows = [line for line in README.splitlines() if line.startswith("|") and not set(line) <= set("|-: ")]
+    repeated = sorted({r for r in rows if rows.count(r) > 1})
+    assert not repeated, f"table rows printed more than once: {repeated}"
+    trailing = [line for line in README.splitlines() if line.startswith("|") and not line.rstrip().endswith("|")]
+    assert not trailing, f"table lines with text after the last '|' (a table pasted into prose?): {trailing}"
 
 
 _PATH = re.compile(r"(?<![\w/.])((?:geo6d|verification|tests|benchmarks|docs|scripts)/[\w/]+\.(?:py|md|json|sh))")

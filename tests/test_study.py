@@ -66,7 +66,9 @@ def test_tiny_study_end_to_end(tiny):
     assert len(json.loads((tmp / "out/runs/full/1-offset-xyd/seed0/metrics.json").read_text())) == 1
     md = (tmp / "out" / "results.md").read_text()
     a = np.array(r["(4) + t0/(D·d0)"]["low_data"]["test"]["acc"]) * 100
-    assert f"| (4) + t0/(D·d0) | {a.mean():.1f} ± {a.std(ddof=1):.1f} |" in md
+    assert f"| (4) + t0/(D·d0) | 10 % | {a.mean():.1f} ± {a.std(ddof=1):.1f} |" in md
+    table_rows = [x for x in md.splitlines() if x.startswith("|") and not set(x) <= set("|-: ")]
+    assert len(table_rows) == len(set(table_rows))  # one table per quantity: no row twice
     assert f"{PAPER_LMO['(4) + t0/(D·d0)']:.1f}" in md and "not comparable" in md and "Paired difference" in md
     assert md.strip() == render_markdown(doc).strip()
     assert {c["claim"] for c in doc["claims"]} >= {"offset inputs beat absolute inputs (Table 5, row 1)"}

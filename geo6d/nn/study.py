@@ -529,24 +529,29 @@ def render_markdown(doc: dict) -> str:
         f"{', ' + doc['machine']['gpu'] if doc['machine'].get('gpu') else ''}, {doc['machine']['workers']} workers × "
         f"{doc['machine']['threads']} threads). The paper column is the paper's LM-O result (Uni6Dv2 host, real "
         "data): printed for reference, not comparable.", ""]
-    for sc in cfg["scenarios"]:
-        lines += [f"**{SCENARIO_LABELS[sc]}**", "",
-                  "| row | " + " | ".join(cols) + " | paper (LM-O, Uni6Dv2) |", "|" + "---|" * (len(cols) + 2)]
-        for r in rows:
+    # one table per quantity, a "data" column for the scenario: no row is printed twice
+    data = {"low_data": "10 %", "full": "all"}
+    lines += [f"Data: {'; '.join(f'{data[sc]} = {SCENARIO_LABELS[sc]}' for sc in cfg['scenarios'])}.", "",
+              "| row | data | " + " | ".join(cols) + " | paper (LM-O, Uni6Dv2) |", "|" + "---|" * (len(cols) + 3)]
+    for r in rows:
+        for sc in cfg["scenarios"]:
             cells = [_pct(results[r][sc][s]["acc"]) for s in splits]
-            paper = PAPER_LMO.get(r)
+            paper = PAPER_LMO.get(r) if sc == cfg["scenarios"][0] else None
             same = f" (= {SAME_AS[r]})" if r in SAME_AS else ""
-            lines.append(f"| {r}{same} | " + " | ".join(cells) + f" | {'' if paper is None else f'{paper:.1f}'} |")
-        if BASELINE in results:
-            lines += ["", f"Paired difference to `{BASELINE}` (points; 95 % bootstrap interval over seeds and test "
-                          "instances; **bold** where it excludes 0):", "",
-                      "| row | " + " | ".join(SPLIT_LABELS[s] for s in splits) + " |", "|" + "---|" * (len(splits) + 1)]
-            for r in rows:
-                if r == BASELINE:
-                    continue
-                lines.append(f"| {r} | " + " | ".join(_interval(results[r][sc][s].get("vs_baseline")) for s in splits)
-                             + " |")
-        lines.append("")
+            lines.append(f"| {r}{same} | {data[sc]} | " + " | ".join(cells)
+                         + f" | {'' if paper is None else f'{paper:.1f}'} |")
+    if BASELINE in results:
+        lines += ["", f"Paired difference to `{BASELINE}` (points; 95 % bootstrap interval over seeds and test "
+                      "instances; **bold** where it excludes 0):", "",
+                  "| row | data | " + " | ".join(SPLIT_LABELS[s] for s in splits) + " |",
+                  "|" + "---|" * (len(splits) + 2)]
+        for r in rows:
+            if r == BASELINE:
+                continue
+            for sc in cfg["scenarios"]:
+                lines.append(f"| {r} | {data[sc]} | "
+                             + " | ".join(_interval(results[r][sc][s].get("vs_baseline")) for s in splits) + " |")
+    lines.append("")
     if doc["claims"]:
         lines += ["The paper's claims, each as a paired comparison of two rows (points, 95 % interval; "
                   "verdict on the LM-O-like test splits, stress tests beside):", "",
@@ -554,7 +559,7 @@ def render_markdown(doc: dict) -> str:
                   "|" + "---|" * (len(splits) + 2)]
         for c in doc["claims"]:
             cells = [f"{_VERDICT[c['splits'][s]['verdict']]} {_interval(c['splits'][s])}" for s in splits]
-            lines.append(f"| {c['claim']} | {'10 %' if c['scenario'] == 'low_data' else 'all'} | "
+            lines.append(f"| {c['claim']} | {data[c['scenario']]} | "
                          + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines).rstrip()
