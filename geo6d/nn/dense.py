@@ -110,7 +110,9 @@ class DenseHead(nn.Module):
             outs.append(self.geo(features))
         sizes = [o.shape[-1] for o in outs]
         B, n, _ = features.shape
-        h = grid_side(n) if n >= 16 else math.isqrt(n)
+        h = math.isqrt(n)
+        if h * h != n:
+            raise ValueError(f"expected features on a square grid, got {n} pixels")
         y = torch.cat(outs, -1).transpose(1, 2).reshape(B, -1, h, h)
         if h != side:
             y = nn.functional.interpolate(y, size=(side, side), mode="nearest")

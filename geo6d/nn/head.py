@@ -4,10 +4,12 @@
 
 1. reference point ``t0`` of each crop (``config.strategy``),
 2. input channels (``config.inputs`` ∈ absolute / offset / geo6d, with the
-   ``d·d0``, ``t0/(d·d0)`` and exact-``κ`` channels switchable, RGB optional),
-   standardised per channel with statistics fitted on training data,
-3. ``backbone(inputs (B,N,C), mask (B,N)) -> features (B,N,F)`` — *yours*,
-4. :class:`Geo6DHead`: a translation head regressing ``Δt = t − t0`` (or the
+   ``d·d0``, ``t0/(d·d0)`` and exact-``κ`` channels switchable with any base, RGB
+   optional), optionally in the allocentric frame, raw or standardised per channel,
+3. ``backbone(inputs (B,N,C), mask (B,N)) -> features (B,N,F)`` — *yours*
+   (or the dense host of :mod:`geo6d.nn.dense`, per pixel of an S×S grid),
+4. :class:`Geo6DHead` (or the dense host's per-pixel heads): a translation
+   head regressing ``Δt = t − t0`` (or the
    absolute ``t`` for the ablation), a rotation head (continuous 6D by
    default) and the per-point Geo head regressing ``ΔABC`` (or the offset /
    absolute object coordinates for the ablation).
