@@ -51,6 +51,7 @@ import numpy as np
 
 from .. import metrics
 from .images import DataFileError, UnitSlipError, numeric, read_depth, read_mask, read_rgb, require_key
+from .bop_results import Result, read_results, write_results  # noqa: F401  (re-exported)
 from .symmetry import is_symmetric, symmetry_transforms
 
 __all__ = [
@@ -63,6 +64,9 @@ __all__ = [
     "read_ply_vertices",
     "DIAMETER_RANGE_M",
     "SKIP_REASONS",
+    "Result",
+    "write_results",
+    "read_results",
 ]
 
 log = logging.getLogger("geo6d.data")
