@@ -63,6 +63,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from geo6d.metrics import YCBV_BOP_SYMMETRIC
+
 from .icp import icp, nearest_model_points, o3d_point_to_point, pose_error
 from .report import Report, Row
 from .umeyama import umeyama
@@ -493,7 +495,7 @@ _MIN_VISIB = 0.5
 #: and 6, symmetric in shape (BOP lists only what texture leaves symmetric; ICP
 #: and the identity see shape only).  No symmetry transforms are in the data,
 #: so their rotation error is not defined: they enter the translation rows only.
-_YCB_SHAPE_SYMMETRIC = frozenset({1, 4, 6, 13, 14, 16, 18, 19, 20, 21})
+_YCB_SHAPE_SYMMETRIC = frozenset(YCBV_BOP_SYMMETRIC) | {4, 6}
 #: (e) uses the points ICP matched within its final correspondence distance,
 #: at most this many (random subset, for time).
 _E_MAX_POINTS = 4000

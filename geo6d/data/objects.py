@@ -161,17 +161,11 @@ class Mesh:
 
     @property
     def diameter(self) -> float:
-        """Largest distance between two vertices (metres), over the convex hull."""
+        """Largest distance between two vertices that faces use (metres): :func:`geo6d.metrics.diameter`."""
         if "diam" not in self._cache:
-            from scipy.spatial import ConvexHull
-            from scipy.spatial.distance import pdist
+            from geo6d.metrics import diameter
 
-            used = self.vertices[np.unique(self.faces)]
-            try:
-                pts = used[ConvexHull(used).vertices]
-            except Exception:  # flat or degenerate meshes: fall back to all vertices
-                pts = used
-            self._cache["diam"] = float(pdist(pts).max()) if len(pts) > 1 else 0.0
+            self._cache["diam"] = diameter(self.vertices[np.unique(self.faces)])
         return self._cache["diam"]
 
     def sample_points(self, n: int, rng: Any = None, *, return_normals: bool = False):

@@ -53,10 +53,12 @@ YCBV_CLASSES = (
     "024_bowl", "025_mug", "035_power_drill", "036_wood_block", "037_scissors",
     "040_large_marker", "051_large_clamp", "052_extra_large_clamp", "061_foam_brick",
 )
-#: 1-based class indices treated as symmetric by PoseCNN / DenseFusion (``symmetry_obj_idx`` 12, 15, 18, 19, 20).
-YCBV_SYMMETRIC_CLASSIC = (13, 16, 19, 20, 21)
+#: 1-based class indices treated as symmetric by PoseCNN / DenseFusion (``symmetry_obj_idx`` 12, 15, 18, 19, 20);
+#: the ids of :data:`geo6d.metrics.YCBV_POSECNN_SYMMETRIC` (their one owner), sorted.
+YCBV_SYMMETRIC_CLASSIC = tuple(sorted(metrics.YCBV_POSECNN_SYMMETRIC))
 #: BOP's ycbv ``symmetric_obj_ids`` (bop_toolkit dataset_params.py); BOP obj_id = class index here.
-YCBV_SYMMETRIC_BOP = (1, 13, 14, 16, 18, 19, 20, 21)
+#: The ids of :data:`geo6d.metrics.YCBV_BOP_SYMMETRIC`, sorted.
+YCBV_SYMMETRIC_BOP = tuple(sorted(metrics.YCBV_BOP_SYMMETRIC))
 
 
 def read_xyz(path: str | os.PathLike) -> np.ndarray:
