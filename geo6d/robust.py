@@ -51,12 +51,32 @@ break least squares:
    almost all of the depth variation) makes ``t`` unobservable: it is
    reported as ``None``, never made up.
 
+3. **The breakdown point, and what the diagnostics say past it.**  The
+   LMedS start and the MAD scale both rest on the median residual, so the
+   estimator breaks down at 50 % outliers: with more, the median residual is an
+   outlier's, the scale grows to cover the outliers, and IRLS drifts to the
+   compromise that explains every point equally badly: on the bumpy-sphere
+   crops of tests/test_robust.py (outliers moved along their ray by ×0.7-1.3),
+   ``t`` collapses towards 0 (0.6 m off, 1-9° in R) at 55-80 % outliers, and
+   already at 40-50 % when depth noise σ = 3-6 mm blurs the inliers.  The
+   inlier fraction measured against that scale says nothing then (the MAD
+   makes at least half of the points "inliers" by construction: it read 1.000
+   at 60 % and 80 %).  What does tell: a pose a majority of points supports
+   explains their depth variation through ``κ_i t``, so its median residual is
+   well below the median residual of the same rotation with ``t = 0``;
+   the collapsed compromise does not (measured: ratio ≤ 0.49 for every
+   accurate fit, σ ≤ 6 mm, ≤ 50 % outliers, against ≥ 0.91 for every
+   collapsed one).  ``supported`` is that test with :data:`SUPPORT_RATIO`
+   (together with a majority of inliers); ``converged`` only says that the
+   iteration stopped moving.
+
 The corrected closed form itself is :func:`geo6d.solve_pose` with
 ``kappa_variance`` (one definition of the solver); the residual comes from
 :func:`geo6d.constraint_residual`.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -70,6 +90,7 @@ __all__ = [
     "LOSSES",
     "TUNING",
     "INLIER_THRESHOLD",
+    "SUPPORT_RATIO",
     "MIN_RELIABILITY",
     "loss_weights",
     "kappa_variance",
@@ -85,6 +106,10 @@ TUNING = {"huber": 1.345, "cauchy": 2.385, "tukey": 4.685}
 #: A point is an inlier when its residual is at most this many scales (3σ rule,
 #: the same for every loss).
 INLIER_THRESHOLD = 3.0
+#: ``supported`` needs ``median_i r_i(R, t) ≤ SUPPORT_RATIO · median_i r_i(R, 0)``: the
+#: translation must explain the depth variation of a majority of the points (module
+#: docstring, item 3; measured ≤ 0.49 for accurate fits and ≥ 0.91 for collapsed ones).
+SUPPORT_RATIO = 0.75
 # MAD → σ for a Gaussian: 1 / Φ⁻¹(3/4).
 _MAD_TO_SIGMA = 1.4826
 # LMedS start: refine the best _N_REFINE subset fits by up to _C_STEPS concentration steps.
@@ -216,11 +241,21 @@ class RobustPoseSolution(PoseSolution):
         for the final weighted (and, with ``depth_sigma``, noise-corrected) solve;
         ``rms`` is weighted by :attr:`weights`.
     weights : (N,) float64, the final weights ``w⁰_i · ψ(z_i)/z_i`` of that solve.
-    inliers : (N,) bool, residual ``≤`` :data:`INLIER_THRESHOLD` ``· scale`` (and ``w⁰_i > 0``).
-    inlier_fraction : inliers / points with ``w⁰_i > 0``.
-    scale : the residual scale ``s`` of the final iteration (dimensionless, as the residual).
+    inliers : (N,) bool, residual at the final pose ``≤`` :data:`INLIER_THRESHOLD` ``· scale``
+        (and ``w⁰_i > 0``).
+    inlier_fraction : inliers / points with ``w⁰_i > 0``, at the final pose and scale.  With the
+        default MAD scale it is at least about 1/2 whatever the pose (the scale is the median
+        residual's): read it together with :attr:`supported`.
+    scale : the residual scale ``s`` at the final pose (dimensionless, as the residual): the
+        fixed ``scale``, or ``1.4826 · median r_i`` of the final residuals.
     iterations : number of reweighted solves (0: the least-squares start was already exact).
-    converged : the pose change fell below ``tol`` within ``max_iter``.
+    converged : the pose change fell below ``tol`` within ``max_iter`` (the iteration stopped
+        moving; it does not say the pose is right).
+    supported : a majority of the points supports the pose: ``t`` is observable, more than
+        half of the points are inliers, and ``median r(R, t) ≤`` :data:`SUPPORT_RATIO`
+        ``· median r(R, 0)`` (the translation explains the depth variation; module
+        docstring, item 3).  False past the breakdown point (50 % outliers), where the pose
+        is a compromise of inliers and outliers.
     loss : the loss used.
     noise_corrected : whether the errors-in-variables correction was applied.
     """
@@ -233,6 +268,7 @@ class RobustPoseSolution(PoseSolution):
     converged: bool
     loss: str
     noise_corrected: bool
+    supported: bool
 
 
 def _pose_change(a: PoseSolution, b: PoseSolution) -> float:
@@ -347,6 +383,9 @@ def solve_pose_robust(
     Returns
     -------
     RobustPoseSolution (a :class:`geo6d.PoseSolution`); R and t in the points' dtype.
+    Check ``supported`` before trusting the pose: the breakdown point is 50 % outliers
+    (fewer when depth noise blurs the inliers; module docstring, item 3), and past it
+    the pose is a wrong compromise that ``converged`` and ``inlier_fraction`` do not reveal.
 
     Raises
     ------
@@ -410,15 +449,22 @@ def solve_pose_robust(
         if change < tol:
             converged = True
             break
+    # r and s are those of the final pose (recomputed after the last solve)
     inliers = active & (r <= INLIER_THRESHOLD * s)
+    inlier_fraction = float(np.count_nonzero(inliers) / max(np.count_nonzero(active), 1))
+    supported = False
+    if sol.t is not None and inlier_fraction > 0.5:
+        r_no_t = residuals(dataclasses.replace(sol, t=None))  # same R, t = 0
+        supported = bool(np.median(r[active]) <= SUPPORT_RATIO * np.median(r_no_t[active]))
     return RobustPoseSolution(
         **_cast(sol, dtype),
         weights=w,
         inliers=inliers,
-        inlier_fraction=float(np.count_nonzero(inliers) / max(np.count_nonzero(active), 1)),
+        inlier_fraction=inlier_fraction,
         scale=float(s),
         iterations=iterations,
         converged=converged,
         loss=loss,
         noise_corrected=var_kappa is not None,
+        supported=supported,
     )

@@ -1,9 +1,11 @@
 """geo6d.robust: IRLS with gross outliers, the errors-in-variables correction, validation, dtypes."""
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
 from scipy.spatial.transform import Rotation
 
 import geo6d
+from conftest import scenes
 from geo6d.constraints import PoseSolution
 from geo6d.robust import (LOSSES, MIN_RELIABILITY, TUNING, RobustPoseSolution, kappa_variance, loss_weights,
                           solve_pose_debiased, solve_pose_robust)
@@ -247,3 +249,55 @@ def test_bad_arrays_raise():
     with pytest.raises(ValueError, match="positive weight"):
         # a tiny fixed scale with Tukey rejects everything but the exact points: none here
         solve_pose_robust(obs + 1e-3, t0, dabc, scale=1e-12, n_starts=0)
+
+
+# ------------------------------------------------------------------ honest diagnostics past the breakdown point
+
+@pytest.mark.parametrize("frac", [0.0, 0.2, 0.4, 0.6, 0.8])
+def test_diagnostics_are_true_at_any_outlier_fraction(frac):
+    # Below the 50 % breakdown point the pose is right, flagged supported, and the inlier set is the
+    # true one; past it the pose may be wrong (measured: t collapses to ~0, 0.6 m off), and then it
+    # must say so (supported False): never wrong-and-claims-success.
+    n_supported = 0
+    for seed in range(4):
+        for sigma in (0.0, 0.001, 0.006):
+            obs, t0, dabc, R, t, bad = outlier_problem(seed, frac, sigma)
+            rob = solve_pose_robust(obs, t0, dabc)
+            ang, dt = errors(rob, R, t)
+            # the inlier fraction is measured at the final pose with the final scale
+            r = np.linalg.norm(geo6d.constraint_residual(obs, t0, dabc, rob.R, rob.t), axis=1)
+            s = 1.4826 * np.median(r)
+            assert rob.scale == pytest.approx(s, rel=1e-4)
+            np.testing.assert_array_equal(rob.inliers, r <= 3.0 * s)
+            # σ = 6 mm shrinks t by up to 0.2 m (the attenuation) and tilts R by up to 2°; collapsed: 0.6 m
+            accurate = ang < 5.0 and dt < 0.25
+            if rob.supported:
+                n_supported += 1
+                assert accurate, (seed, sigma, ang, dt)
+                assert rob.inlier_fraction > 0.5
+            if frac <= 0.2 or (frac == 0.4 and sigma <= 0.001):
+                assert rob.supported and accurate, (seed, sigma, ang, dt)
+            if sigma == 0.0 and frac <= 0.4:  # exact inliers: the inlier set is the true one
+                good = np.setdiff1d(np.arange(len(obs)), bad)
+                assert rob.inliers[good].all() and not rob.inliers[bad].any()
+                assert rob.inlier_fraction == pytest.approx(1 - frac, abs=2 / len(obs))
+            if frac >= 0.6:
+                assert not accurate and not rob.supported  # measured: every one of them collapses
+    if frac <= 0.2:
+        assert n_supported == 12
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@settings(max_examples=15)
+@given(scene=scenes(n_points=200))
+def test_outlier_free_crops_are_supported(dtype, scene):
+    # uniform random rotations, any depth and size: exact ΔABC gives the exact pose, supported
+    x, R, t, _ = scene
+    x = x.astype(dtype)
+    t0 = geo6d.reference_point(x)
+    dabc = geo6d.object_targets(x, R.astype(dtype), t.astype(dtype), t0)
+    rob = solve_pose_robust(x, t0, dabc, n_starts=10)
+    assume(rob.t is not None)
+    tol = 1e-6 if dtype == np.float64 else 5e-2
+    assert np.linalg.norm(rob.t.astype(np.float64) - t) < tol * np.linalg.norm(t)
+    assert rob.supported and rob.converged
