@@ -48,15 +48,20 @@ def residual_naive(x, t0, q, R, t):
     return np.array(out)
 
 
-def solve_pose_naive(x, t0, q, w=None):
+def solve_pose_naive(x, t0, q, w=None, kappa_variance=None):
     """Brute-force check of the closed form: minimise over R by SVD of the
-    t-eliminated normal equations, written with explicit stacked matrices."""
+    t-eliminated normal equations, written with explicit stacked matrices.
+
+    With ``kappa_variance`` the corrected score ``Σ w ‖R q − κ t − u‖² − ‖t‖² Σ w var κ``
+    (geo6d.robust): the same elimination with ``S' = S − Σ w var κ`` in M and in t."""
     x = x.astype(np.float64)
     n = len(x)
     w = np.ones(n) if w is None else w
     kappa = (x[:, 2] - t0[2]) / (x[:, 2] * t0[2])
     u = np.stack([x[:, 0] / x[:, 2] - t0[0] / t0[2], x[:, 1] / x[:, 2] - t0[1] / t0[2], np.zeros(n)], 1)
     S = np.sum(w * kappa**2)
+    if kappa_variance is not None:
+        S = S - sum(w[i] * kappa_variance[i] for i in range(n))
     M = sum(w[i] * np.outer(q[i], u[i]) for i in range(n))
     M -= np.outer((w * kappa) @ q, (w * kappa) @ u) / S
     U, _, Vt = np.linalg.svd(M)

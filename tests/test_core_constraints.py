@@ -8,6 +8,7 @@ import geo6d
 from geo6d import (camera_features, constraint_residual, feature_names, object_targets,
                    paper_eq3_residual, recover_translation, reference_point, solve_pose,
                    translation_target)
+from geo6d.constraints import MIN_RELIABILITY
 from conftest import DTYPES, scenes
 from oracles import features_naive, residual_naive, solve_pose_naive, targets_naive
 
@@ -184,6 +185,25 @@ def test_solve_pose_is_the_least_squares_minimum():
     np.testing.assert_allclose(sol.t, tn, atol=1e-10)
 
 
+def test_solve_pose_reliability_margin_band():
+    # S' = S − Σ var κ must keep more than MIN_RELIABILITY = 5 % of S (not merely stay > 0)
+    rng = np.random.default_rng(8)
+    R = Rotation.random(random_state=8).as_matrix()
+    t = np.array([0.01, -0.02, 0.9])
+    x = rng.uniform(-0.05, 0.05, (200, 3)) @ R.T + t
+    t0 = reference_point(x)
+    q = object_targets(x, R, t, t0)
+    kappa = (x[:, 2] - t0[2]) / (x[:, 2] * t0[2])
+    S = np.sum(kappa**2)
+    assert MIN_RELIABILITY == 0.05
+    for kept, observable in ((0.02, False), (0.04, False), (0.06, True), (0.5, True)):
+        kv = np.full(200, (1 - kept) * S / 200)  # S' = kept · S
+        sol = solve_pose(x, t0, q, kappa_variance=kv)
+        assert sol.observable is observable and (sol.t is None) is (not observable), kept
+        if observable:  # and then the corrected closed form, as the oracle has it
+            np.testing.assert_allclose(sol.t, solve_pose_naive(x, t0, q, kappa_variance=kv)[1], atol=1e-9)
+
+
 def test_solve_pose_reports_unobservable_translation():
     # a fronto-parallel plane at constant depth: κ = 0 for every point, t undetermined
     rng = np.random.default_rng(0)
@@ -252,6 +272,19 @@ def test_solve_pose_kappa_variance_option():
     bias_plain = np.linalg.norm(np.mean(errs_plain, 0))
     bias_corr = np.linalg.norm(np.mean(errs_corr, 0))
     assert bias_corr < 0.3 * bias_plain
+    # the correction enters M (so R) and t alike: the naive oracle with the same S'
+    rng2 = np.random.default_rng(7)
+    x_aniso = rng2.uniform(-1, 1, (300, 3)) * [0.08, 0.02, 0.01] @ R.T + t  # an elongated crop
+    t0a = reference_point(x_aniso)
+    qa = object_targets(x_aniso, R, t, t0a) + rng2.normal(0, 2e-3, (300, 3))
+    kappa_a = (x_aniso[:, 2] - t0a[2]) / (x_aniso[:, 2] * t0a[2])
+    kv = np.full(300, 0.4 * np.mean(kappa_a**2))  # S' = 0.6 S
+    got = solve_pose(x_aniso, t0a, qa, kappa_variance=kv)
+    Rn, tn = solve_pose_naive(x_aniso, t0a, qa, kappa_variance=kv)
+    np.testing.assert_allclose(got.R, Rn, atol=1e-12)
+    np.testing.assert_allclose(got.t, tn, atol=1e-10)
+    Rp, _ = solve_pose_naive(x_aniso, t0a, qa)  # the correction does move R here
+    assert np.max(np.abs(Rp - Rn)) > 1e-4
     with pytest.raises(ValueError, match=r"'kappa_variance' of shape \(300,\)"):
         solve_pose(x, t0, q, kappa_variance=np.zeros(3))
     with pytest.raises(ValueError, match="non-negative 'kappa_variance'"):
