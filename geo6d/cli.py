@@ -6,6 +6,7 @@ Subcommands live next to the code they drive; each module exposes
 * ``demo``                    — :mod:`geo6d.demo` (the README's main job)
 * ``verify``                  — :mod:`verification.cli`
 * ``features``                — :mod:`geo6d.data.cli`
+* ``show``                    — :mod:`geo6d.data.show`
 * ``train``, ``eval``, ``study`` — :mod:`geo6d.nn.cli`
 
 Bad input (a ``ValueError`` or ``OSError`` from the library) is reported as one line
@@ -20,7 +21,7 @@ import argparse
 import importlib
 import sys
 
-_COMMAND_MODULES = ("geo6d.demo", "verification.cli", "geo6d.data.cli", "geo6d.nn.cli")
+_COMMAND_MODULES = ("geo6d.demo", "verification.cli", "geo6d.data.cli", "geo6d.data.show", "geo6d.nn.cli")
 
 
 def build_parser() -> argparse.ArgumentParser:
