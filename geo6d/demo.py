@@ -50,7 +50,7 @@ def run_core_demo(seed: int = 0, out=print) -> bool:
     out("")
     out(f"{'strategy':<26}{'t0 (m)':<30}{'max |identity residual|':>24}{'printed Eq.3':>14}")
     u, v = s.pixels[:, 0], s.pixels[:, 1]
-    roi = (u.min(), v.min(), u.max() + 1, v.max() + 1)  # the mask's bounding box
+    roi = (u.min(), v.min(), u.max(), v.max())  # the mask's bounding box, both ends inclusive
     for strategy in geo6d.STRATEGIES:
         t0 = geo6d.reference_point(s.points, strategy, roi=roi, K=_K)
         q = geo6d.object_targets(s.points, R, t, t0)

@@ -8,8 +8,13 @@
 | ``median``                 | per-axis median of the visible points | per-axis median        |
 | ``trimmed_mean``           | per-axis mean after cutting ``trim`` of each tail | same        |
 
-The ROI centre ``(uc, vc) = ((u0 + u1)/2, (v0 + v1)/2)`` back-projects at
-depth ``d0`` to ``x0 = (uc − cx) d0 / fx``, ``y0 = (vc − cy) d0 / fy``.
+The ROI ``(u0, v0, u1, v1)`` is a pixel box with both ends inclusive (docs/design.md
+§4): with pixel centres at integer coordinates (:func:`geo6d.backproject`), the
+box of a mask is ``(min u, min v, max u, max v)`` and its centre
+``(uc, vc) = ((u0 + u1)/2, (v0 + v1)/2)`` is the centre of the mask's pixels.
+(An end-exclusive box ``(min u, min v, max u + 1, max v + 1)`` would put it half
+a pixel right of and below that.)  The centre back-projects at depth ``d0`` to
+``x0 = (uc − cx) d0 / fx``, ``y0 = (vc − cy) d0 / fy``.
 """
 from __future__ import annotations
 
@@ -88,7 +93,8 @@ def reference_point(
     strategy : str
         One of :data:`STRATEGIES` (see the module docstring for the formulas).
     roi : (u0, v0, u1, v1), optional
-        Pixel box of the crop; required by the ``roi_center_*`` strategies.
+        Pixel box of the crop, both ends inclusive (``u1`` = the largest column of
+        the crop, not one past it); required by the ``roi_center_*`` strategies.
     K : Intrinsics or (3, 3) array, optional
         Required by the ``roi_center_*`` strategies.
     trim : float in [0, 0.5)

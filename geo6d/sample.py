@@ -325,8 +325,10 @@ def sample(
     strategy : reference-point strategy (:data:`geo6d.STRATEGIES`)
     kind : feature/target kind ("geo6d", "offset", "absolute")
     depth_scale : raw depth units → metres
-    roi : (u0, v0, u1, v1) for the ``roi_center_*`` strategies; default the
-        bounding box of the mask's valid pixels
+    roi : (u_min, v_min, u_max, v_max) for the ``roi_center_*`` strategies, both ends
+        inclusive (docs/design.md §4); default the bounding box of the mask's valid
+        pixels, ``(min u, min v, max u, max v)``, whose centre is the box's centre in the
+        pixel-centre coordinates of :func:`geo6d.backproject`
     exact : append the κ channel to the inputs
     workspace : a :class:`Workspace` whose memory the outputs may reuse (the
         default kind and strategy); the results are the same without one
@@ -361,7 +363,9 @@ def sample(
     if points.shape[0] < MIN_POINTS:
         _too_few(points.shape[0], mask)
     if roi is None and strategy.startswith("roi_center"):
-        roi = (pixels[:, 0].min(), pixels[:, 1].min(), pixels[:, 0].max() + 1, pixels[:, 1].max() + 1)
+        # both ends inclusive: an end-exclusive (max + 1) box would put the centre half a
+        # pixel right of and below the pixels' own box (pixel centres at integers)
+        roi = (pixels[:, 0].min(), pixels[:, 1].min(), pixels[:, 0].max(), pixels[:, 1].max())
     t0 = reference_point(points, strategy, roi=roi, K=K)
     inputs = camera_features(points, t0, kind, exact=exact)
     targets = dt = Rm = tv = None

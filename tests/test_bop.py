@@ -164,6 +164,44 @@ def test_options_validated(synth):
         BopDataset(synth["root"] / "missing")
 
 
+def _hand_mask(scene):
+    """An L-shaped mask: rows 50..59 × columns 70..79 and rows 60..64 × columns 70..74 (125 pixels)."""
+    m = np.zeros((H, W), np.uint8)
+    m[50:60, 70:80] = 255
+    m[60:65, 70:75] = 255
+    Image.fromarray(m).save(scene / "mask_visib" / "000000_000000.png")
+
+
+@pytest.mark.parametrize("strategy", ["roi_center_mean_depth", "roi_center_nearest_depth"])
+def test_instance_roi_and_the_roi_centre(synth, strategy):
+    _hand_mask(synth["scene"])
+    assert synth["inside"][50:65, 70:80].all()  # on the plate's front face: depth 495 mm
+    inst = BopDataset(synth["root"], strategy=strategy).instances(0, 0)[0]
+    # (x, y, w, h) of the mask, w and h counted inclusively: columns 70..79, rows 50..64
+    assert inst.roi == (70, 50, 10, 15) and inst.n_mask == 125 and inst.n_valid == 125
+    # the box's centre, both ends inclusive: (74.5, 57), back-projected at d0 = 0.495 m
+    np.testing.assert_allclose(inst.sample.t0, [(74.5 - CX) * 0.495 / FX, (57 - CY) * 0.495 / FX, 0.495],
+                               rtol=1e-12)
+    # the reader's path, geo6d.sample's default box and reference_point with the box agree
+    depth = np.asarray(Image.open(synth["scene"] / "depth" / "000000.png")).astype(np.float64) * 1e-3
+    mask = np.asarray(Image.open(synth["scene"] / "mask_visib" / "000000_000000.png")) > 0
+    s = geo6d.sample(depth, inst.K, mask, strategy=strategy)
+    np.testing.assert_array_equal(inst.sample.t0, s.t0)
+    np.testing.assert_array_equal(inst.sample.t0, geo6d.reference_point(s.points, strategy, roi=(70, 50, 79, 64),
+                                                                        K=inst.K))
+
+
+def test_depth_scale_applied_once(synth):
+    # raw depth in 0.1 mm (× 10) with depth_scale 0.1: the same metres as depth_scale 1
+    scene = synth["scene"]
+    raw = np.asarray(Image.open(scene / "depth" / "000000.png")).astype(np.uint16)
+    Image.fromarray(raw * np.uint16(10)).save(scene / "depth" / "000000.png")
+    _edit_json(scene / "scene_camera.json", lambda d: d["0"].update(depth_scale=0.1))
+    inst = BopDataset(synth["root"]).instances(0, 0)[0]
+    assert inst.sample.n_points == int(synth["inside"][1:].sum())
+    np.testing.assert_allclose(inst.sample.points[:, 2], 0.495, rtol=1e-12)
+
+
 def test_ply_reader_ascii_binary_against_open3d(tmp_path):
     o3d = pytest.importorskip("open3d")
     rng = np.random.default_rng(1)

@@ -314,3 +314,26 @@ def test_threads_argument_is_validated():
     for bad in (2.0, True, "2"):
         with pytest.raises(TypeError, match="expected an integer for 'threads', got"):
             sample(depth, LINEMOD_K, mask, R, t, threads=bad)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("strategy", ["roi_center_mean_depth", "roi_center_nearest_depth"])
+def test_default_roi_is_the_masks_inclusive_box(dtype, strategy):
+    # Hand-worked L-shaped mask: columns 3..6 of rows 2..3, and column 3 of rows 4..5 (valid depth
+    # everywhere). Its pixels' box, both ends inclusive, is u 3..6, v 2..5: centre (4.5, 3.5).
+    # With fx = 100, fy = 200, cx = 2, cy = 1: x0 = (4.5 − 2) d0 / 100, y0 = (3.5 − 1) d0 / 200.
+    # (An end-exclusive box 3..7 × 2..6 would give the centre (5, 4): half a pixel off.)
+    K = np.array([[100.0, 0.0, 2.0], [0.0, 200.0, 1.0], [0.0, 0.0, 1.0]])
+    depth = np.zeros((8, 10), dtype=dtype)
+    mask = np.zeros((8, 10), bool)
+    mask[2:4, 3:7] = True
+    mask[4:6, 3] = True
+    depth[mask] = 1.0
+    depth[2, 3] = 0.5  # the nearest point
+    depth[5, 3] = 2.0
+    d0 = {"roi_center_mean_depth": (0.5 + 8 * 1.0 + 2.0) / 10, "roi_center_nearest_depth": 0.5}[strategy]
+    s = sample(depth, K, mask, strategy=strategy)
+    np.testing.assert_allclose(s.t0, [2.5 * d0 / 100, 2.5 * d0 / 200, d0], rtol=1e-6)
+    assert s.t0.dtype == dtype
+    # the same as reference_point with the box given explicitly
+    np.testing.assert_array_equal(s.t0, reference_point(s.points, strategy, roi=(3, 2, 6, 5), K=K))

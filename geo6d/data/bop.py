@@ -331,9 +331,9 @@ def make_instance(ds, *, depth_m, K, mask, R, t, rgb_img, model: ObjectModel, id
                     frame=frame)
     roi = mask_roi(mask)
     dt = np.dtype(ds.dtype)
-    x, y, w, h = roi  # geo6d.sample takes the box as (u0, v0, u1, v1), end exclusive
+    x, y, w, h = roi  # geo6d.sample takes the box as (u0, v0, u1, v1), both ends inclusive
     smp = geo6d.sample(depth_m.astype(dt, copy=False), K.astype(dt), valid, R=R.astype(dt), t=t.astype(dt),
-                       strategy=ds.strategy, kind=ds.kind, depth_scale=1.0, roi=(x, y, x + w, y + h),
+                       strategy=ds.strategy, kind=ds.kind, depth_scale=1.0, roi=(x, y, x + w - 1, y + h - 1),
                        exact=ds.exact)
     colors = None
     if rgb_img is not None:
