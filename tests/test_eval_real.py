@@ -206,3 +206,68 @@ def test_bad_flags(ckpt, capsys):
     assert "mask" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # one source at a time
         geo6d_main(["eval", str(ckpt), "--bop-root", str(LMO), "--ycbv-root", str(YCBV)])
+
+
+def test_bop_eval_writes_bop_csv_and_worst_pictures(ckpt, tmp_path, capsys):
+    """--bop-csv: the report's estimates, exactly, in the BOP19 CSV (t in mm on disk, m back);
+    --viz 3: the three largest ADD(S)/diameter instances drawn next to the report; and the CSV
+    feeds geo6d show."""
+    from scipy import ndimage
+
+    from geo6d.data.bop import read_results
+    from geo6d.data.show import silhouette
+
+    out, csv = tmp_path / "rep" / "lmo.json", tmp_path / "est.csv"
+    rc = geo6d_main(["eval", str(ckpt), *BOP_ARGS, "--image", "3", "8", "--out", str(out), "--bop-csv", str(csv),
+                     "--viz", "3"])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    rep = json.loads(out.read_text())
+    rows = read_results(csv)
+    finite = [r for r in rep["instances"] if r["finite_pose"]]
+    assert len(rows) == len(finite) == 8 and f"wrote {csv} (8 estimate(s)" in text
+    for row, r in zip(rows, finite):
+        assert (row.scene_id, row.im_id, row.obj_id, row.score, row.time) == (2, r["im_id"], r["obj_id"], 1.0, -1.0)
+        np.testing.assert_array_equal(row.R, r["R_pred"])
+        np.testing.assert_array_equal(row.t, r["t_pred"])
+    mm = np.array(csv.read_text().splitlines()[1].split(",")[5].split(), float)
+    np.testing.assert_allclose(mm, np.array(finite[0]["t_pred"]) * 1000, rtol=1e-15)
+
+    worst = sorted(rep["instances"], key=lambda r: -r["add_s"] / r["diameter"])[:3]
+    pics = [Path(p) for p in rep["summary"]["viz"]]
+    assert [p.name for p in pics] == [f"lmo_worst{k + 1:02d}_000002_000003_g{r['gt_index']:02d}.png"
+                                      for k, r in enumerate(worst)]
+    assert all(p.parent == out.parent for p in pics)
+    rgb = _png(LMO / "test" / "000002" / "rgb" / "000003.png").astype(int)
+    ds = BopDataset(LMO, models_dir="models_eval")
+    K, _ = ds.camera(2, 3)
+    for p, r in zip(pics, worst):
+        pic = _png(p)[:, :, :3].astype(int)
+        assert pic.shape == (480, 640, 3)
+        m, (u0, v0) = silhouette(ds.model(r["obj_id"]).points, np.array(r["R_gt"]), np.array(r["t_gt"]), K,
+                                 (480, 640))
+        edge = m & ~ndimage.binary_erosion(m)
+        vs, us = np.nonzero(edge)
+        vs, us = vs + v0, us + u0
+        ok = (vs >= 0) & (vs < 480) & (us >= 0) & (us < 640)
+        assert (np.abs(pic - rgb).sum(axis=2)[vs[ok], us[ok]] > 30).mean() > 0.6  # the GT outline is drawn
+        assert np.median(np.abs(pic - rgb).sum(axis=2)) == 0  # over the frame itself
+
+    pic = tmp_path / "show.png"
+    assert geo6d_main(["show", "--bop-root", str(LMO), "--scene", "2", "--image", "3", "--results", str(csv),
+                       "--models-dir", "models_eval", "--out", str(pic)]) == 0
+    assert "8 estimate(s) for this frame, drawing 8" in capsys.readouterr().out
+    assert _png(pic).shape[:2] == (480, 640)
+
+
+def test_bop_csv_and_viz_need_bop_root(ckpt, tmp_path, capsys):
+    ycbv = ["--ycbv-root", str(YCBV), "--frame", "data/0000/000001", "--threads", "1"]
+    assert geo6d_main(["eval", str(ckpt), *ycbv, "--viz", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: expected --bop-root with --bop-csv / --viz, got --ycbv-root"]
+    assert geo6d_main(["eval", str(ckpt), "--bop-csv", str(tmp_path / "x.csv")]) == 2
+    assert capsys.readouterr().err.strip() == \
+        "error: expected --bop-root with --bop-csv / --viz, got the synthetic benchmark"
+    assert geo6d_main(["eval", str(ckpt), *BOP_ARGS, "--image", "3", "--viz", "-1"]) == 2
+    assert capsys.readouterr().err.strip() == "error: expected --viz N an integer ≥ 0, got -1"
+    assert not (tmp_path / "x.csv").exists()

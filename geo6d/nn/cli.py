@@ -132,6 +132,9 @@ def _cmd_eval(args) -> int:
         from .evaluate_real import main_from_args
 
         return main_from_args(args)
+    if getattr(args, "bop_csv", None) or getattr(args, "viz", 0):
+        print("error: expected --bop-root with --bop-csv / --viz, got the synthetic benchmark", file=sys.stderr)
+        return 2
     if args.threads:
         torch.set_num_threads(args.threads)
     model, cfg = model_from_checkpoint(args.checkpoint, args.device)
@@ -254,6 +257,10 @@ def register(subparsers) -> None:
                    help="YCB-V AUC: the toolbox's VOCap (default) or the exact area")
     r.add_argument("--seed", type=int, default=0, help="seed of the per-crop point subsampling")
     r.add_argument("--batch-size", type=int, default=64)
+    r.add_argument("--bop-csv", metavar="OUT.csv", help="also write the estimates as a BOP19 results CSV "
+                   "(with --bop-root; score 1, time -1; failed poses left out)")
+    r.add_argument("--viz", type=int, default=0, metavar="N", help="draw the N worst instances (by ADD(S) / "
+                   "diameter) as PNGs next to the report (with --bop-root)")
     e.set_defaults(func=_cmd_eval)
 
     s = subparsers.add_parser("study", help="the paper's ablation study: tune, train the rows over seeds, "

@@ -37,6 +37,13 @@ the Average row) for BOP, ``style="ycbv"`` (ADD-S / ADD(S) AUC, ALL row) for YCB
 ``skipped_as_failures=True`` scores the reader's skips (no depth, too few
 points, …) of checkpoint objects as failures (error +inf), as benchmark
 protocols count a missing estimate.
+
+Outputs beside the JSON report (BOP only): ``--bop-csv OUT.csv`` writes the
+estimates as a BOP19 results file (:func:`results_rows`,
+:func:`geo6d.data.bop.write_results`; the network gives no confidence, so
+score = 1, and no per-image time, so time = -1; a non-finite pose is left out,
+which BOP counts as a missed target), and ``--viz N`` draws the N instances
+with the largest ADD(S) / diameter (:func:`draw_worst`, :mod:`geo6d.data.show`).
 """
 from __future__ import annotations
 
@@ -49,16 +56,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..data.show import LINEMOD_NAMES  # noqa: F401  (re-exported: LineMOD object names by id)
 from ..data.synthetic import build_crop
 
 __all__ = ["build_crop", "checkpoint_objects", "training_crops", "evaluate_frames", "main_from_args",
-           "LINEMOD_NAMES", "SKIP_NOT_IN_CHECKPOINT", "SKIP_NO_RGB"]
+           "results_rows", "draw_worst", "LINEMOD_NAMES", "SKIP_NOT_IN_CHECKPOINT", "SKIP_NO_RGB"]
 
 SKIP_NOT_IN_CHECKPOINT = "object not in checkpoint"
 SKIP_NO_RGB = "no rgb"
-#: LineMOD object names by id (LM and LM-O numbering; the shared data README).
-LINEMOD_NAMES = {1: "ape", 2: "benchvise", 3: "bowl", 4: "camera", 5: "can", 6: "cat", 7: "cup", 8: "driller",
-                 9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone"}
 _DIAMETER_TOL = 0.05
 
 
@@ -324,6 +329,57 @@ def _count(xs) -> dict:
     return out
 
 
+# ----------------------------------------------------------------------------- outputs
+def results_rows(report: dict) -> list:
+    """The report's finite estimates as :class:`geo6d.data.bop.Result` rows (score 1, time -1).
+
+    The rows keep the instances' order; ``t`` stays in metres (the CSV writer prints mm).
+    """
+    from geo6d.data.bop import Result
+
+    return [Result(int(r["scene_id"]), int(r["im_id"]), int(r["obj_id"]), 1.0, np.asarray(r["R_pred"]),
+                   np.asarray(r["t_pred"]), -1.0)
+            for r in report["instances"] if r["finite_pose"] and r["scene_id"] is not None]
+
+
+def draw_worst(dataset, report: dict, n: int, report_path: str | os.PathLike) -> list[Path]:
+    """PNGs of the ``n`` instances with the largest ADD(S) / diameter (failed poses first).
+
+    Each picture is the instance's frame with its GT outline and the estimate's
+    (:func:`geo6d.data.show.draw_frame`), written next to the report as
+    ``<report stem>_worstKK_SSSSSS_IIIIII_gGG.png``.
+
+    Parameters
+    ----------
+    dataset : the :class:`geo6d.data.BopDataset` the report was made on
+    report : :func:`evaluate_frames`'s dict
+    n : int ≥ 0
+    report_path : the report JSON's path (names and places the pictures)
+    """
+    from geo6d.data.bop import Result
+    from geo6d.data.show import draw_frame, object_names
+
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+        raise ValueError(f"expected --viz N an integer ≥ 0, got {n!r}")
+    report_path = Path(report_path)
+    names = object_names(dataset)
+    recs = sorted(report["instances"], key=lambda r: -(r["add_s"] / r["diameter"]))[:int(n)]
+    paths = []
+    for k, r in enumerate(recs, start=1):
+        rel = r["add_s"] / r["diameter"]
+        name = names.get(r["obj_id"], f"obj {r['obj_id']}")
+        est = [Result(r["scene_id"], r["im_id"], r["obj_id"], 1.0, np.asarray(r["R_pred"]), np.asarray(r["t_pred"]))] \
+            if r["finite_pose"] else []
+        what = f"ADD(S) {r['add_s'] * 1e3:.1f} mm = {rel:.2f} d" if np.isfinite(rel) else "no finite estimate"
+        path = report_path.with_name(f"{report_path.stem}_worst{k:02d}_{r['scene_id']:06d}_{r['im_id']:06d}"
+                                     f"_g{r['gt_index']:02d}.png")
+        draw_frame(dataset, r["scene_id"], r["im_id"], est, path, gt_indices=[r["gt_index"]],
+                   est_labels=[f"{name}: {rel:.2f} d"], title=f"#{k} worst: {r['frame']} #{r['gt_index']} "
+                   f"{name}, {what}")
+        paths.append(path)
+    return paths
+
+
 # ----------------------------------------------------------------------------- CLI
 def main_from_args(args) -> int:
     """``geo6d eval CKPT --bop-root …`` / ``--ycbv-root …`` (flags in :mod:`geo6d.nn.cli`)."""
@@ -333,6 +389,13 @@ def main_from_args(args) -> int:
     from .._io import atomic_write_text
     from .train import model_from_checkpoint
 
+    bop_csv, viz = getattr(args, "bop_csv", None), getattr(args, "viz", 0) or 0
+    if (bop_csv or viz) and not args.bop_root:
+        print("error: expected --bop-root with --bop-csv / --viz, got --ycbv-root", file=sys.stderr)
+        return 2
+    if viz < 0:
+        print(f"error: expected --viz N an integer ≥ 0, got {viz}", file=sys.stderr)
+        return 2
     if args.threads:
         torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
@@ -377,6 +440,17 @@ def main_from_args(args) -> int:
     if rep["table"]:
         print(rep["table"])
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_real_{kind}.json")
+    if bop_csv:
+        from geo6d.data.bop import write_results
+
+        rows = results_rows(rep)
+        write_results(bop_csv, rows)
+        rep["summary"]["bop_csv"] = str(bop_csv)
+        print(f"[eval] wrote {bop_csv} ({len(rows)} estimate(s), BOP19 format)")
+    if viz:
+        pics = draw_worst(ds, rep, viz, out)
+        rep["summary"]["viz"] = [str(p) for p in pics]
+        print(f"[eval] drew the {len(pics)} worst instance(s): {', '.join(p.name for p in pics)}")
     atomic_write_text(out, json.dumps(_finite_or_null(rep), indent=1, allow_nan=False))
     print(f"[eval] wrote {out}")
     if not s["evaluated"] and not s["failures_counted"]:
