@@ -21,7 +21,8 @@ import argparse
 import importlib
 import sys
 
-_COMMAND_MODULES = ("geo6d.demo", "verification.cli", "geo6d.data.cli", "geo6d.data.show", "geo6d.nn.cli")
+_COMMAND_MODULES = ("geo6d.demo", "verification.cli", "geo6d.data.cli", "geo6d.data.show", "geo6d.data.score_cli",
+                    "geo6d.nn.cli")
 
 
 def build_parser() -> argparse.ArgumentParser:
