@@ -25,8 +25,8 @@
   metric's greedy assignment without a threshold (with one instance per object and image,
   as in LM-O, simply the error of the best-scored estimate).
 
-Rotations of the results are re-orthonormalised (nearest rotation): files print them to a
-few digits.  Open3D is imported only when VSD is computed.
+Rotations of the results that are off by more than the metrics' tolerance (max |RᵀR − I| >
+1e-6; files print them to a few digits) are replaced by the nearest rotation.  Open3D is imported only when VSD is computed.
 """
 from __future__ import annotations
 
@@ -314,7 +314,7 @@ def _vsd_pair(mesh, Re, te, Rg, tg, depth, K, diameter, delta, taus) -> np.ndarr
 
 def _rotation(R: Any, i: int) -> np.ndarray:
     from geo6d import orthonormalize
-    from geo6d._validate import rotation_deviation
+    from geo6d._validate import ROTATION_TOL, rotation_deviation
 
     R = np.asarray(R, dtype=np.float64)
     if R.shape != (3, 3) or not np.all(np.isfinite(R)):
@@ -323,7 +323,8 @@ def _rotation(R: Any, i: int) -> np.ndarray:
     if dev > 0.1 or np.linalg.det(R) <= 0:
         raise ValueError(f"expected results[{i}].R a rotation matrix, got max |RᵀR − I| = {dev:.3g}, "
                          f"det {np.linalg.det(R):.3f}")
-    return orthonormalize(R)
+    # a rotation as exact as the metrics ask for is kept bit for bit (GT rows score exactly 0)
+    return R if dev <= ROTATION_TOL[np.dtype(np.float64)] else orthonormalize(R)
 
 
 def _rows(results: Sequence) -> list[tuple]:
