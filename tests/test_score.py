@@ -63,8 +63,10 @@ def test_greedy_matching_hand_worked():
     # θ = 0.25: est 0 → GT 1, est 1 → GT 0 (0.2) → 2; θ = 0.1 strict: only est 2 → GT 0
     assert _matches(err, 0.25) == 2 and _matches(err, 0.1) == 1
     assert _matches(np.zeros((0, 2)), 1.0) == 0
-    np.testing.assert_array_equal(_assign(err), [1, 0])  # GT 0 ← est 1, GT 1 ← est 0
+    # smallest error first: (est 2, GT 0) = 0.05, then est 2 is used; (est 0, GT 1) = 0.1
+    np.testing.assert_array_equal(_assign(err), [2, 0])
     np.testing.assert_array_equal(_assign(np.array([[math.inf, math.inf]])), [0, -1])
+    np.testing.assert_array_equal(_assign(np.array([[0.2], [0.2]])), [0])  # a tie: the better-scored
     np.testing.assert_array_equal(_assign(np.zeros((0, 3))), [-1, -1, -1])
 
 
@@ -183,6 +185,11 @@ def test_symmetric_pose_missing_estimate_and_score_order(lmo):
     assert res.recall_mssd == pytest.approx(1 / 3)  # eggbox only
     assert res.per_object[9]["ar"] == 0.0 and res.per_object[10]["mssd"] == 1.0
     assert res.n_results == 3 and res.n_considered == 2
+    # inst_count 2: both ape estimates are kept (one GT instance, so one target), the exact one matches
+    two = [Target(2, 3, 1, 2)]
+    res = score_results([bad, good], ds, targets=two)
+    assert res.n_considered == 2 and len(res.targets) == 1 and res.recall_mssd == 1.0
+    assert res.targets[0].est_index == 1 and res.targets[0].mssd < 1e-12
     # without VSD: no rendering, no AR
     res = score_results([flip], ds, targets=TARGETS, vsd=False)
     assert res.ar is None and res.recall_vsd is None and res.targets[0].vsd is None

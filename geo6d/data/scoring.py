@@ -21,9 +21,10 @@
   with the smallest error below the threshold; recall = matches / targets over all targets
   (pooled), averaged over the thresholds (MSSD θ = 0.05 … 0.5 × diameter, MSPD θ =
   5 … 50 px × width / 640, VSD over τ × θ); **AR** = the mean of the three.
-* **ADD(S)-0.1d** and **ADD-S AUC** (VOCap, 0 … 0.1 m) on the per-target errors: each
-  metric's greedy assignment without a threshold (with one instance per object and image,
-  as in LM-O, simply the error of the best-scored estimate).
+* **Per-target errors** (and ADD(S)-0.1d, ADD-S AUC (VOCap, 0 … 0.1 m) on them): each
+  metric assigns the kept estimates to the valid GT instances smallest error first; with
+  one instance per object and image (LM-O) a target's error is the smallest among its
+  kept estimates, below a threshold exactly when BOP's matching succeeds there.
 
 Rotations of the results that are off by more than the metrics' tolerance (max |RᵀR − I| >
 1e-6; files print them to a few digits) are replaced by the nearest rotation.  Open3D is imported only when VSD is computed.
@@ -265,13 +266,22 @@ def _matches(err: np.ndarray, th: float) -> int:
 
 
 def _assign(err: np.ndarray) -> np.ndarray:
-    """Threshold-free greedy assignment: (G,) estimate row per GT column, -1 if none."""
-    out = np.full(err.shape[1], -1, dtype=np.int64)
-    for r, row in enumerate(err):
-        cand = np.where(out >= 0, np.inf, row)
-        if cand.size and (out < 0).any():
-            g = int(np.argmin(cand)) if np.isfinite(cand).any() else int(np.flatnonzero(out < 0)[0])
-            out[g] = r
+    """Threshold-free assignment for the per-target errors: (G,) estimate row per GT column
+    (-1: none), smallest error first (ties: the better-scored estimate).
+
+    With one valid GT instance this gives it the smallest error among the kept estimates,
+    which is below a threshold exactly when BOP's greedy matching matches it at that
+    threshold; so :func:`geo6d.metrics.bop19.bop_recall` of the per-target errors is BOP's
+    recall whenever each (image, object) has one instance.
+    """
+    E, G = err.shape
+    out = np.full(G, -1, dtype=np.int64)
+    used = np.zeros(E, dtype=bool)
+    order = np.lexsort((np.arange(E * G) // max(G, 1), err.reshape(-1)))  # by error, then by row
+    for flat in order:
+        r, g = divmod(int(flat), G)
+        if not used[r] and out[g] < 0:
+            out[g], used[r] = r, True
     return out
 
 
@@ -472,7 +482,7 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
                 for a in range(taus.size):
                     for j, th in enumerate(bop19.VSD_THRESHOLDS):
                         h["vsd"][a, j] += _matches(err_vsd[:, :, a], th)
-            # per-target errors: each metric's threshold-free assignment
+            # per-target errors: each metric's assignment, smallest error first
             picks = {m: _assign(err[m]) for m in err}
             pick_vsd = _assign(err_vsd.mean(axis=2))
             for b, g in enumerate(valid):
