@@ -34,7 +34,8 @@ def register(subparsers) -> None:
                    "else every GT instance with visib_fract >= 0.1)")
     p.add_argument("--models-dir", default=None, help="models folder (default: models_eval if present, else models)")
     p.add_argument("--mask-dir", default="mask_visib", help="visible-mask folder of the dataset (default: mask_visib)")
-    p.add_argument("--no-vsd", action="store_true", help="skip VSD (no rendering, no depth needed); AR is then not given")
+    p.add_argument("--no-vsd", action="store_true",
+                   help="skip VSD (no rendering, no depth needed); AR is then not given")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", metavar="report.json", help="write the full report (per-target errors) here")
     p.set_defaults(func=run_score)

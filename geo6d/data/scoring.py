@@ -27,7 +27,8 @@
   kept estimates, below a threshold exactly when BOP's matching succeeds there.
 
 Rotations of the results that are off by more than the metrics' tolerance (max |RᵀR − I| >
-1e-6; files print them to a few digits) are replaced by the nearest rotation.  Open3D is imported only when VSD is computed.
+1e-6; files print them to a few digits) are replaced by the nearest rotation.  Open3D is
+imported only when VSD is computed.
 """
 from __future__ import annotations
 
