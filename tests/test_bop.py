@@ -6,7 +6,9 @@ into the project).  Robustness tests build a small synthetic BOP tree in
 """
 from __future__ import annotations
 
+import io
 import json
+import sys
 import os
 from pathlib import Path
 
@@ -458,3 +460,96 @@ def test_lmo_icp_from_perturbed_gt_converges():
         assert r.inlier_rmse < 5e-3 and r.fitness > 0.9
         n_tested += 1
     assert n_tested == 7
+
+
+# --------------------------------------------------------------------------- unit slips on a copy of the real frame
+
+
+def _lmo_copy(root: Path) -> Path:
+    """LM-O scene 2 image 3 in ``root``: JSON files and the depth image copied (to be edited),
+    models and masks linked; only image 3 annotated."""
+    (root / "test" / "000002" / "depth").mkdir(parents=True)
+    os.symlink(LMO / "models", root / "models")
+    src, dst = LMO / "test" / "000002", root / "test" / "000002"
+    os.symlink(src / "mask_visib_derived", dst / "mask_visib_derived")
+    for name in ("scene_camera.json", "scene_gt.json", "scene_gt_info.json"):
+        d = json.loads((src / name).read_text())
+        (dst / name).write_text(json.dumps({"3": d["3"]}))
+    (dst / "depth" / "000003.png").write_bytes((src / "depth" / "000003.png").read_bytes())
+    return dst
+
+
+def _scale_K(d, k):
+    K = np.reshape(d["3"]["cam_K"], (3, 3))
+    K[:2] *= k
+    d["3"]["cam_K"] = K.ravel().tolist()
+
+
+def _transpose_R(d, obj_id):
+    for g in d["3"]:
+        if g["obj_id"] == obj_id:
+            g["cam_R_m2c"] = np.reshape(g["cam_R_m2c"], (3, 3)).T.ravel().tolist()
+
+
+LMO_SLIPS = {
+    # name: (file, edit, expected message)
+    "depth_scale 0.1": ("scene_camera.json", lambda d: d["3"].update(depth_scale=0.1),
+                        r"depth_scale \(scene_camera\.json\) off by × 0\.1"),
+    "depth_scale 10": ("scene_camera.json", lambda d: d["3"].update(depth_scale=10.0),
+                       r"depth_scale \(scene_camera\.json\) off by × 10 "),
+    "cam_t x0.1": ("scene_gt.json", lambda d: [g.update(cam_t_m2c=[v * 0.1 for v in g["cam_t_m2c"]]) for g in d["3"]],
+                   r"likely cause: cam_t_m2c × 0\.1"),
+    "cam_t x10": ("scene_gt.json", lambda d: [g.update(cam_t_m2c=[v * 10 for v in g["cam_t_m2c"]]) for g in d["3"]],
+                  r"likely cause: cam_t_m2c × 10 "),
+    "R transposed": ("scene_gt.json", lambda d: _transpose_R(d, 8), r"likely cause: cam_R_m2c transposed"),
+    "K x2": ("scene_camera.json", lambda d: _scale_K(d, 2.0), r"likely cause: cam_K \(scene_camera\.json\) × 2 "),
+}
+
+
+@needs_lmo
+@pytest.mark.parametrize("slip", sorted(LMO_SLIPS))
+def test_lmo_unit_slips_named(tmp_path, slip):
+    scene = _lmo_copy(tmp_path / "lmo")
+    ds = BopDataset(tmp_path / "lmo", mask_dir="mask_visib_derived", with_rgb=False)
+    assert len(ds.instances(2, 3)) == 8  # the unaltered copy reads, like the real frame
+    name, edit, match = LMO_SLIPS[slip]
+    _edit_json(scene / name, edit)
+    ds = BopDataset(tmp_path / "lmo", mask_dir="mask_visib_derived", with_rgb=False)
+    with pytest.raises(UnitSlipError, match=r"scene_gt\.json \(key '3\[\d\]'\).*" + match):
+        # R transposed: the driller (obj 8), whose GT rotation is far from a half-turn
+        list(ds.iter_instances(scenes=[2], images=[3], obj_ids=[8] if slip == "R transposed" else None))
+    # the check can be switched off (for data known to break its tolerances)
+    BopDataset(tmp_path / "lmo", mask_dir="mask_visib_derived", with_rgb=False, check_units=False).instances(2, 3)
+
+
+@needs_lmo
+def test_lmo_8bit_depth_png(tmp_path):
+    scene = _lmo_copy(tmp_path / "lmo")
+    raw = np.asarray(Image.open(scene / "depth" / "000003.png"))
+    Image.fromarray(np.clip(raw, 0, 255).astype(np.uint8)).save(scene / "depth" / "000003.png")
+    with pytest.raises(UnitSlipError, match=r"000003\.png.*expected a 16-bit depth PNG, got an 8-bit one"):
+        BopDataset(tmp_path / "lmo", mask_dir="mask_visib_derived", with_rgb=False).instances(2, 3)
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_iter_instances_progress(synth, monkeypatch, capsys):
+    ds = BopDataset(synth["root"])
+    want = [(i.scene_id, i.im_id, i.gt_index) for i in ds.iter_instances()]
+    # default off; True is off too when stderr is not a terminal (pytest's capture is not)
+    for progress in (False, True):
+        got = [(i.scene_id, i.im_id, i.gt_index) for i in ds.iter_instances(progress=progress)]
+        assert got == want and capsys.readouterr().err == ""
+    # forced: a tqdm bar over the 2 images of the split
+    assert [(i.scene_id, i.im_id, i.gt_index) for i in ds.iter_instances(progress="force")] == want
+    assert "2/2" in capsys.readouterr().err
+    # True on a terminal
+    tty = _Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    assert len(list(ds.iter_instances(images=[0], progress=True))) == 1
+    assert "1/1" in tty.getvalue()
+    with pytest.raises(ValueError, match="expected 'progress' False, True or 'force', got 'yes'"):
+        list(ds.iter_instances(progress="yes"))

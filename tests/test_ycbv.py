@@ -1,7 +1,9 @@
 """YCB-Video native reader: classes, units, skip policy, robustness, and the real frames."""
 from __future__ import annotations
 
+import io
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -179,3 +181,84 @@ def test_real_frames_model_against_depth_and_identity(frame, classes):
     meta = scipy.io.loadmat(str(YCB / ds._prefix(frame)) + "-meta.mat", variable_names=["center"])
     proj = geo6d.project(np.stack([i.t for i in insts]), insts[0].K)
     np.testing.assert_allclose(proj, meta["center"], atol=1e-2)
+
+
+# --------------------------------------------------------------------------- unit slips on a copy of a real frame
+
+
+def _ycb_copy(root: Path) -> Path:
+    """data/0000/000001 in ``root``: the frame's files copied (to be edited), models and classes linked."""
+    (root / "data" / "0000").mkdir(parents=True)
+    os.symlink(YCB / "models", root / "models")
+    os.symlink(YCB / "image_sets", root / "image_sets")
+    for ext in ("color.png", "depth.png", "label.png", "meta.mat"):
+        (root / "data" / "0000" / f"000001-{ext}").write_bytes((YCB / "data" / "0000" / f"000001-{ext}").read_bytes())
+    return root / "data" / "0000" / "000001-meta.mat"
+
+
+def _meta_slip(slip):
+    def edit(m):
+        m = dict(m)
+        if slip == "factor_depth 1000":
+            m["factor_depth"] = np.array([[1000.0]])
+        elif slip.startswith("t x"):
+            poses = m["poses"].copy()
+            poses[:, 3] *= float(slip[3:])
+            m["poses"] = poses
+        elif slip == "R transposed":  # class 8 (gelatin box), instance 0: a rotation far from a half-turn
+            poses = m["poses"].copy()
+            poses[:, :3, 0] = poses[:, :3, 0].T
+            m["poses"] = poses
+        elif slip == "K x2":
+            K = m["intrinsic_matrix"].copy()
+            K[:2] *= 2
+            m["intrinsic_matrix"] = K
+        return m
+    return edit
+
+
+YCB_SLIPS = {"factor_depth 1000": r"factor_depth \(-meta\.mat\) off by × 10 .*1000 for YCB-V's 10000",
+             "t x0.1": r"likely cause: the translation poses\[:, 3\] × 0\.1",
+             "t x10": r"likely cause: the translation poses\[:, 3\] × 10 ",
+             "R transposed": r"likely cause: the rotation poses\[:, :3\] transposed",
+             "K x2": r"likely cause: intrinsic_matrix \(-meta\.mat\) × 2 "}
+
+
+@needs_ycb
+@pytest.mark.parametrize("slip", sorted(YCB_SLIPS))
+def test_real_frame_unit_slips_named(tmp_path, slip):
+    meta_path = _ycb_copy(tmp_path / "ycb")
+    assert [i.obj_id for i in YcbvDataset(tmp_path / "ycb", with_rgb=False).instances("0000/000001")] == [8, 14, 21]
+    keys = ["cls_indexes", "poses", "intrinsic_matrix", "factor_depth"]
+    scipy.io.savemat(meta_path, _meta_slip(slip)(scipy.io.loadmat(meta_path, variable_names=keys)))
+    with pytest.raises(UnitSlipError, match=r"000001-meta\.mat \(key 'poses\[:, :, 0\]'\).*" + YCB_SLIPS[slip]):
+        YcbvDataset(tmp_path / "ycb", with_rgb=False).instances("0000/000001")
+
+
+@needs_ycb
+def test_real_frame_8bit_depth(tmp_path):
+    _ycb_copy(tmp_path / "ycb")
+    p = tmp_path / "ycb" / "data" / "0000" / "000001-depth.png"
+    Image.fromarray((np.asarray(Image.open(p)) // 256).astype(np.uint8)).save(p)  # the high byte only
+    with pytest.raises(UnitSlipError, match=r"000001-depth\.png.*expected a 16-bit depth PNG, got an 8-bit one"):
+        YcbvDataset(tmp_path / "ycb", with_rgb=False).instances("0000/000001")
+
+
+def test_iter_instances_progress(ysynth, monkeypatch, capsys):
+    ds = YcbvDataset(ysynth["root"])
+    frames = ["0001/000005", "data/0001/000005"]
+    for progress in (False, True):  # True: off, stderr is not a terminal under pytest
+        assert len(list(ds.iter_instances(frames, progress=progress))) == 2
+        assert capsys.readouterr().err == ""
+    assert len(list(ds.iter_instances(frames, progress="force"))) == 2
+    assert "2/2" in capsys.readouterr().err
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty = Tty()
+    monkeypatch.setattr(sys, "stderr", tty)
+    assert len(list(ds.iter_instances(frames[:1], progress=True))) == 1 and "1/1" in tty.getvalue()
+    with pytest.raises(ValueError, match="expected 'progress' False, True or 'force', got 1"):
+        list(ds.iter_instances(frames, progress=1))

@@ -20,8 +20,12 @@ are off by up to |RᵀR − I| ≈ 1e-2.
 Sanity checks catch unit slips: a diameter outside [5 mm, 2 m] after the
 mm → m conversion, a model whose own extent disagrees with its
 ``models_info`` diameter by more than 10 %, a GT depth ``t_z`` or a median
-frame depth outside [0.05 m, 20 m] raise a :class:`DataFileError` that names
-the file and suggests the slip.
+frame depth outside [0.05 m, 20 m], an 8-bit depth PNG, and, per instance, a GT
+pose that does not fit the instance's depth and mask (:func:`check_instance_units`:
+``t_z`` against the median masked depth, the projected model against the mask,
+the visible points against the posed model) raise a :class:`UnitSlipError` (a
+:class:`DataFileError`) that names the file and the likely slip (depth_scale
+× 0.1 or × 10, cam_t × 0.1 or × 10, cam_R_m2c transposed, cam_K × 2).
 
 Skip policy (never raised): an instance is skipped, and recorded in
 :attr:`BopDataset.skipped` (and logged at INFO level on ``geo6d.data``), when
@@ -44,6 +48,7 @@ import logging
 import math
 import os
 import re
+import sys
 from dataclasses import dataclass
 from typing import Any, Iterable, Iterator
 
@@ -77,6 +82,7 @@ DIAMETER_RANGE_M = (0.005, 2.0)
 #: Plausible GT distances of an object from the camera (t_z), metres.
 TZ_RANGE_M = (0.05, 20.0)
 SKIP_REASONS = ("no depth", "no mask", "too few points", "bad file")
+_BOP_NAMES = dict(depth="depth_scale (scene_camera.json)", t="cam_t_m2c", R="cam_R_m2c", K="cam_K (scene_camera.json)")
 
 
 # --------------------------------------------------------------------------- files
@@ -311,6 +317,136 @@ def check_tz(t_m: np.ndarray, path: str, key: str, unit: str = "mm") -> None:
             f"are the translations in {unit}? (a unit slip)", key=key)
 
 
+#: Tolerances of the per-instance unit checks (:func:`check_instance_units`), each with
+#: what the real frames (LM-O scene 2 image 3 with mask_visib_derived, YCB-V
+#: data/0000/000001 and data_syn/000000: 25 instances) measure and what the slips give.
+#:
+#: * ``depth``: ``|median masked depth − t_z| ≤ r + max(2 cm, 5 % t_z)`` with ``r`` the
+#:   largest distance of a model point from the model origin (every surface point's depth lies
+#:   within ``t_z ± r``); real: ≤ 0.55 r; a ×10 / ×0.1 slip in depth or t: ≥ 5.8 r.
+#: * ``projection``: the mask's box may stick out of the box of the projected model points
+#:   by at most 10 % of the latter's size + 2 px; real: ≤ 1 %; K × 2: ≥ 18 %; t × 10: ≥ 360 %.
+#: * ``surface``: median distance of the visible points to the GT-posed model
+#:   ``≤ max(5 % diameter, 5 mm)``; real: ≤ 3.4 % and ≤ 3.5 mm; R transposed: 5-16 % on the
+#:   real objects whose rotation is not close to a half-turn or to a symmetry (a rotation
+#:   R with Rᵀ ≈ R, or an object that looks the same, cannot be caught: 4 of the 25 instances).
+UNIT_CHECK_TOLERANCES = {"depth_abs": 0.02, "depth_rel": 0.05, "projection": 0.10, "projection_px": 2.0,
+                         "surface_rel": 0.05, "surface_abs": 0.005}
+_SURFACE_POINTS = 1000  # visible points (an even stride) the surface check looks at
+
+
+def _model_index(ds, model: ObjectModel):
+    """(cKDTree of the model points, r = max ‖p‖), cached on the dataset per model."""
+    from scipy.spatial import cKDTree
+
+    cache = ds.__dict__.setdefault("_unit_index", {})
+    key = (model.obj_id, model.path)
+    if key not in cache:
+        pts = np.asarray(model.points, np.float64)
+        cache[key] = (cKDTree(pts), float(np.linalg.norm(pts, axis=1).max()))
+    return cache[key]
+
+
+def _unit_findings(uv, d, mask_box, R, t, K, tree, r_max, diameter) -> list[str]:
+    """Which checks the pose (R, t), intrinsics K and depths d (at pixels uv) fail; [] if none."""
+    tol = UNIT_CHECK_TOLERANCES
+    bad = []
+    med = float(np.median(d))
+    if abs(med - t[2]) > r_max + max(tol["depth_abs"], tol["depth_rel"] * abs(t[2])):
+        bad.append(f"the median masked depth {med:.4g} m is {med / t[2]:.3g} × the GT t_z {t[2]:.4g} m "
+                   f"(the object's surface lies within ±{r_max:.3g} m of t_z)")
+    x = tree.data @ R.T + t
+    front = x[:, 2] > 1e-6
+    if np.count_nonzero(front) < 2:
+        bad.append("the GT-posed model lies behind the camera")
+        return bad
+    proj = x[front, :2] / x[front, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    lo, hi = proj.min(0), proj.max(0)
+    size = float(max(hi - lo))
+    out = float(max(lo[0] - mask_box[0], lo[1] - mask_box[1], mask_box[2] - hi[0], mask_box[3] - hi[1], 0.0))
+    if out > tol["projection"] * size + tol["projection_px"]:
+        bad.append(f"the mask's box {list(map(int, mask_box))} sticks out of the projected model's box "
+                   f"[{lo[0]:.0f}, {lo[1]:.0f}, {hi[0]:.0f}, {hi[1]:.0f}] by {out:.0f} px")
+    pts = np.c_[(uv[:, 0] - K[0, 2]) * d / K[0, 0], (uv[:, 1] - K[1, 2]) * d / K[1, 1], d]
+    nn = float(np.median(tree.query((pts - t) @ R)[0]))
+    if nn > max(tol["surface_rel"] * diameter, tol["surface_abs"]):
+        bad.append(f"the visible points lie {nn * 1e3:.3g} mm (median) from the GT-posed model's surface "
+                   f"(diameter {diameter * 1e3:.4g} mm)")
+    return bad
+
+
+def check_instance_units(ds, *, depth_m, K, mask, valid, R, t, model: ObjectModel, where: tuple, names: dict):
+    """Raise :class:`UnitSlipError` when an instance's GT pose, depth, mask and K disagree.
+
+    Three checks (tolerances and measured margins: :data:`UNIT_CHECK_TOLERANCES`): the GT
+    ``t_z`` against the median masked depth, the projected model against the mask, and the
+    visible points against the GT-posed model.  On a failure, the usual slips are tried one
+    at a time — depth × 0.1 / × 10 (a wrong depth_scale or factor_depth), t × 0.1 / × 10,
+    ``Rᵀ`` for ``R``, ``K`` halved / doubled — and the message names the ones that make all
+    three checks pass.
+
+    ``where`` is ``(path, key)`` of the annotation blamed; ``names`` maps "depth", "t", "R"
+    and "K" to the names of those fields in the source.
+    """
+    vs, us = np.nonzero(valid)
+    step = max(1, len(us) // _SURFACE_POINTS)
+    uv = np.c_[us[::step], vs[::step]].astype(np.float64)
+    d = np.asarray(depth_m[vs[::step], us[::step]], np.float64)
+    mvs, mus = np.nonzero(mask)
+    box = (mus.min(), mvs.min(), mus.max(), mvs.max())
+    tree, r_max = _model_index(ds, model)
+    R = np.asarray(R, np.float64)
+    t = np.asarray(t, np.float64)
+    K = np.asarray(K, np.float64)
+    bad = _unit_findings(uv, d, box, R, t, K, tree, r_max, model.diameter)
+    if not bad:
+        return
+    K_half, K_double = K.copy(), K.copy()
+    K_half[:2] *= 0.5
+    K_double[:2] *= 2.0
+    candidates = [
+        (f"{names['depth']} off by × 10 (depth read 10 × too large{names.get('depth_x10', '')})",
+         dict(d=d * 0.1)),
+        (f"{names['depth']} off by × 0.1 (depth read 10 × too small)", dict(d=d * 10.0)),
+        (f"{names['t']} × 10 (translation 10 × too large)", dict(t=t * 0.1)),
+        (f"{names['t']} × 0.1 (translation 10 × too small)", dict(t=t * 10.0)),
+        (f"{names['R']} transposed (camera → model instead of model → camera)", dict(R=R.T)),
+        (f"{names['K']} × 2 (intrinsics of an image twice the size)", dict(K=K_half)),
+        (f"{names['K']} × 0.5 (intrinsics of an image half the size)", dict(K=K_double)),
+    ]
+    causes = []
+    for cause, fix in candidates:
+        args = dict(d=d, R=R, t=t, K=K)
+        args.update(fix)
+        if not _unit_findings(uv, args["d"], box, args["R"], args["t"], args["K"], tree, r_max, model.diameter):
+            causes.append(cause)
+    likely = ("likely cause: " + " or ".join(causes)) if causes else (
+        "none of the usual slips (depth or t × 10 / × 0.1, R transposed, K × 2) explains it")
+    raise UnitSlipError(where[0], f"expected the GT pose to fit the instance's depth and mask, got: "
+                        f"{'; '.join(bad)}; {likely} (a unit slip?)", key=where[1])
+
+
+def progress_bar(iterable, *, total: int | None, desc: str, progress: bool | str):
+    """``iterable`` wrapped in a tqdm bar on stderr, or as it is.
+
+    ``progress``: ``False`` (off), ``True`` (on when stderr is a terminal, so that logs
+    and CI output stay clean) or ``"force"`` (on whatever stderr is).
+    """
+    if not (isinstance(progress, bool) or progress == "force"):
+        raise ValueError(f"expected 'progress' False, True or 'force', got {progress!r}")
+    if progress is False:
+        return iterable
+    if progress is True:
+        isatty = getattr(sys.stderr, "isatty", None)
+        if not (callable(isatty) and isatty()):
+            return iterable
+    try:
+        from tqdm import tqdm
+    except ImportError as exc:  # tqdm comes with the data extra
+        raise ImportError("progress bars need tqdm: pip install 'geo6d[data]' (or pip install tqdm)") from exc
+    return tqdm(iterable, total=total, desc=desc, unit="image", file=sys.stderr)
+
+
 def mask_roi(mask: np.ndarray) -> tuple[int, int, int, int]:
     """(x, y, w, h) of the True pixels of a non-empty mask (w, h counted inclusively)."""
     vs, us = np.nonzero(mask)
@@ -318,8 +454,13 @@ def mask_roi(mask: np.ndarray) -> tuple[int, int, int, int]:
 
 
 def make_instance(ds, *, depth_m, K, mask, R, t, rgb_img, model: ObjectModel, ids: dict,
-                  bbox=None, visib_fract=None, frame="") -> Instance | Skip:
-    """Build the Instance (or the Skip record) for one mask; ``ds`` carries the options."""
+                  bbox=None, visib_fract=None, frame="", where: tuple = ("", None),
+                  names: dict | None = None) -> Instance | Skip:
+    """Build the Instance (or the Skip record) for one mask; ``ds`` carries the options.
+
+    With ``ds.check_units`` the instance goes through :func:`check_instance_units`
+    (``where`` and ``names`` are passed on to it).
+    """
     import geo6d
 
     n_mask = int(mask.sum())
@@ -329,6 +470,9 @@ def make_instance(ds, *, depth_m, K, mask, R, t, rgb_img, model: ObjectModel, id
         return Skip(**ids, reason="too few points",
                     detail=f"{n_valid} valid depth pixels in a mask of {n_mask} (min_points={ds.min_points})",
                     frame=frame)
+    if getattr(ds, "check_units", True):
+        check_instance_units(ds, depth_m=depth_m, K=K, mask=mask, valid=valid, R=R, t=t, model=model, where=where,
+                             names=names or dict(depth="depth scale", t="t", R="R", K="K"))
     roi = mask_roi(mask)
     dt = np.dtype(ds.dtype)
     x, y, w, h = roi  # geo6d.sample takes the box as (u0, v0, u1, v1), both ends inclusive
@@ -393,6 +537,11 @@ class BopDataset:
         Attach per-point colours (reads the RGB image).
     on_bad_file : "raise" or "skip"
         What a truncated / unreadable depth, mask or RGB image does.
+    check_units : bool
+        Check every instance's GT pose against its depth and mask
+        (:func:`check_instance_units`: a wrong depth_scale, cam_t × 10, a transposed
+        cam_R_m2c, cam_K × 2 raise :class:`UnitSlipError`); off only for data known to break
+        the tolerances of :data:`UNIT_CHECK_TOLERANCES`.
 
     Examples
     --------
@@ -405,10 +554,11 @@ class BopDataset:
     def __init__(self, root, split: str = "test", *, mask_dir: str = "mask_visib", models_dir: str = "models",
                  depth_dir: str = "depth", rgb_dir: str = "rgb", min_points: int = 32, strategy: str = "mean",
                  kind: str = "geo6d", exact: bool = False, max_sym_disc_step: float = 0.01,
-                 dtype=np.float64, with_rgb: bool = True, on_bad_file: str = "raise"):
+                 dtype=np.float64, with_rgb: bool = True, on_bad_file: str = "raise", check_units: bool = True):
         self.root = os.fspath(root)
         if not os.path.isdir(self.root):
             raise DataFileError(self.root, "expected a BOP dataset folder, got no such folder")
+        self.check_units = bool(check_units)
         self.split, self.mask_dir, self.models_dir = split, mask_dir, models_dir
         self.depth_dir, self.rgb_dir = depth_dir, rgb_dir
         self.exact, self.max_sym_disc_step, self.with_rgb = bool(exact), float(max_sym_disc_step), bool(with_rgb)
@@ -590,15 +740,24 @@ class BopDataset:
         return out
 
     def iter_instances(self, scenes: Iterable[int] | None = None, images: Iterable[int] | None = None,
-                       obj_ids: Iterable[int] | None = None) -> Iterator[Instance]:
+                       obj_ids: Iterable[int] | None = None, *, progress: bool | str = False) -> Iterator[Instance]:
         """Iterate kept instances over scenes (default: all of the split) and images (default: all).
 
         ``obj_ids`` restricts the objects; other objects are not read at all.
+        ``progress``: a tqdm bar over the images on stderr — ``False`` (default) off,
+        ``True`` on when stderr is a terminal, ``"force"`` on always (:func:`progress_bar`).
         """
         objs = None if obj_ids is None else {int(o) for o in obj_ids}
-        for s in (self.scene_ids() if scenes is None else scenes):
-            for im in (self.image_ids(s) if images is None else images):
-                yield from self._frame_instances(int(s), int(im), objs)
+        scenes = self.scene_ids() if scenes is None else list(scenes)
+        images = None if images is None else list(images)
+        frames = ((int(s), int(im)) for s in scenes for im in (self.image_ids(s) if images is None else images))
+        total = None
+        if progress is not False:  # counting the images reads every scene's scene_gt.json first
+            frames = list(frames)
+            total = len(frames)
+        for s, im in progress_bar(frames, total=total, desc=f"{os.path.basename(self.root)}/{self.split}",
+                                  progress=progress):
+            yield from self._frame_instances(s, im, objs)
 
     def _skip(self, rec: Skip) -> None:
         self.skipped.append(rec)
@@ -654,7 +813,9 @@ class BopDataset:
                 continue
             res = make_instance(self, depth_m=depth, K=K, mask=mask, R=g.R, t=g.t, rgb_img=rgb,
                                 model=self.model(g.obj_id), ids=ids(g), bbox=g.bbox_visib,
-                                visib_fract=g.visib_fract, frame=frame)
+                                visib_fract=g.visib_fract, frame=frame,
+                                where=(os.path.join(self.scene_dir(scene_id), "scene_gt.json"),
+                                       f"{im_id}[{g.gt_index}]"), names=_BOP_NAMES)
             if isinstance(res, Skip):
                 self._skip(res)
             else:

@@ -147,7 +147,8 @@ def read_depth(path: str | os.PathLike, scale_m: float, scale_name: str = "depth
     Parameters
     ----------
     path : path-like
-        Single-channel 16-bit (or 8/32-bit integer) PNG.
+        Single-channel 16-bit (or 32-bit integer) PNG; an 8-bit one raises
+        :class:`UnitSlipError` (8 bits cannot hold a depth map).
     scale_m : float
         Metres per raw unit, e.g. ``depth_scale × 1e-3`` for BOP (mm) or
         ``1 / factor_depth`` for YCB-Video.
@@ -163,6 +164,11 @@ def read_depth(path: str | os.PathLike, scale_m: float, scale_name: str = "depth
         raise DataFileError(path, f"expected a single-channel depth image, got shape {arr.shape}")
     if arr.dtype.kind not in "ui":
         raise DataFileError(path, f"expected an integer depth image, got dtype {arr.dtype}")
+    if arr.dtype.itemsize == 1:
+        # 8 bits hold 0..255 raw units (a quarter metre in mm): depth saved through an
+        # 8-bit export is truncated or rescaled, never a usable depth map
+        raise UnitSlipError(path, f"expected a 16-bit depth PNG, got an 8-bit one (values {int(arr.min())}.."
+                            f"{int(arr.max())}); was the depth saved as 8-bit? (a unit slip)")
     if not (np.isfinite(scale_m) and scale_m > 0):
         raise DataFileError(path, f"expected a finite positive {scale_name}, got {scale_m}")
     depth = arr.astype(np.float64) * float(scale_m)

@@ -38,12 +38,15 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from .. import metrics
-from .bop import Instance, ObjectModel, Skip, _validate_options, check_diameter, check_tz, make_instance
+from .bop import (Instance, ObjectModel, Skip, _validate_options, check_diameter, check_tz, make_instance,
+                  progress_bar)
 from .images import DataFileError, UnitSlipError, numeric, read_depth, read_png, read_rgb
 
 __all__ = ["YcbvDataset", "YCBV_CLASSES", "YCBV_SYMMETRIC_CLASSIC", "YCBV_SYMMETRIC_BOP", "read_xyz"]
 
 log = logging.getLogger("geo6d.data")
+_YCB_NAMES = dict(depth="factor_depth (-meta.mat)", depth_x10="; e.g. 1000 for YCB-V's 10000",
+                  t="the translation poses[:, 3]", R="the rotation poses[:, :3]", K="intrinsic_matrix (-meta.mat)")
 
 #: The 21 YCB-Video classes; class index = position + 1 (``cls_indexes`` and label values).
 YCBV_CLASSES = (
@@ -88,8 +91,9 @@ class YcbvDataset:
     ----------
     root : path
         The YCB-Video folder holding ``models/``, ``image_sets/`` and the frames.
-    min_points, strategy, kind, exact, dtype, with_rgb, on_bad_file
-        As in :class:`geo6d.data.BopDataset`.
+    min_points, strategy, kind, exact, dtype, with_rgb, on_bad_file, check_units
+        As in :class:`geo6d.data.BopDataset` (the per-instance unit check names
+        ``factor_depth``, ``poses`` and ``intrinsic_matrix`` of the -meta.mat file).
     symmetric : "classic" or "bop"
         Which list decides ``Instance.symmetric`` (see the module notes).
 
@@ -102,10 +106,11 @@ class YcbvDataset:
 
     def __init__(self, root, *, min_points: int = 32, strategy: str = "mean", kind: str = "geo6d",
                  exact: bool = False, dtype=np.float64, with_rgb: bool = True, on_bad_file: str = "raise",
-                 symmetric: str = "classic"):
+                 symmetric: str = "classic", check_units: bool = True):
         self.root = os.fspath(root)
         if not os.path.isdir(self.root):
             raise DataFileError(self.root, "expected a YCB-Video folder, got no such folder")
+        self.check_units = bool(check_units)
         if symmetric not in ("classic", "bop"):
             raise ValueError(f"expected 'symmetric' 'classic' or 'bop', got {symmetric!r}")
         self.symmetric_ids = frozenset(YCBV_SYMMETRIC_CLASSIC if symmetric == "classic" else YCBV_SYMMETRIC_BOP)
@@ -209,9 +214,15 @@ class YcbvDataset:
         """All kept instances of one frame; skips go to :attr:`skipped`."""
         return self._frame_instances(frame)
 
-    def iter_instances(self, frames: Iterable[str] | None = None) -> Iterator[Instance]:
-        """Iterate kept instances over frames (default: :meth:`keyframes`)."""
-        for fr in (self.keyframes() if frames is None else frames):
+    def iter_instances(self, frames: Iterable[str] | None = None, *,
+                       progress: bool | str = False) -> Iterator[Instance]:
+        """Iterate kept instances over frames (default: :meth:`keyframes`).
+
+        ``progress``: a tqdm bar over the frames on stderr — ``False`` (default) off,
+        ``True`` on when stderr is a terminal, ``"force"`` on always.
+        """
+        frames = self.keyframes() if frames is None else list(frames)
+        for fr in progress_bar(frames, total=len(frames), desc=os.path.basename(self.root), progress=progress):
             yield from self._frame_instances(fr)
 
     def _skip(self, rec: Skip) -> None:
@@ -253,7 +264,8 @@ class YcbvDataset:
         out = []
         for i, c in enumerate(meta["cls"]):
             res = make_instance(self, depth_m=depth, K=meta["K"], mask=label == c, R=meta["R"][i], t=meta["t"][i],
-                                rgb_img=rgb, model=self.model(int(c)), ids=ids(i), frame=prefix)
+                                rgb_img=rgb, model=self.model(int(c)), ids=ids(i), frame=prefix,
+                                where=(meta["path"], f"poses[:, :, {i}]"), names=_YCB_NAMES)
             if isinstance(res, Skip):
                 self._skip(res)
             else:
