@@ -156,6 +156,23 @@ def _depth_dtype(depth: np.ndarray) -> np.dtype:
     return depth.dtype if depth.dtype in V.FLOAT_DTYPES else np.dtype(np.float64)
 
 
+#: Largest typical depth (metres) of a crop: a crop whose depth in metres (``depth ×
+#: depth_scale``) averages more is taken for millimetres read as metres and refused.
+#: An error, not a warning: no RGB-D sensor measures objects at 20 m (the datasets'
+#: objects lie at 0.3-2 m), while millimetres under ``depth_scale=1`` put a crop at
+#: 300-2000 "m", so no legal input looks the same.
+MAX_CROP_DEPTH_M = 20.0
+
+
+def _check_metres(depth_m: float, depth_scale: float, what: str = "'depth'") -> None:
+    """Refuse a crop whose typical depth in metres exceeds :data:`MAX_CROP_DEPTH_M`."""
+    if depth_m > MAX_CROP_DEPTH_M:
+        hint = " Pass depth_scale=0.001 for a depth image in millimetres." if depth_scale == 1.0 else ""
+        raise ValueError(
+            f"expected {what} in metres after depth_scale={depth_scale:g} (a crop at most {MAX_CROP_DEPTH_M:g} m "
+            f"away), got a typical depth of {depth_m:.4g} m: millimetres read as metres?{hint}")
+
+
 def backproject(
     depth: Any, K: Any, mask: Any = None, depth_scale: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -181,6 +198,12 @@ def backproject(
         order; float32 if ``depth`` is float32, else float64.
     pixels : (N, 2) int64 array
         The ``(u, v)`` = (column, row) of each point.
+
+    Raises
+    ------
+    ValueError
+        When the median depth of the points exceeds :data:`MAX_CROP_DEPTH_M` (20 m):
+        millimetres read as metres (``depth_scale=1`` on a BOP depth image).
     """
     if not isinstance(depth, np.ndarray):
         depth = np.asarray(depth)
@@ -209,6 +232,8 @@ def backproject(
     points = np.empty((n_max, 3), dtype=dtype)
     pixels = np.empty((n_max, 2), dtype=np.int64)
     n = _backproject(depth, mask, dtype.type(scale), cam, points, pixels)
+    if n:
+        _check_metres(float(np.median(points[:n, 2])), scale)
     return points[:n], pixels[:n]
 
 

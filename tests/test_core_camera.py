@@ -90,3 +90,25 @@ def test_project_rejects_points_behind_camera():
         project(np.array([[0.0, 0.0, -1.0]]), LINEMOD_K)
     with pytest.raises(TypeError, match="float32 or float64"):
         project(np.array([[0, 0, 1]]), LINEMOD_K)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_millimetre_depth_under_depth_scale_1_is_refused(dtype):
+    # a BOP depth image (mm) read with depth_scale=1: the crop would sit 500-900 m away
+    depth = np.full((20, 30), 650.0, dtype=dtype)
+    depth[5:10] = 900.0
+    mask = np.zeros(depth.shape, bool)
+    mask[2:15, 3:20] = True
+    match = r"expected 'depth' in metres after depth_scale=1 .* got a typical depth of 650 m.*depth_scale=0\.001"
+    with pytest.raises(ValueError, match=match):
+        geo6d.backproject(depth, LINEMOD_K, mask)
+    with pytest.raises(ValueError, match=r"typical depth of 746\.2 m: millimetres"):  # fused path: the mean
+        geo6d.sample(depth, LINEMOD_K, mask)
+    with pytest.raises(ValueError, match="millimetres read as metres"):  # the step-by-step path
+        geo6d.sample(depth, LINEMOD_K, mask, strategy="median")
+    with pytest.raises(ValueError, match=r"expected 'depths\[1\]' in metres"):
+        geo6d.sample_batch([depth * dtype(1e-3), depth], LINEMOD_K, [mask, mask])
+    # the same image with depth_scale = 0.001, and a crop just inside 20 m, are fine
+    assert np.median(geo6d.backproject(depth, LINEMOD_K, mask, depth_scale=1e-3)[0][:, 2]) == pytest.approx(0.65)
+    far = np.full(depth.shape, 19.5, dtype=dtype)
+    assert geo6d.sample(far, LINEMOD_K, mask).t0[2] == pytest.approx(19.5)
