@@ -2,6 +2,7 @@
 :func:`auc_vocap`, :func:`auc_exact` and their per-object :class:`Summary`."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -106,6 +107,15 @@ def _grouped(e: np.ndarray, labels: Any, score, extra: np.ndarray | None = None)
     return Summary(per, counts, pooled, mean)
 
 
+#: :func:`accuracy` warns when the median diameter exceeds this (metres): the largest object
+#: of the benchmarks is well below it (BOP readers refuse diameters above 2 m), so such
+#: diameters are most likely millimetres.
+MM_DIAMETER_M = 2.0
+#: :func:`auc_vocap` warns when the median finite error exceeds this many ``max_threshold``:
+#: errors in millimetres (a good method: 5-50) rather than metres.
+MM_ERROR_FACTOR = 10.0
+
+
 def accuracy(errors: Any, diameters: Any, fraction: float = 0.1, *, labels: Any = None):
     """LineMOD / LM-O accuracy: the fraction of poses with error < fraction × diameter.
 
@@ -123,6 +133,13 @@ def accuracy(errors: Any, diameters: Any, fraction: float = 0.1, *, labels: Any 
     Returns
     -------
     float, or :class:`Summary` when ``labels`` is given
+
+    Warns
+    -----
+    UserWarning
+        When the median diameter exceeds :data:`MM_DIAMETER_M` (2 m): millimetre diameters
+        with metre errors let every pose pass.  A warning, not an error, because errors and
+        diameters both in millimetres are legal and score right (the criterion is a ratio).
     """
     e = _errors(errors)
     fraction = _v.positive_scalar(fraction, "fraction")
@@ -146,6 +163,13 @@ def accuracy(errors: Any, diameters: Any, fraction: float = 0.1, *, labels: Any 
     if not (np.isfinite(d).all() and (d > 0).all()):
         raise ValueError("expected finite positive 'diameters', got "
                          f"{d[~(np.isfinite(d) & (d > 0))][:3].tolist()}")
+
+    if np.median(d) > MM_DIAMETER_M:
+        # a warning, not an error: errors and diameters both in mm are a legal input (the
+        # criterion is a ratio) and score right; only mm diameters with m errors are wrong
+        warnings.warn(f"'diameters' have a median of {float(np.median(d)):.4g}, above any benchmark object's "
+                      f"{MM_DIAMETER_M:g} m: millimetres? With errors in metres every pose passes; give both "
+                      "in metres", UserWarning, stacklevel=2)
 
     def score(err, dia):
         return float(np.count_nonzero(err < fraction * dia) / err.shape[0]) if err.size else 0.0
@@ -196,9 +220,23 @@ def auc_vocap(errors: Any, max_threshold: float = 0.1, *, labels: Any = None):
     Returns
     -------
     float in [0, 100], or :class:`Summary` when ``labels`` is given
+
+    Warns
+    -----
+    UserWarning
+        When the median finite error exceeds :data:`MM_ERROR_FACTOR` ``· max_threshold``
+        (1 m by default): errors in millimetres, which all count as failures.  A warning,
+        not an error, because a method that fails everywhere has such errors legally.
     """
     e = _errors(errors)
     mx = _v.positive_scalar(max_threshold, "max_threshold")
+    finite = e[np.isfinite(e)]
+    if finite.size and np.median(finite) > MM_ERROR_FACTOR * mx:
+        # a warning, not an error: a method that fails everywhere has legal errors far above
+        # the threshold too; errors in mm (5-50 for a good method) look the same and score 0
+        warnings.warn(f"'errors' have a median of {float(np.median(finite)):.4g} m, {MM_ERROR_FACTOR:g} × "
+                      f"max_threshold={mx:g} m or more: millimetres? The toolbox's AUC takes metres",
+                      UserWarning, stacklevel=2)
 
     def score(err, _):
         if err.size == 0:
