@@ -19,6 +19,25 @@ warning on every first parallel call).  Unless the user chose a layer
 numba to prefer OpenMP, then its own workqueue, then TBB.  This is the only
 process-wide setting geo6d touches.
 
+Fork safety: :func:`jit_parallel` returns a :class:`ParallelKernel`, which
+compiles the function twice, with ``parallel=True`` and as its serial twin
+(``prange`` as ``range``, the same work items in the same order, hence the
+same bits), and calls the serial one whenever :func:`parallel_allowed` is
+false.  That is the one route every parallel kernel takes, so no caller has to
+remember the gate.
+
+Cache location: numba writes its cache next to the source
+(``__pycache__``), else in the user-wide cache (``~/.cache/numba``), or in
+``NUMBA_CACHE_DIR`` when that is set.  Where none is writable (site-packages
+and ``$HOME`` read-only, e.g. a container run as another user) numba raises
+"cannot cache function" when the kernel is decorated, i.e. during
+``import geo6d``.  geo6d then caches its kernels in a private folder of the
+temporary directory (``geo6d-numba-cache-<uid>``, mode 0700, or a fresh
+``mkdtemp`` one when that name is taken by someone else), or compiles without a cache
+when no temporary folder is writable either, and says so in one
+``RuntimeWarning``.  Only geo6d's kernels are affected (numba's
+``config.CACHE_DIR`` is set only while they are decorated).
+
 Kernels are compiled lazily, once per dtype signature: the validated
 wrappers pass only C-contiguous float32 or float64 arrays, so each kernel
 has at most two specialisations.  Setting ``NUMBA_DISABLE_JIT=1`` runs the
@@ -27,11 +46,17 @@ very same kernels as plain Python (the test suite does this once in CI).
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
+import stat
+import tempfile
+import types
+import warnings
 
 import numba
 
-__all__ = ["jit", "jit_parallel", "prange", "NUMBA_VERSION", "threads", "parallel_allowed"]
+__all__ = ["jit", "jit_parallel", "ParallelKernel", "prange", "NUMBA_VERSION", "threads",
+           "parallel_allowed"]
 
 NUMBA_VERSION: str = numba.__version__
 prange = numba.prange
@@ -45,17 +70,113 @@ _IMPORT_PID = os.getpid()
 _POLICY = dict(cache=True, nogil=True, error_model="numpy", fastmath=False)
 
 
+#: The fallback cache folder once chosen ("" until needed; None: compile without a cache).
+_FALLBACK_CACHE: str | None = ""
+
+
+def _private_dir(path: str) -> bool:
+    """Whether ``path`` is a real folder of ours that nobody else can write (POSIX), and writable."""
+    try:
+        os.makedirs(path, mode=0o700, exist_ok=True)
+        st = os.lstat(path)
+        if not stat.S_ISDIR(st.st_mode):
+            return False
+        if hasattr(os, "getuid") and (st.st_uid != os.getuid() or st.st_mode & 0o022):
+            return False  # another user's folder could hold planted machine code
+        tempfile.TemporaryFile(dir=path).close()
+        return True
+    except OSError:
+        return False
+
+
+def _fallback_cache() -> str | None:
+    """The writable cache folder used when numba has none, chosen (and warned about) once."""
+    global _FALLBACK_CACHE
+    if _FALLBACK_CACHE == "":
+        uid = os.getuid() if hasattr(os, "getuid") else "user"
+        path: str | None = os.path.join(tempfile.gettempdir(), f"geo6d-numba-cache-{uid}")
+        if not _private_dir(path):
+            try:
+                path = tempfile.mkdtemp(prefix="geo6d-numba-cache-")
+            except OSError:
+                path = None
+        _FALLBACK_CACHE = path
+        where = (f"caching geo6d's compiled kernels in {path}" if path else
+                 "compiling geo6d's kernels without a cache (every process compiles on first use)")
+        warnings.warn(f"numba cannot write its cache next to geo6d or in the user cache folder; {where}. "
+                      "Set NUMBA_CACHE_DIR to a writable folder to choose where.", RuntimeWarning,
+                      stacklevel=2)
+    return _FALLBACK_CACHE
+
+
+def _njit(func, options: dict):
+    """``numba.njit(**options)(func)``; with ``cache=True`` and no writable cache, see the module doc."""
+    try:
+        return numba.njit(**options)(func)
+    except RuntimeError as exc:
+        if not options.get("cache") or "cannot cache function" not in str(exc):
+            raise
+    path = _fallback_cache()
+    if path is not None:
+        previous = numba.config.CACHE_DIR
+        numba.config.CACHE_DIR = path  # read when the cache locator is made, i.e. right here
+        try:
+            return numba.njit(**options)(func)
+        except RuntimeError as exc:
+            if "cannot cache function" not in str(exc):
+                raise
+        finally:
+            numba.config.CACHE_DIR = previous
+    return numba.njit(**{**options, "cache": False})(func)
+
+
 def jit(func=None, **overrides):
     """``numba.njit`` with the package policy; usable bare or with overrides."""
     options = {**_POLICY, **overrides}
     if func is None:
-        return lambda f: numba.njit(**options)(f)
-    return numba.njit(**options)(func)
+        return lambda f: _njit(f, options)
+    return _njit(func, options)
+
+
+class ParallelKernel:
+    """A ``prange`` kernel compiled twice: ``parallel`` and its serial twin ``serial``.
+
+    Calling it runs ``parallel`` when :func:`parallel_allowed`, else
+    ``serial`` (a forked child: GNU OpenMP does not survive ``fork``).  The
+    twin is the same Python function with ``prange`` running as ``range``, so
+    it does the same work items in the same order and gives the same bits; a
+    caller that knows a call is too small to pay for a thread wake-up may call
+    ``serial`` directly.  The twin is a copy of the function renamed
+    ``<name>__serial``: numba's cache files are named after the function and
+    do not record ``parallel``, so the two must not share a name.
+    """
+
+    def __init__(self, func, options: dict):
+        twin = types.FunctionType(func.__code__, func.__globals__, func.__name__, func.__defaults__,
+                                  func.__closure__)
+        twin.__qualname__ = f"{func.__qualname__}__serial"
+        twin.__doc__ = func.__doc__
+        twin.__module__ = func.__module__
+        self.py_func = func
+        self.parallel = _njit(func, {**options, "parallel": True})
+        self.serial = _njit(twin, {k: v for k, v in options.items() if k != "parallel"})
+        functools.update_wrapper(self, func)
+
+    def __call__(self, *args):
+        if parallel_allowed():
+            return self.parallel(*args)
+        return self.serial(*args)
+
+    def __repr__(self) -> str:
+        return f"ParallelKernel({self.py_func.__qualname__})"
 
 
 def jit_parallel(func=None, **overrides):
-    """Like :func:`jit` but with ``parallel=True`` for kernels that use ``prange``."""
-    return jit(func, parallel=True, **overrides)
+    """Like :func:`jit` with ``parallel=True``, as a :class:`ParallelKernel` (serial when forked)."""
+    options = {**_POLICY, **overrides}
+    if func is None:
+        return lambda f: ParallelKernel(f, options)
+    return ParallelKernel(func, options)
 
 
 @contextlib.contextmanager
@@ -79,8 +200,8 @@ def parallel_allowed() -> bool:
     False in a process forked from the one that imported geo6d: GNU OpenMP's
     thread pool does not survive ``fork`` (numba ends such a child on its
     first parallel call), and forked workers, such as a torch DataLoader's,
-    should not each start threads anyway.  Callers then take their serial
-    kernels, which give the same bits.  Within a process, parallel kernels
+    should not each start threads anyway.  Every :class:`ParallelKernel`
+    then runs its serial twin, which gives the same bits.  Within a process, parallel kernels
     use numba's setting for the calling thread (``numba.set_num_threads``,
     ``NUMBA_NUM_THREADS``, :func:`threads`).
     """

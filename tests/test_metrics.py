@@ -255,7 +255,7 @@ def test_adds_parallel_and_serial_kernels_agree_exactly():
     b = np.ascontiguousarray(np.einsum("bji,bj->bi", Re, tg - te))
     par, ser = np.zeros((150, 1)), np.zeros((150, 1))
     K._adds_kernel(A, b, idx._adds_args(), idx._CHUNK, par)
-    K._adds_kernel_serial(A, b, idx._adds_args(), idx._CHUNK, ser)
+    K._adds_kernel.serial(A, b, idx._adds_args(), idx._CHUNK, ser)
     np.testing.assert_array_equal(par, ser)
     assert len(CLOUD) * 150 >= M.ModelIndex._SERIAL  # the batch below takes the parallel kernel
     np.testing.assert_array_equal(M.adds(Re, te, Rg, tg, CLOUD),

@@ -168,21 +168,16 @@ def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
     rms[b] = np.sqrt(r0s + r1s + r2s)
 
 
-# Serial and parallel loops over the same per-problem work (numba caches per function,
-# hence two functions, not a flag).  A parallel region costs a thread wake-up, up to
-# a time slice on a busy machine, so only batches of ~0.5 ms of serial work or more
-# take it: on 2 idle cores, B·N = 5k took 101 µs serial / 68 µs parallel, 50k 829 / 476.
+# One loop over the per-problem work, compiled parallel and serial (``_umeyama_batch.serial``,
+# see geo6d._numba.ParallelKernel; the serial twin also serves forked children).  A parallel
+# region costs a thread wake-up, up to a time slice on a busy machine, so only batches of
+# ~0.5 ms of serial work or more take it: on 2 idle cores, B·N = 5k took 101 µs serial /
+# 68 µs parallel, 50k 829 / 476.
 _PARALLEL_MIN = 25_000  # B·N
 
 
-@jit
-def _umeyama_serial(S, D, wn, with_scale, R, t, scale, rms, sv, finite):
-    for b in range(S.shape[0]):
-        _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite)
-
-
 @jit_parallel
-def _umeyama_parallel(S, D, wn, with_scale, R, t, scale, rms, sv, finite):
+def _umeyama_batch(S, D, wn, with_scale, R, t, scale, rms, sv, finite):
     for b in prange(S.shape[0]):
         _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite)
 
@@ -275,7 +270,7 @@ def umeyama(
     R, t = np.empty((B, 3, 3)), np.empty((B, 3))
     scale, rms, sv = np.empty(B), np.empty(B), np.empty((B, 3))
     finite = np.empty(B, dtype=np.bool_)
-    solve = _umeyama_parallel if B * N >= _PARALLEL_MIN else _umeyama_serial
+    solve = _umeyama_batch if B * N >= _PARALLEL_MIN else _umeyama_batch.serial
     solve(S, D, wn, bool(with_scale), R, t, scale, rms, sv, finite)
     if not finite.all():
         _validate.require_finite(s, "src")  # raises, counting the bad entries

@@ -150,7 +150,7 @@ class ModelIndex:
         n_chunks = (m + self._CHUNK - 1) // self._CHUNK
         partial = np.zeros((A.shape[0], n_chunks), dtype=np.float64)
         if A.shape[0]:
-            kernel = _k._adds_kernel_serial if A.shape[0] * m < self._SERIAL else _k._adds_kernel
+            kernel = _k._adds_kernel.serial if A.shape[0] * m < self._SERIAL else _k._adds_kernel
             kernel(A, b, self._adds_args(), self._CHUNK, partial)
         return partial.sum(axis=1) / m
 

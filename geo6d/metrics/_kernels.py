@@ -541,16 +541,10 @@ def _adds_kernel(A, b, ix, chunk, partial):
     copy of the model, mapped into this model's frame), in grid order.  Work
     is split into fixed chunks of ``chunk`` points (independent of the batch
     size and the thread count, so results are bit-identical however the
-    batch is cut); ``partial[k, c]`` receives the sum over chunk c.
+    batch is cut); ``partial[k, c]`` receives the sum over chunk c.  ``_adds_kernel.serial``
+    (the serial twin, see ``geo6d._numba.ParallelKernel``) runs the same items on one thread.
     """
     for w in prange(A.shape[0] * partial.shape[1]):
-        _adds_work(w, A, b, ix, chunk, partial)
-
-
-@jit
-def _adds_kernel_serial(A, b, ix, chunk, partial):
-    """:func:`_adds_kernel` on one thread (same work items, same sums) for small batches."""
-    for w in range(A.shape[0] * partial.shape[1]):
         _adds_work(w, A, b, ix, chunk, partial)
 
 
