@@ -157,6 +157,16 @@ class YcbvDataset:
             frame = "data/" + frame
         return frame
 
+    def frame_ids(self, frame: str) -> tuple[int | None, int]:
+        """``(scene_id, im_id)`` of a frame name: the video and frame numbers (``data/0048/000001`` → (48, 1));
+        scene None for ``data_syn`` frames."""
+        prefix = self._prefix(frame)
+        mt = re.search(r"(?:^|/)(\d+)/(\d+)$", prefix)
+        last = re.search(r"(\d+)$", prefix)
+        if last is None:
+            raise ValueError(f"expected a frame name ending in its frame number, got {frame!r}")
+        return (int(mt.group(1)) if mt and prefix.startswith("data/") else None), int(last.group(1))
+
     def keyframes(self) -> list[str]:
         """Frames listed in ``image_sets/keyframe.txt`` (the test keyframes), as given there."""
         path = os.path.join(self.root, "image_sets", "keyframe.txt")
@@ -233,9 +243,7 @@ class YcbvDataset:
     def _frame_instances(self, frame: str) -> list[Instance]:
         prefix = self._prefix(frame)
         meta = self.meta(prefix)
-        mt = re.search(r"(?:^|/)(\d+)/(\d+)$", prefix)
-        scene_id = int(mt.group(1)) if mt and prefix.startswith("data/") else None
-        im_id = int(re.search(r"(\d+)$", prefix).group(1))
+        scene_id, im_id = self.frame_ids(prefix)
         base = os.path.join(self.root, prefix)
 
         def ids(i):

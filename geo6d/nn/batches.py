@@ -15,13 +15,19 @@
 :func:`geo6d.nn.train.evaluate` consume: ``points`` (B,N,3), ``mask`` (B,N),
 ``rgb`` (B,N,3) in [0,1], ``R``, ``t``, ``roi``, ``K`` ((3,3) or (B,3,3)),
 ``model_points`` (B,M,3), ``symmetric`` (B,), ``diameter`` (B,) float64.
+``source.batches(index_batches)`` iterates the batches of an epoch.
+
+Real frames (:class:`geo6d.nn.data.PoseDataset`) are wrapped by :class:`DatasetSource`: each
+batch is decoded from the files by a ``torch.utils.data.DataLoader`` (``workers`` processes),
+so memory is bounded by the batch and the loader's prefetch; items the reader skips when
+decoding are dropped from their batch (a batch with none left is not yielded).
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-__all__ = ["PointSource", "GridSource", "make_source"]
+__all__ = ["PointSource", "GridSource", "DatasetSource", "make_source"]
 
 
 class _Source:
@@ -45,6 +51,11 @@ class _Source:
     def _table(self, obj: torch.Tensor) -> dict:
         return {"model_points": self._table_points[obj], "symmetric": self._table_sym[obj],
                 "diameter": self._table_diam[obj]}
+
+    def batches(self, index_batches, epoch: int = 0):
+        """The batches of one epoch, in order (``epoch`` only matters for streamed datasets)."""
+        for idx in index_batches:
+            yield self.batch(idx)
 
 
 class PointSource(_Source):
@@ -90,6 +101,48 @@ class GridSource(_Source):
                 "roi": take(d.roi, self.dtype), "K": take(d.K, self.dtype), **self._table(obj)}
 
 
-def make_source(split, device="cpu", dtype=torch.float32):
-    """:class:`GridSource` for image-grid splits (``xyz`` arrays), :class:`PointSource` otherwise."""
+class DatasetSource:
+    """A :class:`geo6d.nn.data.PoseDataset` streamed through a DataLoader (see the module docstring)."""
+
+    #: training statistics (``fit_normalizer``) come from at most this many items: each is a decoded frame
+    fit_items = 256
+
+    def __init__(self, dataset, device="cpu", dtype=torch.float32, workers: int = 0):
+        from .data import PoseDataset
+
+        if not isinstance(dataset, PoseDataset):
+            raise TypeError(f"expected a geo6d.nn.data.PoseDataset, got {type(dataset).__name__}")
+        self.dataset, self.device, self.dtype, self.workers = dataset, torch.device(device), dtype, int(workers)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def _to(self, b: dict) -> dict:
+        return {k: (v.to(self.device, self.dtype) if torch.is_tensor(v) and v.is_floating_point()
+                    and v.dtype != torch.float64 else v.to(self.device) if torch.is_tensor(v) else v)
+                for k, v in b.items()}
+
+    def batches(self, index_batches, epoch: int = 0):
+        from .data import collate
+
+        self.dataset.set_epoch(epoch)  # before the workers fork / spawn: they carry it
+        lists = [[int(i) for i in torch.as_tensor(idx).reshape(-1).tolist()] for idx in index_batches]
+        loader = torch.utils.data.DataLoader(self.dataset, batch_sampler=lists, num_workers=self.workers,
+                                             collate_fn=collate)
+        for b in loader:
+            if b is not None:
+                yield self._to(b)
+
+    def batch(self, idx) -> dict | None:
+        """One batch decoded in this process (None when the reader skips every item)."""
+        return next(iter(self.batches([idx], self.dataset.epoch)), None)
+
+
+def make_source(split, device="cpu", dtype=torch.float32, workers: int = 0):
+    """:class:`DatasetSource` for a :class:`~geo6d.nn.data.PoseDataset`, :class:`GridSource` for
+    image-grid splits (``xyz`` arrays), :class:`PointSource` otherwise."""
+    from .data import PoseDataset
+
+    if isinstance(split, PoseDataset):
+        return DatasetSource(split, device, dtype, workers)
     return GridSource(split, device, dtype) if hasattr(split, "xyz") else PointSource(split, device, dtype)

@@ -24,7 +24,8 @@ _MODEL_FLAGS = {  # flag dest -> ModelConfig field
 }
 _DATA_FLAGS = {"n_train": "n_train", "n_test": "n_test", "n_gap": "n_gap", "n_points": "n_points",
                "models_dir": "models_dir", "rotation_range": "rotation_range", "data_seed": "seed"}
-_TRAIN_FLAGS = ("epochs", "batch_size", "lr", "seed", "device", "threads", "train_fraction", "cache_dir", "benchmark")
+_TRAIN_FLAGS = ("epochs", "batch_size", "lr", "seed", "device", "threads", "train_fraction", "cache_dir", "benchmark",
+                "workers")
 
 
 def _add_model_flags(p: argparse.ArgumentParser) -> None:
@@ -71,6 +72,53 @@ def _add_data_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--data-seed", type=int)
 
 
+def _add_real_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("real frames (streamed from the files, instead of a synthetic benchmark)")
+    src = g.add_mutually_exclusive_group()
+    src.add_argument("--bop-root", help="a BOP dataset folder (e.g. LM-O); --models-dir is then a folder in it")
+    src.add_argument("--ycbv-root", help="a YCB-Video folder (native format)")
+    g.add_argument("--split", help="BOP split folder (default test)")
+    g.add_argument("--scene", type=int, nargs="+", help="BOP scene ids (default: all of the split)")
+    g.add_argument("--image", type=int, nargs="+", help="BOP image ids in each scene (default: all annotated)")
+    g.add_argument("--mask-dir", help="BOP mask folder (default mask_visib)")
+    g.add_argument("--targets", help="a test_targets_bop19.json: keep only its (scene, image, object)s")
+    g.add_argument("--visib-fract-min", type=float, help="least visible fraction of an instance (default 0.1)")
+    g.add_argument("--image-set", help="YCB-V: a file of frame names, one per line (default keyframe.txt)")
+    g.add_argument("--ycbv-frames", nargs="+", help="YCB-V frame names, e.g. data/0048/000001")
+    g.add_argument("--obj-id", type=int, nargs="+", help="objects to train on (default: all)")
+    g.add_argument("--grid-side", type=int, help="dense host: side of the resized crop (default 32)")
+    g.add_argument("--min-points", type=int, help="fewest valid depth pixels an instance needs (default 32)")
+    g.add_argument("--workers", type=int, help="DataLoader worker processes decoding the frames (default 0)")
+
+
+#: real-frame flag dest -> RealDataConfig field
+_REAL_FLAGS = {"split": "split", "scene": "scenes", "image": "images", "mask_dir": "mask_dir",
+               "targets": "targets", "visib_fract_min": "visib_fract_min", "image_set": "image_set",
+               "ycbv_frames": "frames", "obj_id": "obj_ids", "grid_side": "grid_side", "min_points": "min_points",
+               "n_points": "n_points", "models_dir": "models_dir", "data_seed": "seed"}
+
+
+def _real_data(args, base: dict) -> tuple[str, dict] | None:
+    """``(benchmark, data)`` of ``--bop-root`` / ``--ycbv-root`` (None without them)."""
+    root = getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None)
+    if not root:
+        for dest in ("split", "scene", "image", "mask_dir", "targets", "visib_fract_min", "image_set", "ycbv_frames",
+                     "obj_id", "grid_side", "min_points"):
+            if getattr(args, dest, None) is not None:
+                raise ValueError(f"expected --bop-root or --ycbv-root with --{dest.replace('_', '-')}, got neither")
+        return None
+    for dest, flag in (("n_train", "--n-train"), ("n_test", "--n-test"), ("n_gap", "--n-gap"),
+                       ("rotation_range", "--rotation-range"), ("data_path", "--data"), ("benchmark", "--benchmark")):
+        if getattr(args, dest, None) is not None:
+            raise ValueError(f"expected no synthetic-data flag with --bop-root / --ycbv-root, got {flag}")
+    kind = "bop" if getattr(args, "bop_root", None) else "ycbv"
+    data = {**(base.get("data", {}) if base.get("benchmark") == kind else {}), "root": str(root)}
+    for dest, key in _REAL_FLAGS.items():
+        if getattr(args, dest, None) is not None:
+            data[key] = getattr(args, dest)
+    return kind, data
+
+
 def config_from_args(args):
     """The :class:`TrainConfig` the flags describe (see the precedence in the module docstring)."""
     from .regressor import ABLATIONS
@@ -91,6 +139,9 @@ def config_from_args(args):
         if getattr(args, dest, None) is not None:
             data[key] = getattr(args, dest)
     d = {**base, "model": model, "data": data}
+    real = _real_data(args, base)
+    if real is not None:
+        d["benchmark"], d["data"] = real
     for k in _TRAIN_FLAGS:
         if getattr(args, k, None) is not None:
             d[k] = getattr(args, k)
@@ -204,7 +255,7 @@ def _cmd_study(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``train``, ``eval`` and ``study`` to the main CLI's subparsers."""
-    p = subparsers.add_parser("train", help="train a Geo6D regressor on the synthetic benchmark",
+    p = subparsers.add_parser("train", help="train a Geo6D regressor (synthetic benchmark or real BOP / YCB-V frames)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", help="TrainConfig JSON file")
     p.add_argument("--out", help="output folder (metrics, checkpoint, plots)")
@@ -222,6 +273,7 @@ def register(subparsers) -> None:
     p.add_argument("--save-rank-weights", action="store_true", help="each DDP rank writes its final weights")
     _add_model_flags(p)
     _add_data_flags(p)
+    _add_real_flags(p)
     p.set_defaults(func=_cmd_train)
 
     e = subparsers.add_parser("eval", help="evaluate a checkpoint (ADD(S) accuracy, accuracy-threshold curve)")

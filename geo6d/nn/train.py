@@ -23,6 +23,7 @@ import csv
 import io
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,6 +78,7 @@ class TrainConfig(DictConfig):
     eval_every: int = 1
     device: str = "cpu"
     threads: int | None = None
+    workers: int = 0
     progress: bool = True
     plots: bool = True
 
@@ -84,10 +86,19 @@ class TrainConfig(DictConfig):
         mc = ModelConfig.from_dict(self.model)  # validates
         from geo6d.data.synthetic import BENCHMARKS
 
-        if self.benchmark not in BENCHMARKS:
-            raise ValueError(f"expected 'benchmark' in {tuple(BENCHMARKS)}, got {self.benchmark!r}")
-        if mc.host == "dense" and self.benchmark != "lmo_like" and self.data_path is None:
+        from .data import REAL_BENCHMARKS, RealDataConfig
+
+        if self.benchmark not in (*BENCHMARKS, *REAL_BENCHMARKS):
+            raise ValueError(f"expected 'benchmark' in {(*BENCHMARKS, *REAL_BENCHMARKS)}, got {self.benchmark!r}")
+        if self.benchmark in REAL_BENCHMARKS:
+            if self.data_path is not None:
+                raise ValueError(f"expected no 'data_path' with the real benchmark {self.benchmark!r}, got "
+                                 f"{self.data_path!r}")
+            self.data = RealDataConfig.from_dict({**self.data, "kind": self.benchmark}).to_dict()  # validates
+        elif mc.host == "dense" and self.benchmark != "lmo_like" and self.data_path is None:
             raise ValueError(f"expected benchmark 'lmo_like' (image grids) for the dense host, got {self.benchmark!r}")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
+            raise ValueError(f"expected 'workers' as an integer ≥ 0, got {self.workers!r}")
         if not 0 < float(self.train_fraction) <= 1:
             raise ValueError(f"expected 'train_fraction' in (0, 1], got {self.train_fraction}")
         for name in ("epochs", "batch_size", "eval_every"):
@@ -138,6 +149,11 @@ def load_data(cfg: TrainConfig):
     :class:`~geo6d.data.lmo_like.GridData`, memory-mapped)."""
     from geo6d.data import synthetic
 
+    from .data import REAL_BENCHMARKS, PoseDataset, RealDataConfig
+
+    if cfg.benchmark in REAL_BENCHMARKS:  # streamed from the frames: the index only, nothing decoded yet
+        mc = cfg.model_config
+        return {"train": PoseDataset(RealDataConfig.from_dict(cfg.data), mc.host, with_rgb=bool(mc.rgb))}
     if cfg.data_path is not None:
         return synthetic.load(cfg.data_path)
     return synthetic.load_benchmark(cfg.benchmark, cfg.data, cfg.cache_dir)
@@ -329,7 +345,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
         out.mkdir(parents=True, exist_ok=True)
     mcfg = cfg.model_config
     splits = load_data(cfg) if data is None else data
-    tr = make_source(splits["train"], device)
+    tr = make_source(splits["train"], device, workers=cfg.workers)
     names = cfg.eval_splits if cfg.eval_splits is not None else [s for s in splits if s != "train"]
     evals = {s: make_source(splits[s], device) for s in names if s in splits and len(splits[s])}
     train_idx = _train_indices(len(tr), cfg)
@@ -337,8 +353,12 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     torch.manual_seed(cfg.seed)
     model = build_regressor(mcfg).to(device)
     # training statistics from (at most) 2000 crops of the training subset: bounded memory
-    fit_idx = train_idx[torch.linspace(0, len(train_idx) - 1, min(len(train_idx), 2000)).round().long()]
+    n_fit = min(len(train_idx), getattr(tr, "fit_items", 2000))
+    fit_idx = train_idx[torch.linspace(0, len(train_idx) - 1, n_fit).round().long()]
     sub = tr.batch(fit_idx)
+    if sub is None:
+        raise ValueError("expected training instances the reader can decode, got none among the first "
+                         f"{n_fit} (check min_points, the masks and the depth files)")
     model.fit_normalizer(sub["points"], sub["mask"], sub["R"], sub["t"], sub["rgb"], sub["roi"], sub["K"])
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr_min)
@@ -376,18 +396,21 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
         nb = max(1, len(order) // cfg.batch_size)  # drop the ragged last batch: equal steps on every rank
         sums: dict[str, float] = {}
         t0 = time.perf_counter()
-        bar = range(nb)
+        bar = tr.batches([ddp.shard(order[i * cfg.batch_size : (i + 1) * cfg.batch_size], info)
+                          for i in range(nb)], epoch)
         if cfg.progress and info.is_main:
             from tqdm.auto import tqdm
 
-            bar = tqdm(bar, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False)
-        for i in bar:
-            gidx = order[i * cfg.batch_size : (i + 1) * cfg.batch_size]
-            logs = train_step(net, model, loss_fn, opt, tr.batch(ddp.shard(gidx, info)))
+            bar = tqdm(bar, total=nb, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False,
+                       disable=not sys.stderr.isatty())
+        steps = 0
+        for b in bar:
+            logs = train_step(net, model, loss_fn, opt, b)
+            steps += 1
             for k, v in logs.items():
                 sums[k] = sums.get(k, 0.0) + v
         sched.step()
-        sums = ddp.all_reduce_sums({**sums, "_n": float(nb)}, info, device)
+        sums = ddp.all_reduce_sums({**sums, "_n": float(max(steps, 1))}, info, device)
         n_all = sums.pop("_n")
         row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"],
                **{f"train_{k}": v / n_all for k, v in sums.items()},

@@ -1,0 +1,403 @@
+"""Torch datasets over real frames: a map-style :class:`PoseDataset` over the instances of a
+:class:`geo6d.data.BopDataset` or :class:`geo6d.data.YcbvDataset`, and its :func:`collate`.
+
+The index — one ``(scene, image, gt_index, obj_id)`` key per instance — is built once from the
+annotation files alone (``scene_gt.json`` / ``scene_gt_info.json``, or YCB-V's ``-meta.mat``);
+frames are decoded lazily in ``__getitem__``, so memory is bounded by the batch (and the
+DataLoader's prefetch), never by the split.  Filters at index time (BOP's own conventions):
+
+* ``visib_fract_min`` (BOP's 0.1 by default): instances less visible are not indexed (BOP
+  frames only: YCB-V's native files carry no visible fraction);
+* ``targets``: a ``test_targets_bop19.json`` list; only its ``(scene, image, obj)`` are kept;
+* a frame without its depth file, an instance without its mask file, and (when
+  ``scene_gt_info.json`` gives it) one with fewer than ``min_points`` visible pixels are not indexed.
+
+An indexed instance that the reader still skips when decoded (e.g. fewer than ``min_points``
+pixels with *valid* depth) comes back with ``valid = False``; :func:`collate` drops it.
+
+One item is the network input of the model's host, cut by the rule the synthetic benchmarks use:
+
+* ``host="global"``: ``n_points`` of the instance's back-projected points, drawn without
+  replacement (:func:`geo6d.data.synthetic.build_crop`), padded with ``mask = False``;
+* ``host="dense"``: the ``grid_side × grid_side`` resized crop around the visible mask's box
+  (:func:`geo6d.data.lmo_like.crop_to_grid`, the LM-O-like benchmark's rule), as ``S²`` points in
+  row-major order.  Only the mask's pixels are rebuilt (the model zeroes every input outside
+  the mask), so the crop equals the one cut from the full image on every valid pixel.
+
+The draw of item ``i`` is seeded by ``(seed, epoch, scene, image, gt_index)`` — not by its
+position — so a subset or a worker count never changes a crop; :meth:`PoseDataset.set_epoch`
+gives every epoch new draws.  Per item also the object's ``model_points`` (a fixed, seeded,
+random-order subset of ``model_points`` points of the model, for the ADD loss), ``symmetric``,
+``diameter``, the ground truth ``R``, ``t`` (metres) and the intrinsics ``K``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from typing import Any, Iterable, NamedTuple, Sequence
+
+import numpy as np
+import torch
+
+from .._config import DictConfig
+
+__all__ = ["RealDataConfig", "PoseDataset", "InstanceKey", "collate", "instance_input", "REAL_BENCHMARKS",
+           "open_reader", "read_image_set"]
+
+#: ``TrainConfig.benchmark`` values that stream real frames through :class:`PoseDataset`.
+REAL_BENCHMARKS = ("bop", "ycbv")
+HOSTS = ("global", "dense")
+
+
+@dataclass
+class RealDataConfig(DictConfig):
+    """Which real frames to read and how to cut the crops (``TrainConfig.data`` of a real benchmark).
+
+    ``kind`` "bop" (``root`` a BOP dataset folder, ``split``, ``scenes``/``images`` None = all,
+    ``models_dir`` / ``mask_dir`` folder names inside it, ``targets`` a
+    ``test_targets_bop19.json``) or "ycbv" (``root`` a YCB-Video folder; ``frames`` or
+    ``image_set`` — a file with one frame name per line — else ``image_sets/keyframe.txt``).
+    ``obj_ids`` None = every object.  ``n_points`` (global host) / ``grid_side`` and ``margin``
+    (dense host), ``model_points`` per object for the loss, ``min_points`` the reader's fewest
+    valid pixels, ``seed`` of the draws.
+    """
+
+    kind: str = "bop"
+    root: str = ""
+    split: str = "test"
+    scenes: list | None = None
+    images: list | None = None
+    frames: list | None = None
+    image_set: str | None = None
+    models_dir: str = "models"
+    mask_dir: str = "mask_visib"
+    obj_ids: list | None = None
+    visib_fract_min: float = 0.1
+    targets: str | None = None
+    symmetric: str = "classic"
+    n_points: int = 256
+    grid_side: int = 32
+    margin: float = 1.25
+    model_points: int = 512
+    min_points: int = 32
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.kind not in REAL_BENCHMARKS:
+            raise ValueError(f"expected 'kind' in {REAL_BENCHMARKS}, got {self.kind!r}")
+        if not self.root:
+            raise ValueError("expected 'root', the dataset folder, got none")
+        for name in ("n_points", "grid_side", "model_points", "min_points"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"expected a positive integer '{name}', got {v!r}")
+        if self.grid_side < 4:
+            raise ValueError(f"expected 'grid_side' ≥ 4, got {self.grid_side}")
+        if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin) and self.margin >= 1):
+            raise ValueError(f"expected a finite 'margin' ≥ 1, got {self.margin!r}")
+        if not (isinstance(self.visib_fract_min, (int, float)) and 0 <= self.visib_fract_min <= 1):
+            raise ValueError(f"expected 'visib_fract_min' in [0, 1], got {self.visib_fract_min!r}")
+        for name in ("scenes", "images", "obj_ids"):
+            v = getattr(self, name)
+            if v is not None:
+                setattr(self, name, [int(x) for x in v])
+        if self.frames is not None:
+            self.frames = [str(f) for f in self.frames]
+
+
+def read_image_set(path) -> list[str]:
+    """Frame names, one per line (YCB-V ``image_sets/*.txt``); blank lines ignored."""
+    p = os.fspath(path)
+    if not os.path.isfile(p):
+        raise FileNotFoundError(f"expected an image-set file (one frame per line), got no such file: {p}")
+    with open(p, encoding="utf-8") as f:
+        frames = [line.strip() for line in f if line.strip()]
+    if not frames:
+        raise ValueError(f"expected at least one frame name in {p}, got an empty file")
+    return frames
+
+
+def open_reader(cfg: RealDataConfig, *, strategy: str = "mean", with_rgb: bool = True):
+    """The :class:`~geo6d.data.BopDataset` / :class:`~geo6d.data.YcbvDataset` of ``cfg``."""
+    from geo6d.data import BopDataset, YcbvDataset
+
+    common = dict(min_points=int(cfg.min_points), strategy=strategy, with_rgb=with_rgb)
+    if cfg.kind == "bop":
+        return BopDataset(cfg.root, cfg.split, mask_dir=cfg.mask_dir, models_dir=cfg.models_dir, **common)
+    return YcbvDataset(cfg.root, symmetric=cfg.symmetric, **common)
+
+
+class InstanceKey(NamedTuple):
+    """One indexed instance: ``frame`` is the reader's frame name (YCB-V) or ``"split/scene/image"``."""
+
+    scene_id: int | None
+    im_id: int
+    gt_index: int
+    obj_id: int
+    frame: str
+
+
+def _check_host(host: str) -> None:
+    if host not in HOSTS:
+        raise ValueError(f"expected 'host' in {HOSTS}, got {host!r}")
+
+
+def instance_input(inst, host: str, rng, *, n_points: int = 256, grid_side: int = 32, margin: float = 1.25,
+                   with_rgb: bool = True) -> dict:
+    """The network input of one :class:`geo6d.data.Instance` for ``host`` (see the module docstring).
+
+    Returns ``points`` (N, 3) float32, ``mask`` (N,) bool, ``rgb`` (N, 3) float32 in [0, 1],
+    ``roi`` (4,) float64 ``(u_min, v_min, u_max, v_max)`` end-inclusive box of the visible mask
+    (pixels of ``inst.K``); N = ``n_points`` (global) or ``grid_side²`` (dense).
+    """
+    from geo6d.data.lmo_like import crop_to_grid
+    from geo6d.data.synthetic import build_crop
+
+    _check_host(host)
+    rgb = inst.rgb if with_rgb else None
+    if host == "global":
+        c = build_crop(inst.sample.points, int(n_points), rng, rgb, inst.roi)
+        return {"points": c["points"], "mask": c["mask"], "rgb": c["rgb"], "roi": c["roi"]}
+    x, y, w, h = (int(v) for v in inst.roi)
+    roi = np.array([x, y, x + w - 1, y + h - 1], dtype=np.float64)
+    # the mask's own pixels on a canvas covering the crop window: crop_to_grid back-projects them
+    # with K again (the same points) and reads nothing else that the model keeps
+    side = int(math.ceil(float(margin) * max(w, h)))
+    u, v = inst.sample.pixels[:, 0], inst.sample.pixels[:, 1]
+    H, W = int(y + h + side + 1), int(x + w + side + 1)
+    depth = np.zeros((H, W))
+    depth[v, u] = inst.sample.points[:, 2]
+    mask = np.zeros((H, W), bool)
+    mask[v, u] = True
+    img = None
+    if rgb is not None:
+        img = np.zeros((H, W, 3), np.uint8)
+        img[v, u] = np.round(np.asarray(rgb, np.float64) * 255.0).astype(np.uint8)
+    g = crop_to_grid(depth, img, mask, inst.K, roi, int(grid_side), float(margin))
+    n = int(grid_side) ** 2
+    pts = g["xyz"].reshape(n, 3)
+    return {"points": pts, "mask": g["mask"].reshape(n) & (pts[:, 2] > 0),
+            "rgb": (g["rgb"].reshape(n, 3).astype(np.float32) / np.float32(255.0)), "roi": roi}
+
+
+class PoseDataset(torch.utils.data.Dataset):
+    """Map-style dataset of the instances of a BOP / YCB-V reader (see the module docstring).
+
+    Parameters
+    ----------
+    reader : BopDataset or YcbvDataset, or a :class:`RealDataConfig` (then :func:`open_reader`)
+    host : "global" or "dense", which network input an item holds
+    scenes, images : BOP scene / image ids (None = all); frames : YCB-V frame names (None = keyframes)
+    obj_ids : objects to keep (None = all)
+    visib_fract_min, targets, n_points, grid_side, margin, model_points, seed : see the module docstring
+    with_rgb : read colour (False: ``rgb`` is 0)
+
+    Items are dicts of numpy arrays: ``points``, ``mask``, ``rgb``, ``roi``, ``K`` (3, 3),
+    ``R`` (3, 3), ``t`` (3,), ``model_points`` (model_points, 3), ``symmetric``, ``diameter``,
+    ``obj_id``, ``scene_id`` (−1 when None), ``im_id``, ``gt_index``, ``index`` and ``valid``
+    (False when the reader skipped the instance; then ``skip`` says why).
+    """
+
+    def __init__(self, reader, host: str = "global", *, scenes: Iterable[int] | None = None,
+                 images: Iterable[int] | None = None, frames: Sequence[str] | None = None,
+                 obj_ids: Iterable[int] | None = None, visib_fract_min: float = 0.1, targets=None,
+                 n_points: int = 256, grid_side: int = 32, margin: float = 1.25, model_points: int = 512,
+                 seed: int = 0, with_rgb: bool = True):
+        from geo6d.data import BopDataset, YcbvDataset
+
+        if isinstance(reader, RealDataConfig):
+            cfg = reader
+            reader = open_reader(cfg, with_rgb=with_rgb)
+            scenes, images, obj_ids = cfg.scenes, cfg.images, cfg.obj_ids
+            frames = cfg.frames if cfg.frames is not None else (read_image_set(cfg.image_set) if cfg.image_set
+                                                                 else None)
+            visib_fract_min, targets = cfg.visib_fract_min, cfg.targets
+            n_points, grid_side, margin, model_points, seed = (cfg.n_points, cfg.grid_side, cfg.margin,
+                                                               cfg.model_points, cfg.seed)
+        if not isinstance(reader, (BopDataset, YcbvDataset)):
+            raise TypeError(f"expected 'reader' as a BopDataset, YcbvDataset or RealDataConfig, got "
+                            f"{type(reader).__name__}")
+        _check_host(host)
+        if not (isinstance(visib_fract_min, (int, float)) and 0 <= float(visib_fract_min) <= 1):
+            raise ValueError(f"expected 'visib_fract_min' in [0, 1], got {visib_fract_min!r}")
+        for name, v in (("n_points", n_points), ("grid_side", grid_side), ("model_points", model_points)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"expected a positive integer '{name}', got {v!r}")
+        self.reader, self.host, self.bop = reader, host, isinstance(reader, BopDataset)
+        self.n_points, self.grid_side, self.margin = int(n_points), int(grid_side), float(margin)
+        self.n_model_points, self.seed, self.with_rgb = int(model_points), int(seed), bool(with_rgb)
+        self.visib_fract_min = float(visib_fract_min)
+        self.epoch = 0
+        objs = None if obj_ids is None else {int(o) for o in obj_ids}
+        wanted = None if targets is None else _target_triples(targets)
+        self.keys: list[InstanceKey] = []
+        self.R: list[np.ndarray] = []
+        self.t: list[np.ndarray] = []
+        self.not_indexed: dict[str, int] = {}
+        if self.bop:
+            self._index_bop(scenes, images, objs, wanted)
+        else:
+            if scenes is not None or images is not None or targets is not None:
+                raise ValueError("expected 'frames' (names) for a YCB-V reader, got BOP scenes / images / targets")
+            self._index_ycbv(frames, objs)
+        self.R, self.t = np.asarray(self.R, np.float64).reshape(-1, 3, 3), np.asarray(self.t, np.float64).reshape(-1, 3)
+        self.obj_ids = sorted({k.obj_id for k in self.keys})
+        self._model_cache: dict[int, np.ndarray] = {}
+        self._frame_cache: tuple = (None, [], {})
+
+    # ---------------------------------------------------------------- index
+    def _count(self, reason: str) -> None:
+        self.not_indexed[reason] = self.not_indexed.get(reason, 0) + 1
+
+    def _index_bop(self, scenes, images, objs, wanted) -> None:
+        ds = self.reader
+        for s in (ds.scene_ids() if scenes is None else [int(x) for x in scenes]):
+            for im in (ds.image_ids(s) if images is None else [int(x) for x in images]):
+                gts = [g for g in ds.gt(s, im) if objs is None or g.obj_id in objs]
+                if wanted is not None:
+                    gts = [g for g in gts if (s, im, g.obj_id) in wanted]
+                if not gts:
+                    continue
+                scene_dir = ds.scene_dir(s)
+                if not os.path.isfile(os.path.join(scene_dir, ds.depth_dir, f"{im:06d}.png")):
+                    for _ in gts:
+                        self._count("no depth")
+                    continue
+                for g in gts:
+                    if g.visib_fract is not None and float(g.visib_fract) < self.visib_fract_min:
+                        self._count("visib_fract")
+                    elif g.px_count_visib is not None and int(g.px_count_visib) < ds.min_points:
+                        self._count("too few points")
+                    elif not os.path.isfile(os.path.join(scene_dir, ds.mask_dir, f"{im:06d}_{g.gt_index:06d}.png")):
+                        self._count("no mask")
+                    else:
+                        self.keys.append(InstanceKey(s, im, g.gt_index, g.obj_id, f"{ds.split}/{s:06d}/{im:06d}"))
+                        self.R.append(g.R)
+                        self.t.append(g.t)
+
+    def _index_ycbv(self, frames, objs) -> None:
+        ds = self.reader
+        for fr in (ds.keyframes() if frames is None else frames):
+            meta = ds.meta(fr)
+            scene_id, im_id = ds.frame_ids(fr)
+            for i, c in enumerate(meta["cls"]):
+                if objs is None or int(c) in objs:
+                    self.keys.append(InstanceKey(scene_id, im_id, i, int(c), str(fr)))
+                    self.R.append(meta["R"][i])
+                    self.t.append(meta["t"][i])
+
+    # ---------------------------------------------------------------- items
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def set_epoch(self, epoch: int) -> None:
+        """New draws for epoch ``epoch`` (call before the DataLoader of that epoch starts its workers)."""
+        self.epoch = int(epoch)
+
+    def model_points(self, obj_id: int) -> np.ndarray:
+        """(model_points, 3) float32: a seeded random-order subset of the model (with replacement when smaller)."""
+        if obj_id not in self._model_cache:
+            pts = np.asarray(self.reader.model(obj_id).points, np.float64)
+            rng = np.random.default_rng([self.seed, int(obj_id), 7])
+            n = self.n_model_points
+            sel = rng.permutation(len(pts))[:n] if len(pts) >= n else rng.choice(len(pts), n, replace=True)
+            self._model_cache[obj_id] = pts[sel].astype(np.float32)
+        return self._model_cache[obj_id]
+
+    def _frame(self, key: InstanceKey) -> list:
+        """The reader's instances of the key's frame and object (the last frame is kept: items of one
+        frame in a row decode it once)."""
+        tag = (key.frame, key.obj_id)
+        if self._frame_cache[0] != tag:
+            r = self.reader
+            before = len(r.skipped)
+            if self.bop:
+                insts = list(r.iter_instances([key.scene_id], [key.im_id], obj_ids={key.obj_id}))
+            else:
+                insts = [i for i in r.instances(key.frame) if i.obj_id == key.obj_id]
+            skips = {s.gt_index: s.reason for s in r.skipped[before:]}
+            del r.skipped[before:]  # an epoch's skips are the same every epoch: do not grow the list
+            self._frame_cache = (tag, insts, skips)
+        return self._frame_cache[1:]
+
+    def __getitem__(self, i: int) -> dict:
+        if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)):
+            raise TypeError(f"expected an integer index, got {type(i).__name__}")
+        n = len(self.keys)
+        if not -n <= i < n:
+            raise IndexError(f"expected an index in [{-n}, {n}), got {i}")
+        i = int(i) % n
+        key = self.keys[i]
+        insts, skips = self._frame(key)
+        inst = next((x for x in insts if x.gt_index == key.gt_index), None)
+        model = self.reader.model(key.obj_id)
+        item = {"R": self.R[i].copy(), "t": self.t[i].copy(), "model_points": self.model_points(key.obj_id),
+                "symmetric": bool(model.symmetric), "diameter": float(model.diameter), "obj_id": key.obj_id,
+                "scene_id": -1 if key.scene_id is None else int(key.scene_id), "im_id": int(key.im_id),
+                "gt_index": int(key.gt_index), "index": i}
+        if inst is None:
+            return {**item, "valid": False, "skip": skips.get(key.gt_index, "not returned by the reader")}
+        rng = np.random.default_rng([self.seed, self.epoch, item["scene_id"] + 1, key.im_id, key.gt_index])
+        x = instance_input(inst, self.host, rng, n_points=self.n_points, grid_side=self.grid_side,
+                           margin=self.margin, with_rgb=self.with_rgb and inst.rgb is not None)
+        return {**item, **x, "K": np.asarray(inst.K, np.float64), "valid": bool(x["mask"].any()), "skip": ""}
+
+
+def _target_triples(targets) -> set:
+    """``{(scene_id, im_id, obj_id)}`` of a ``test_targets_bop19.json`` (path or its parsed list)."""
+    if isinstance(targets, (str, os.PathLike)):
+        path = os.fspath(targets)
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"expected a BOP targets file (test_targets_bop19.json), got no such file: {path}")
+        with open(path, encoding="utf-8") as f:
+            try:
+                targets = json.load(f)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"expected JSON in the targets file {path}, got: {exc}") from None
+    if not isinstance(targets, list):
+        raise ValueError(f"expected the targets as a list of {{scene_id, im_id, obj_id, inst_count}}, got "
+                         f"{type(targets).__name__}")
+    out = set()
+    for k, t in enumerate(targets):
+        try:
+            out.add((int(t["scene_id"]), int(t["im_id"]), int(t["obj_id"])))
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"expected target {k} with integer scene_id, im_id and obj_id, got {t!r}") from None
+    return out
+
+
+_PADDING = {"points": 1.0, "rgb": 0.0, "mask": False}
+
+
+def collate(items: Sequence[dict]) -> dict | None:
+    """Stack the valid items into the batch layout of :mod:`geo6d.nn.batches` (None when none is valid).
+
+    ``points`` (B, N, 3) / ``rgb`` (B, N, 3) / ``mask`` (B, N) padded to the largest N (points with
+    1.0, colour 0, ``mask = False``), ``roi`` (B, 4), ``K`` (B, 3, 3), ``R`` (B, 3, 3), ``t`` (B, 3),
+    ``model_points`` (B, M, 3) float32; ``diameter`` (B,) float64; ``symmetric`` (B,) bool; ``obj_id``,
+    ``scene_id``, ``im_id``, ``gt_index``, ``index`` (B,) int64; ``dropped`` the number of invalid items.
+    """
+    keep = [it for it in items if it["valid"]]
+    if not keep:
+        return None
+    N = max(it["points"].shape[0] for it in keep)
+
+    def pad(name, it):
+        a = it[name]
+        if a.shape[0] == N:
+            return a
+        fill = np.full((N - a.shape[0],) + a.shape[1:], _PADDING[name], dtype=a.dtype)
+        return np.concatenate([a, fill])
+
+    f32 = lambda name: torch.as_tensor(np.stack([np.asarray(it[name], np.float32) for it in keep]))  # noqa: E731
+    out = {name: torch.as_tensor(np.stack([pad(name, it) for it in keep])) for name in ("points", "rgb", "mask")}
+    out["points"], out["rgb"] = out["points"].float(), out["rgb"].float()
+    out.update({name: f32(name) for name in ("roi", "K", "R", "t", "model_points")})
+    out["diameter"] = torch.tensor([it["diameter"] for it in keep], dtype=torch.float64)
+    out["symmetric"] = torch.tensor([it["symmetric"] for it in keep], dtype=torch.bool)
+    for name in ("obj_id", "scene_id", "im_id", "gt_index", "index"):
+        out[name] = torch.tensor([it[name] for it in keep], dtype=torch.int64)
+    out["dropped"] = len(items) - len(keep)
+    return out

@@ -1,0 +1,236 @@
+"""geo6d.nn.data: the torch Dataset over the real readers, its collate, DataLoader workers under
+fork and spawn, and ``geo6d train --bop-root / --ycbv-root``.
+
+Checked independently of the module: the index against the annotation JSON read here, the
+global crop's points against the reader's sample, the dense crop against
+:func:`geo6d.data.lmo_like.crop_to_grid` run on the full frame images decoded here."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from geo6d.cli import main as geo6d_main  # noqa: E402
+from geo6d.data import BopDataset, YcbvDataset  # noqa: E402
+from geo6d.nn.data import PoseDataset, RealDataConfig, collate  # noqa: E402
+
+torch.set_num_threads(1)
+DATA = Path(os.environ.get("GEO6D_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+LMO, YCBV = DATA / "lmo", DATA / "ycbv_original"
+SCENE = LMO / "test" / "000002"
+pytestmark = pytest.mark.skipif(not (SCENE / "depth" / "000003.png").is_file(),
+                                reason="real test data ../shared/data absent")
+
+
+@pytest.fixture(scope="module")
+def bop():
+    return BopDataset(LMO, mask_dir="mask_visib_derived", models_dir="models_eval")
+
+
+def _gt_info():
+    return json.loads((SCENE / "scene_gt_info.json").read_text())
+
+
+def test_index_from_the_annotations(bop):
+    ds = PoseDataset(bop)
+    info = _gt_info()
+    # only image 3 has depth; of it, every instance with visib_fract >= 0.1 and a mask
+    want = [(3, g) for g, r in enumerate(info["3"]) if r["visib_fract"] >= 0.1]
+    assert [(k.im_id, k.gt_index) for k in ds.keys] == want and len(ds) == len(want) == 8
+    n_other = sum(len(v) for k, v in info.items() if k != "3")
+    assert ds.not_indexed == {"no depth": n_other}
+    strict = PoseDataset(bop, visib_fract_min=0.6)
+    assert [k.gt_index for k in strict.keys] == [g for g, r in enumerate(info["3"]) if r["visib_fract"] >= 0.6]
+    assert strict.not_indexed["visib_fract"] == 8 - len(strict)
+    gt = json.loads((SCENE / "scene_gt.json").read_text())["3"]
+    for k, R, t in zip(ds.keys, ds.R, ds.t):
+        assert k.obj_id == gt[k.gt_index]["obj_id"]
+        np.testing.assert_allclose(t, np.array(gt[k.gt_index]["cam_t_m2c"]) / 1000.0)
+        np.testing.assert_allclose(R, np.array(gt[k.gt_index]["cam_R_m2c"]).reshape(3, 3), atol=1e-2)
+
+
+def test_targets_and_objects_filter(bop, tmp_path):
+    p = tmp_path / "test_targets_bop19.json"
+    p.write_text(json.dumps([{"scene_id": 2, "im_id": 3, "obj_id": 5, "inst_count": 1},
+                             {"scene_id": 2, "im_id": 3, "obj_id": 9, "inst_count": 1},
+                             {"scene_id": 2, "im_id": 8, "obj_id": 9, "inst_count": 1}]))
+    ds = PoseDataset(bop, targets=p)
+    assert sorted(k.obj_id for k in ds.keys) == [5, 9]
+    assert sorted(k.obj_id for k in PoseDataset(bop, obj_ids=[1, 12]).keys) == [1, 12]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([{"scene_id": 2, "im_id": 3}]))
+    with pytest.raises(ValueError, match="expected target 0 with integer scene_id, im_id and obj_id"):
+        PoseDataset(bop, targets=bad)
+    with pytest.raises(FileNotFoundError, match="expected a BOP targets file"):
+        PoseDataset(bop, targets=tmp_path / "missing.json")
+
+
+def test_bad_arguments(bop):
+    with pytest.raises(ValueError, match="expected 'host' in"):
+        PoseDataset(bop, "sparse")
+    with pytest.raises(ValueError, match="expected 'visib_fract_min' in \\[0, 1\\]"):
+        PoseDataset(bop, visib_fract_min=1.5)
+    with pytest.raises(ValueError, match="expected a positive integer 'n_points'"):
+        PoseDataset(bop, n_points=0)
+    with pytest.raises(TypeError, match="expected 'reader' as a BopDataset"):
+        PoseDataset("lmo")
+    ds = PoseDataset(bop)
+    with pytest.raises(IndexError, match="expected an index in"):
+        ds[len(ds)]
+    with pytest.raises(TypeError, match="expected an integer index"):
+        ds[1.0]
+    with pytest.raises(ValueError, match="expected 'kind' in"):
+        RealDataConfig(kind="lm", root="x")
+    with pytest.raises(ValueError, match="expected 'root'"):
+        RealDataConfig(kind="bop")
+
+
+def test_global_item_is_a_seeded_subset_of_the_reader_sample(bop):
+    ds = PoseDataset(bop, n_points=128, seed=3)
+    insts = {i.gt_index: i for i in bop.iter_instances([2], [3])}
+    for i, k in enumerate(ds.keys):
+        it = ds[i]
+        inst = insts[k.gt_index]
+        pts = it["points"][it["mask"]]
+        assert it["valid"] and pts.shape[0] == min(128, inst.sample.points.shape[0])
+        # every kept point is one of the reader's back-projected points, none twice
+        src = {tuple(p) for p in np.asarray(inst.sample.points, np.float32).tolist()}
+        assert all(tuple(p) in src for p in pts.tolist()) and len({tuple(p) for p in pts.tolist()}) == len(pts)
+        x, y, w, h = inst.roi
+        np.testing.assert_array_equal(it["roi"], [x, y, x + w - 1, y + h - 1])
+        np.testing.assert_allclose(it["t"], inst.t)
+        assert it["diameter"] == pytest.approx(inst.diameter) and it["model_points"].shape == (512, 3)
+    a, b = ds[0], ds[0]
+    np.testing.assert_array_equal(a["points"], b["points"])  # deterministic
+    ds.set_epoch(1)
+    assert not np.array_equal(ds[0]["points"], a["points"])  # new draws per epoch
+
+
+def test_dense_item_equals_the_crop_of_the_full_frame(bop):
+    from geo6d.data.images import read_depth, read_mask, read_rgb
+    from geo6d.data.lmo_like import crop_to_grid
+
+    ds = PoseDataset(bop, "dense", grid_side=24)
+    depth = read_depth(SCENE / "depth" / "000003.png", 1e-3, "depth_scale")
+    rgb = read_rgb(SCENE / "rgb" / "000003.png")
+    K = np.array(json.loads((SCENE / "scene_camera.json").read_text())["3"]["cam_K"]).reshape(3, 3)
+    for i in (0, 3, 7):
+        k = ds.keys[i]
+        mask = read_mask(SCENE / "mask_visib_derived" / f"000003_{k.gt_index:06d}.png", depth.shape)
+        rr, cc = np.nonzero(mask)
+        roi = np.array([cc.min(), rr.min(), cc.max(), rr.max()], float)
+        ref = crop_to_grid(depth, rgb, mask, K, roi, 24)
+        it = ds[i]
+        valid = (ref["mask"] & (ref["xyz"][..., 2] > 0)).reshape(-1)
+        np.testing.assert_array_equal(it["mask"], valid)
+        np.testing.assert_allclose(it["points"][valid], ref["xyz"].reshape(-1, 3)[valid], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(it["rgb"][valid], ref["rgb"].reshape(-1, 3)[valid] / 255.0, atol=1e-6)
+        np.testing.assert_array_equal(it["roi"], roi)
+
+
+def test_collate_pads_and_drops_invalid_items():
+    def item(n, valid=True, obj=1):
+        return {"points": np.full((n, 3), 0.5, np.float32), "mask": np.ones(n, bool),
+                "rgb": np.full((n, 3), 0.25, np.float32), "roi": np.arange(4.0), "K": np.eye(3), "R": np.eye(3),
+                "t": np.array([0, 0, 1.0]), "model_points": np.zeros((5, 3), np.float32), "symmetric": False,
+                "diameter": 0.1, "obj_id": obj, "scene_id": 2, "im_id": 3, "gt_index": obj, "index": obj,
+                "valid": valid}
+
+    b = collate([item(3), item(5, obj=2), item(4, valid=False, obj=3)])
+    assert b["points"].shape == (2, 5, 3) and b["dropped"] == 1
+    assert b["mask"].tolist() == [[True] * 3 + [False] * 2, [True] * 5]
+    assert b["points"][0, 3:].eq(1.0).all() and b["rgb"][0, 3:].eq(0.0).all()
+    assert b["obj_id"].tolist() == [1, 2] and b["diameter"].dtype == torch.float64
+    assert collate([item(3, valid=False)]) is None
+
+
+def _batches(ds, workers, context=None):
+    dl = torch.utils.data.DataLoader(ds, batch_size=3, num_workers=workers, collate_fn=collate,
+                                     multiprocessing_context=context)
+    return list(dl)
+
+
+@pytest.mark.parametrize("context", ["fork", "spawn"])
+def test_dataloader_workers_give_the_serial_batches(bop, context):
+    from geo6d import metrics
+
+    ds = PoseDataset(bop, n_points=64)
+    # the parent has used the parallel kernels (sample, metrics) before the workers start
+    metrics.adds(np.eye(3), np.zeros(3), np.eye(3), np.zeros(3), ds.model_points(ds.keys[0].obj_id))
+    ds[0]
+    serial = _batches(ds, 0)
+    par = _batches(ds, 2, context)
+    assert len(par) == len(serial) == 3
+    for a, b in zip(serial, par):
+        for k in ("points", "mask", "rgb", "R", "t", "roi", "K", "model_points", "index"):
+            assert torch.equal(a[k], b[k]), k
+
+
+def test_ycbv_frames():
+    if not (YCBV / "data" / "0000" / "000001-depth.png").is_file():
+        pytest.skip("YCB-Video frames absent")
+    ds = PoseDataset(YcbvDataset(YCBV), frames=["data/0000/000001", "data_syn/000000"], n_points=32)
+    assert len(ds) == 9 and all(ds[i]["valid"] for i in range(len(ds)))
+    b = collate([ds[i] for i in range(len(ds))])
+    assert b["points"].shape == (9, 32, 3) and b["scene_id"].tolist()[:3] == [0, 0, 0]
+    with pytest.raises(ValueError, match="expected 'frames'"):
+        PoseDataset(YcbvDataset(YCBV), scenes=[2])
+
+
+def _train_args(out, *extra):
+    return ["train", "--bop-root", str(LMO), "--mask-dir", "mask_visib_derived", "--models-dir", "models_eval",
+            "--epochs", "2", "--batch-size", "4", "--width", "8", "--hidden", "16", "--n-points", "64",
+            "--threads", "1", "--no-plots", "--no-progress", "--out", str(out), *extra]
+
+
+def test_train_cli_on_bop_frames_with_workers_and_resume(tmp_path):
+    out = tmp_path / "run"
+    assert geo6d_main(_train_args(out, "--workers", "2", "--stop-after", "1")) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["benchmark"] == "bop" and cfg["workers"] == 2
+    assert cfg["data"]["root"] == str(LMO) and cfg["data"]["mask_dir"] == "mask_visib_derived"
+    assert len(json.loads((out / "metrics.json").read_text())) == 1
+    assert geo6d_main(_train_args(out, "--workers", "2", "--resume")) == 0
+    resumed = torch.load(out / "checkpoint.pt", weights_only=True)
+    # the same run without the interruption (and without workers) ends with the same weights
+    out2 = tmp_path / "run2"
+    assert geo6d_main(_train_args(out2, "--workers", "0")) == 0
+    whole = torch.load(out2 / "checkpoint.pt", weights_only=True)
+    assert resumed["epoch"] == whole["epoch"] == 2
+    for k in whole["model"]:
+        assert torch.equal(resumed["model"][k], whole["model"][k]), k
+
+
+def test_train_cli_dense_host_on_ycbv(tmp_path):
+    if not (YCBV / "data" / "0000" / "000001-depth.png").is_file():
+        pytest.skip("YCB-Video frames absent")
+    out = tmp_path / "ycbv"
+    args = ["train", "--ycbv-root", str(YCBV), "--ycbv-frames", "data/0000/000001", "data_syn/000000",
+            "--host", "dense", "--grid-side", "16", "--epochs", "1", "--batch-size", "3", "--width", "8",
+            "--threads", "1", "--no-plots", "--no-progress", "--out", str(out)]
+    assert geo6d_main(args) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["benchmark"] == "ycbv" and cfg["data"]["frames"] == ["data/0000/000001", "data_syn/000000"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--n-train", "10"], "expected no synthetic-data flag with --bop-root / --ycbv-root, got --n-train"),
+    (["--workers", "-1"], "expected 'workers' as an integer ≥ 0"),
+    (["--visib-fract-min", "2"], "expected 'visib_fract_min' in \\[0, 1\\]"),
+])
+def test_train_cli_bad_real_flags(tmp_path, capsys, args, message):
+    import re
+
+    assert geo6d_main(_train_args(tmp_path / "r", *args)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and re.search(message, err), err
+
+
+def test_train_cli_real_flag_without_root(tmp_path, capsys):
+    assert geo6d_main(["train", "--scene", "2", "--out", str(tmp_path / "r")]) == 2
+    assert "expected --bop-root or --ycbv-root with --scene" in capsys.readouterr().err
