@@ -11,11 +11,15 @@ setup:
 demo: setup
 	@$(PY) -m geo6d demo
 
-# The full suite, then the numpy-core tests once more with the JIT off: the
-# kernels must be correct as plain Python too (numba's semantics, not luck).
+# The full suite, then the numpy-core and metrics tests once more with the JIT
+# off: the kernels must be correct as plain Python too (numba's semantics, not
+# luck).  Tests marked slow_without_jit are left out of that run.
+NOJIT_TESTS := tests/test_core_camera.py tests/test_core_reference.py tests/test_core_constraints.py \
+	tests/test_core_validation.py tests/test_core_sample.py tests/test_metrics.py
+
 test: setup
 	@$(PY) -m pytest -q
-	@NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q tests/test_core_camera.py tests/test_core_reference.py tests/test_core_constraints.py tests/test_core_validation.py tests/test_core_sample.py
+	@NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -m "not slow_without_jit" $(NOJIT_TESTS)
 
 bench: setup
 	@$(PY) -m benchmarks

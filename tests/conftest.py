@@ -25,6 +25,12 @@ settings.register_profile(
 )
 settings.load_profile("geo6d")
 
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "slow_without_jit: minutes as plain Python; `make test` deselects it in its "
+        "NUMBA_DISABLE_JIT=1 run (the jitted run covers it)")
+
 DATA_DIR = Path(os.environ.get("GEO6D_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 
 DTYPES = (np.float32, np.float64)

@@ -248,6 +248,7 @@ def test_adds_mean_equals_ordered_brute_force_bit_for_bit():
             assert got[k] == s / len(gp)
 
 
+@pytest.mark.slow_without_jit  # ~20 s as plain Python, where both kernels are the same code
 def test_adds_parallel_and_serial_kernels_agree_exactly():
     idx = M.ModelIndex(CLOUD)
     Re, te, Rg, tg = _batch(150, seed=41)
