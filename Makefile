@@ -15,7 +15,7 @@ demo: setup
 # off: the kernels must be correct as plain Python too (numba's semantics, not
 # luck).  Tests marked slow_without_jit are left out of that run.
 NOJIT_TESTS := tests/test_core_camera.py tests/test_core_reference.py tests/test_core_constraints.py \
-	tests/test_core_validation.py tests/test_core_sample.py tests/test_metrics.py
+	tests/test_core_validation.py tests/test_core_sample.py tests/test_metrics.py tests/test_metrics_bop19.py
 
 test: setup
 	@$(PY) -m pytest -q
