@@ -37,7 +37,7 @@ def main() -> None:
         o = model(b["points"], b["mask"], b["rgb"], b["roi"], b["K"], pose_source="solver")
         target = model.geo_target(b["points"], b["mask"], b["R"], b["t"], o.t0)
         m = b["mask"]
-        exact = F.solve_pose(b["points"], o.t0, target, m)
+        exact = F.solve_pose(b["points"], o.t0, target, mask=m)
     mm = lambda t: float(((t - b["t"]).norm(dim=-1) * 1000).median())  # noqa: E731
     print(f"ΔABC: median error {float((o.dabc - target)[m].norm(dim=-1).median()):.3f}, "
           f"median |target| {float(target[m].norm(dim=-1).median()):.3f}")

@@ -197,7 +197,7 @@ def test_allocentric_model_is_equivariant_to_moving_the_object_off_axis(host):
     exactly that ray's rotation, gives the same allocentric inputs: the pose swings with it."""
     torch.manual_seed(0)
     pts, mask, rgb, R, t, _ = _grid_batch(B=2, S=8, seed=7)
-    t0 = F.reference_point(pts, mask)
+    t0 = F.reference_point(pts, mask=mask)
     # re-centre each crop so that t0 lies exactly on the optical axis
     Rc = ray_rotation(t0)
     pts, R, t = torch.einsum("bji,bnj->bni", Rc, pts), Rc.mT @ R, torch.einsum("bji,bj->bi", Rc, t)
@@ -210,21 +210,21 @@ def test_allocentric_model_is_equivariant_to_moving_the_object_off_axis(host):
     assert torch.allclose(b.R, Rs @ a.R, atol=1e-9) and torch.allclose(b.t, torch.einsum("bij,bj->bi", Rs, a.t), atol=1e-9)
     # the camera-frame model does see the move (its t0/(d·d0) channels carry the lateral position)
     cam = build_regressor(ablation_config("(4) + t0/(D·d0)", host=host, width=8, hidden=8)).double().eval()
-    x1 = cam.raw_inputs(pts, mask, F.reference_point(pts, mask), rgb)
-    x2 = cam.raw_inputs(moved, mask, F.reference_point(moved, mask), rgb)
+    x1 = cam.raw_inputs(pts, mask, F.reference_point(pts, mask=mask), rgb)
+    x2 = cam.raw_inputs(moved, mask, F.reference_point(moved, mask=mask), rgb)
     assert not torch.allclose(x1, x2, atol=1e-6)
 
 
 def test_identity_holds_for_the_allocentric_geo_target():
     pts, mask, rgb, R, t, _ = _grid_batch(B=3, S=8, seed=9)
     model = build_regressor(ablation_config("allocentric (4)", width=8, hidden=8)).double()
-    t0 = F.reference_point(pts, mask)
+    t0 = F.reference_point(pts, mask=mask)
     q = model.geo_target(pts, mask, R, t, t0)
     P, t0f, Rr = model.to_frame(pts, t0)
-    r = F.constraint_residual(P, t0f, q, Rr.mT @ R, torch.einsum("bji,bj->bi", Rr, t), mask)
+    r = F.constraint_residual(P, t0f, q, Rr.mT @ R, torch.einsum("bji,bj->bi", Rr, t), mask=mask)
     assert float(r.abs().max()) < 1e-12
     # and the solver recovers the camera-frame pose from it after rotating back
-    sol = F.solve_pose(P, t0f, q, mask)
+    sol = F.solve_pose(P, t0f, q, mask=mask)
     assert torch.allclose(Rr @ sol.R, R, atol=1e-9)
     assert torch.allclose(torch.einsum("bij,bj->bi", Rr, sol.t), t, atol=1e-9)
 

@@ -55,7 +55,7 @@ def _roi(p):
 def test_reference_point_agrees(dtype, strategy):
     crops, pts, mask, _, _ = _batch(1, COUNTS, dtype)
     rois = torch.as_tensor(np.stack([_roi(c[0]) for c in crops]), dtype=pts.dtype)
-    got = F.reference_point(pts, mask, strategy, roi=rois, K=torch.as_tensor(K))
+    got = F.reference_point(pts, strategy, mask=mask, roi=rois, K=torch.as_tensor(K))
     assert got.dtype == pts.dtype
     for b, (p, _, _) in enumerate(crops):
         want = geo6d.reference_point(p.astype(dtype), strategy, roi=_roi(p), K=K)
@@ -66,9 +66,9 @@ def test_reference_point_agrees(dtype, strategy):
 @pytest.mark.parametrize("kind,exact", [("geo6d", False), ("geo6d", True), ("offset", False), ("absolute", False)])
 def test_camera_features_and_targets_agree(dtype, kind, exact):
     crops, pts, mask, R, t = _batch(2, COUNTS, dtype)
-    t0 = F.reference_point(pts, mask)
-    feats = F.camera_features(pts, t0, mask, kind, exact=exact)
-    targ = F.object_targets(pts, R, t, t0, mask, kind)
+    t0 = F.reference_point(pts, mask=mask)
+    feats = F.camera_features(pts, t0, kind, mask=mask, exact=exact)
+    targ = F.object_targets(pts, R, t, t0, kind, mask=mask)
     assert feats.shape[-1] == F.feature_count(kind, exact) == len(geo6d.feature_names(kind, exact))
     for b, (p, Rb, tb) in enumerate(crops):
         n = len(p)
@@ -85,13 +85,13 @@ def test_camera_features_and_targets_agree(dtype, kind, exact):
 def test_residual_and_solver_agree(dtype):
     crops, pts, mask, R, t = _batch(3, [12, 60, 5, 33], dtype)
     rng = np.random.default_rng(0)
-    t0 = F.reference_point(pts, mask)
-    q = F.object_targets(pts, R, t, t0, mask)
+    t0 = F.reference_point(pts, mask=mask)
+    q = F.object_targets(pts, R, t, t0, mask=mask)
     q_noisy = q + torch.as_tensor(rng.normal(scale=1e-3, size=q.shape), dtype=q.dtype) * mask[..., None]
     w = torch.as_tensor(rng.uniform(0.2, 2.0, size=mask.shape), dtype=pts.dtype)
-    res = F.constraint_residual(pts, t0, q_noisy, R, t, mask)
-    sol = F.solve_pose(pts, t0, q_noisy, mask, w)
-    exact = F.solve_pose(pts, t0, q, mask)
+    res = F.constraint_residual(pts, t0, q_noisy, R, t, mask=mask)
+    sol = F.solve_pose(pts, t0, q_noisy, w, mask=mask)
+    exact = F.solve_pose(pts, t0, q, mask=mask)
     assert sol.observable.all()
     for b, (p, Rb, tb) in enumerate(crops):
         n = len(p)
@@ -113,9 +113,9 @@ def test_residual_and_solver_agree(dtype):
 @given(seed=st.integers(0, 2**31 - 1), n1=st.integers(5, 30), n2=st.integers(5, 30))
 def test_solver_property_matches_core(seed, n1, n2):
     crops, pts, mask, R, t = _batch(seed, [n1, n2])
-    t0 = F.reference_point(pts, mask, "median")
-    q = F.object_targets(pts, R, t, t0, mask)
-    sol = F.solve_pose(pts, t0, q, mask)
+    t0 = F.reference_point(pts, "median", mask=mask)
+    q = F.object_targets(pts, R, t, t0, mask=mask)
+    sol = F.solve_pose(pts, t0, q, mask=mask)
     for b, (p, Rb, tb) in enumerate(crops):
         ref = geo6d.solve_pose(p, t0[b].numpy(), q[b, : len(p)].numpy())
         np.testing.assert_allclose(sol.R[b].numpy(), ref.R, atol=1e-9)
@@ -125,7 +125,7 @@ def test_solver_property_matches_core(seed, n1, n2):
 
 def test_translation_round_trip_and_padding_is_ignored():
     crops, pts, mask, R, t = _batch(4, [9, 20])
-    t0 = F.reference_point(pts, mask)
+    t0 = F.reference_point(pts, mask=mask)
     dt = F.translation_target(t, t0)
     np.testing.assert_allclose(dt.numpy(), np.stack([geo6d.translation_target(c[2], t0[b].numpy())
                                                      for b, c in enumerate(crops)]), atol=1e-15)
@@ -133,7 +133,7 @@ def test_translation_round_trip_and_padding_is_ignored():
     # changing the padding changes nothing
     pts2 = pts.clone()
     pts2[~mask] = 123.0
-    for fn in (lambda p: F.camera_features(p, t0, mask, exact=True), lambda p: F.object_targets(p, R, t, t0, mask)):
+    for fn in (lambda p: F.camera_features(p, t0, mask=mask, exact=True), lambda p: F.object_targets(p, R, t, t0, mask=mask)):
         assert torch.equal(fn(pts), fn(pts2))
 
 
@@ -156,67 +156,67 @@ def test_gradcheck_float64():
     crops, pts, mask, R, t = _batch(6, [6, 4])
     rng = np.random.default_rng(1)
     pts = pts.clone().requires_grad_(True)
-    t0 = F.reference_point(pts.detach(), mask).requires_grad_(True)
+    t0 = F.reference_point(pts.detach(), mask=mask).requires_grad_(True)
     roi = torch.tensor([[300.0, 200.0, 350.0, 260.0], [310.0, 190.0, 340.0, 250.0]], dtype=torch.float64)
     gc = torch.autograd.gradcheck
     for strategy in ("mean", "median", "trimmed_mean", "roi_center_mean_depth", "roi_center_nearest_depth"):
-        assert gc(lambda p: F.reference_point(p, mask, strategy, roi=roi, K=torch.as_tensor(K), trim=0.2), (pts,))
-    assert gc(lambda p, c: F.camera_features(p, c, mask, exact=True), (pts, t0))
+        assert gc(lambda p: F.reference_point(p, strategy, mask=mask, roi=roi, K=torch.as_tensor(K), trim=0.2), (pts,))
+    assert gc(lambda p, c: F.camera_features(p, c, mask=mask, exact=True), (pts, t0))
     Rg = R.clone().requires_grad_(True)
     tg = t.clone().requires_grad_(True)
-    assert gc(lambda p, r, tt, c: F.object_targets(p, r, tt, c, mask), (pts, Rg, tg, t0))
-    q = (F.object_targets(pts.detach(), R, t, t0.detach(), mask)
+    assert gc(lambda p, r, tt, c: F.object_targets(p, r, tt, c, mask=mask), (pts, Rg, tg, t0))
+    q = (F.object_targets(pts.detach(), R, t, t0.detach(), mask=mask)
          + torch.as_tensor(rng.normal(scale=1e-2, size=(2, 6, 3))) * mask[..., None]).requires_grad_(True)
-    assert gc(lambda p, c, qq, r, tt: F.constraint_residual(p, c, qq, r, tt, mask), (pts, t0, q, Rg, tg))
+    assert gc(lambda p, c, qq, r, tt: F.constraint_residual(p, c, qq, r, tt, mask=mask), (pts, t0, q, Rg, tg))
     w = torch.as_tensor(rng.uniform(0.5, 1.5, size=(2, 6))).requires_grad_(True)
-    assert gc(lambda qq, ww: F.solve_pose(pts.detach(), t0.detach(), qq, mask, ww)[:3], (q, w))
-    assert gc(lambda p, c: F.solve_pose(p, c, q.detach(), mask)[:2], (pts, t0))
+    assert gc(lambda qq, ww: F.solve_pose(pts.detach(), t0.detach(), qq, ww, mask=mask)[:3], (q, w))
+    assert gc(lambda p, c: F.solve_pose(p, c, q.detach(), mask=mask)[:2], (pts, t0))
 
 
 def test_padding_gradients_are_zero_and_finite():
     crops, pts, mask, R, t = _batch(7, [5, 9])
     pts = pts.clone().requires_grad_(True)
-    t0 = F.reference_point(pts, mask)
-    q = F.object_targets(pts, R, t, t0, mask)
-    sol = F.solve_pose(pts, t0, q * 1.01, mask)
-    (F.camera_features(pts, t0, mask).sum() + sol.t.sum() + sol.R.sum()).backward()
+    t0 = F.reference_point(pts, mask=mask)
+    q = F.object_targets(pts, R, t, t0, mask=mask)
+    sol = F.solve_pose(pts, t0, q * 1.01, mask=mask)
+    (F.camera_features(pts, t0, mask=mask).sum() + sol.t.sum() + sol.R.sum()).backward()
     assert torch.isfinite(pts.grad).all() and torch.all(pts.grad[~mask] == 0)
 
 
 def test_validation_errors():
     _, pts, mask, R, t = _batch(8, [5, 9])
-    t0 = F.reference_point(pts, mask)
+    t0 = F.reference_point(pts, mask=mask)
     with pytest.raises(TypeError, match="torch.Tensor for 'points'"):
-        F.reference_point(pts.numpy(), mask)
+        F.reference_point(pts.numpy(), mask=mask)
     with pytest.raises(ValueError, match=r"shape \(B, N, 3\)"):
-        F.reference_point(pts[0], mask)
+        F.reference_point(pts[0], mask=mask)
     with pytest.raises(TypeError, match="bool tensor for 'mask'"):
-        F.reference_point(pts, mask.int())
+        F.reference_point(pts, mask=mask.int())
     bad = mask.clone()
     bad[0] = False
     bad[0, :2] = True
     with pytest.raises(ValueError, match="at least 3 valid"):
-        F.camera_features(pts, t0, bad)
+        F.camera_features(pts, t0, mask=bad)
     neg = pts.clone()
     neg[0, 0, 2] = -1.0
     with pytest.raises(ValueError, match="positive depth"):
-        F.camera_features(neg, t0, mask)
+        F.camera_features(neg, t0, mask=mask)
     with pytest.raises(ValueError, match="'strategy'"):
-        F.reference_point(pts, mask, "nope")
+        F.reference_point(pts, "nope", mask=mask)
     with pytest.raises(ValueError, match="'roi' and 'K'"):
-        F.reference_point(pts, mask, "roi_center_mean_depth")
+        F.reference_point(pts, "roi_center_mean_depth", mask=mask)
     with pytest.raises(ValueError, match="κ channel"):
-        F.camera_features(pts, t0, mask, "offset", exact=True)
+        F.camera_features(pts, t0, "offset", mask=mask, exact=True)
     with pytest.raises(TypeError, match="dtype torch.float64"):
-        F.object_targets(pts, R.float(), t, t0, mask)
+        F.object_targets(pts, R.float(), t, t0, mask=mask)
     with pytest.raises(ValueError, match="'R' of shape"):
-        F.object_targets(pts, R[0], t, t0, mask)
+        F.object_targets(pts, R[0], t, t0, mask=mask)
     with pytest.raises(ValueError, match="non-negative 'weights'"):
-        F.solve_pose(pts, t0, pts, mask, -torch.ones(mask.shape, dtype=pts.dtype))
+        F.solve_pose(pts, t0, pts, -torch.ones(mask.shape, dtype=pts.dtype), mask=mask)
     with pytest.raises(ValueError, match="'n'"):
         F.pad_points([np.ones((4, 3))], n=2)
     with pytest.raises(ValueError, match="'mask' of shape"):
-        F.camera_features(pts, t0, mask[:, :3])
+        F.camera_features(pts, t0, mask=mask[:, :3])
 
 
 def test_solve_pose_twins_agree_on_a_degenerate_crop():

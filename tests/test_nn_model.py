@@ -173,7 +173,7 @@ def test_every_ablation_row_runs_and_selects_its_channels(name):
     out = model(pts, mask, rgb, roi, K)
     assert out.R.shape == (4, 3, 3) and out.t.shape == (4, 3)
     assert (out.dabc is not None) == cfg.geo_head
-    t0 = F.reference_point(pts, mask, cfg.strategy, roi=roi, K=K)
+    t0 = F.reference_point(pts, cfg.strategy, mask=mask, roi=roi, K=K)
     assert torch.allclose(out.t0, t0)
     P, t0f, _ = model.to_frame(pts, t0)
     raw = model.raw_inputs(P, mask, t0f, rgb)
@@ -256,8 +256,8 @@ class _ExactGeo(torch.nn.Module):
 def test_solver_and_fused_pose_sources():
     pts, mask, rgb, R, t, roi, K = _crops(3)
     model = build_regressor(ModelConfig(width=16, hidden=16, pose_source="solver")).double().eval()
-    t0 = F.reference_point(pts, mask)
-    model.head = _ExactGeo(model.head, F.object_targets(pts, R, t, t0, mask) / model.geo_std)
+    t0 = F.reference_point(pts, mask=mask)
+    model.head = _ExactGeo(model.head, F.object_targets(pts, R, t, t0, mask=mask) / model.geo_std)
     out = model(pts, mask)
     assert out.dabc is not None and out.solver.observable.all()
     assert torch.allclose(out.R, R, atol=1e-9) and torch.allclose(out.t, t, atol=1e-9)

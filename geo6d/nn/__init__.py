@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from . import functional
 from .head import GEO_TARGETS, POSE_SOURCES, Geo6D, Geo6DHead, Geo6DOutput, ModelConfig
-from .losses import Geo6DLoss, add, add_loss_decomposition, add_or_adds, adds, geo_loss
+from .losses import Geo6DLoss, add, add_loss_decomposition, add_or_adds, add_s, adds, geo_loss
 from .regressor import ABLATIONS, TABLE5, TABLE6, PointNetBackbone, ablation_config, build_regressor
 from .rotation import matrix_to_rotation_6d, project_to_so3, quaternion_to_matrix, rotation_6d_to_matrix
 
@@ -43,6 +43,7 @@ __all__ = [
     "Geo6DLoss",
     "add",
     "adds",
+    "add_s",
     "add_or_adds",
     "add_loss_decomposition",
     "geo_loss",

@@ -1,8 +1,9 @@
 """Batched, masked, differentiable torch versions of the Geo6D core.
 
-Every function here mirrors a numpy function of :mod:`geo6d` (same name,
-same formula, same channel order; see ``docs/design.md`` §3–§5) but works on a
-*batch* of padded object crops:
+Every function here mirrors a numpy function of :mod:`geo6d` (same name, same
+parameters in the same order plus a keyword-only ``mask``, same formula, same
+channel order; see ``docs/design.md`` §3–§5; ``tests/test_twins.py`` compares the
+signatures) but works on a *batch* of padded object crops:
 
 * ``points``: (B, N, 3) camera-frame points (x, y, d) in metres,
 * ``mask``: (B, N) bool, True where a point is a real measurement; padded
@@ -28,10 +29,14 @@ from typing import NamedTuple
 
 import torch
 
+from ..constraints import KINDS
+from ..reference import STRATEGIES
+
 __all__ = [
     "STRATEGIES",
     "KINDS",
     "TARGET_KINDS",
+    "checks_enabled",
     "pad_points",
     "reference_point",
     "camera_features",
@@ -45,11 +50,23 @@ __all__ = [
     "TorchPoseSolution",
 ]
 
-STRATEGIES = ("mean", "roi_center_mean_depth", "roi_center_nearest_depth", "median", "trimmed_mean")
-KINDS = ("geo6d", "offset", "absolute")
-TARGET_KINDS = ("geo6d", "offset", "absolute")
+#: The kinds :func:`object_targets` takes: those of :func:`camera_features` (as in the numpy core).
+TARGET_KINDS = KINDS
 
 # ----------------------------------------------------------------------------- validation
+def checks_enabled() -> bool:
+    """Whether the value checks run: True in eager mode, False while ``torch.compile`` or
+    ``torch.export`` traces.
+
+    The checks that read the data (finite values, positive depths, at least 3 valid
+    points per row, a non-degenerate solve, …) need the tensors' values on the host: a
+    graph break under compilation and a device sync on a GPU.  Traced code skips them
+    (shapes, dtypes and options are still checked, at trace time); run the eager model
+    on a batch first to have them checked.  Eager results are the same either way.
+    """
+    return not torch.compiler.is_compiling()
+
+
 def _float_tensor(x, name: str) -> torch.Tensor:
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"expected a torch.Tensor for '{name}', got {type(x).__name__}")
@@ -220,19 +237,19 @@ def _intrinsics(K, like: torch.Tensor) -> torch.Tensor:
 
 
 # ----------------------------------------------------------------------------- reference point
-def reference_point(points, mask=None, strategy: str = "mean", *, roi=None, K=None,
+def reference_point(points, strategy: str = "mean", *, mask=None, roi=None, K=None,
                     trim: float = 0.1) -> torch.Tensor:
     """Reference point ``t0 = (x0, y0, d0)`` of each crop (docs/design.md §4 table).
 
     Parameters
     ----------
     points : (B, N, 3) tensor, metres
-    mask : (B, N) bool tensor or None
     strategy : one of :data:`STRATEGIES`
         ``mean`` (x̄, ȳ, d̄); ``roi_center_mean_depth`` / ``roi_center_nearest_depth``:
         ``d0`` = mean / smallest valid depth, ``(x0, y0)`` the back-projection of the
         ROI centre ``(u_c, v_c)`` at ``d0``: ``x0 = (u_c − cx)·d0/fx``, ``y0 = (v_c − cy)·d0/fy``;
         ``median`` (per coordinate); ``trimmed_mean`` (per coordinate, ``trim`` cut per side).
+    mask : (B, N) bool tensor or None (keyword-only; None = every point valid)
     roi : (B, 4) tensor ``(u_min, v_min, u_max, v_max)`` in pixels, for the ROI strategies;
         the centre is ``((u_min + u_max)/2, (v_min + v_max)/2)``.
     K : (3, 3) or (B, 3, 3) intrinsics, for the ROI strategies.
@@ -283,7 +300,7 @@ def feature_count(kind: str = "geo6d", exact: bool = False) -> int:
     return (8 if exact else 7) if kind == "geo6d" else 3
 
 
-def camera_features(points, t0, mask=None, kind: str = "geo6d", *, exact: bool = False) -> torch.Tensor:
+def camera_features(points, t0, kind: str = "geo6d", *, mask=None, exact: bool = False) -> torch.Tensor:
     """Camera-frame input channels (the paper's Eq. 4, docs/design.md §4).
 
     ``kind="geo6d"``: ``[Δx, Δy, Δd, d·d0, t0/(d·d0) (3), κ (if exact)]`` with
@@ -292,7 +309,8 @@ def camera_features(points, t0, mask=None, kind: str = "geo6d", *, exact: bool =
 
     Parameters
     ----------
-    points : (B, N, 3); t0 : (B, 3); mask : (B, N) bool or None
+    points : (B, N, 3); t0 : (B, 3); kind : one of :data:`KINDS`
+    mask : (B, N) bool or None (keyword-only)
 
     Returns
     -------
@@ -320,7 +338,7 @@ def camera_features(points, t0, mask=None, kind: str = "geo6d", *, exact: bool =
     return _zero_invalid(torch.cat(chans, dim=-1), mask)
 
 
-def kappa(points, t0, mask=None) -> torch.Tensor:
+def kappa(points, t0, *, mask=None) -> torch.Tensor:
     """(B, N) ``κ_i = Δd_i / (d_i d_0)``, the exact coefficient of ``t``; 0 at masked points."""
     points = _points(points)
     mask = _mask(mask, points)
@@ -330,7 +348,7 @@ def kappa(points, t0, mask=None) -> torch.Tensor:
     return torch.where(mask, (d - d0) / (d * d0), torch.zeros_like(d))
 
 
-def object_targets(points, R, t, t0, mask=None, kind: str = "geo6d") -> torch.Tensor:
+def object_targets(points, R, t, t0, kind: str = "geo6d", *, mask=None) -> torch.Tensor:
     """Object-frame Geo-head targets (docs/design.md §4).
 
     With ``a_i = Rᵀ(x_i − t)`` and ``a_0 = Rᵀ(t0 − t)``: ``"geo6d"`` →
@@ -338,7 +356,8 @@ def object_targets(points, R, t, t0, mask=None, kind: str = "geo6d") -> torch.Te
 
     Parameters
     ----------
-    points : (B, N, 3); R : (B, 3, 3); t, t0 : (B, 3); mask : (B, N) bool or None
+    points : (B, N, 3); R : (B, 3, 3); t, t0 : (B, 3); kind : one of :data:`TARGET_KINDS`
+    mask : (B, N) bool or None (keyword-only)
 
     Returns
     -------
@@ -391,7 +410,7 @@ def _uv(points: torch.Tensor, t0: torch.Tensor, mask: torch.Tensor) -> torch.Ten
     return _zero_invalid(torch.stack([dx, dy, torch.zeros_like(dx)], dim=-1), mask)
 
 
-def constraint_residual(points, t0, dabc, R, t, mask=None) -> torch.Tensor:
+def constraint_residual(points, t0, dabc, R, t, *, mask=None) -> torch.Tensor:
     """Per-point residual of the identity, ``r_i = [Δx_i, Δy_i, 0] − (R·ΔABC_i − κ_i·t)``
     (the sign of :func:`geo6d.constraint_residual`).
 
@@ -400,6 +419,7 @@ def constraint_residual(points, t0, dabc, R, t, mask=None) -> torch.Tensor:
     Parameters
     ----------
     points : (B, N, 3); t0 : (B, 3); dabc : (B, N, 3); R : (B, 3, 3); t : (B, 3)
+    mask : (B, N) bool or None (keyword-only)
 
     Returns
     -------
@@ -411,7 +431,7 @@ def constraint_residual(points, t0, dabc, R, t, mask=None) -> torch.Tensor:
     dabc = _per_point(dabc, "dabc", points)
     R = _batch_rot(R, points)
     t = _batch_vec(t, "t", points)
-    k = kappa(points, t0, mask)
+    k = kappa(points, t0, mask=mask)
     Rq = torch.einsum("bij,bnj->bni", R, dabc)
     r = _uv(points, t0, mask) - (Rq - k[..., None] * t[:, None, :])
     return _zero_invalid(r, mask)
@@ -434,7 +454,7 @@ class TorchPoseSolution(NamedTuple):
     depth_spread: torch.Tensor
 
 
-def solve_pose(points, t0, dabc, mask=None, weights=None) -> TorchPoseSolution:
+def solve_pose(points, t0, dabc, weights=None, *, mask=None) -> TorchPoseSolution:
     """Closed-form least-squares pose from the identity (docs/design.md §5), batched.
 
     Minimises ``Σ_i w_i ‖R q_i − κ_i t − u_i‖²`` with ``q_i = ΔABC_i``,
@@ -448,7 +468,7 @@ def solve_pose(points, t0, dabc, mask=None, weights=None) -> TorchPoseSolution:
     Parameters
     ----------
     points : (B, N, 3); t0 : (B, 3); dabc : (B, N, 3)
-    mask : (B, N) bool or None; weights : (B, N) non-negative or None (all 1)
+    weights : (B, N) non-negative or None (all 1); mask : (B, N) bool or None (keyword-only)
 
     Returns
     -------
@@ -475,7 +495,7 @@ def solve_pose(points, t0, dabc, mask=None, weights=None) -> TorchPoseSolution:
         raise ValueError("expected a positive total weight per row, got a row with zero weight")
     q = _zero_invalid(dabc, mask)
     u = _uv(points, t0, mask)
-    k = kappa(points, t0, mask)
+    k = kappa(points, t0, mask=mask)
     wk = w * k
     S = (wk * k).sum(1)  # (B,)
     # the core's rule: depth spread sqrt(S / Σw)·d0 (weighted RMS of Δd/d) above 1e3·eps

@@ -43,6 +43,18 @@ FRAMES = ("camera", "allocentric")
 SCALINGS = ("standardised", "raw")
 
 
+def _check_pose_source(source: str, geo_head: bool, geo_target: str) -> None:
+    """The pose-source rule (one definition, for the config and for a forward's override):
+    the solver and the fusion need the Geo head's ΔABC."""
+    if source not in POSE_SOURCES:
+        raise ValueError(f"expected 'pose_source' in {POSE_SOURCES}, got {source!r}")
+    if source != "head" and not (geo_head and geo_target == "relative"):
+        raise ValueError(
+            f"expected geo_head=True and geo_target='relative' for pose_source {source!r} "
+            f"(the solver needs ΔABC), got geo_head={geo_head}, geo_target={geo_target!r}"
+        )
+
+
 @dataclass
 class ModelConfig(DictConfig):
     """Every ablation switch of the paper's Tables 5–6 (defaults: full Geo6D, global host).
@@ -130,7 +142,6 @@ class ModelConfig(DictConfig):
         choice("strategy", F.STRATEGIES)
         choice("translation", ("offset", "absolute", "auto"))
         choice("geo_target", GEO_TARGETS)
-        choice("pose_source", POSE_SOURCES)
         if self.rotation is not None:
             choice("rotation", REPRESENTATIONS)
         if self.input_scaling is not None:
@@ -143,11 +154,7 @@ class ModelConfig(DictConfig):
             raise ValueError(f"expected geo_head=True for geo_target {self.geo_target!r} (a Geo-head target), got False")
         if not self.geo_head and self.lambda_geo is not None:
             raise ValueError(f"expected geo_head=True for lambda_geo={self.lambda_geo} (the Geo loss weight), got False")
-        if self.pose_source != "head" and not (self.geo_head and self.geo_target == "relative"):
-            raise ValueError(
-                f"expected geo_head=True and geo_target='relative' for pose_source {self.pose_source!r} "
-                f"(the solver needs ΔABC), got geo_head={self.geo_head}, geo_target={self.geo_target!r}"
-            )
+        _check_pose_source(self.pose_source, self.geo_head, self.geo_target)
         if self.frame == "allocentric" and self.translation_mode != "offset":
             raise ValueError("expected translation 'offset' for frame 'allocentric' (Δt is regressed in the "
                              f"crop's frame), got {self.translation_mode!r}")
@@ -301,7 +308,7 @@ class Geo6D(nn.Module):
 
     # ------------------------------------------------------------------ preprocessing
     def reference(self, points, mask, roi=None, K=None) -> torch.Tensor:
-        return F.reference_point(points, mask, self.config.strategy, roi=roi, K=K)
+        return F.reference_point(points, self.config.strategy, mask=mask, roi=roi, K=K)
 
     def to_frame(self, points, t0):
         """``(points', t0', R_ray)``: the crop in its input frame (``R_ray`` None for the camera frame)."""
@@ -314,9 +321,9 @@ class Geo6D(nn.Module):
         """(B,N,C) unscaled input channels (``config.channel_names``, then RGB) of points
         already in the input frame; 0 at padded points."""
         c = self.config
-        feats = [F.camera_features(points, t0, mask, c.inputs)[..., :3]]
+        feats = [F.camera_features(points, t0, c.inputs, mask=mask)[..., :3]]
         if c.use_dd0 or c.use_t0_over_dd0 or c.exact_kappa:
-            g = F.camera_features(points, t0, mask, "geo6d", exact=c.exact_kappa)
+            g = F.camera_features(points, t0, "geo6d", mask=mask, exact=c.exact_kappa)
             if c.use_dd0:
                 feats.append(g[..., 3:4])
             if c.use_t0_over_dd0:
@@ -341,7 +348,7 @@ class Geo6D(nn.Module):
         P, t0f, Rr = self.to_frame(points, t0)
         if Rr is not None:
             R, t = Rr.mT @ R, torch.einsum("bji,bj->bi", Rr, t)
-        return F.object_targets(P, R, t, t0f, mask, _GEO_KIND[self.config.geo_target])
+        return F.object_targets(P, R, t, t0f, _GEO_KIND[self.config.geo_target], mask=mask)
 
     def _translation_stats(self, P, mask, t_f, t0f):
         """What the translation output is scaled by: Δt (global, offset), t (absolute) or the
@@ -381,10 +388,7 @@ class Geo6D(nn.Module):
         """
         c = self.config
         source = c.pose_source if pose_source is None else pose_source
-        if source not in POSE_SOURCES:
-            raise ValueError(f"expected 'pose_source' in {POSE_SOURCES}, got {source!r}")
-        if source != "head" and not (c.geo_head and c.geo_target == "relative"):
-            raise ValueError(f"pose_source {source!r} needs a Geo head with geo_target='relative'")
+        _check_pose_source(source, c.geo_head, c.geo_target)
         if mask is None:
             mask = torch.ones(points.shape[:2], dtype=torch.bool, device=points.device)
         if with_geo is None:
@@ -415,7 +419,7 @@ class Geo6D(nn.Module):
         dabc = None if geo_n is None else (geo_n * self.geo_std).to(points.dtype)
         R, t, solver = R_head, t_head, None
         if source != "head":
-            solver = F.solve_pose(P, t0f, dabc, mask)
+            solver = F.solve_pose(P, t0f, dabc, mask=mask)
             ok = solver.observable[:, None]
             if source == "solver":
                 R = solver.R

@@ -27,61 +27,90 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["add", "adds", "add_or_adds", "add_loss_decomposition", "geo_loss", "geo_squared_loss", "Geo6DLoss"]
+from ..metrics.errors import DIRECTIONS
+from .functional import checks_enabled
+
+__all__ = ["add", "adds", "add_s", "add_or_adds", "add_loss_decomposition", "geo_loss", "geo_squared_loss",
+           "Geo6DLoss"]
 
 
-def _check(R_pred, t_pred, R_gt, t_gt, points):
-    for name, x, shape in (("R_pred", R_pred, (3, 3)), ("R_gt", R_gt, (3, 3)), ("t_pred", t_pred, (3,)),
+def _check(R_est, t_est, R_gt, t_gt, model_points):
+    for name, x, shape in (("R_est", R_est, (3, 3)), ("R_gt", R_gt, (3, 3)), ("t_est", t_est, (3,)),
                            ("t_gt", t_gt, (3,))):
         if not isinstance(x, torch.Tensor):
             raise TypeError(f"expected a torch.Tensor for '{name}', got {type(x).__name__}")
         if x.ndim != 1 + len(shape) or tuple(x.shape[1:]) != shape:
             raise ValueError(f"expected '{name}' of shape (B, {', '.join(map(str, shape))}), got {tuple(x.shape)}")
-    B = R_pred.shape[0]
-    if not isinstance(points, torch.Tensor) or points.ndim != 3 or points.shape[0] != B or points.shape[-1] != 3:
-        raise ValueError(f"expected 'points' (model points) of shape ({B}, M, 3), got {tuple(getattr(points, 'shape', ()))}")
-    for name, x in (("R_gt", R_gt), ("t_pred", t_pred), ("t_gt", t_gt)):
+    B = R_est.shape[0]
+    if (not isinstance(model_points, torch.Tensor) or model_points.ndim != 3 or model_points.shape[0] != B
+            or model_points.shape[-1] != 3):
+        raise ValueError(f"expected 'model_points' of shape ({B}, M, 3), "
+                         f"got {tuple(getattr(model_points, 'shape', ()))}")
+    for name, x in (("R_gt", R_gt), ("t_est", t_est), ("t_gt", t_gt)):
         if x.shape[0] != B:
             raise ValueError(f"expected '{name}' with batch size {B}, got {x.shape[0]}")
+
+
+def _check_direction(direction: str) -> None:
+    if direction not in DIRECTIONS:
+        raise ValueError(f"expected 'direction' in {DIRECTIONS}, got {direction!r}")
 
 
 def _posed(R, t, p):
     return torch.einsum("bij,bmj->bmi", R, p) + t[:, None, :]
 
 
-def add(R_pred, t_pred, R_gt, t_gt, points) -> torch.Tensor:
-    """(B,) ADD in the units of ``points`` (metres)."""
-    _check(R_pred, t_pred, R_gt, t_gt, points)
-    return (_posed(R_pred, t_pred, points) - _posed(R_gt, t_gt, points)).norm(dim=-1).mean(-1)
+def add(R_est, t_est, R_gt, t_gt, model_points) -> torch.Tensor:
+    """(B,) ADD ``mean_i ‖(R̂ p_i + t̂) − (R̄ p_i + t̄)‖`` in the units of ``model_points``
+    (B, M, 3) (metres); the twin of :func:`geo6d.metrics.add`."""
+    _check(R_est, t_est, R_gt, t_gt, model_points)
+    return (_posed(R_est, t_est, model_points) - _posed(R_gt, t_gt, model_points)).norm(dim=-1).mean(-1)
 
 
-def adds(R_pred, t_pred, R_gt, t_gt, points) -> torch.Tensor:
-    """(B,) ADD-S: for each ground-truth-posed point, the nearest estimated-posed point."""
-    _check(R_pred, t_pred, R_gt, t_gt, points)
-    gt = _posed(R_gt, t_gt, points)
-    est = _posed(R_pred, t_pred, points)
+def adds(R_est, t_est, R_gt, t_gt, model_points, direction: str = "gt_to_pred") -> torch.Tensor:
+    """(B,) ADD-S, the twin of :func:`geo6d.metrics.adds`.
+
+    ``"gt_to_pred"`` (default): ``mean_i min_j ‖(R̄ p_i + t̄) − (R̂ p_j + t̂)‖`` (for each
+    ground-truth-posed point the nearest estimated-posed point); ``"pred_to_gt"``:
+    ``mean_i min_j ‖(R̂ p_i + t̂) − (R̄ p_j + t̄)‖``.
+    """
+    _check(R_est, t_est, R_gt, t_gt, model_points)
+    _check_direction(direction)
+    gt = _posed(R_gt, t_gt, model_points)
+    est = _posed(R_est, t_est, model_points)
+    queries, searched = (gt, est) if direction == "gt_to_pred" else (est, gt)
     # squared distances by expansion would lose precision; cdist is exact enough and differentiable
-    return torch.cdist(gt, est).min(dim=-1).values.mean(-1)
+    return torch.cdist(queries, searched).min(dim=-1).values.mean(-1)
 
 
-def add_or_adds(R_pred, t_pred, R_gt, t_gt, points, symmetric) -> torch.Tensor:
-    """(B,) ADD-S where ``symmetric`` (B,) bool is True, else ADD."""
-    a = add(R_pred, t_pred, R_gt, t_gt, points)
+def add_s(R_est, t_est, R_gt, t_gt, model_points, symmetric, direction: str = "gt_to_pred") -> torch.Tensor:
+    """(B,) ADD(S): :func:`adds` where ``symmetric`` is True, else :func:`add` (the twin of
+    :func:`geo6d.metrics.add_s`); ``symmetric`` is a bool for the whole batch or a (B,) bool
+    per sample."""
+    a = add(R_est, t_est, R_gt, t_gt, model_points)
+    _check_direction(direction)
     symmetric = torch.as_tensor(symmetric, dtype=torch.bool, device=a.device)
+    if symmetric.ndim == 0:
+        symmetric = symmetric.expand(a.shape)
     if symmetric.shape != a.shape:
         raise ValueError(f"expected 'symmetric' of shape {tuple(a.shape)}, got {tuple(symmetric.shape)}")
-    if not bool(symmetric.any()):
+    if checks_enabled() and not bool(symmetric.any()):  # eager: skip the nearest-neighbour search
         return a
-    s = adds(R_pred, t_pred, R_gt, t_gt, points)
+    s = adds(R_est, t_est, R_gt, t_gt, model_points, direction)
     return torch.where(symmetric, s, a)
 
 
-def add_loss_decomposition(R_pred, t_pred, R_gt, t_gt, points) -> dict[str, torch.Tensor]:
+#: The former name of :func:`add_s` (kept working).
+add_or_adds = add_s
+
+
+def add_loss_decomposition(R_est, t_est, R_gt, t_gt, points) -> dict[str, torch.Tensor]:
     """Eq. (7)–(8) parts, each (B,): ``rotation``, ``translation``, ``cross``, ``total``
-    with ``total = rotation + translation + cross = mean‖(R̂−R̄)p + (t̂−t̄)‖²``."""
-    _check(R_pred, t_pred, R_gt, t_gt, points)
-    dRp = torch.einsum("bij,bmj->bmi", R_pred - R_gt, points)
-    dt = t_pred - t_gt
+    with ``total = rotation + translation + cross = mean‖(R̂−R̄)p + (t̂−t̄)‖²`` (the twin of
+    :func:`geo6d.metrics.add_loss_decomposition`, ``points`` (B, M, 3))."""
+    _check(R_est, t_est, R_gt, t_gt, points)
+    dRp = torch.einsum("bij,bmj->bmi", R_est - R_gt, points)
+    dt = t_est - t_gt
     rot = (dRp * dRp).sum(-1).mean(-1)
     trans = (dt * dt).sum(-1)
     cross = 2.0 * (dt * dRp.mean(1)).sum(-1)
@@ -164,7 +193,7 @@ class Geo6DLoss(torch.nn.Module):
                 loss = loss + self.lambda_geo * g
                 logs["geo"] = float(g.detach())
         else:
-            pose = add_or_adds(out.R, out.t, batch["R"], batch["t"], batch["model_points"], batch["symmetric"])
+            pose = add_s(out.R, out.t, batch["R"], batch["t"], batch["model_points"], batch["symmetric"])
             loss = pose.mean()
             logs = {"add_s": float(pose.detach().mean())}
             if out.dabc is not None:

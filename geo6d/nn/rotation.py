@@ -11,8 +11,8 @@
 * ``"quaternion"``: an unnormalised ``(w, x, y, z)`` mapped through its unit
   quaternion (discontinuous on SO(3): kept for comparison).
 
-Also :func:`project_to_so3`, the batched SVD projection (the torch twin of
-:func:`geo6d.orthonormalize`), used to fuse two rotation estimates.
+Also :func:`orthonormalize` (alias :func:`project_to_so3`), the batched SVD projection
+(the torch twin of :func:`geo6d.orthonormalize`), used to fuse two rotation estimates.
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ __all__ = [
     "matrix_to_rotation_6d",
     "quaternion_to_matrix",
     "to_matrix",
+    "orthonormalize",
     "project_to_so3",
     "ray_rotation",
 ]
@@ -89,15 +90,20 @@ def to_matrix(x: torch.Tensor, representation: str = "6d") -> torch.Tensor:
     return rotation_6d_to_matrix(x) if representation == "6d" else quaternion_to_matrix(x)
 
 
-def project_to_so3(M: torch.Tensor) -> torch.Tensor:
-    """Nearest rotation (Frobenius) of (..., 3, 3) matrices: ``U diag(1, 1, det(U Vᵀ)) Vᵀ``."""
-    if not isinstance(M, torch.Tensor) or M.shape[-2:] != (3, 3):
-        raise ValueError(f"expected 'M' of shape (..., 3, 3), got {getattr(M, 'shape', type(M).__name__)}")
-    U, _, Vh = torch.linalg.svd(M)
+def orthonormalize(R: torch.Tensor) -> torch.Tensor:
+    """Nearest rotation (Frobenius) of (..., 3, 3) matrices: ``U diag(1, 1, det(U Vᵀ)) Vᵀ``
+    with ``R = U Σ Vᵀ`` (the twin of :func:`geo6d.orthonormalize`)."""
+    if not isinstance(R, torch.Tensor) or R.shape[-2:] != (3, 3):
+        raise ValueError(f"expected 'R' of shape (..., 3, 3), got {getattr(R, 'shape', type(R).__name__)}")
+    U, _, Vh = torch.linalg.svd(R)
     det = torch.sign(torch.linalg.det(U @ Vh))
     det = torch.where(det == 0, torch.ones_like(det), det)
     D = torch.diag_embed(torch.stack([torch.ones_like(det), torch.ones_like(det), det], dim=-1))
     return U @ D @ Vh
+
+
+#: The name the heads use for :func:`orthonormalize` (kept working).
+project_to_so3 = orthonormalize
 
 
 def ray_rotation(t0: torch.Tensor) -> torch.Tensor:
