@@ -234,3 +234,52 @@ def test_train_cli_bad_real_flags(tmp_path, capsys, args, message):
 def test_train_cli_real_flag_without_root(tmp_path, capsys):
     assert geo6d_main(["train", "--scene", "2", "--out", str(tmp_path / "r")]) == 2
     assert "expected --bop-root or --ycbv-root with --scene" in capsys.readouterr().err
+
+
+def test_eval_score_and_show_a_dense_checkpoint_trained_on_bop_frames(tmp_path, bop):
+    """The README's worked example in small: train on the frames, eval → BOP CSV, score it, draw it."""
+    from geo6d.data.bop import read_results
+    from geo6d.nn.evaluate_real import crop_rule
+    from geo6d.nn.train import TrainConfig
+
+    out = tmp_path / "dense"
+    assert geo6d_main(_train_args(out, "--host", "dense", "--grid-side", "16", "--epochs", "1")) == 0
+    cfg = TrainConfig.from_json(out / "config.json")
+    rule = crop_rule(cfg)
+    assert (rule.host, rule.grid_side, rule.models_dir) == ("dense", 16, os.path.join(str(LMO), "models_eval"))
+    csv = tmp_path / "est.csv"
+    rep = tmp_path / "eval.json"
+    assert geo6d_main(["eval", str(out / "checkpoint.pt"), "--bop-root", str(LMO), "--mask-dir", "mask_visib_derived",
+                       "--models-dir", "models_eval", "--scene", "2", "--image", "3", "--bop-csv", str(csv),
+                       "--out", str(rep)]) == 0
+    records = json.loads(rep.read_text())["instances"]
+    ds = PoseDataset(bop, "dense", grid_side=16)
+    used = {(k.gt_index): int(ds[i]["mask"].sum()) for i, k in enumerate(ds.keys)}
+    # the evaluated crops are the training rule's crops (the dense grid of the same instance)
+    assert {r["gt_index"]: r["n_used"] for r in records} == used
+    rows = read_results(csv)
+    assert len(rows) == 8 and {r.obj_id for r in rows} == {1, 5, 6, 8, 9, 10, 11, 12}
+    score = tmp_path / "score.json"
+    assert geo6d_main(["score", str(csv), "--bop-root", str(LMO), "--mask-dir", "mask_visib_derived", "--no-vsd",
+                       "--no-progress", "--out", str(score)]) == 0
+    assert score.is_file()
+    png = tmp_path / "show.png"
+    assert geo6d_main(["show", "--bop-root", str(LMO), "--scene", "2", "--image", "3", "--results", str(csv),
+                       "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+
+
+def test_crop_rule_of_every_benchmark():
+    from geo6d.data.lmo_like import LmoLikeConfig
+    from geo6d.data.synthetic import SyntheticConfig
+    from geo6d.nn.evaluate_real import crop_rule
+    from geo6d.nn.train import TrainConfig
+
+    s, g = SyntheticConfig(), LmoLikeConfig()
+    r = crop_rule(TrainConfig())
+    assert (r.host, r.n_points, r.min_points, r.models_dir) == ("global", s.n_points, s.min_visible, None)
+    r = crop_rule(TrainConfig(benchmark="lmo_like", model={"host": "dense"}))
+    assert (r.host, r.grid_side, r.n_points, r.margin, r.min_points) == ("dense", g.size, g.size ** 2, g.margin,
+                                                                        g.min_pixels)
+    r = crop_rule(TrainConfig(benchmark="ycbv", data={"root": "/nowhere", "n_points": 99, "obj_ids": [2]}))
+    assert (r.host, r.n_points, r.ycbv_root, r.models_dir, r.object_ids) == ("global", 99, "/nowhere", None, (2,))

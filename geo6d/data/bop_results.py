@@ -1,6 +1,6 @@
 """BOP19 results files: one pose estimate per line of a CSV, as the BOP challenge's evaluator reads them.
 
-The format (``docs/bop_challenge_2019.md`` of the BOP toolkit)::
+The format (``bop_toolkit/docs/bop_challenge_2019.md`` in the BOP toolkit)::
 
     scene_id,im_id,obj_id,score,R,t,time
     2,3,1,0.93,r11 r12 r13 r21 r22 r23 r31 r32 r33,tx ty tz,0.12

@@ -40,6 +40,15 @@ Scores
   value over all samples (``pooled``: YCB-Video's "ALL", what papers report)
   and the mean over objects (``class_mean``: LineMOD's "Average").
 * :func:`report` — the paper's table formats as a string.
+
+BOP19 (:mod:`geo6d.metrics.bop19`)
+----------------------------------
+* :func:`mssd`, :func:`mspd` — maximum symmetry-aware surface / projection distance (over
+  the object's discretised symmetries); :func:`vsd` — visible surface discrepancy on
+  rendered depth maps (the rendering is :mod:`geo6d.data.scoring`'s, so this package never
+  imports Open3D); :func:`bop_recall`, :func:`average_recall` — BOP's recalls and AR with
+  the BOP19 threshold sets (:func:`mssd_thresholds`, :func:`mspd_thresholds`, :data:`VSD_TAUS`,
+  :data:`VSD_THRESHOLDS`).
 """
 from __future__ import annotations
 
@@ -55,8 +64,22 @@ from geo6d.metrics.errors import (
     rotation_error_deg,
     translation_error,
 )
-# Private helpers shared with the other metric modules (e.g. ``bop19``), importable from here.
-from geo6d.metrics.errors import _finish, _model, _pair, _poses  # noqa: F401
+from geo6d.metrics.bop19 import (
+    MSPD_PIXELS,
+    MSSD_FRACTIONS,
+    VSD_DELTA,
+    VSD_TAUS,
+    VSD_THRESHOLDS,
+    average_recall,
+    bop_recall,
+    depth_to_distance,
+    mspd,
+    mspd_thresholds,
+    mssd,
+    mssd_thresholds,
+    vsd,
+    vsd_visibility,
+)
 from geo6d.metrics.reporting import report
 from geo6d.metrics.scores import (
     Summary,
@@ -66,7 +89,6 @@ from geo6d.metrics.scores import (
     diameter,
     fraction_below,
 )
-from geo6d.metrics.scores import _errors, _grouped, _labels  # noqa: F401
 from geo6d.metrics.symmetry import (
     LINEMOD_SYMMETRIC,
     LM_BOP_SYMMETRIC,
@@ -102,4 +124,18 @@ __all__ = [
     "AddLossParts",
     "add_loss_decomposition",
     "report",
+    "mssd",
+    "mspd",
+    "vsd",
+    "vsd_visibility",
+    "depth_to_distance",
+    "bop_recall",
+    "average_recall",
+    "mssd_thresholds",
+    "mspd_thresholds",
+    "MSSD_FRACTIONS",
+    "MSPD_PIXELS",
+    "VSD_TAUS",
+    "VSD_THRESHOLDS",
+    "VSD_DELTA",
 ]

@@ -1,7 +1,7 @@
 """The BOP Challenge 2019 pose-error metrics: MSSD, MSPD, VSD, their recalls and AR.
 
 Definitions (Hodaň et al., "BOP Challenge 2020 on 6D Object Localization", ECCVW 2020,
-§2.2; bop_toolkit ``pose_error.py``, ``visibility.py``, ``scripts/eval_calc_scores.py``),
+§2.2; bop_toolkit ``pose_error.py``, ``visibility.py``, ``bop_toolkit/scripts/eval_calc_scores.py``),
 written for geo6d's conventions: **metres** everywhere, poses ``x = R p + t`` batched as
 ``R`` (B, 3, 3), ``t`` (B, 3), symmetries as (S, 4, 4) transforms ``[[S_R, S_t], [0, 1]]``
 in metres (what :attr:`geo6d.data.BopDataset.model` gives, identity first).
@@ -32,7 +32,8 @@ import numpy as np
 
 from geo6d import _validate as _v
 from geo6d._numba import jit
-from geo6d.metrics import _errors, _finish, _poses
+from geo6d.metrics.errors import _finish, _poses
+from geo6d.metrics.scores import _errors
 
 __all__ = [
     "mssd",

@@ -3,17 +3,20 @@
 Each annotated instance of the chosen frames is read by
 :class:`geo6d.data.BopDataset` / :class:`geo6d.data.YcbvDataset` (metres,
 re-orthonormalised ground truth) and turned into the network input **exactly
-as the synthetic training crops are built** (:mod:`geo6d.data.synthetic`):
+as the checkpoint's training crops were built** (:func:`crop_rule` reads the rule from the
+saved config, for every benchmark: synthetic points, LM-O-like grids, real BOP / YCB-V
+frames), by :func:`geo6d.nn.data.instance_input`:
 
-* points: the back-projected mask pixels with valid depth, subsampled without
+* global host — points: the back-projected mask pixels with valid depth, subsampled without
   replacement to the training ``n_points`` (all of them when fewer), padded
-  with ``(1, 1, 1)`` and ``mask = False`` — :func:`build_crop`;
+  with ``(1, 1, 1)`` and ``mask = False`` (:func:`build_crop`); dense host — the
+  ``grid_side²`` resized crop around the visible mask's box (:func:`geo6d.data.lmo_like.crop_to_grid`);
 * rgb: the colour of each kept point in [0, 1] (read only when the model uses it);
 * roi: ``(u_min, v_min, u_max, v_max)`` of the visible mask, max inclusive, in
   the pixels of the frame's ``K`` (training: the visible mask's box in the
   pixels of its ``K``); the reference point ``t0`` is then the model's own
   (``config.strategy``, computed inside :class:`geo6d.nn.Geo6D`);
-* instances with fewer valid points than the training crops' ``min_visible``
+* instances with fewer valid points than the training crops' minimum
   are skipped by the reader (reason ``"too few points"``).
 
 Objects.  The network is not object-conditioned, but it was trained on some
@@ -51,6 +54,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -58,8 +62,9 @@ import torch
 
 from ..data.show import LINEMOD_NAMES  # noqa: F401  (re-exported: LineMOD object names by id)
 from ..data.synthetic import build_crop
+from .data import instance_input
 
-__all__ = ["build_crop", "checkpoint_objects", "training_crops", "evaluate_frames", "main_from_args",
+__all__ = ["build_crop", "checkpoint_objects", "training_crops", "crop_rule", "CropRule", "evaluate_frames", "main_from_args",
            "results_rows", "draw_worst", "LINEMOD_NAMES", "SKIP_NOT_IN_CHECKPOINT", "SKIP_NO_RGB"]
 
 SKIP_NOT_IN_CHECKPOINT = "object not in checkpoint"
@@ -69,7 +74,8 @@ _DIAMETER_TOL = 0.05
 
 # ----------------------------------------------------------------------------- crops
 def training_crops(cfg):
-    """The :class:`geo6d.data.synthetic.SyntheticConfig` the checkpoint's training crops were built with."""
+    """The :class:`geo6d.data.synthetic.SyntheticConfig` the checkpoint's training crops were built with
+    (point benchmark only; :func:`crop_rule` covers every benchmark)."""
     from geo6d.data import synthetic
 
     if cfg.data_path is not None and os.path.isfile(cfg.data_path):
@@ -80,21 +86,73 @@ def training_crops(cfg):
     return synthetic.SyntheticConfig.from_dict(cfg.data)
 
 
+@dataclass(frozen=True)
+class CropRule:
+    """How the checkpoint's training crops were cut, and from which objects.
+
+    ``host`` "global" (``n_points`` points) or "dense" (``grid_side²`` grid, ``margin``);
+    ``min_points`` the fewest valid pixels a training crop had; ``models_dir`` the BOP models
+    folder of the training objects (None: procedural objects), ``object_ids`` their ids (None:
+    all of the folder); ``ycbv_root`` for checkpoints trained on YCB-V frames.
+    """
+
+    host: str
+    n_points: int = 256
+    grid_side: int = 32
+    margin: float = 1.25
+    min_points: int = 32
+    models_dir: str | None = None
+    object_ids: tuple | None = None
+    ycbv_root: str | None = None
+
+
+def crop_rule(cfg) -> CropRule:
+    """The :class:`CropRule` of a checkpoint's :class:`~geo6d.nn.train.TrainConfig`, any benchmark."""
+    from .data import REAL_BENCHMARKS, RealDataConfig
+
+    host = cfg.model_config.host
+    ids = lambda v: None if v is None else tuple(int(i) for i in v)  # noqa: E731
+    if cfg.benchmark in REAL_BENCHMARKS:
+        d = RealDataConfig.from_dict(cfg.data)
+        models = os.path.join(d.root, d.models_dir) if d.kind == "bop" else None
+        return CropRule(host, d.n_points, d.grid_side, d.margin, d.min_points, models, ids(d.obj_ids),
+                        d.root if d.kind == "ycbv" else None)
+    if cfg.benchmark == "lmo_like" and cfg.data_path is None:
+        from geo6d.data.lmo_like import LmoLikeConfig
+
+        d = LmoLikeConfig.from_dict(cfg.data)
+        models = None if d.lmo_root is None else os.path.join(d.lmo_root, "models")
+        return CropRule(host, d.size ** 2, d.size, d.margin, d.min_pixels, models, ids(d.object_ids))
+    d = training_crops(cfg)
+    return CropRule(host, d.n_points, min_points=d.min_visible, models_dir=d.models_dir,
+                    object_ids=ids(d.object_ids))
+
+
 # ----------------------------------------------------------------------------- objects
 def checkpoint_objects(cfg) -> dict[int, float | None] | None:
     """``{obj_id: diameter (m) or None}`` the checkpoint was trained on; None for procedural objects.
 
-    Read from the training data config: ``object_ids`` (or every id of
-    ``models_dir/models_info.json``) and the diameters of that file when it is
-    still there.
+    Read from the training data config (:func:`crop_rule`): ``object_ids`` (or every id of
+    ``models_dir/models_info.json``, or every YCB-V class) and the diameters of that file (or
+    of the YCB-V point sets) when they are still there.
     """
-    data = training_crops(cfg)
-    if data.models_dir is None:
+    rule = crop_rule(cfg)
+    if rule.ycbv_root is not None:
+        from geo6d.data import YcbvDataset
+
+        ds = YcbvDataset(rule.ycbv_root) if os.path.isdir(rule.ycbv_root) else None
+        all_ids = range(1, len(ds.classes) + 1) if ds is not None else ()
+        chosen = rule.object_ids if rule.object_ids is not None else tuple(all_ids)
+        if not chosen:
+            raise ValueError(f"expected the checkpoint's YCB-V folder {rule.ycbv_root} (to know its classes), got "
+                             "no such folder; pass --all-objects to evaluate every instance")
+        return {i: (float(ds.model(i).diameter) if ds is not None else None) for i in chosen}
+    if rule.models_dir is None:
         return None
-    info_path = Path(data.models_dir) / "models_info.json"
+    info_path = Path(rule.models_dir) / "models_info.json"
     info = json.loads(info_path.read_text()) if info_path.is_file() else None
-    if data.object_ids is not None:
-        ids = [int(i) for i in data.object_ids]
+    if rule.object_ids is not None:
+        ids = [int(i) for i in rule.object_ids]
     elif info is not None:
         ids = sorted(int(k) for k in info)
     else:
@@ -170,8 +228,8 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
         raise ValueError(f"expected 'symmetry_table' in {sorted(metrics.SYMMETRY_TABLES)}, got {symmetry_table!r}")
     bop = isinstance(dataset, BopDataset)
     objs = None if all_objects else checkpoint_objects(cfg)
-    crop_cfg = training_crops(cfg)
-    n_points = int(crop_cfg.n_points)
+    rule = crop_rule(cfg)
+    n_points = rule.n_points
     uses_rgb = bool(model.config.rgb)
     table = metrics.SYMMETRY_TABLES.get(symmetry_table) if symmetry_table else None
 
@@ -247,7 +305,8 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
                                 "detail": "the model uses RGB and the frame has no colour image"})
                 continue
             rng = np.random.default_rng([int(seed), int(inst.scene_id or 0), int(inst.im_id), int(inst.gt_index)])
-            crop = build_crop(inst.sample.points, n_points, rng, inst.rgb if uses_rgb else None, inst.roi)
+            crop = instance_input(inst, rule.host, rng, n_points=rule.n_points, grid_side=rule.grid_side,
+                                  margin=rule.margin, with_rgb=uses_rgb)
             pending.append((inst, crop))
             if len(pending) >= batch_size:
                 flush()
@@ -401,13 +460,8 @@ def main_from_args(args) -> int:
     t_start = time.perf_counter()
     model, cfg = model_from_checkpoint(args.checkpoint, args.device)
     mc = model.config
-    if mc.host == "dense" or cfg.benchmark != "points":
-        print(f"error: expected a checkpoint of the global host on the point benchmark for --bop-root / --ycbv-root, "
-              f"got host {mc.host!r} on benchmark {cfg.benchmark!r}: evaluate it on its benchmark's real split "
-              f"(geo6d eval CKPT --split real lmo_poses)", file=sys.stderr)
-        return 2
-    crop_cfg = training_crops(cfg)
-    min_points = int(args.min_points) if args.min_points is not None else int(crop_cfg.min_visible)
+    rule = crop_rule(cfg)
+    min_points = int(args.min_points) if args.min_points is not None else int(rule.min_points)
     common = dict(min_points=min_points, strategy=mc.strategy, with_rgb=bool(mc.rgb))
     try:
         if args.bop_root:
