@@ -63,6 +63,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from geo6d._progress import progress_bar
 from geo6d.metrics import YCBV_BOP_SYMMETRIC
 
 from .icp import icp, nearest_model_points, o3d_point_to_point, pose_error
@@ -809,7 +810,7 @@ def _guard(group: str, fn: Callable[[], list[Row]]) -> list[Row]:
 
 
 def run_all(data_dir: str | os.PathLike | None = None, *, seed: int = 0, fault: str | None = None,
-            checks: tuple[str, ...] | None = None) -> Report:
+            checks: tuple[str, ...] | None = None, progress: bool | str = False) -> Report:
     """Run every check (``data_dir``: add the real-data checks) and return the :class:`Report`.
 
     Parameters
@@ -819,6 +820,7 @@ def run_all(data_dir: str | os.PathLike | None = None, *, seed: int = 0, fault: 
     fault : one of :data:`FAULTS` to corrupt the synthetic crops on purpose
         (the report must then fail); None for a real run
     checks : subset of :data:`CHECKS` (default: all; "real" needs ``data_dir``)
+    progress : a bar over the check groups (:func:`geo6d._progress.progress_bar`)
     """
     t_start = time.perf_counter()
     selected = CHECKS if checks is None else tuple(checks)
@@ -834,22 +836,21 @@ def run_all(data_dir: str | os.PathLike | None = None, *, seed: int = 0, fault: 
     if need_cases:
         clean = synthetic_cases(seed, fault=fault)
         noisy = synthetic_cases(seed, depth_noise=SYNTHETIC_NOISE, missing_fraction=0.05, fault=fault)
-    if "umeyama" in selected:
-        rows += _guard("umeyama", lambda: check_umeyama(rng))
-    if "identity" in selected:
-        rows += _guard("identity", lambda: check_identity(clean))
-    if "render" in selected:
-        rows += _guard("render", lambda: check_render(clean))
-    if "pipeline" in selected:
-        rows += _guard("pipeline", lambda: check_pipeline(clean, noisy))
-    if "icp" in selected:
-        rows += _guard("icp", lambda: check_icp(clean, noisy, rng))
-    if "real" in selected and data_dir is not None:
+    groups = {
+        "umeyama": lambda: check_umeyama(rng),
+        "identity": lambda: check_identity(clean),
+        "render": lambda: check_render(clean),
+        "pipeline": lambda: check_pipeline(clean, noisy),
+        "icp": lambda: check_icp(clean, noisy, rng),
+    }
+    if data_dir is not None:
         data_dir = os.fspath(data_dir)
-        if not os.path.isdir(data_dir):
-            rows.append(Row("real", "real data", 0, float("nan"), 0, detail=f"--data {data_dir!r} is not a folder"))
-        else:
-            rows += _guard("real", lambda: check_real(data_dir, rng))
+        groups["real"] = ((lambda: check_real(data_dir, rng)) if os.path.isdir(data_dir) else
+                          (lambda: [Row("real", "real data", 0, float("nan"), 0,
+                                        detail=f"--data {data_dir!r} is not a folder")]))
+    todo = [g for g in groups if g in selected]  # the order of `groups`: the rng draws stay in the same order
+    for g in progress_bar(todo, total=len(todo), desc="verify", unit="group", progress=progress):
+        rows += _guard(g, groups[g])
     meta = {"seed": seed, "data_dir": None if data_dir is None else str(data_dir), "fault": fault,
             "synthetic_crops": len(clean), "synthetic_noise_m": SYNTHETIC_NOISE}
     return Report(rows, time.perf_counter() - t_start, meta)

@@ -55,6 +55,7 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 
 from .. import metrics
+from .._progress import progress_bar
 from .images import DataFileError, UnitSlipError, numeric, read_depth, read_mask, read_rgb, require_key
 from .bop_results import Result, read_results, write_results  # noqa: F401  (re-exported)
 from .symmetry import is_symmetric, symmetry_transforms
@@ -426,27 +427,6 @@ def check_instance_units(ds, *, depth_m, K, mask, valid, R, t, model: ObjectMode
                         f"{'; '.join(bad)}; {likely} (a unit slip?)", key=where[1])
 
 
-def progress_bar(iterable, *, total: int | None, desc: str, progress: bool | str):
-    """``iterable`` wrapped in a tqdm bar on stderr, or as it is.
-
-    ``progress``: ``False`` (off), ``True`` (on when stderr is a terminal, so that logs
-    and CI output stay clean) or ``"force"`` (on whatever stderr is).
-    """
-    if not (isinstance(progress, bool) or progress == "force"):
-        raise ValueError(f"expected 'progress' False, True or 'force', got {progress!r}")
-    if progress is False:
-        return iterable
-    if progress is True:
-        isatty = getattr(sys.stderr, "isatty", None)
-        if not (callable(isatty) and isatty()):
-            return iterable
-    try:
-        from tqdm import tqdm
-    except ImportError as exc:  # tqdm comes with the data extra
-        raise ImportError("progress bars need tqdm: pip install 'geo6d[data]' (or pip install tqdm)") from exc
-    return tqdm(iterable, total=total, desc=desc, unit="image", file=sys.stderr)
-
-
 def mask_roi(mask: np.ndarray) -> tuple[int, int, int, int]:
     """(x, y, w, h) of the True pixels of a non-empty mask (w, h counted inclusively)."""
     vs, us = np.nonzero(mask)
@@ -745,7 +725,7 @@ class BopDataset:
 
         ``obj_ids`` restricts the objects; other objects are not read at all.
         ``progress``: a tqdm bar over the images on stderr — ``False`` (default) off,
-        ``True`` on when stderr is a terminal, ``"force"`` on always (:func:`progress_bar`).
+        ``True`` on when stderr is a terminal, ``"force"`` on always (:func:`geo6d._progress.progress_bar`).
         """
         objs = None if obj_ids is None else {int(o) for o in obj_ids}
         scenes = self.scene_ids() if scenes is None else list(scenes)
@@ -755,7 +735,7 @@ class BopDataset:
         if progress is not False:  # counting the images reads every scene's scene_gt.json first
             frames = list(frames)
             total = len(frames)
-        for s, im in progress_bar(frames, total=total, desc=f"{os.path.basename(self.root)}/{self.split}",
+        for s, im in progress_bar(frames, total=total, unit="image", desc=f"{os.path.basename(self.root)}/{self.split}",
                                   progress=progress):
             yield from self._frame_instances(s, im, objs)
 

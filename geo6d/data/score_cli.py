@@ -24,7 +24,7 @@ TARGETS_FILE = "test_targets_bop19.json"
 def register(subparsers) -> None:
     """Add the ``score`` sub-command to the ``geo6d`` CLI."""
     p = subparsers.add_parser(
-        "score", help="score a BOP19 results CSV: ADD(S)-0.1d, ADD-S AUC, MSSD, MSPD, VSD recalls and AR",
+        "score",
         description="Score any method's BOP19 results CSV against the ground truth of a BOP dataset, "
                     "as the BOP 2019 evaluation does (best-scored estimates per target, missing ones fail).")
     p.add_argument("results", metavar="RESULTS.csv", help="BOP19 results file (scene_id,im_id,obj_id,score,R,t,time)")
@@ -63,7 +63,7 @@ def run_score(args) -> int:
     ds = BopDataset(root, args.split, mask_dir=args.mask_dir, models_dir=models_dir, with_rgb=False)
     print(f"[score] {args.results}: {len(rows)} estimate(s); models: {models_dir}; targets: "
           f"{targets if targets is not None else 'GT instances with visib_fract >= 0.1'}")
-    progress = not args.no_progress and sys.stderr.isatty()
+    progress = not args.no_progress
     res = score_results(rows, ds, targets=targets, vsd=not args.no_vsd, progress=progress)
     print(res.table())
     unused = res.n_results - res.n_considered

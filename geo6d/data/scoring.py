@@ -35,9 +35,11 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
+
+from .._progress import progress_bar
 
 from .. import metrics
 from ..metrics import bop19
@@ -376,7 +378,7 @@ def _depth_path(dataset, scene_id: int, im_id: int) -> str | None:
 
 def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool = True,
                   delta: float = bop19.VSD_DELTA, taus: Any = bop19.VSD_TAUS, max_threshold: float = 0.1,
-                  progress: bool = False) -> ScoreResult:
+                  progress: bool | str = False) -> ScoreResult:
     """Score BOP19 result rows against ``dataset``'s ground truth (see the module docstring).
 
     Parameters
@@ -392,7 +394,7 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
     delta : float, metres — VSD visibility tolerance (BOP19: 0.015)
     taus : (T,) VSD misalignment tolerances, fractions of the diameter (BOP19: 0.05 … 0.5)
     max_threshold : float, metres — upper end of the ADD-S AUC
-    progress : bool — a tqdm bar over the images
+    progress : False, True (when stderr is a terminal) or "force" — a tqdm bar over the images
 
     Returns
     -------
@@ -421,12 +423,7 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
     meshes: dict[int, Any] = {}
     n_considered = 0
     keys = sorted(by_image)
-    it: Iterable = keys
-    if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(keys, desc="score", unit="image", leave=False)
-    for scene_id, im_id in it:
+    for scene_id, im_id in progress_bar(keys, total=len(keys), desc="score", unit="image", progress=progress):
         gts = dataset.gt(scene_id, im_id)
         K, depth_scale = dataset.camera(scene_id, im_id)
         depth = None

@@ -38,8 +38,8 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from .. import metrics
-from .bop import (Instance, ObjectModel, Skip, _validate_options, check_diameter, check_tz, make_instance,
-                  progress_bar)
+from .._progress import progress_bar
+from .bop import Instance, ObjectModel, Skip, _validate_options, check_diameter, check_tz, make_instance
 from .images import DataFileError, UnitSlipError, numeric, read_depth, read_png, read_rgb
 
 __all__ = ["YcbvDataset", "YCBV_CLASSES", "YCBV_SYMMETRIC_CLASSIC", "YCBV_SYMMETRIC_BOP", "read_xyz"]
@@ -232,7 +232,8 @@ class YcbvDataset:
         ``True`` on when stderr is a terminal, ``"force"`` on always.
         """
         frames = self.keyframes() if frames is None else list(frames)
-        for fr in progress_bar(frames, total=len(frames), desc=os.path.basename(self.root), progress=progress):
+        for fr in progress_bar(frames, total=len(frames), desc=os.path.basename(self.root), unit="frame",
+                               progress=progress):
             yield from self._frame_instances(fr)
 
     def _skip(self, rec: Skip) -> None:

@@ -61,6 +61,7 @@ import numpy as np
 import torch
 
 from ..data.show import LINEMOD_NAMES  # noqa: F401  (re-exported: LineMOD object names by id)
+from .._progress import progress_bar
 from ..data.synthetic import build_crop
 from .data import instance_input
 
@@ -200,7 +201,7 @@ def _predict(model, crops: list[dict], Ks: list[np.ndarray], device, pose_source
 def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, seed: int = 0,
                     pose_source: str | None = None, symmetry_table: str | None = None,
                     direction: str = "gt_to_pred", skipped_as_failures: bool = False, batch_size: int = 64,
-                    device="cpu", auc: str = "vocap") -> dict:
+                    device="cpu", auc: str = "vocap", progress: bool | str = False) -> dict:
     """Score ``model`` on the instances of ``frames``; returns the report dict (see the module docstring).
 
     Parameters
@@ -210,6 +211,7 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
     frames : BOP: iterable of ``(scene_id, im_id)``; YCB-V: iterable of frame names
     symmetry_table : a name of :data:`geo6d.metrics.SYMMETRY_TABLES`, or None for the dataset's flags
     auc : YCB-V table's AUC, "vocap" (the toolbox's, :func:`geo6d.metrics.auc_vocap`) or "exact"
+    progress : a bar over the frames (:func:`geo6d._progress.progress_bar`)
 
     Returns
     -------
@@ -267,7 +269,8 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
             })
         pending.clear()
 
-    for fr in frames:
+    frames = list(frames)
+    for fr in progress_bar(frames, total=len(frames), desc="eval", unit="frame", progress=progress):
         before = len(dataset.skipped)
         if bop:
             scene_id, im_id = fr
@@ -477,7 +480,8 @@ def main_from_args(args) -> int:
         rep = evaluate_frames(model, cfg, ds, frames, all_objects=args.all_objects, seed=args.seed,
                               pose_source=args.pose_source, symmetry_table=args.symmetry_table,
                               direction=args.adds_direction, skipped_as_failures=args.skipped_as_failures,
-                              batch_size=args.batch_size, device=args.device, auc=args.auc)
+                              batch_size=args.batch_size, device=args.device, auc=args.auc,
+                              progress=not getattr(args, "no_progress", False))
     except (DataFileError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
