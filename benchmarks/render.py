@@ -121,6 +121,18 @@ def _training(r: dict, lines: list[str], targets: list[str]) -> None:
     targets.append(f"| training step, geo6d vs absolute inputs | ≤ +5 % | {over * 100:+.1f} % | {_verdict(over <= 0.05)} |")
 
 
+def _compile(r: dict, lines: list[str], targets: list[str]) -> None:
+    lines += ["## Training step: eager vs torch.compile", ""]
+    lines += ["| host | setup | eager ms/step | compiled ms/step | speed-up | first compiled step |",
+              "|---|---|---:|---:|---:|---:|"]
+    for host, row in r["hosts"].items():
+        s = row["seconds_per_step"]
+        lines.append(f"| {host} | {row['setup']} | {s['eager'] * 1e3:.1f} | {s['compiled'] * 1e3:.1f} | "
+                     f"{row['speedup']:.2f}× | {row['first_compiled_step_s']:.0f} s |")
+    when = f" (measured {r['started']})" if "started" in r else ""
+    lines += ["", f"{r['description']}; the first compiled step includes the compilation{when}.", ""]
+
+
 def _why_missed(results: dict) -> list[str]:
     """Explanations for the targets this machine misses (numbers from the same run)."""
     notes: list[str] = []
@@ -219,7 +231,8 @@ def render_readme(results: dict, out: Path) -> None:
              "![scaling](scaling.png)", ""]
     targets = ["## Targets (issue 7)", "", "| target | wanted | measured | verdict |", "|---|---|---|---|"]
     body: list[str] = []
-    for name, fn in (("features", _features), ("adds", _adds), ("pose", _pose), ("training", _training)):
+    for name, fn in (("features", _features), ("adds", _adds), ("pose", _pose), ("training", _training),
+                     ("compile", _compile)):
         if name in results:
             fn(results[name], body, targets)
     text = "\n".join(lines + targets + [""] + _why_missed(results) + body) + "\n"

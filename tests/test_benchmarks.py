@@ -72,3 +72,13 @@ def test_readme_says_when_the_thread_split_did_not_pay(tmp_path):
     seconds["geo6d, threads=2"] = 2e-4  # slower than the serial 1.6e-4
     render_readme(res, tmp_path)
     assert "did not pay at 16k (serial / threads=2: 0.80×" in (tmp_path / "README.md").read_text()
+
+
+def test_readme_renders_the_compile_rows(tmp_path):
+    row = {"seconds_per_step": {"eager": 0.04, "compiled": 0.025}, "speedup": 1.6, "first_compiled_step_s": 42.0,
+           "setup": "batch 32"}
+    compile_ = {"hosts": {"global": row, "dense": dict(row, speedup=0.9)}, "description": "test"}
+    render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "compile": compile_}, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "| global | batch 32 | 40.0 | 25.0 | 1.60× | 42 s |" in text
+    assert "| dense | batch 32 | 40.0 | 25.0 | 0.90× | 42 s |" in text

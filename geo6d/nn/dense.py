@@ -35,6 +35,7 @@ import math
 import torch
 from torch import nn
 
+from .functional import checks_enabled
 from .rotation import rotation_dim
 
 __all__ = ["DenseBackbone", "DenseHead", "dense_pose", "dense_loss", "grid_side", "loss_pixels"]
@@ -160,6 +161,14 @@ def loss_pixels(mask: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]
     return idx, top > -1e8
 
 
+def _pixel_adds(gt: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
+    """(b, P) ADD-S of each pixel's pose: ``gt`` (b, M, 3) posed model, ``pred`` (b, P, M, 3)
+    the pixels' posed models; ground truth → estimate, as :func:`geo6d.nn.losses.adds`."""
+    b, P, M, _ = pred.shape
+    gs = gt[:, None].expand(-1, P, -1, -1).reshape(-1, M, 3)
+    return torch.cdist(gs, pred.reshape(-1, M, 3)).min(dim=-1).values.mean(-1).view(b, P)
+
+
 def dense_loss(R_pix, t_pix, score, mask, R_gt, t_gt, model_points, symmetric, *, pixels: int = 48,
                score_weight: float = 0.01):
     """``mean_b mean_i (ADD_i·s_i − w·log s_i)`` over up to ``pixels`` valid pixels per crop.
@@ -177,13 +186,12 @@ def dense_loss(R_pix, t_pix, score, mask, R_gt, t_gt, model_points, symmetric, *
     diff = pred - gt[:, None]
     add = torch.sqrt((diff * diff).sum(-1) + 1e-20).mean(-1)  # (B, P); sqrt(·+tiny): finite gradient at 0
     sym = torch.as_tensor(symmetric, dtype=torch.bool, device=add.device)
-    if bool(sym.any()):
-        M = model_points.shape[1]
-        gs = gt[sym][:, None].expand(-1, P, -1, -1).reshape(-1, M, 3)
-        ps = pred[sym].reshape(-1, M, 3)
-        adds = torch.cdist(gs, ps).min(dim=-1).values.mean(-1).view(-1, P)
-        add = add.clone()
-        add[sym] = adds
+    if checks_enabled():  # eager: search the symmetric crops only (often none)
+        if bool(sym.any()):
+            add = add.clone()
+            add[sym] = _pixel_adds(gt[sym], pred[sym])
+    else:  # traced: no data-dependent shapes, so every crop is searched and the ADD-S rows selected
+        add = torch.where(sym[:, None], _pixel_adds(gt, pred), add)
     okf = ok.to(add.dtype)
     per = (add * s - score_weight * torch.log(s.clamp_min(1e-12))) * okf
     n = okf.sum(1).clamp_min(1.0)

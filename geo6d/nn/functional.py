@@ -16,6 +16,10 @@ produced there, so gradients through padded rows stay finite.  The numpy core
 is the reference: ``tests/test_nn_functional.py`` checks agreement to 1e-10
 (float64) and 1e-5 (float32) and runs ``torch.autograd.gradcheck``.
 
+Inputs are validated in eager mode; under ``torch.compile`` / ``torch.export`` the
+checks that read tensor values are skipped (:func:`checks_enabled`), so the model's
+forward and loss compile with ``fullgraph=True`` and export (``tests/test_compile.py``).
+
 The identity (with the paper's Eq. (3) erratum, docs/design.md §3)::
 
     [Δx_i, Δy_i, 0]ᵀ = R·ΔABC_i − κ_i·t,   κ_i = Δd_i / (d_i d_0)
@@ -95,6 +99,8 @@ def _mask(mask, points: torch.Tensor, *, min_valid: int = 3) -> torch.Tensor:
             raise ValueError(f"expected 'mask' of shape {(B, N)}, got shape {tuple(mask.shape)}")
         if mask.device != points.device:
             raise ValueError(f"expected 'mask' on {points.device}, got {mask.device}")
+    if not checks_enabled():
+        return mask
     counts = mask.sum(dim=1)
     if B and int(counts.min()) < min_valid:
         row = int(torch.argmin(counts))
@@ -122,7 +128,7 @@ def _batch_vec(x, name: str, like: torch.Tensor) -> torch.Tensor:
         raise TypeError(
             f"expected '{name}' with dtype {like.dtype} on {like.device}, got {x.dtype} on {x.device}"
         )
-    if not bool(torch.isfinite(x).all()):
+    if checks_enabled() and not bool(torch.isfinite(x).all()):
         raise ValueError(f"expected finite values in '{name}', got non-finite entries")
     return x
 
@@ -134,9 +140,14 @@ def _batch_rot(R, like: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"expected 'R' of shape {(B, 3, 3)}, got shape {tuple(R.shape)}")
     if R.dtype != like.dtype or R.device != like.device:
         raise TypeError(f"expected 'R' with dtype {like.dtype} on {like.device}, got {R.dtype} on {R.device}")
-    if not bool(torch.isfinite(R).all()):
+    if checks_enabled() and not bool(torch.isfinite(R).all()):
         raise ValueError("expected finite values in 'R', got non-finite entries")
     return R
+
+
+def _positive_reference_depth(t0: torch.Tensor) -> None:
+    if checks_enabled() and not bool((t0[:, 2] > 0).all()):
+        raise ValueError(f"expected a positive reference depth t0[:, 2], got minimum {float(t0[:, 2].min()):.3g}")
 
 
 def _per_point(x, name: str, like: torch.Tensor) -> torch.Tensor:
@@ -324,8 +335,7 @@ def camera_features(points, t0, kind: str = "geo6d", *, mask=None, exact: bool =
         return _zero_invalid(points, mask)
     if kind == "offset":
         return _zero_invalid(points - t0[:, None, :], mask)
-    if not bool((t0[:, 2] > 0).all()):
-        raise ValueError(f"expected a positive reference depth t0[:, 2], got minimum {float(t0[:, 2].min()):.3g}")
+    _positive_reference_depth(t0)
     d = _safe_depth(points, mask)[..., None]  # (B, N, 1)
     d0 = t0[:, None, 2:3]  # (B, 1, 1)
     dx = points[..., 0:1] / d - t0[:, None, 0:1] / d0
@@ -377,8 +387,7 @@ def object_targets(points, R, t, t0, kind: str = "geo6d", *, mask=None) -> torch
     a0 = torch.einsum("bj,bjk->bk", t0 - t, R)[:, None, :]
     if kind == "offset":
         return _zero_invalid(a - a0, mask)
-    if not bool((t0[:, 2] > 0).all()):
-        raise ValueError(f"expected a positive reference depth t0[:, 2], got minimum {float(t0[:, 2].min()):.3g}")
+    _positive_reference_depth(t0)
     d = _safe_depth(points, mask)[..., None]
     return _zero_invalid(a / d - a0 / t0[:, None, 2:3], mask)
 
@@ -480,18 +489,19 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None) -> TorchPoseSolutio
     mask = _mask(mask, points)
     t0 = _batch_vec(t0, "t0", points)
     dabc = _per_point(dabc, "dabc", points)
-    if not bool(torch.isfinite(dabc[mask]).all()):
+    check = checks_enabled()
+    if check and not bool(torch.isfinite(dabc[mask]).all()):
         raise ValueError("expected finite values in 'dabc' where mask is True, got non-finite entries")
     w = mask.to(points.dtype)
     if weights is not None:
         weights = _float_tensor(weights, "weights")
         if tuple(weights.shape) != tuple(mask.shape):
             raise ValueError(f"expected 'weights' of shape {tuple(mask.shape)}, got shape {tuple(weights.shape)}")
-        wv = weights[mask]
-        if not bool(torch.isfinite(wv).all()) or bool((wv < 0).any()):
+        wv = weights[mask] if check else None
+        if check and (not bool(torch.isfinite(wv).all()) or bool((wv < 0).any())):
             raise ValueError("expected finite non-negative 'weights' where mask is True")
         w = torch.where(mask, weights.to(points.dtype), torch.zeros_like(w))
-    if bool((w.sum(1) <= 0).any()):
+    if check and bool((w.sum(1) <= 0).any()):
         raise ValueError("expected a positive total weight per row, got a row with zero weight")
     q = _zero_invalid(dabc, mask)
     u = _uv(points, t0, mask)
@@ -510,7 +520,7 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None) -> TorchPoseSolutio
     U, sv, Vh = torch.linalg.svd(M)
     # the numpy twin's rule: a rotation is unique only for rank(M) ≥ 2
     bad = ~(sv[:, 1] > 1e-12 * sv[:, 0].clamp_min(1e-300)) | (sv[:, 0] == 0)
-    if bool(bad.any()):
+    if check and bool(bad.any()):
         rows = torch.nonzero(bad).flatten().tolist()
         raise ValueError(f"degenerate configuration in rows {rows}: rank(M) < 2 (collinear or coincident points / "
                          f"ΔABC), the rotation is not unique; singular values of M: {sv[bad].tolist()}")

@@ -157,7 +157,9 @@ class Geo6DLoss(torch.nn.Module):
     batch dict with ``R`` (B,3,3), ``t`` (B,3), ``model_points`` (B,M,3),
     ``symmetric`` (B,) and, for the Geo head, ``geo_target`` (B,N,3) and
     ``mask`` (B,N); returns ``(loss, logs)`` where ``logs`` holds floats:
-    ``loss``, ``add_s``, ``geo``, ``rot_part``, ``trans_part``, ``cross_part``.
+    ``loss``, ``add_s``, ``geo``, ``rot_part``, ``trans_part``, ``cross_part``
+    (detached 0-d tensors under ``torch.compile``, which compiles it with
+    ``fullgraph=True``: see :func:`geo6d.nn.functional.checks_enabled`).
     """
 
     def __init__(self, lambda_geo: float = 1.0, *, score_weight: float = 0.01, pixels: int = 48,
@@ -187,21 +189,23 @@ class Geo6DLoss(torch.nn.Module):
                 pts = pts[:, : self.model_points]  # surface samples in random order: a random subset
             loss, pix_add = dense_loss(out.R_pix, out.t_pix, out.score, batch["mask"], batch["R"], batch["t"], pts,
                                        batch["symmetric"], pixels=self.pixels, score_weight=self.score_weight)
-            logs = {"add_s": float(pix_add.detach())}
+            logs = {"add_s": pix_add}
             if out.dabc is not None:
                 g = geo_squared_loss(out.dabc, batch["geo_target"], batch["mask"])
                 loss = loss + self.lambda_geo * g
-                logs["geo"] = float(g.detach())
+                logs["geo"] = g
         else:
             pose = add_s(out.R, out.t, batch["R"], batch["t"], batch["model_points"], batch["symmetric"])
             loss = pose.mean()
-            logs = {"add_s": float(pose.detach().mean())}
+            logs = {"add_s": pose.mean()}
             if out.dabc is not None:
                 g = geo_loss(out.dabc, batch["geo_target"], batch["mask"]).mean()
                 loss = loss + self.lambda_geo * g
-                logs["geo"] = float(g.detach())
+                logs["geo"] = g
         with torch.no_grad():
             parts = add_loss_decomposition(out.R, out.t, batch["R"], batch["t"], batch["model_points"])
-        logs.update(rot_part=float(parts["rotation"].mean()), trans_part=float(parts["translation"].mean()),
-                    cross_part=float(parts["cross"].mean()), loss=float(loss.detach()))
-        return loss, logs
+        logs.update(rot_part=parts["rotation"].mean(), trans_part=parts["translation"].mean(),
+                    cross_part=parts["cross"].mean(), loss=loss)
+        # floats in eager mode; detached 0-d tensors while compiled (a float is a host sync: a graph break)
+        as_log = float if checks_enabled() else (lambda x: x)
+        return loss, {k: as_log(v.detach()) for k, v in logs.items()}

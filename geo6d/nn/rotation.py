@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import torch
 
+from .functional import checks_enabled
+
 __all__ = [
     "REPRESENTATIONS",
     "rotation_dim",
@@ -118,7 +120,7 @@ def ray_rotation(t0: torch.Tensor) -> torch.Tensor:
     """
     if not isinstance(t0, torch.Tensor) or t0.ndim != 2 or t0.shape[-1] != 3:
         raise ValueError(f"expected 't0' as a (B, 3) tensor, got {tuple(getattr(t0, 'shape', ()))}")
-    if not bool((t0[:, 2] > 0).all()):
+    if checks_enabled() and not bool((t0[:, 2] > 0).all()):
         raise ValueError(f"expected t0[:, 2] > 0 (in front of the camera), got minimum {float(t0[:, 2].min()):.3g}")
     n = t0 / t0.norm(dim=-1, keepdim=True)
     zero = torch.zeros_like(n[:, 0])
