@@ -283,3 +283,36 @@ def test_crop_rule_of_every_benchmark():
                                                                         g.min_pixels)
     r = crop_rule(TrainConfig(benchmark="ycbv", data={"root": "/nowhere", "n_points": 99, "obj_ids": [2]}))
     assert (r.host, r.n_points, r.ycbv_root, r.models_dir, r.object_ids) == ("global", 99, "/nowhere", None, (2,))
+
+
+@pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed unavailable")
+def test_ddp_two_ranks_stream_the_frames(tmp_path):
+    import subprocess
+    import sys
+
+    from geo6d.nn.train import load_checkpoint
+
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m",
+           "geo6d.nn.cli", *_train_args(out, "--workers", "1", "--save-rank-weights")]
+    res = subprocess.run(cmd, cwd=Path(__file__).resolve().parents[1], env={**os.environ, "OMP_NUM_THREADS": "1"},
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    w0, w1 = load_checkpoint(out / "weights_rank0.pt"), load_checkpoint(out / "weights_rank1.pt")
+    assert all(torch.equal(w0[k], w1[k]) for k in w0), "DDP ranks diverged"
+    assert load_checkpoint(out / "checkpoint.pt")["epoch"] == 2
+
+
+def test_train_cli_ycbv_image_set(tmp_path):
+    if not (YCBV / "data" / "0000" / "000001-depth.png").is_file():
+        pytest.skip("YCB-Video frames absent")
+    image_set = tmp_path / "frames.txt"
+    image_set.write_text("data/0000/000001\n\ndata_syn/000000\n")
+    out = tmp_path / "ycbv"
+    assert geo6d_main(["train", "--ycbv-root", str(YCBV), "--image-set", str(image_set), "--epochs", "1",
+                       "--batch-size", "3", "--width", "8", "--hidden", "16", "--n-points", "32", "--threads", "1",
+                       "--no-plots", "--no-progress", "--out", str(out)]) == 0
+    assert json.loads((out / "config.json").read_text())["data"]["image_set"] == str(image_set)
+    empty = tmp_path / "empty.txt"
+    empty.write_text("\n")
+    assert geo6d_main(["train", "--ycbv-root", str(YCBV), "--image-set", str(empty), "--out", str(out / "e")]) == 2
