@@ -236,8 +236,9 @@ def test_train_cli_real_flag_without_root(tmp_path, capsys):
     assert "expected --bop-root or --ycbv-root with --scene" in capsys.readouterr().err
 
 
-def test_eval_score_and_show_a_dense_checkpoint_trained_on_bop_frames(tmp_path, bop):
-    """The README's worked example in small: train on the frames, eval → BOP CSV, score it, draw it."""
+def test_eval_of_a_dense_checkpoint_trained_on_bop_frames(tmp_path, bop):
+    """geo6d eval cuts the frames by the training crop rule (score and show of its CSV: the README's
+    worked example, tests/test_readme_example.py)."""
     from geo6d.data.bop import read_results
     from geo6d.nn.evaluate_real import crop_rule
     from geo6d.nn.train import TrainConfig
@@ -259,14 +260,6 @@ def test_eval_score_and_show_a_dense_checkpoint_trained_on_bop_frames(tmp_path, 
     assert {r["gt_index"]: r["n_used"] for r in records} == used
     rows = read_results(csv)
     assert len(rows) == 8 and {r.obj_id for r in rows} == {1, 5, 6, 8, 9, 10, 11, 12}
-    score = tmp_path / "score.json"
-    assert geo6d_main(["score", str(csv), "--bop-root", str(LMO), "--mask-dir", "mask_visib_derived", "--no-vsd",
-                       "--no-progress", "--out", str(score)]) == 0
-    assert score.is_file()
-    png = tmp_path / "show.png"
-    assert geo6d_main(["show", "--bop-root", str(LMO), "--scene", "2", "--image", "3", "--results", str(csv),
-                       "--out", str(png)]) == 0
-    assert png.stat().st_size > 10_000
 
 
 def test_crop_rule_of_every_benchmark():
