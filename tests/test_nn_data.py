@@ -105,6 +105,9 @@ def test_global_item_is_a_seeded_subset_of_the_reader_sample(bop):
         np.testing.assert_array_equal(it["roi"], [x, y, x + w - 1, y + h - 1])
         np.testing.assert_allclose(it["t"], inst.t)
         assert it["diameter"] == pytest.approx(inst.diameter) and it["model_points"].shape == (512, 3)
+        np.testing.assert_allclose(it["symmetries"], inst.symmetries, atol=1e-6)
+        # eggbox (10) and glue (11) carry models_info symmetries: more than the identity
+        assert (it["symmetries"].shape[0] > 1) == (k.obj_id in (10, 11)) == it["symmetric"]
     a, b = ds[0], ds[0]
     np.testing.assert_array_equal(a["points"], b["points"])  # deterministic
     ds.set_epoch(1)
@@ -137,7 +140,8 @@ def test_collate_pads_and_drops_invalid_items():
     def item(n, valid=True, obj=1):
         return {"points": np.full((n, 3), 0.5, np.float32), "mask": np.ones(n, bool),
                 "rgb": np.full((n, 3), 0.25, np.float32), "roi": np.arange(4.0), "K": np.eye(3), "R": np.eye(3),
-                "t": np.array([0, 0, 1.0]), "model_points": np.zeros((5, 3), np.float32), "symmetric": False,
+                "t": np.array([0, 0, 1.0]), "model_points": np.zeros((5, 3), np.float32), "symmetric": obj == 2,
+                "symmetries": np.stack([np.eye(4, dtype=np.float32)] * obj),
                 "diameter": 0.1, "obj_id": obj, "scene_id": 2, "im_id": 3, "gt_index": obj, "index": obj,
                 "valid": valid}
 
@@ -146,6 +150,7 @@ def test_collate_pads_and_drops_invalid_items():
     assert b["mask"].tolist() == [[True] * 3 + [False] * 2, [True] * 5]
     assert b["points"][0, 3:].eq(1.0).all() and b["rgb"][0, 3:].eq(0.0).all()
     assert b["obj_id"].tolist() == [1, 2] and b["diameter"].dtype == torch.float64
+    assert b["symmetries"].shape == (2, 2, 4, 4) and b["n_symmetries"].tolist() == [1, 2]
     assert collate([item(3, valid=False)]) is None
 
 

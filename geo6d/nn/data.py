@@ -195,7 +195,8 @@ class PoseDataset(torch.utils.data.Dataset):
     with_rgb : read colour (False: ``rgb`` is 0)
 
     Items are dicts of numpy arrays: ``points``, ``mask``, ``rgb``, ``roi``, ``K`` (3, 3),
-    ``R`` (3, 3), ``t`` (3,), ``model_points`` (model_points, 3), ``symmetric``, ``diameter``,
+    ``R`` (3, 3), ``t`` (3,), ``model_points`` (model_points, 3), ``symmetric``, ``symmetries``
+    (S, 4, 4) metres (identity first; BOP's discretised symmetries, YCB-V: the identity), ``diameter``,
     ``obj_id``, ``scene_id`` (−1 when None), ``im_id``, ``gt_index``, ``index`` and ``valid``
     (False when the reader skipped the instance; then ``skip`` says why).
     """
@@ -334,7 +335,8 @@ class PoseDataset(torch.utils.data.Dataset):
         inst = next((x for x in insts if x.gt_index == key.gt_index), None)
         model = self.reader.model(key.obj_id)
         item = {"R": self.R[i].copy(), "t": self.t[i].copy(), "model_points": self.model_points(key.obj_id),
-                "symmetric": bool(model.symmetric), "diameter": float(model.diameter), "obj_id": key.obj_id,
+                "symmetric": bool(model.symmetric), "symmetries": np.asarray(model.symmetries, np.float32),
+                "diameter": float(model.diameter), "obj_id": key.obj_id,
                 "scene_id": -1 if key.scene_id is None else int(key.scene_id), "im_id": int(key.im_id),
                 "gt_index": int(key.gt_index), "index": i}
         if inst is None:
@@ -376,7 +378,9 @@ def collate(items: Sequence[dict]) -> dict | None:
 
     ``points`` (B, N, 3) / ``rgb`` (B, N, 3) / ``mask`` (B, N) padded to the largest N (points with
     1.0, colour 0, ``mask = False``), ``roi`` (B, 4), ``K`` (B, 3, 3), ``R`` (B, 3, 3), ``t`` (B, 3),
-    ``model_points`` (B, M, 3) float32; ``diameter`` (B,) float64; ``symmetric`` (B,) bool; ``obj_id``,
+    ``model_points`` (B, M, 3) float32; ``symmetries`` (B, S, 4, 4) float32 padded with the identity
+    (a min over symmetries is unchanged by it) and ``n_symmetries`` (B,); ``diameter`` (B,) float64;
+    ``symmetric`` (B,) bool; ``obj_id``,
     ``scene_id``, ``im_id``, ``gt_index``, ``index`` (B,) int64; ``dropped`` the number of invalid items.
     """
     keep = [it for it in items if it["valid"]]
@@ -395,6 +399,11 @@ def collate(items: Sequence[dict]) -> dict | None:
     out = {name: torch.as_tensor(np.stack([pad(name, it) for it in keep])) for name in ("points", "rgb", "mask")}
     out["points"], out["rgb"] = out["points"].float(), out["rgb"].float()
     out.update({name: f32(name) for name in ("roi", "K", "R", "t", "model_points")})
+    S = max(it["symmetries"].shape[0] for it in keep)
+    eye = np.eye(4, dtype=np.float32)
+    out["symmetries"] = torch.as_tensor(np.stack([np.concatenate([it["symmetries"], np.broadcast_to(
+        eye, (S - it["symmetries"].shape[0], 4, 4))]) for it in keep]))
+    out["n_symmetries"] = torch.tensor([it["symmetries"].shape[0] for it in keep], dtype=torch.int64)
     out["diameter"] = torch.tensor([it["diameter"] for it in keep], dtype=torch.float64)
     out["symmetric"] = torch.tensor([it["symmetric"] for it in keep], dtype=torch.bool)
     for name in ("obj_id", "scene_id", "im_id", "gt_index", "index"):
