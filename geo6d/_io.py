@@ -1,18 +1,67 @@
 """Atomic file writes: the one place that owns them (a reader never sees a half-written file;
-a write killed midway leaves the old file, plus at most a ``.<name>.tmp<pid>`` beside it)."""
+a write killed midway leaves the old file, plus at most a ``.<name>.geo6d-tmp<pid>`` beside it,
+which the next write of that file, or :func:`remove_stale_temporaries`, removes once process
+``<pid>`` is gone)."""
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "save_figure"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "save_figure", "remove_stale_temporaries", "temporary_name"]
+
+_TMP_TAG = ".geo6d-tmp"
+#: ``.<name>.geo6d-tmp<pid>``, and ``.<name>.tmp<pid>`` of the releases before the tag
+_TMP_RE = re.compile(r"^\.(?P<name>.+?)(?:\.geo6d-tmp|\.tmp)(?P<pid>\d+)$")
+
+
+def temporary_name(path: str | os.PathLike, pid: int | None = None) -> Path:
+    """The temporary file :func:`atomic_write_bytes` writes ``path`` through in process ``pid``."""
+    path = Path(path)
+    return path.with_name(f".{path.name}{_TMP_TAG}{os.getpid() if pid is None else int(pid)}")
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # exists (another user's) or cannot tell: leave its file alone
+    return True
+
+
+def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
+    """Remove the temporaries that writes killed midway left (their process is gone).
+
+    ``path`` is a file (its own temporaries) or a folder (every temporary in it); a
+    temporary of a live process (a concurrent writer) is kept.  Returns the removed paths.
+    """
+    path = Path(path)
+    folder, name = (path, None) if path.is_dir() else (path.parent, path.name)
+    if not folder.is_dir():
+        return []
+    removed = []
+    for entry in folder.iterdir():
+        m = _TMP_RE.match(entry.name)
+        if m is None or (name is not None and m["name"] != name) or _alive(int(m["pid"])):
+            continue
+        try:
+            entry.unlink()
+            removed.append(entry)
+        except FileNotFoundError:  # another process cleaned it first
+            pass
+    return removed
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` via a temporary file in the same folder, fsync and ``os.replace``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    remove_stale_temporaries(path)
+    tmp = temporary_name(path)
     try:
         with open(tmp, "wb") as fh:
             fh.write(data)

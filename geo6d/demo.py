@@ -73,6 +73,8 @@ def run_core_demo(seed: int = 0, out=print) -> bool:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.seed < 0:  # numpy's generators take seeds ≥ 0: fail before the demo starts, not halfway
+        raise ValueError(f"expected a non-negative --seed, got {args.seed}")
     t_start = time.perf_counter()
     print("== geo6d demo: Geo6D features, the corrected identity and its closed-form pose ==")
     ok = run_core_demo(args.seed)
@@ -93,7 +95,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="the main job on embedded data (no arguments needed)")
+    p = subparsers.add_parser("demo")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-study", action="store_true", help="skip the quick training study")
     p.set_defaults(func=_run)

@@ -320,7 +320,8 @@ def test_load_or_generate_repairs_damaged_cache(tmp_path):
             (folder / "gap_depth.roi.npy").unlink()
         with pytest.raises(ValueError, match="expected"):
             L.load(folder)
-        again = L.load_or_generate(cfg, cache_dir=tmp_path)
+        with pytest.warns(RuntimeWarning, match="damaged render cache"):
+            again = L.load_or_generate(cfg, cache_dir=tmp_path)
         for k in L._FIELDS:
             np.testing.assert_array_equal(getattr(again["train"], k), getattr(first["train"], k))
         L.load(folder)  # repaired on disk too

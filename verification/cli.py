@@ -26,8 +26,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from .pipeline import run_all
 
+    if args.data is not None and not Path(args.data).is_dir():  # before the ~10 s of synthetic checks
+        raise ValueError(f"expected --data as the shared data folder (with lmo/, ycbv_original/), got {args.data}, "
+                         "which is not a folder")
+    if args.seed < 0:
+        raise ValueError(f"expected a non-negative --seed, got {args.seed}")
     report = run_all(args.data, seed=args.seed, fault=args.inject_fault,
                      checks=None if not args.only else tuple(args.only))
     print(report.format(color=False if args.no_color else None))
@@ -41,8 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """Add the ``verify`` subcommand to the ``geo6d`` CLI."""
-    p = subparsers.add_parser("verify", help="check the geometry against closed forms, Open3D and sympy",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = subparsers.add_parser("verify", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(p)
     p.set_defaults(func=run)
 
@@ -51,7 +57,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m verification", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except ValueError as exc:  # bad input, one line (as geo6d verify)
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,7 +27,7 @@ __all__ = ["register", "run_features", "write_npz_atomic"]
 def register(subparsers) -> None:
     """Add the ``features`` sub-command to the ``geo6d`` CLI."""
     p = subparsers.add_parser(
-        "features", help="write one frame's Geo6D samples (BOP or YCB-Video)",
+        "features",
         description="Geo6D inputs and targets for every visible instance of one RGB-D frame.")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--bop-root", metavar="DIR", help="BOP dataset folder (with models/ and the split folders)")

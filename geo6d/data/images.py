@@ -58,7 +58,11 @@ class UnitSlipError(DataFileError):
 
 
 def _open_image(path: str | os.PathLike, what: str):
-    from PIL import Image, UnidentifiedImageError
+    try:
+        from PIL import Image, UnidentifiedImageError
+    except ModuleNotFoundError as exc:  # a core install: name the extra (geo6d.cli says it in one line too)
+        raise ModuleNotFoundError("reading dataset images (BopDataset, YcbvDataset) needs Pillow: "
+                                  "pip install 'geo6d[data]'", name="PIL") from exc
 
     path = os.fspath(path)
     if not os.path.isfile(path):

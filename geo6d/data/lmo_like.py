@@ -82,6 +82,7 @@ import os
 import shutil
 import time
 import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 import numpy as np
@@ -976,8 +977,7 @@ def load_or_generate(cfg: LmoLikeConfig | None = None, cache_dir: str | os.PathL
                 raise ValueError(f"expected the config of {cfg.key()}, got another one in {folder}")
             return load(folder, mmap=True)
         except (ValueError, OSError, TypeError, AttributeError) as exc:
-            if verbose:
-                print(f"[lmo_like] damaged cache {folder} ({exc}); rendering again")
+            warnings.warn(f"damaged render cache {folder}, rendering it again ({exc})", RuntimeWarning, stacklevel=2)
     t0 = time.perf_counter()
     stats: dict = {}
     splits = generate(cfg, progress=progress, stats=stats, workers=workers)

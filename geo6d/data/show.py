@@ -340,7 +340,7 @@ def _best_estimates(rows, gts) -> list:
 def register(subparsers) -> None:
     """Add the ``show`` sub-command to the ``geo6d`` CLI."""
     p = subparsers.add_parser(
-        "show", help="draw GT and estimated poses of one BOP frame over its RGB image (PNG)",
+        "show",
         description="A PNG of one BOP frame with the ground-truth (green) and estimated (magenta, dashed) "
                     "model outlines and the object names. Needs no depth.")
     p.add_argument("--bop-root", metavar="DIR", required=True, help="BOP dataset folder")

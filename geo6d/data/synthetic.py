@@ -30,6 +30,8 @@ import hashlib
 import json
 import os
 import time
+import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -356,12 +358,20 @@ def save(splits: dict[str, PoseData], path: str | os.PathLike, cfg: SyntheticCon
 
 
 def load(path: str | os.PathLike) -> dict[str, PoseData]:
-    """Read a file written by :func:`save` (no pickle)."""
-    with np.load(path, allow_pickle=False) as z:
-        table = {k: z[f"table.{k}"] for k in _TABLE}
-        K = z["K"]
-        names = sorted({k.split(".")[0] for k in z.files if "." in k and not k.startswith("table.")})
-        return {s: PoseData(**{k: z[f"{s}.{k}"] for k in _FIELDS}, K=K, **table) for s in names}
+    """Read a file written by :func:`save` (no pickle).
+
+    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` for a damaged or foreign one."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            table = {k: z[f"table.{k}"] for k in _TABLE}
+            K = z["K"]
+            names = sorted({k.split(".")[0] for k in z.files if "." in k and not k.startswith("table.")})
+            return {s: PoseData(**{k: z[f"{s}.{k}"] for k in _FIELDS}, K=K, **table) for s in names}
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, KeyError, ValueError, EOFError, OSError) as exc:
+        raise ValueError(f"expected an .npz written by geo6d.data.synthetic.save, got {path}, which is damaged "
+                         f"or another file ({type(exc).__name__}: {exc})") from exc
 
 
 def load_or_generate(cfg: SyntheticConfig | None = None, cache_dir: str | os.PathLike | None = None,
@@ -376,7 +386,10 @@ def load_or_generate(cfg: SyntheticConfig | None = None, cache_dir: str | os.Pat
         cache_dir = os.environ.get("GEO6D_CACHE", Path.home() / ".cache" / "geo6d")
     path = Path(cache_dir) / f"synthetic-{cfg.key()}.npz"
     if path.is_file():
-        return load(path)
+        try:
+            return load(path)
+        except ValueError as exc:  # e.g. truncated by a full disk or a copy: render it again
+            warnings.warn(f"damaged render cache {path}, rendering it again ({exc})", RuntimeWarning, stacklevel=2)
     t0 = time.perf_counter()
     splits = generate(cfg, progress=progress)
     save(splits, path, cfg)

@@ -29,10 +29,8 @@ _TRAIN_FLAGS = ("epochs", "batch_size", "lr", "seed", "device", "threads", "trai
 
 
 def _add_model_flags(p: argparse.ArgumentParser) -> None:
-    from .regressor import ABLATIONS
-
     g = p.add_argument_group("model (ablation switches; default: full Geo6D)")
-    g.add_argument("--row", choices=list(ABLATIONS), help="start from this ablation row of Tables 5-6")
+    g.add_argument("--row", help="start from this ablation row of Tables 5-6 (geo6d.nn.regressor.ABLATIONS)")
     g.add_argument("--inputs", choices=("geo6d", "offset", "absolute"))
     g.add_argument("--dd0", dest="dd0", action="store_true", default=None, help="add the d·d0 channel (any inputs)")
     g.add_argument("--no-dd0", dest="dd0", action="store_false", default=None, help="drop the d·d0 channel")
@@ -127,6 +125,8 @@ def config_from_args(args):
     base = json.loads(Path(args.config).read_text()) if getattr(args, "config", None) else {}
     model = dict(base.get("model", {}))
     if getattr(args, "row", None):
+        if args.row not in ABLATIONS:
+            raise ValueError(f"expected --row from {list(ABLATIONS)}, got {args.row!r}")
         model.update(ABLATIONS[args.row])
     for flag in ("dd0", "t0_over_dd0", "exact_kappa", "rgb", "geo_head"):
         if getattr(args, flag, None) is not None:
@@ -176,9 +176,11 @@ def _cmd_eval(args) -> int:
 
     from .batches import make_source
     from .._io import atomic_write_text
+    from .ddp import check_device
     from .train import (accuracy_curve, evaluate, load_data,
                         model_from_checkpoint, plot_accuracy_curves)
 
+    check_device(args.device)
     if getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None):
         from .evaluate_real import main_from_args
 
@@ -216,6 +218,10 @@ def _cmd_eval(args) -> int:
 def _cmd_study(args) -> int:
     from .study import StudyConfig, find_lmo_root, render_readme, run_study
 
+    if args.device is not None:
+        from .ddp import check_device
+
+        check_device(args.device)
     if args.render_readme:
         src = Path(args.results or Path(args.out or "docs/study") / "results.json")
         if not src.is_file():
@@ -255,8 +261,7 @@ def _cmd_study(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``train``, ``eval`` and ``study`` to the main CLI's subparsers."""
-    p = subparsers.add_parser("train", help="train a Geo6D regressor (synthetic benchmark or real BOP / YCB-V frames)",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = subparsers.add_parser("train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", help="TrainConfig JSON file")
     p.add_argument("--out", help="output folder (metrics, checkpoint, plots)")
     p.add_argument("--epochs", type=int)
@@ -276,7 +281,7 @@ def register(subparsers) -> None:
     _add_real_flags(p)
     p.set_defaults(func=_cmd_train)
 
-    e = subparsers.add_parser("eval", help="evaluate a checkpoint (ADD(S) accuracy, accuracy-threshold curve)")
+    e = subparsers.add_parser("eval")
     e.add_argument("checkpoint")
     e.add_argument("--split", nargs="+", help="splits to evaluate (default: every split but train)")
     e.add_argument("--pose-source", choices=("head", "solver", "fused"), help="default: the model's config")
@@ -315,8 +320,7 @@ def register(subparsers) -> None:
                    "diameter) as PNGs next to the report (with --bop-root)")
     e.set_defaults(func=_cmd_eval)
 
-    s = subparsers.add_parser("study", help="the paper's ablation study: tune, train the rows over seeds, "
-                              "paired intervals, the tables (geo6d.nn.study)")
+    s = subparsers.add_parser("study")
     s.add_argument("--quick", action="store_true", help="the Table 5 ladder, 3 seeds, 10 %% data (≤ 15 min, 2 CPUs)")
     s.add_argument("--out", help="output folder (default runs/study or runs/study-quick)")
     s.add_argument("--seeds", type=int, nargs="+")

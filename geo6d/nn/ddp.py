@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-__all__ = ["DistInfo", "init", "shutdown", "shard", "all_reduce_sums", "barrier", "broadcast_object"]
+__all__ = ["DistInfo", "check_device", "init", "shutdown", "shard", "all_reduce_sums", "barrier", "broadcast_object"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,25 @@ class DistInfo:
     @property
     def distributed(self) -> bool:
         return self.world_size > 1
+
+
+def check_device(device) -> torch.device:
+    """``device`` as a ``torch.device`` this machine has; ``ValueError`` otherwise (a CUDA
+    device without CUDA, an index past the devices, a name torch does not know)."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError) as exc:
+        raise ValueError(f"expected 'device' as cpu, cuda or cuda:N, got {device!r}") from exc
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            why = "this torch is a CPU-only build" if torch.version.cuda is None else "no CUDA device is visible"
+            raise ValueError(f"expected 'device' cpu here ({why}), got {device!r}")
+        if dev.index is not None and dev.index >= n:
+            raise ValueError(f"expected 'device' cuda:0 … cuda:{n - 1}, got {device!r}")
+    elif dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"expected 'device' cpu here (MPS is not available), got {device!r}")
+    return dev
 
 
 def init(device: str = "cpu") -> DistInfo:

@@ -221,7 +221,7 @@ def run_job(spec: dict) -> dict:
     from geo6d.data.synthetic import load_benchmark
 
     from .batches import make_source
-    from .train import TrainConfig, evaluate, train
+    from .train import CHECKPOINT, TrainConfig, evaluate, train
 
     tc = TrainConfig.from_dict(spec["train"])
     run_dir = Path(tc.out_dir)
@@ -238,7 +238,7 @@ def run_job(spec: dict) -> dict:
     torch.set_num_threads(int(tc.threads or 1))
     t0 = time.perf_counter()
     data = load_benchmark(tc.benchmark, tc.data, tc.cache_dir)
-    res = train(tc, resume=True, data=data, verbose=False)
+    res = train(tc, resume=(run_dir / CHECKPOINT).is_file(), data=data, verbose=False)  # a killed run goes on
     model = res["model"]
     out = {"key": key, "history": res["history"]}
     for source in spec["pose_sources"]:

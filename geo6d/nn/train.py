@@ -20,6 +20,7 @@ loss per epoch — the paper's Fig. 3) and ``accuracy_threshold.png``.
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import os
@@ -37,7 +38,7 @@ from .losses import Geo6DLoss
 from .batches import make_source
 from .regressor import build_regressor
 from .._config import DictConfig
-from .._io import atomic_write_bytes, atomic_write_text, save_figure
+from .._io import atomic_write_bytes, atomic_write_text, remove_stale_temporaries, save_figure
 
 __all__ = ["TrainConfig", "train", "evaluate", "load_checkpoint", "load_data", "accuracy_curve",
            "CHECKPOINT", "plot_loss_balance", "plot_accuracy_curves"]
@@ -97,6 +98,9 @@ class TrainConfig(DictConfig):
             self.data = RealDataConfig.from_dict({**self.data, "kind": self.benchmark}).to_dict()  # validates
         elif mc.host == "dense" and self.benchmark != "lmo_like" and self.data_path is None:
             raise ValueError(f"expected benchmark 'lmo_like' (image grids) for the dense host, got {self.benchmark!r}")
+        n_train = self.data.get("n_train", 1) if self.benchmark in BENCHMARKS and self.data_path is None else 1
+        if isinstance(n_train, (int, np.integer)) and n_train < 1:
+            raise ValueError(f"expected a positive data 'n_train' (--n-train) to train on, got {n_train}")
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
             raise ValueError(f"expected 'workers' as an integer ≥ 0, got {self.workers!r}")
         if not 0 < float(self.train_fraction) <= 1:
@@ -127,8 +131,20 @@ def _save_checkpoint(path: Path, state: dict) -> None:
 
 
 def load_checkpoint(path, map_location="cpu") -> dict:
-    """A checkpoint dict, read with ``weights_only=True`` (tensors and plain containers only)."""
-    return torch.load(path, map_location=map_location, weights_only=True)
+    """A checkpoint dict, read with ``weights_only=True`` (tensors and plain containers only).
+
+    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` for one that is not a
+    ``torch.save`` file (torch's unpickler fails on foreign bytes with assorted exceptions)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(errno.ENOENT, "expected a checkpoint file, got no such file", str(path))
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except OSError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, IndexError, EOFError, ...
+        raise ValueError(f"expected a checkpoint written by geo6d train (torch.save), got {path}, which "
+                         f"torch.load cannot read ({type(exc).__name__}: {exc})") from exc
 
 
 def _write_metrics(out: Path, history: list[dict]) -> None:
@@ -300,9 +316,22 @@ def _set_determinism(cfg: TrainConfig) -> None:
 def config_differences(cfg: TrainConfig, saved: dict) -> list[str]:
     """The fields of ``cfg`` that a run saved with config ``saved`` cannot be resumed across
     (everything but ``epochs``, ``progress``, ``threads`` and ``plots``)."""
-    mine = cfg.to_dict()
+    mine, saved = _resolve_paths(cfg.to_dict()), _resolve_paths(saved)
     return sorted(k for k in mine if k not in ("epochs", "progress", "threads", "plots")
                   and json.dumps(mine[k], default=list) != json.dumps(saved.get(k), default=list))
+
+
+def _resolve_paths(d: dict) -> dict:
+    """``d`` with its folder / file fields as resolved absolute paths (``r/``, ``r`` and
+    ``/abs/r`` name one folder), those of its ``data`` dict too."""
+    def norm(v):
+        return str(Path(v).expanduser().resolve()) if isinstance(v, (str, os.PathLike)) and str(v) else v
+
+    out = {k: norm(v) if k in ("out_dir", "cache_dir", "data_path") else v for k, v in d.items()}
+    if isinstance(out.get("data"), dict):
+        out["data"] = {k: norm(v) if k in ("root", "models_dir", "targets", "image_set") else v
+                       for k, v in out["data"].items()}
+    return out
 
 
 def train_step(net, model: Geo6D, loss_fn: Geo6DLoss, opt: torch.optim.Optimizer, b: dict) -> dict:
@@ -329,13 +358,14 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     Parameters
     ----------
     cfg : TrainConfig
-    resume : continue from ``out_dir/checkpoint.pt`` when it exists (same config required,
-        ``epochs`` may grow)
+    resume : continue from ``out_dir/checkpoint.pt`` (same config required, paths compared
+        resolved, ``epochs`` may grow); a missing checkpoint is an error
     stop_after : stop after this many epochs *of this call* (as if killed after the checkpoint)
     data : pre-loaded splits (dict of PoseData) to skip :func:`load_data`
     save_rank_weights : every rank writes its final weights to ``weights_rank<r>.pt``
         (to check that DDP ranks end equal)
     """
+    ddp.check_device(cfg.device)
     _set_determinism(cfg)
     info = ddp.init(cfg.device)
     device = torch.device(f"cuda:{info.local_rank}" if str(cfg.device).startswith("cuda") and info.distributed
@@ -348,6 +378,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     tr = make_source(splits["train"], device, workers=cfg.workers)
     names = cfg.eval_splits if cfg.eval_splits is not None else [s for s in splits if s != "train"]
     evals = {s: make_source(splits[s], device) for s in names if s in splits and len(splits[s])}
+    if len(tr) == 0:
+        raise ValueError("expected training samples, got an empty train split (n_train = 0?)")
     train_idx = _train_indices(len(tr), cfg)
 
     torch.manual_seed(cfg.seed)
@@ -366,7 +398,11 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     history: list[dict] = []
     start = 0
     ck_path = out / CHECKPOINT
-    if resume and ck_path.is_file():
+    if resume and not ck_path.is_file():
+        raise ValueError(f"expected a checkpoint to resume at {ck_path}, got none (leave out --resume to start afresh)")
+    if info.is_main:
+        remove_stale_temporaries(out)  # the half-written files of an earlier run killed while writing them
+    if resume:
         ck = load_checkpoint(ck_path, map_location=device)
         saved = json.loads(ck["config"])
         diff = config_differences(cfg, saved)
@@ -463,6 +499,9 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
 def model_from_checkpoint(path, map_location="cpu") -> tuple[Geo6D, TrainConfig]:
     """Rebuild the trained model (eval mode) and its config from a checkpoint."""
     ck = load_checkpoint(path, map_location)
+    if not isinstance(ck, dict) or not {"model", "config"} <= set(ck):
+        raise ValueError(f"expected a checkpoint of geo6d train (with 'model' and 'config'), got {path} with "
+                         f"{sorted(ck) if isinstance(ck, dict) else type(ck).__name__}")
     cfg = TrainConfig.from_dict(json.loads(ck["config"]))
     model = build_regressor(cfg.model_config)
     model.load_state_dict(ck["model"])
