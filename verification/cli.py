@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"run only this group (repeatable): {', '.join(CHECKS)}")
     parser.add_argument("--details", action="store_true", help="print every row's detail line (fitness, RMSE, ...)")
     parser.add_argument("--no-color", action="store_true", help="plain table without ANSI colours")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar over the check groups (also off when stderr is not a terminal)")
     parser.add_argument("--inject-fault", choices=FAULTS, default=None,
                         help="self-test: corrupt the synthetic crops on purpose (the run must fail)")
 
@@ -36,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ValueError(f"expected a non-negative --seed, got {args.seed}")
     report = run_all(args.data, seed=args.seed, fault=args.inject_fault,
-                     checks=None if not args.only else tuple(args.only))
+                     checks=None if not args.only else tuple(args.only), progress=not args.no_progress)
     print(report.format(color=False if args.no_color else None))
     if args.details:
         print(report.details())

@@ -288,6 +288,7 @@ def register(subparsers) -> None:
     e.add_argument("--out", help="report JSON (default next to the checkpoint); a PNG curve beside it")
     e.add_argument("--device", default="cpu")
     e.add_argument("--threads", type=int)
+    e.add_argument("--no-progress", action="store_true", help="no progress bar (also off when stderr is not a terminal)")
     e.add_argument("--data", dest="data_path")
     e.add_argument("--cache-dir")
     r = e.add_argument_group(

@@ -24,7 +24,6 @@ import errno
 import io
 import json
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ from .batches import make_source
 from .regressor import build_regressor
 from .._config import DictConfig
 from .._io import atomic_write_bytes, atomic_write_text, remove_stale_temporaries, save_figure
+from .._progress import progress_bar
 
 __all__ = ["TrainConfig", "train", "evaluate", "load_checkpoint", "load_data", "accuracy_curve",
            "CHECKPOINT", "plot_loss_balance", "plot_accuracy_curves"]
@@ -435,10 +435,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
         bar = tr.batches([ddp.shard(order[i * cfg.batch_size : (i + 1) * cfg.batch_size], info)
                           for i in range(nb)], epoch)
         if cfg.progress and info.is_main:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(bar, total=nb, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False,
-                       disable=not sys.stderr.isatty())
+            bar = progress_bar(bar, total=nb, desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="batch", leave=False)
         steps = 0
         for b in bar:
             logs = train_step(net, model, loss_fn, opt, b)
