@@ -167,6 +167,8 @@ def test_core_install_help_and_extras(tmp_path):
     r = _run(["-c", _CORE, "--help"])
     assert r.returncode == 0, r.stderr
     assert all(name in r.stdout for name in COMMANDS) and "loaded: []" in r.stdout
+    r = _run(["-c", _CORE, "train", "--help"])  # the parser of a torch command needs no torch (geo6d.nn is lazy)
+    assert r.returncode == 0 and "--bop-root" in r.stdout and "'torch'" not in r.stdout.split("loaded:")[1], r.stderr
     r = _run(["-c", _CORE, "--version"])
     assert r.returncode == 0 and geo6d.__version__ in r.stdout
     for args, line in ((["train", "--epochs", "1", "--out", str(tmp_path / "r")],

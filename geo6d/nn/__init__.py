@@ -26,11 +26,36 @@ Minimal use with your own network::
 """
 from __future__ import annotations
 
-from . import functional
-from .head import GEO_TARGETS, POSE_SOURCES, Geo6D, Geo6DHead, Geo6DOutput, ModelConfig
-from .losses import Geo6DLoss, add, add_loss_decomposition, add_or_adds, add_s, adds, geo_loss
-from .regressor import ABLATIONS, TABLE5, TABLE6, PointNetBackbone, ablation_config, build_regressor
-from .rotation import matrix_to_rotation_6d, project_to_so3, quaternion_to_matrix, rotation_6d_to_matrix
+import importlib
+from typing import Any
+
+# Names resolved on first use (PEP 562): ``import geo6d.nn.cli`` (the command line's parser,
+# ``geo6d train --help``) must not import torch; ``from geo6d.nn import Geo6D`` does.
+_LAZY = {
+    "functional": (".functional", None),
+    **{n: (".head", n) for n in ("GEO_TARGETS", "POSE_SOURCES", "Geo6D", "Geo6DHead", "Geo6DOutput", "ModelConfig")},
+    **{n: (".losses", n) for n in ("Geo6DLoss", "add", "add_loss_decomposition", "add_or_adds", "add_s", "adds",
+                                   "geo_loss")},
+    **{n: (".regressor", n) for n in ("ABLATIONS", "TABLE5", "TABLE6", "PointNetBackbone", "ablation_config",
+                                      "build_regressor")},
+    **{n: (".rotation", n) for n in ("matrix_to_rotation_6d", "project_to_so3", "quaternion_to_matrix",
+                                     "rotation_6d_to_matrix")},
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module 'geo6d.nn' has no attribute {name!r}")
+    module, attr = _LAZY[name]
+    mod = importlib.import_module(module, __name__)
+    value = mod if attr is None else getattr(mod, attr)
+    globals()[name] = value  # resolved once
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "functional",
