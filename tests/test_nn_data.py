@@ -75,8 +75,10 @@ def test_bad_arguments(bop):
         PoseDataset(bop, "sparse")
     with pytest.raises(ValueError, match="expected 'visib_fract_min' in \\[0, 1\\]"):
         PoseDataset(bop, visib_fract_min=1.5)
-    with pytest.raises(ValueError, match="expected a positive integer 'n_points'"):
+    with pytest.raises(ValueError, match="expected 'n_points' >= 1, got 0"):
         PoseDataset(bop, n_points=0)
+    with pytest.raises(TypeError, match="expected an integer for 'grid_side'"):
+        PoseDataset(bop, grid_side=8.5)
     with pytest.raises(TypeError, match="expected 'reader' as a BopDataset"):
         PoseDataset("lmo")
     ds = PoseDataset(bop)

@@ -64,22 +64,8 @@ from geo6d.metrics.errors import (
     rotation_error_deg,
     translation_error,
 )
-from geo6d.metrics.bop19 import (
-    MSPD_PIXELS,
-    MSSD_FRACTIONS,
-    VSD_DELTA,
-    VSD_TAUS,
-    VSD_THRESHOLDS,
-    average_recall,
-    bop_recall,
-    depth_to_distance,
-    mspd,
-    mspd_thresholds,
-    mssd,
-    mssd_thresholds,
-    vsd,
-    vsd_visibility,
-)
+from geo6d.metrics import bop19
+from geo6d.metrics.bop19 import *  # noqa: F401,F403  (its __all__: mssd, mspd, vsd, bop_recall, ...)
 from geo6d.metrics.reporting import report
 from geo6d.metrics.scores import (
     Summary,
@@ -124,18 +110,5 @@ __all__ = [
     "AddLossParts",
     "add_loss_decomposition",
     "report",
-    "mssd",
-    "mspd",
-    "vsd",
-    "vsd_visibility",
-    "depth_to_distance",
-    "bop_recall",
-    "average_recall",
-    "mssd_thresholds",
-    "mspd_thresholds",
-    "MSSD_FRACTIONS",
-    "MSPD_PIXELS",
-    "VSD_TAUS",
-    "VSD_THRESHOLDS",
-    "VSD_DELTA",
+    *bop19.__all__,
 ]

@@ -41,6 +41,7 @@ from typing import Any, Iterable, NamedTuple, Sequence
 import numpy as np
 import torch
 
+from .. import _validate as V
 from .._config import DictConfig
 
 __all__ = ["RealDataConfig", "PoseDataset", "InstanceKey", "collate", "instance_input", "REAL_BENCHMARKS",
@@ -90,9 +91,7 @@ class RealDataConfig(DictConfig):
         if not self.root:
             raise ValueError("expected 'root', the dataset folder, got none")
         for name in ("n_points", "grid_side", "model_points", "min_points"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"expected a positive integer '{name}', got {v!r}")
+            setattr(self, name, V.positive_int(getattr(self, name), name))
         if self.grid_side < 4:
             raise ValueError(f"expected 'grid_side' ≥ 4, got {self.grid_side}")
         if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin) and self.margin >= 1):
@@ -224,8 +223,7 @@ class PoseDataset(torch.utils.data.Dataset):
         if not (isinstance(visib_fract_min, (int, float)) and 0 <= float(visib_fract_min) <= 1):
             raise ValueError(f"expected 'visib_fract_min' in [0, 1], got {visib_fract_min!r}")
         for name, v in (("n_points", n_points), ("grid_side", grid_side), ("model_points", model_points)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"expected a positive integer '{name}', got {v!r}")
+            V.positive_int(v, name)
         self.reader, self.host, self.bop = reader, host, isinstance(reader, BopDataset)
         self.n_points, self.grid_side, self.margin = int(n_points), int(grid_side), float(margin)
         self.n_model_points, self.seed, self.with_rgb = int(model_points), int(seed), bool(with_rgb)
