@@ -23,11 +23,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import geo6d
+from geo6d.camera import LINEMOD_K
 
 from .harness import timeit_many
 
 SIZES = (1_024, 4_096, 16_384, 65_536, 262_144)
-K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+K = LINEMOD_K.copy()
 
 
 def make_crop(n: int, seed: int = 0):

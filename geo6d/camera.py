@@ -8,6 +8,11 @@ Conventions (docs/design.md §2): ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``;
 Depth images store raw sensor units; ``depth_scale`` converts them to metres
 (BOP: ``depth_scale`` mm → ×1e-3; YCB-Video: 1 / factor_depth).  A depth of 0
 or a non-finite value means "no measurement" and the pixel is dropped.
+
+Also here: the LineMOD camera (:data:`LINEMOD_K`, :data:`LINEMOD_IMAGE_SIZE`), and the
+crop-input rules :func:`geo6d.sample` shares with :func:`backproject`
+(:func:`camera_args`, :func:`depth_dtype`, :func:`check_metres`).  The per-pixel kernels
+live in the private ``geo6d._kernels``.
 """
 from __future__ import annotations
 
@@ -18,9 +23,20 @@ from typing import Any
 import numpy as np
 
 from . import _validate as V
+from ._kernels import _put_point, _rays, _valid
 from ._numba import jit
 
-__all__ = ["Intrinsics", "backproject", "project"]
+__all__ = ["Intrinsics", "backproject", "project", "LINEMOD_K", "LINEMOD_IMAGE_SIZE", "MAX_CROP_DEPTH_M",
+           "as_intrinsics", "camera_args", "depth_dtype", "check_metres"]
+
+#: The LineMOD / LM-O camera (Kinect v1, 640 × 480), the one definition in geo6d: BOP's
+#: ``lm/camera.json`` and ``lmo/camera.json`` (fx 572.4114, fy 573.57043, cx 325.2611,
+#: cy 242.04899; the copy in ``../shared/data/lmo/camera.json``).  Read-only; derived
+#: cameras (a crop, a scaled image) start from ``LINEMOD_K.copy()``.
+LINEMOD_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+LINEMOD_K.flags.writeable = False
+#: ``(width, height)`` in pixels of the images :data:`LINEMOD_K` belongs to (BOP's camera.json).
+LINEMOD_IMAGE_SIZE = (640, 480)
 
 
 @dataclass(frozen=True)
@@ -83,51 +99,6 @@ def as_intrinsics(K: Any) -> Intrinsics:
     return K if isinstance(K, Intrinsics) else Intrinsics.from_matrix(K)
 
 
-@jit(inline="always")
-def _valid(m, d):
-    # A mask pixel with a measurement: 0, negative or non-finite depth is none (False
-    # for NaN too).  Bitwise &, so that the counting loop has no branch and vectorises.
-    return m & (d > 0) & (d < np.inf)
-
-
-@jit(inline="always")
-def _put_point(points, pixels, n, u, v, x_ray, y_ray, d):
-    # Row n: [(u − cx)/fx · d, (v − cy)/fy · d, d] and (u, v); returns (x, y).
-    x = x_ray * d
-    y = y_ray * d
-    points[n, 0] = x
-    points[n, 1] = y
-    points[n, 2] = d
-    pixels[n, 0] = u
-    pixels[n, 1] = v
-    return x, y
-
-
-@jit
-def _count_valid(depth, mask, scale, v0, v1):
-    """Pixels of rows v0..v1 with a mask and valid depth."""
-    n = 0
-    for v in range(v0, v1):
-        for u in range(depth.shape[1]):
-            n += _valid(mask[v, u], depth[v, u] * scale)
-    return n
-
-
-@jit(inline="always")
-def _rays(cam, h, w, like):
-    # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy for cam = (fx, fy, cx, cy), computed
-    # in float64 and rounded once to like's dtype (as numpy's astype would), so float32
-    # images are then processed in float32 arithmetic throughout.
-    fx, fy, cx, cy = cam
-    xs = np.empty(w, like.dtype)
-    ys = np.empty(h, like.dtype)
-    for u in range(w):
-        xs[u] = (u - cx) / fx
-    for v in range(h):
-        ys[v] = (v - cy) / fy
-    return xs, ys
-
-
 @jit
 def _backproject(depth, mask, scale, cam, points, pixels):
     # Row-major pixel order.  A plain branch per pixel: measured as fast as
@@ -143,16 +114,22 @@ def _backproject(depth, mask, scale, cam, points, pixels):
     return n
 
 
-def _camera_args(K: Any) -> tuple[float, float, float, float]:
-    """(fx, fy, cx, cy) of an :class:`Intrinsics` or a (3, 3) matrix as Python floats: the
-    kernels' camera argument (one compiled signature), without building an Intrinsics."""
+def camera_args(K: Any) -> tuple[float, float, float, float]:
+    """``(fx, fy, cx, cy)`` of an :class:`Intrinsics` or a validated (3, 3) matrix, as Python floats.
+
+    The camera argument of every kernel that back-projects (one compiled signature),
+    obtained without building an :class:`Intrinsics` (a per-crop cost :func:`geo6d.sample`
+    avoids).  Raises ``ValueError`` for a matrix that is not ``[[fx, 0, cx], [0, fy, cy],
+    [0, 0, 1]]`` with finite entries and ``fx, fy > 0``.
+    """
     if isinstance(K, Intrinsics):
         return float(K.fx), float(K.fy), float(K.cx), float(K.cy)
     return _matrix_camera(K)
 
 
-def _depth_dtype(depth: np.ndarray) -> np.dtype:
-    # Integer sensor depth (uint16 PNGs) becomes float64 metres; float depth keeps its dtype.
+def depth_dtype(depth: np.ndarray) -> np.dtype:
+    """The working float dtype of a depth image: float32 / float64 kept, integer sensor depth
+    (uint16 PNGs) → float64 (the dtype of the points :func:`backproject` returns)."""
     return depth.dtype if depth.dtype in V.FLOAT_DTYPES else np.dtype(np.float64)
 
 
@@ -164,8 +141,12 @@ def _depth_dtype(depth: np.ndarray) -> np.dtype:
 MAX_CROP_DEPTH_M = 20.0
 
 
-def _check_metres(depth_m: float, depth_scale: float, what: str = "'depth'") -> None:
-    """Refuse a crop whose typical depth in metres exceeds :data:`MAX_CROP_DEPTH_M`."""
+def check_metres(depth_m: float, depth_scale: float, what: str = "'depth'") -> None:
+    """Refuse a crop whose typical depth in metres exceeds :data:`MAX_CROP_DEPTH_M`.
+
+    ``depth_m`` is the crop's typical depth after ``depth_scale`` (the median or the mean
+    point's); raises ``ValueError`` naming ``what`` and, for ``depth_scale == 1``, the fix.
+    """
     if depth_m > MAX_CROP_DEPTH_M:
         hint = " Pass depth_scale=0.001 for a depth image in millimetres." if depth_scale == 1.0 else ""
         raise ValueError(
@@ -211,9 +192,9 @@ def backproject(
         raise ValueError(f"expected 'depth' of shape (H, W), got shape {depth.shape}")
     if depth.dtype.kind not in "fiu":
         raise TypeError(f"expected a real numeric 'depth' image, got dtype {depth.dtype}")
-    dtype = _depth_dtype(depth)
+    dtype = depth_dtype(depth)
     depth = np.ascontiguousarray(depth, dtype=dtype)
-    cam = _camera_args(K)
+    cam = camera_args(K)
     scale = V.positive_scalar(depth_scale, "depth_scale")
     if mask is None:
         mask = np.ones(depth.shape, dtype=np.bool_)
@@ -233,7 +214,7 @@ def backproject(
     pixels = np.empty((n_max, 2), dtype=np.int64)
     n = _backproject(depth, mask, dtype.type(scale), cam, points, pixels)
     if n:
-        _check_metres(float(np.median(points[:n, 2])), scale)
+        check_metres(float(np.median(points[:n, 2])), scale)
     return points[:n], pixels[:n]
 
 

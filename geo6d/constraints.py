@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from . import _validate as V
+from ._kernels import _features_row, _reference_object_coords, _targets_row
 from ._numba import jit
 from .reference import MIN_POINTS
 
@@ -105,42 +106,9 @@ def _non_negative(x: Any, name: str, n: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------- kernels
 
-# Per-point rows, inlined into every kernel that needs them (the step-by-step
-# kernels below and the fused sample path), so each formula is written once.
-
-@jit(inline="always")
-def _features_row(out, i, x, y, d, inv_d, x0, y0, d0, inv_d0):
-    inv_dd0 = inv_d * inv_d0
-    out[i, 0] = x * inv_d - x0 * inv_d0
-    out[i, 1] = y * inv_d - y0 * inv_d0
-    out[i, 2] = d - d0
-    out[i, 3] = d * d0
-    out[i, 4] = x0 * inv_dd0
-    out[i, 5] = y0 * inv_dd0
-    out[i, 6] = inv_d  # = d0/(d d0), without the rounding of the product
-    if out.shape[1] == 8:
-        out[i, 7] = (d - d0) * inv_dd0
-
-
-@jit(inline="always")
-def _targets_row(out, i, x, y, d, inv_d, R, t, a0):
-    # ΔABC_i = Rᵀ(x_i − t)/d_i − a_0/d0, with a0 = Rᵀ(t0 − t)/d0 precomputed
-    c0 = x - t[0]
-    c1 = y - t[1]
-    c2 = d - t[2]
-    out[i, 0] = (R[0, 0] * c0 + R[1, 0] * c1 + R[2, 0] * c2) * inv_d - a0[0]
-    out[i, 1] = (R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2) * inv_d - a0[1]
-    out[i, 2] = (R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2) * inv_d - a0[2]
-
-
-@jit
-def _reference_object_coords(R, t, t0):
-    """a_0 / d0 = Rᵀ(t0 − t) / d0, the reference point's term of ΔABC, in t0's dtype."""
-    a0 = np.empty(3, dtype=t0.dtype)
-    for k in range(3):
-        a0[k] = (R[0, k] * (t0[0] - t[0]) + R[1, k] * (t0[1] - t[1]) + R[2, k] * (t0[2] - t[2])) / t0[2]
-    return a0
-
+# The per-point rows (_features_row, _targets_row, _reference_object_coords) are in
+# geo6d._kernels, inlined into the kernels below and into the fused sample path, so
+# each formula is written once.
 
 @jit
 def _geo6d_features(points, t0, out, one):

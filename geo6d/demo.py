@@ -18,9 +18,12 @@ import time
 
 import numpy as np
 
+from geo6d.camera import LINEMOD_K
+
 __all__ = ["register", "run_core_demo"]
 
-_K = np.array([[572.4114, 0.0, 64.0], [0.0, 573.57043, 64.0], [0.0, 0.0, 1.0]])  # LineMOD focal, 128² crop
+_K = LINEMOD_K.copy()  # the LineMOD focal lengths, on a 128 × 128 crop centred at (64, 64)
+_K[:2, 2] = 64.0
 
 
 def _rot_err_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from . import _validate as V
+from ._kernels import _block_sums
 from ._numba import jit
 from .camera import as_intrinsics
 
@@ -39,19 +40,6 @@ MIN_POINTS = 3
 #: added in order), so the parallel kernels, which sum blocks on different
 #: threads, give the very same bits as the serial ones.
 MEAN_BLOCK = 2048
-
-
-@jit(inline="always")
-def _block_sums(points, lo, hi):
-    # Accumulate in float64 so float32 crops of 256k points keep full precision.
-    sx = 0.0
-    sy = 0.0
-    sz = 0.0
-    for i in range(lo, hi):
-        sx += np.float64(points[i, 0])
-        sy += np.float64(points[i, 1])
-        sz += np.float64(points[i, 2])
-    return sx, sy, sz
 
 
 @jit

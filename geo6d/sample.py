@@ -13,10 +13,11 @@ import numpy as np
 from . import _validate as V
 from ._numba import jit, jit_parallel, parallel_allowed, prange
 from ._numba import threads as numba_threads
-from .camera import _camera_args, _check_metres, _count_valid, _depth_dtype, _put_point, _rays, _valid, backproject
-from .constraints import (_features_row, _reference_object_coords, _targets_row, camera_features,
-                          feature_names, object_targets, translation_target)
-from .reference import MEAN_BLOCK, MIN_POINTS, _block_sums, reference_point
+from ._kernels import (_block_sums, _count_valid, _features_row, _put_point, _rays, _reference_object_coords,
+                       _targets_row, _valid)
+from .camera import backproject, camera_args, check_metres, depth_dtype
+from .constraints import camera_features, feature_names, object_targets, translation_target
+from .reference import MEAN_BLOCK, MIN_POINTS, reference_point
 
 __all__ = ["Sample", "Workspace", "sample", "sample_batch"]
 
@@ -257,9 +258,9 @@ PARALLEL_MIN_PIXELS = 8192
 
 def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float):
     """Depth in its working dtype and the mask, both C-contiguous; (fx, fy, cx, cy); scale."""
-    dtype = _depth_dtype(depth)
+    dtype = depth_dtype(depth)
     return (np.ascontiguousarray(depth, dtype=dtype), np.ascontiguousarray(mask), dtype,
-            _camera_args(K), V.positive_scalar(depth_scale, "depth_scale"))
+            camera_args(K), V.positive_scalar(depth_scale, "depth_scale"))
 
 
 def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -> Sample | None:
@@ -286,7 +287,7 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     n, t0 = _fused_geo6d_mean_parallel(*args, chunks) if chunks > 1 else _fused_geo6d_mean(*args)
     if n < MIN_POINTS:
         _too_few(n, mask)
-    _check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here
+    check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here
     return Sample(points[:n], pixels[:n], t0, inputs[:n], names,
                   targets[:n] if with_pose else None, (tv - t0) if with_pose else None,
                   Rm if with_pose else None, tv if with_pose else None, "geo6d", "mean")
@@ -435,7 +436,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
                 f"(mask has {int(sizes[b])} pixels; zero or non-finite depth is dropped)")
         sl = slice(lo, lo + n)
         t0 = t0s[b]
-        _check_metres(float(t0[2]), scale, f"'depths[{b}]'")
+        check_metres(float(t0[2]), scale, f"'depths[{b}]'")
         out.append(Sample(points[sl], pixels[sl], t0, inputs[sl], names,
                           targets[sl] if with_pose else None, (tb[b] - t0) if with_pose else None,
                           Rb[b] if with_pose else None, tb[b] if with_pose else None, "geo6d", "mean"))

@@ -8,6 +8,34 @@ from oracles import backproject_naive
 from conftest import LINEMOD_K, DTYPES
 
 
+def test_linemod_camera_is_bops():
+    # the one owner of the LineMOD camera, against the literal values (conftest's LINEMOD_K)
+    # and, when present, the shared copy of BOP's lmo/camera.json
+    import json
+
+    from conftest import DATA_DIR
+    from geo6d.camera import LINEMOD_IMAGE_SIZE, LINEMOD_K as K
+
+    assert np.array_equal(K, LINEMOD_K) and K.dtype == np.float64 and LINEMOD_IMAGE_SIZE == (640, 480)
+    with pytest.raises(ValueError, match="read-only"):
+        K[0, 0] = 1.0
+    path = DATA_DIR / "lmo" / "camera.json"
+    if path.is_file():
+        cam = json.loads(path.read_text())
+        assert np.array_equal(K, [[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
+        assert (cam["width"], cam["height"]) == LINEMOD_IMAGE_SIZE
+
+
+def test_cameras_derived_from_linemod():
+    # the data modules derive their cameras from geo6d.camera.LINEMOD_K, to the bit
+    from geo6d.camera import LINEMOD_K as K
+    from geo6d.data import lmo_like, synthetic
+
+    assert lmo_like.LINEMOD_K is K
+    base = np.array([[572.4114 / 4, 0.0, 325.2611 / 4], [0.0, 573.57043 / 4, 242.04899 / 4], [0.0, 0.0, 1.0]])
+    assert np.array_equal(synthetic.BASE_K, base) and synthetic.BASE_K.dtype == np.float64
+
+
 def test_intrinsics_roundtrip_matrix():
     cam = Intrinsics.from_matrix(LINEMOD_K)
     assert cam.fx == 572.4114 and cam.cy == 242.04899

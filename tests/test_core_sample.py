@@ -166,7 +166,7 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         pts = np.full((n_max, 3), np.nan)
         inp = np.full((n_max, 7), np.nan)
         tgt = np.full((n_max, 3), np.nan)
-        cam = sample_module._camera_args(LINEMOD_K)
+        cam = geo6d.camera.camera_args(LINEMOD_K)
         n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
         return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
 

@@ -6,7 +6,7 @@ points ``xyz``, the target's visible ``mask`` and the (unmasked) colour
 ``rgb``, together with the ground-truth pose and everything needed to map a
 grid pixel back to the full image (``K``, ``crop``).  Crops are rendered with
 the CPU ray-caster :mod:`geo6d.data.render` at full LineMOD resolution
-(640 × 480, fx 572.4114, fy 573.57043, cx 325.2611, cy 242.04899) and cut out
+(640 × 480, :data:`geo6d.camera.LINEMOD_K`) and cut out
 by :func:`crop_to_grid` — the one crop rule, used for rendered and real frames.
 
 Pose model
@@ -88,6 +88,7 @@ from pathlib import Path
 import numpy as np
 
 from .._config import DictConfig
+from ..camera import LINEMOD_IMAGE_SIZE, LINEMOD_K
 
 __all__ = ["SPLITS", "LmoLikeConfig", "GridData", "crop_to_grid", "sample_pose", "pose_stats", "generate",
            "save", "load", "load_or_generate", "LINEMOD_K"]
@@ -95,9 +96,8 @@ __all__ = ["SPLITS", "LmoLikeConfig", "GridData", "crop_to_grid", "sample_pose",
 SPLITS = ("train", "val", "test", "gap_lateral", "gap_depth", "lmo_poses", "real")
 _POSE_SPLITS = SPLITS[:5]
 
-#: Full-image LineMOD intrinsics (also those of ``lmo/camera.json``) and image size.
-LINEMOD_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
-_WIDTH, _HEIGHT = 640, 480
+# LINEMOD_K (re-exported): the full-image LineMOD intrinsics, those of lmo/camera.json; their owner is
+# geo6d.camera, with the image size LINEMOD_IMAGE_SIZE.
 
 _FIELDS = ("xyz", "mask", "rgb", "R", "t", "obj", "roi", "K", "crop", "visib_fract")
 _TABLE = ("model_points", "diameter", "symmetric", "names", "obj_ids")
@@ -524,7 +524,7 @@ def _objects(cfg: LmoLikeConfig):
 
 def _camera(cfg: LmoLikeConfig) -> tuple[np.ndarray, int, int]:
     if cfg.lmo_root is None:
-        return LINEMOD_K.copy(), _WIDTH, _HEIGHT
+        return (LINEMOD_K.copy(), *LINEMOD_IMAGE_SIZE)
     from .bop import read_json
 
     cam = read_json(Path(cfg.lmo_root) / "camera.json")

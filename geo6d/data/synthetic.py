@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .._config import DictConfig
+from ..camera import LINEMOD_K
 
 __all__ = ["build_crop", "SyntheticConfig", "PoseData", "generate", "load_or_generate", "load", "save", "SPLITS",
            "BENCHMARKS", "load_benchmark",
@@ -46,8 +47,9 @@ __all__ = ["build_crop", "SyntheticConfig", "PoseData", "generate", "load_or_gen
 
 SPLITS = ("train", "test", "gap")
 
-#: LineMOD intrinsics scaled by 1/4 (a 160 × 120 image): small crops, fast renders.
-BASE_K = np.array([[572.4114 / 4, 0.0, 325.2611 / 4], [0.0, 573.57043 / 4, 242.04899 / 4], [0.0, 0.0, 1.0]])
+#: :data:`geo6d.camera.LINEMOD_K` scaled by 1/4 (a 160 × 120 image): small crops, fast renders.
+BASE_K = LINEMOD_K.copy()
+BASE_K[:2] /= 4
 
 _FIELDS = ("points", "mask", "rgb", "R", "t", "obj", "roi")
 _TABLE = ("model_points", "diameter", "symmetric", "names")

@@ -1,0 +1,130 @@
+"""The per-pixel and per-point numba kernels that several core modules share.
+
+Each is written once here and inlined into the kernels that need it, so that the
+step-by-step path (:func:`geo6d.backproject`, :func:`geo6d.reference_point`,
+:func:`geo6d.camera_features`, :func:`geo6d.object_targets`) and the fused path of
+:func:`geo6d.sample` compute the very same bits:
+
+==============================  ====================================================  ==========================
+kernel                          computes                                              used by
+==============================  ====================================================  ==========================
+``_valid``                      a mask pixel with a measurement (``0 < d < inf``)     camera, sample
+``_count_valid``                such pixels in a band of image rows                   sample
+``_rays``                       ``(u − cx)/fx`` per column, ``(v − cy)/fy`` per row   camera, sample
+``_put_point``                  one back-projected point and its pixel                camera, sample
+``_block_sums``                 float64 sums of a block of the mean                   reference, sample
+``_features_row``               one point's Geo6D input channels                      constraints, sample
+``_targets_row``                one point's ΔABC target                               constraints, sample
+``_reference_object_coords``    ``a_0 / d0 = Rᵀ(t0 − t) / d0``                        constraints, sample
+==============================  ====================================================  ==========================
+
+Private: the public, validated functions are in :mod:`geo6d.camera`,
+:mod:`geo6d.reference`, :mod:`geo6d.constraints` and :mod:`geo6d.sample` (the formulas
+are written out there and in docs/design.md §2-4); the numpy oracles of the kernels
+are in tests/oracles.py.  Compiled with the one policy of :mod:`geo6d._numba`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ._numba import jit
+
+# --------------------------------------------------------------------------- pixels (camera)
+
+
+@jit(inline="always")
+def _valid(m, d):
+    # A mask pixel with a measurement: 0, negative or non-finite depth is none (False
+    # for NaN too).  Bitwise &, so that the counting loop has no branch and vectorises.
+    return m & (d > 0) & (d < np.inf)
+
+
+@jit(inline="always")
+def _put_point(points, pixels, n, u, v, x_ray, y_ray, d):
+    # Row n: [(u − cx)/fx · d, (v − cy)/fy · d, d] and (u, v); returns (x, y).
+    x = x_ray * d
+    y = y_ray * d
+    points[n, 0] = x
+    points[n, 1] = y
+    points[n, 2] = d
+    pixels[n, 0] = u
+    pixels[n, 1] = v
+    return x, y
+
+
+@jit
+def _count_valid(depth, mask, scale, v0, v1):
+    """Pixels of rows v0..v1 with a mask and valid depth."""
+    n = 0
+    for v in range(v0, v1):
+        for u in range(depth.shape[1]):
+            n += _valid(mask[v, u], depth[v, u] * scale)
+    return n
+
+
+@jit(inline="always")
+def _rays(cam, h, w, like):
+    # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy for cam = (fx, fy, cx, cy), computed
+    # in float64 and rounded once to like's dtype (as numpy's astype would), so float32
+    # images are then processed in float32 arithmetic throughout.
+    fx, fy, cx, cy = cam
+    xs = np.empty(w, like.dtype)
+    ys = np.empty(h, like.dtype)
+    for u in range(w):
+        xs[u] = (u - cx) / fx
+    for v in range(h):
+        ys[v] = (v - cy) / fy
+    return xs, ys
+
+
+# --------------------------------------------------------------------------- the mean (reference)
+
+
+@jit(inline="always")
+def _block_sums(points, lo, hi):
+    # Accumulate in float64 so float32 crops of 256k points keep full precision.
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    for i in range(lo, hi):
+        sx += np.float64(points[i, 0])
+        sy += np.float64(points[i, 1])
+        sz += np.float64(points[i, 2])
+    return sx, sy, sz
+
+
+# --------------------------------------------------------------------------- rows (constraints)
+
+
+@jit(inline="always")
+def _features_row(out, i, x, y, d, inv_d, x0, y0, d0, inv_d0):
+    inv_dd0 = inv_d * inv_d0
+    out[i, 0] = x * inv_d - x0 * inv_d0
+    out[i, 1] = y * inv_d - y0 * inv_d0
+    out[i, 2] = d - d0
+    out[i, 3] = d * d0
+    out[i, 4] = x0 * inv_dd0
+    out[i, 5] = y0 * inv_dd0
+    out[i, 6] = inv_d  # = d0/(d d0), without the rounding of the product
+    if out.shape[1] == 8:
+        out[i, 7] = (d - d0) * inv_dd0
+
+
+@jit(inline="always")
+def _targets_row(out, i, x, y, d, inv_d, R, t, a0):
+    # ΔABC_i = Rᵀ(x_i − t)/d_i − a_0/d0, with a0 = Rᵀ(t0 − t)/d0 precomputed
+    c0 = x - t[0]
+    c1 = y - t[1]
+    c2 = d - t[2]
+    out[i, 0] = (R[0, 0] * c0 + R[1, 0] * c1 + R[2, 0] * c2) * inv_d - a0[0]
+    out[i, 1] = (R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2) * inv_d - a0[1]
+    out[i, 2] = (R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2) * inv_d - a0[2]
+
+
+@jit
+def _reference_object_coords(R, t, t0):
+    """a_0 / d0 = Rᵀ(t0 − t) / d0, the reference point's term of ΔABC, in t0's dtype."""
+    a0 = np.empty(3, dtype=t0.dtype)
+    for k in range(3):
+        a0[k] = (R[0, k] * (t0[0] - t[0]) + R[1, k] * (t0[1] - t[1]) + R[2, k] * (t0[2] - t[2])) / t0[2]
+    return a0
