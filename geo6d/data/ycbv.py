@@ -16,8 +16,8 @@ Layout read::
 ``keyframe.txt`` form ``"0048/000001"`` means ``"data/0048/000001"``.
 
 Units are metres already; rotations are re-orthonormalised; the same sanity
-checks and skip policy as :mod:`geo6d.data.bop` apply (a class present in
-``cls_indexes`` with fewer than ``min_points`` labelled pixels with depth is
+checks and skip policy as :mod:`geo6d.data.bop` apply (both readers take them from
+:mod:`geo6d.data.instances`; a class present in ``cls_indexes`` with fewer than ``min_points`` labelled pixels with depth is
 skipped with reason ``"too few points"``; no depth file → ``"no depth"``).
 
 Symmetric classes: the *classic* YCB-Video list used by PoseCNN and
@@ -39,8 +39,8 @@ import numpy as np
 
 from .. import metrics
 from .._progress import progress_bar
-from .bop import Instance, ObjectModel, Skip, _validate_options, check_diameter, check_tz, make_instance
 from .images import DataFileError, UnitSlipError, numeric, read_depth, read_png, read_rgb
+from .instances import Instance, ObjectModel, Skip, check_diameter, check_tz, make_instance, validate_options
 
 __all__ = ["YcbvDataset", "YCBV_CLASSES", "YCBV_SYMMETRIC_CLASSIC", "YCBV_SYMMETRIC_BOP", "read_xyz"]
 
@@ -115,7 +115,7 @@ class YcbvDataset:
             raise ValueError(f"expected 'symmetric' 'classic' or 'bop', got {symmetric!r}")
         self.symmetric_ids = frozenset(YCBV_SYMMETRIC_CLASSIC if symmetric == "classic" else YCBV_SYMMETRIC_BOP)
         self.exact, self.with_rgb = bool(exact), bool(with_rgb)
-        _validate_options(self, min_points, strategy, kind, dtype, on_bad_file)
+        validate_options(self, min_points, strategy, kind, dtype, on_bad_file)
         self.skipped: list[Skip] = []
         self._models: dict[int, ObjectModel] = {}
         self.classes = self._read_classes()
