@@ -199,7 +199,7 @@ def _candidate_queries(idx, seed):
     pts = idx.points.astype(np.float64)
     q = np.concatenate([pts[rng.integers(0, len(pts), 400)] + rng.normal(scale=s, size=(400, 3))
                         for s in (1e-4, 3e-3, 0.01, 0.03, 0.3)])
-    co, inv_h, dims, _, _ = idx._candidates()
+    co, inv_h, dims, _, _ = idx._candidate_grid()
     v = np.floor((q - co) * inv_h)  # the kernels' cell rule
     inside = np.all((v >= 0) & (v < dims), axis=1)
     ids = np.full(len(q), -1)
@@ -214,19 +214,104 @@ def _candidate_queries(idx, seed):
 def test_candidate_grid_lists_hold_the_exact_nearest(pts):
     """Each listed cell's candidates attain the brute-force minimum of dx²+dy²+dz², bit for bit."""
     idx = M.ModelIndex(pts)
-    _, _, _, offsets, cp = idx._candidates()
-    assert offsets[-1] == len(cp) and cp.shape[1] == 3
-    assert np.diff(offsets).max() <= M.ModelIndex._CAND_CAP
+    _, _, _, ranges, cp = idx._candidates()  # every cell
+    assert (ranges[:, 1] >= ranges[:, 0]).all() and ranges[:, 1].max() <= len(cp) and cp.shape[1] == 3
+    assert np.diff(ranges, axis=1).max() <= M.ModelIndex._CAND_CAP
     q, ids = _candidate_queries(idx, seed=len(pts))
     _, d2 = _nn_naive(q, pts)
     listed = 0
     for j in np.nonzero(ids >= 0)[0]:
-        s, e = offsets[ids[j]], offsets[ids[j] + 1]
+        s, e = ranges[ids[j]]
         if e > s:
             listed += 1
             dx, dy, dz = q[j, 0] - cp[s:e, 0], q[j, 1] - cp[s:e, 1], q[j, 2] - cp[s:e, 2]
             assert (dx * dx + dy * dy + dz * dz).min() == d2[j].min()
     assert listed > len(q) // 2  # the grid, not the fallback, answered most queries
+
+
+def _query_cells(idx, A, b):
+    """Candidate-grid cells (-1: outside) of the ADD-S queries A[k] @ gp + b[k], in numpy."""
+    co, inv_h, dims, _, _ = idx._candidate_grid()
+    gp = idx._grid[0]
+    q = np.stack([A[:, r, 0, None] * gp[:, 0] + A[:, r, 1, None] * gp[:, 1] + A[:, r, 2, None] * gp[:, 2]
+                  + b[:, r, None] for r in range(3)], axis=-1).reshape(-1, 3)
+    v = np.floor((q - co) * inv_h)
+    inside = np.all((v >= 0) & (v < dims), axis=1)
+    iv = np.where(inside[:, None], v, 0).astype(np.int64)
+    return np.where(inside, (iv[:, 0] * dims[1] + iv[:, 1]) * dims[2] + iv[:, 2], -1)
+
+
+def _poses_Ab(Re, te, Rg, tg):
+    A = np.ascontiguousarray(np.einsum("bji,bjk->bik", Re, Rg))
+    b = np.ascontiguousarray(np.einsum("bji,bj->bi", Re, tg - te))
+    return A, b
+
+
+def test_candidate_grid_is_built_lazily_for_the_cells_queries_reach():
+    """A call builds exactly the unbuilt cells its queries fall in, with the lists a full build gives."""
+    pts = _cloud(400, seed=21)
+    lazy, full = M.ModelIndex(pts), M.ModelIndex(pts)
+    _, _, _, franges, fcp = full._candidates()
+    assert (lazy._candidate_grid()[3][:, 1] == -1).all()  # nothing built before the first call
+    built = np.zeros(len(franges), dtype=bool)
+    for seed, off in ((61, 0.0), (62, 0.01), (63, 0.0)):
+        A, b = _poses_Ab(*_batch(4, seed=seed, scale_r=0.2, scale_t=0.01))
+        b = b + off
+        got = lazy._mean_nn(A, b)
+        np.testing.assert_array_equal(got, full._mean_nn(A, b))  # a partly built grid: same bits
+        cells = _query_cells(lazy, A, b)
+        built[cells[cells >= 0]] = True
+        _, _, _, ranges, cp = lazy._candidate_grid()
+        np.testing.assert_array_equal(ranges[:, 1] >= 0, built)  # these cells, and no others
+        for c in np.flatnonzero(built):
+            np.testing.assert_array_equal(cp[ranges[c, 0]:ranges[c, 1]], fcp[franges[c, 0]:franges[c, 1]])
+    assert 0 < built.sum() < len(built)
+
+
+@pytest.mark.slow_without_jit  # as plain Python both twins are the same code
+def test_candidate_kernels_parallel_and_serial_agree_exactly():
+    idx = M.ModelIndex(CLOUD)
+    co, inv_h, dims, ranges, _ = idx._candidate_grid()
+    A, b = _poses_Ab(*_batch(60, seed=71, scale_r=0.3, scale_t=0.02))
+    marks = [np.zeros(len(ranges), dtype=np.uint8) for _ in range(2)]
+    for kernel, mark in zip((K._touched_cells.parallel, K._touched_cells.serial), marks):
+        kernel(A, b, idx._grid[0], co, inv_h, dims, ranges, 64, mark)  # many work items
+    np.testing.assert_array_equal(marks[0], marks[1])
+    cells = _query_cells(idx, A, b)
+    np.testing.assert_array_equal(np.flatnonzero(marks[0]), np.unique(cells[cells >= 0]))
+    cells = np.flatnonzero(marks[0])
+    _, tp, lo, hi, start, end, left, right = idx._tree
+    cap = idx._CAND_CAP
+    outs = [np.full((len(cells), cap), -1, dtype=np.int32) for _ in range(2)]
+    counts = [np.zeros(len(cells), dtype=np.int64) for _ in range(2)]
+    for kernel, out, n in zip((K._candidate_lists.parallel, K._candidate_lists.serial), outs, counts):
+        kernel(cells, co, 1.0 / inv_h, dims, tp, lo, hi, start, end, left, right, cap, out, n)
+    np.testing.assert_array_equal(counts[0], counts[1])
+    np.testing.assert_array_equal(outs[0], outs[1])
+    assert len(cells) > 4 * K._CELL_BLOCK  # several work items
+
+
+def test_grid_order_follows_the_kernels_cell_rule():
+    """The vectorised grid build puts every point in the cell the kernels' rule (_cell) gives."""
+    for pts in (CLOUD, np.c_[np.random.default_rng(3).random((300, 2)), np.zeros(300)]):
+        idx = M.ModelIndex(pts)
+        gp, origin, inv_h, dims, offsets = idx._grid
+        np.testing.assert_array_equal(gp, pts[idx._order])
+        for i in range(len(gp)):
+            ix, iy, iz = (K._cell(gp[i, a], origin[a], inv_h, dims[a]) for a in range(3))
+            c = (ix * dims[1] + iy) * dims[2] + iz
+            assert offsets[c] <= i < offsets[c + 1]
+
+
+@pytest.mark.parametrize("ext, target", [((0.1, 0.05, 0.02), 1400.0), ((0.3, 0.0, 0.0), 50.0),
+                                         ((0.26, 0.19, 0.11), 163_440.0), ((1.0, 1.0, 1.0), 1.0)])
+def test_cell_size_is_the_smallest_that_fits(ext, target):
+    from geo6d.metrics._index import _cell_size
+
+    ext = np.array(ext)
+    h = _cell_size(ext, target)
+    assert np.prod(np.floor(ext / h) + 1) <= target  # numpy's arithmetic as the check
+    assert np.prod(np.floor(ext / (h * (1 - 1e-6))) + 1) > target or h >= 2 * ext.max() * (1 - 1e-6)
 
 
 def test_adds_mean_equals_ordered_brute_force_bit_for_bit():

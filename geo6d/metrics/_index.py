@@ -50,10 +50,11 @@ class ModelIndex:
     _CHUNK = 4096       # points per parallel work item (fixed: results do not depend on B)
     _CAND_PAD = 0.25    # candidate grid: box padding, fraction of the model's largest extent
     _CAND_CELLS = 16    # candidate grid: cells per model point (measured: 8-64 time alike)
-    _CAND_MAX_CELLS = 250_000  # ... at most (bounds the one-off build, ~15 µs per cell)
+    _CAND_MAX_CELLS = 250_000  # ... at most (bounds its memory: 16 bytes per cell)
     _CAND_CAP = 64      # candidate grid: longest list kept (longer cells use the search)
     _SERIAL = 100_000   # ADD-S queries (B × m) below which one thread is faster (~4 ms of work;
                         # waking a second thread measured up to ~5 ms on a loaded 2-core box)
+    _SERIAL_CELLS = 256  # candidate cells built below which one thread is faster (~10 µs each)
 
     def __init__(self, points: Any, *, leaf_size: int = 16, cells_per_point: float = 2.0):
         pts = _v.points(points, "model_points")
@@ -70,7 +71,9 @@ class ModelIndex:
         h = _cell_size(ext, max(1.0, cells_per_point * m))
         inv_h = 1.0 / h
         dims = (np.floor(ext * inv_h) + 1).astype(np.int64)
-        ids = _k._grid_assign(p, origin, inv_h, dims)
+        # The kernels' cell rule (_kernels._cell), vectorised: floor((x - o) * inv_h), clamped.
+        cell = np.clip(np.floor((p - origin) * inv_h), 0, dims - 1).astype(np.int64)
+        ids = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
         order = np.argsort(ids, kind="stable")
         counts = np.bincount(ids, minlength=int(np.prod(dims)))
         offsets = np.zeros(counts.size + 1, dtype=np.int64)
@@ -81,7 +84,7 @@ class ModelIndex:
         self._grid = (gp, origin, inv_h, dims, offsets)
         self._tree = (perm, np.ascontiguousarray(gp[perm]), lo, hi, start, end, left, right)
         self._cand_box = (origin, ext)
-        self._cand = None  # built by the first ADD-S call (nearest() does not use it)
+        self._cand = None  # ADD-S's candidate grid: its cells are built as queries reach them
 
     def __len__(self) -> int:
         return self.points.shape[0]
@@ -116,33 +119,80 @@ class ModelIndex:
             _k._nearest_kernel(q, *self._args(), self._CHUNK, dist, idx)
         return dist, self._order[idx]
 
-    def _candidates(self) -> tuple:
-        """The candidate grid of ADD-S (see ``_kernels._cell_candidates``), built once.
+    def _candidate_grid(self) -> tuple:
+        """The candidate grid of ADD-S (see ``_kernels._cell_candidates``) as it stands.
 
         It covers the model's box padded by ``_CAND_PAD`` × its largest extent
         (where the queries of plausible poses fall) with about ``_CAND_CELLS``
         cells per point, at most ``_CAND_MAX_CELLS`` cells (fewer when the
-        kernels run as plain Python).  Its size affects speed only: a query
-        outside it, or in a cell left empty, takes the exact search instead.
+        kernels run as plain Python).  Returns ``(origin, 1 / h, dims, ranges,
+        rows)``: cell c's candidates are ``rows[ranges[c, 0]:ranges[c, 1]]``;
+        ``ranges[c, 1] < 0`` while the cell is not built, and a built cell with
+        an empty range (its list was too long) is left to the search.  Its
+        size and which cells are built affect speed only: a query outside the
+        grid, or in a cell without a list, takes the exact search instead.
         """
-        if self._cand is None:  # two threads racing here build the same grid: harmless
+        if self._cand is None:
             origin, ext = self._cand_box
-            _, tp, lo, hi, start, end, left, right = self._tree
             top = float(ext.max())
             pad = self._CAND_PAD * top if top > 0.0 else 1.0
             cext = ext + 2.0 * pad
             max_cells = self._CAND_MAX_CELLS if not _numba_disabled() else 512
             ch = _cell_size(cext, max(1.0, min(self._CAND_CELLS * len(self), max_cells)))
             cdims = (np.floor(cext / ch) + 1).astype(np.int64)
-            co = origin - pad
-            coffsets, cp = _k._build_candidates(co, ch, cdims, tp, lo, hi, start, end,
-                                                        left, right, self._CAND_CAP)
-            self._cand = (co, 1.0 / ch, cdims, coffsets, cp)
-        return self._cand
+            ranges = np.zeros((int(np.prod(cdims)), 2), dtype=np.int64)
+            ranges[:, 1] = -1
+            # Attribute assignment is atomic: threads sharing the index each see one whole state.
+            self._cand = (origin - pad, 1.0 / ch, cdims, ranges, np.empty((0, 3)), ch)
+        return self._cand[:5]
 
-    def _adds_args(self) -> tuple:
-        """The arrays the ADD-S kernels search: grid, k-d tree, column limit, candidate grid."""
-        return self._args() + self._candidates()
+    def _candidates(self, cells: np.ndarray | None = None) -> tuple:
+        """Build the candidate lists of ``cells`` (default: every cell); the grid as :meth:`_candidate_grid`.
+
+        Cells already built are skipped.  The lists of the new cells are
+        appended to the rows; the grid is replaced as a whole (never changed
+        in place), so a concurrent ADD-S call keeps searching the state it
+        started with — two threads building at once may lose one's new cells,
+        which costs time only.
+        """
+        co, cinv_h, cdims, ranges, rows = self._candidate_grid()
+        ch = self._cand[5]
+        if cells is None:
+            cells = np.flatnonzero(ranges[:, 1] < 0)
+        else:
+            cells = cells[ranges[cells, 1] < 0]
+        if cells.size == 0:
+            return self._cand[:5]
+        cap = self._CAND_CAP
+        _, tp, lo, hi, start, end, left, right = self._tree
+        out = np.empty((cells.size, cap), dtype=np.int32)
+        counts = np.zeros(cells.size, dtype=np.int64)
+        kernel = _k._candidate_lists.serial if cells.size < self._SERIAL_CELLS else _k._candidate_lists
+        kernel(cells, co, ch, cdims, tp, lo, hi, start, end, left, right, cap, out, counts)
+        new_rows = tp[out[np.arange(cap) < counts[:, None]]]
+        ranges = ranges.copy()
+        first = rows.shape[0] + np.cumsum(counts) - counts
+        ranges[cells, 0] = first
+        ranges[cells, 1] = first + counts
+        rows = np.concatenate([rows, new_rows]) if rows.shape[0] else np.ascontiguousarray(new_rows)
+        self._cand = (co, cinv_h, cdims, ranges, rows, ch)
+        return self._cand[:5]
+
+    def _adds_args(self, A: np.ndarray | None = None, b: np.ndarray | None = None) -> tuple:
+        """The arrays the ADD-S kernels search: grid, k-d tree, column limit, candidate grid.
+
+        With the queries' poses ``A``, ``b`` (see :meth:`_mean_nn`), the
+        candidate cells the queries fall in are built first (each cell once
+        per index); without them, the whole candidate grid is.
+        """
+        if A is None:
+            return self._args() + self._candidates()
+        co, cinv_h, cdims, ranges, _ = self._candidate_grid()
+        mark = np.zeros(ranges.shape[0], dtype=np.uint8)
+        gp = self._grid[0]
+        kernel = _k._touched_cells.serial if A.shape[0] * len(self) < self._SERIAL else _k._touched_cells
+        kernel(A, b, gp, co, cinv_h, cdims, ranges, self._CHUNK, mark)
+        return self._args() + self._candidates(np.flatnonzero(mark))
 
     def _mean_nn(self, A: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(B,) mean over model points p of min_j ||A p + b − p_j|| (float64)."""
@@ -151,7 +201,7 @@ class ModelIndex:
         partial = np.zeros((A.shape[0], n_chunks), dtype=np.float64)
         if A.shape[0]:
             kernel = _k._adds_kernel.serial if A.shape[0] * m < self._SERIAL else _k._adds_kernel
-            kernel(A, b, self._adds_args(), self._CHUNK, partial)
+            kernel(A, b, self._adds_args(A, b), self._CHUNK, partial)
         return partial.sum(axis=1) / m
 
 
@@ -167,10 +217,11 @@ def _cell_size(ext: np.ndarray, target: float) -> float:
     top = float(ext.max())
     if top == 0.0:
         return 1.0  # every point coincides: one cell of any size
+    ex, ey, ez = (float(e) for e in ext)  # Python floats: 80 steps in ~50 µs, not ~4 ms
     lo, hi = top * 1e-9, top * 2.0
     for _ in range(80):
         mid = math.sqrt(lo * hi)
-        if float(np.prod(np.floor(ext / mid) + 1)) > target:
+        if (math.floor(ex / mid) + 1.0) * (math.floor(ey / mid) + 1.0) * (math.floor(ez / mid) + 1.0) > target:
             lo = mid
         else:
             hi = mid

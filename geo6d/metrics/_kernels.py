@@ -27,7 +27,16 @@ that can be the nearest neighbour of some point of the cell (see
 :func:`_cell_candidates`), so that a query costs one cell lookup and a scan of
 a few points.  Queries outside it take the search above; they are the model's
 own points moved rigidly, processed in grid order, so the previous query's
-neighbour is a tight first guess.
+neighbour is a tight first guess.  The candidate grid is built lazily: a call
+first marks the cells its queries fall in (:func:`_touched_cells`) and builds
+the lists of those not built yet (:func:`_candidate_lists`), so a model costs
+the cells its poses reach (about a fifth of the grid for 100 poses of a
+10k-point model), not the whole padded box.
+
+The helpers are plain ``@jit`` functions, not ``inline="always"``: numba's
+IR-level inlining multiplied the compile time of the ``prange`` kernels
+(measured 2-5× with an empty cache) while LLVM inlines the small ones anyway
+(the steady state measured the same).
 """
 from __future__ import annotations
 
@@ -37,6 +46,9 @@ from geo6d._numba import jit, jit_parallel, prange
 
 #: Candidate-grid build: points gathered around a cell, at most this many times the list cap.
 _GATHER = 16
+
+#: Candidate-grid build: cells per parallel work item (scratch arrays are allocated per item).
+_CELL_BLOCK = 64
 
 #: Depth of the traversal stack: a median-split tree over 2**40 points has depth < 40
 #: and the stack holds at most one pending sibling per level (plus the root).
@@ -118,7 +130,7 @@ def _build_kdtree(pts, leaf_size):
             end[:n_nodes].copy(), left[:n_nodes].copy(), right[:n_nodes].copy())
 
 
-@jit(inline="always")
+@jit
 def _box_dist2(qx, qy, qz, lo, hi, node):
     """Squared distance from q to the box of ``node`` (0 inside): a lower bound."""
     d = 0.0
@@ -146,7 +158,7 @@ def _box_dist2(qx, qy, qz, lo, hi, node):
     return d
 
 
-@jit(inline="always")
+@jit
 def _scan_rows(qx, qy, qz, pts, lo, hi, best, besti):
     """Closest of pts[lo:hi] to q if it beats ``best`` (squared distances); both searches scan with it."""
     for j in range(lo, hi):
@@ -160,7 +172,7 @@ def _scan_rows(qx, qy, qz, pts, lo, hi, best, besti):
     return best, besti
 
 
-@jit(inline="always")
+@jit
 def _nn_search(qx, qy, qz, best, besti, tp, lo, hi, start, end, left, right, stack, stack_lb):
     """Exact nearest point of ``tp`` (tree order) to q, improving on (best, besti).
 
@@ -205,7 +217,7 @@ def _nn_search(qx, qy, qz, best, besti, tp, lo, hi, start, end, left, right, sta
     return best, besti
 
 
-@jit(inline="always")
+@jit
 def _cell(x, o, inv_h, n):
     """Cell index of coordinate x on one axis: floor((x - o) * inv_h) clamped to [0, n-1].
 
@@ -220,7 +232,7 @@ def _cell(x, o, inv_h, n):
     return int(v)
 
 
-@jit(inline="always")
+@jit
 def _hybrid_nn(qx, qy, qz, best, besti, gp, origin, inv_h, dims, offsets, t2g,
                tp, lo, hi, start, end, left, right, stack, stack_lb, max_columns):
     """Exact nearest model point (grid index) to q, given a first guess (best, besti).
@@ -299,7 +311,7 @@ def _nearest_kernel(queries, gp, origin, inv_h, dims, offsets, t2g, tp, lo, hi, 
 # such queries take the grid / k-d tree search above.
 
 
-@jit(inline="always")
+@jit
 def _gather_ball(cx, cy, cz, r2, tp, lo, hi, start, end, left, right, stack, buf, cap):
     """Tree indices of the points with squared distance <= r2 to c into ``buf``.
 
@@ -331,7 +343,7 @@ def _gather_ball(cx, cy, cz, r2, tp, lo, hi, start, end, left, right, stack, buf
     return n
 
 
-@jit(inline="always")
+@jit
 def _cell_candidates(c, origin, h, dims, tp, lo, hi, start, end, left, right, cap,
                      stack, stack_lb, buf, key, keep):
     """Candidates of cell ``c`` (tree indices into ``keep``); returns their count (0: too many).
@@ -408,47 +420,61 @@ def _cell_candidates(c, origin, h, dims, tp, lo, hi, start, end, left, right, ca
 
 
 @jit_parallel
-def _build_candidates(origin, h, dims, tp, lo, hi, start, end, left, right, cap):
-    """Candidate lists of every cell: offsets (n_cells + 1,) and coordinates (total, 3).
+def _candidate_lists(cells, origin, h, dims, tp, lo, hi, start, end, left, right, cap, out, counts):
+    """Candidate lists of the cells ``cells`` (k,) int64 of the candidate grid, in one pass.
 
-    Cell c's candidates are rows offsets[c]:offsets[c + 1] (none: use the search).
+    Row i of ``out`` (k, cap) int32 receives the tree indices of cell
+    ``cells[i]``'s candidates in its first ``counts[i]`` entries (0: too many,
+    the cell is left to the search).  Cells are processed in fixed blocks of
+    ``_CELL_BLOCK``, each with its own scratch arrays; every cell's list
+    depends on that cell alone, so the result does not depend on the threads.
     """
-    n_cells = dims[0] * dims[1] * dims[2]
-    counts = np.zeros(n_cells, dtype=np.int64)
+    n = cells.shape[0]
     m = tp.shape[0]
     nb = min(m, _GATHER * cap) + 1
-    for c in prange(n_cells):
+    n_blocks = (n + _CELL_BLOCK - 1) // _CELL_BLOCK
+    for blk in prange(n_blocks):
         stack = np.empty(_STACK, dtype=np.int64)
         stack_lb = np.empty(_STACK, dtype=np.float64)
         buf = np.empty(nb, dtype=np.int64)
         key = np.empty(nb, dtype=np.float64)
         keep = np.empty(nb, dtype=np.int64)
-        counts[c] = _cell_candidates(c, origin, h, dims, tp, lo, hi, start, end, left, right,
-                                     cap, stack, stack_lb, buf, key, keep)
-    offsets = np.zeros(n_cells + 1, dtype=np.int64)
-    for c in range(n_cells):
-        offsets[c + 1] = offsets[c] + counts[c]
-    total = offsets[n_cells]
-    cp = np.empty((total, 3), dtype=np.float64)
-    for c in prange(n_cells):
-        if counts[c] == 0:
-            continue
-        stack = np.empty(_STACK, dtype=np.int64)
-        stack_lb = np.empty(_STACK, dtype=np.float64)
-        buf = np.empty(nb, dtype=np.int64)
-        key = np.empty(nb, dtype=np.float64)
-        keep = np.empty(nb, dtype=np.int64)
-        k = _cell_candidates(c, origin, h, dims, tp, lo, hi, start, end, left, right,
-                             cap, stack, stack_lb, buf, key, keep)
-        s = offsets[c]
-        for j in range(k):
-            cp[s + j, 0] = tp[keep[j], 0]
-            cp[s + j, 1] = tp[keep[j], 1]
-            cp[s + j, 2] = tp[keep[j], 2]
-    return offsets, cp
+        for i in range(blk * _CELL_BLOCK, min(n, (blk + 1) * _CELL_BLOCK)):
+            k = _cell_candidates(cells[i], origin, h, dims, tp, lo, hi, start, end, left, right,
+                                 cap, stack, stack_lb, buf, key, keep)
+            counts[i] = k
+            for j in range(k):
+                out[i, j] = keep[j]
 
 
-@jit(inline="always")
+@jit_parallel
+def _touched_cells(A, b, gp, corigin, cinv_h, cdims, ranges, chunk, mark):
+    """``mark[c] = 1`` for every candidate-grid cell c not yet built that a query falls in.
+
+    The queries are those of :func:`_adds_kernel` (same formula, so the same
+    cells); a cell is unbuilt while ``ranges[c, 1] < 0``.  Work items only
+    ever write 1, so the marks do not depend on the threads.
+    """
+    m = gp.shape[0]
+    n_chunks = (m + chunk - 1) // chunk
+    for w in prange(A.shape[0] * n_chunks):
+        k = w // n_chunks
+        c = w - k * n_chunks
+        a00 = A[k, 0, 0]; a01 = A[k, 0, 1]; a02 = A[k, 0, 2]
+        a10 = A[k, 1, 0]; a11 = A[k, 1, 1]; a12 = A[k, 1, 2]
+        a20 = A[k, 2, 0]; a21 = A[k, 2, 1]; a22 = A[k, 2, 2]
+        b0 = b[k, 0]; b1 = b[k, 1]; b2 = b[k, 2]
+        for i in range(c * chunk, min(m, (c + 1) * chunk)):
+            px = gp[i, 0]; py = gp[i, 1]; pz = gp[i, 2]
+            qx = a00 * px + a01 * py + a02 * pz + b0
+            qy = a10 * px + a11 * py + a12 * pz + b1
+            qz = a20 * px + a21 * py + a22 * pz + b2
+            cell = _candidate_cell(qx, qy, qz, corigin, cinv_h, cdims)
+            if cell >= 0 and ranges[cell, 1] < 0:
+                mark[cell] = 1
+
+
+@jit
 def _candidate_cell(qx, qy, qz, corigin, cinv_h, cdims):
     """Candidate-grid cell of q (same rule as the build), or -1 outside the grid."""
     vx = np.floor((qx - corigin[0]) * cinv_h)
@@ -461,7 +487,7 @@ def _candidate_cell(qx, qy, qz, corigin, cinv_h, cdims):
     return (int(vx) * cdims[1] + int(vy)) * cdims[2] + int(vz)
 
 
-@jit(inline="always")
+@jit
 def _scan_min(qx, qy, qz, cp, s, e):
     """min over rows s <= j < e of ``cp`` of dx*dx + dy*dy + dz*dz (e > s).
 
@@ -483,18 +509,19 @@ def _scan_min(qx, qy, qz, cp, s, e):
     return best
 
 
-@jit(inline="always")
+@jit
 def _adds_work(w, A, b, ix, chunk, partial):
     """Work item w = k * n_chunks + c: ``partial[k, c]`` = sum over chunk c of pose k.
 
     ``ix`` is the index's arrays (grid, k-d tree, candidate grid; see
-    ``ModelIndex._adds_args``).  A query in a listed candidate-grid cell
-    scans that cell's list; any other (outside the padded box, or in a cell
-    left empty) takes the grid / k-d tree search, with the previous such
+    ``ModelIndex._adds_args``).  A query in a candidate-grid cell with a list
+    (rows ``ranges[cell, 0]:ranges[cell, 1]`` of ``cp``) scans it; any other
+    (outside the padded box, in a cell left empty or not built) takes the
+    grid / k-d tree search, with the previous such
     query's neighbour and the query's own source point as first guesses.
     """
     (gp, origin, inv_h, dims, offsets, t2g, tp, lo, hi, start, end, left, right, max_columns,
-     corigin, cinv_h, cdims, coffsets, cp) = ix
+     corigin, cinv_h, cdims, ranges, cp) = ix
     n_chunks = partial.shape[1]
     k = w // n_chunks
     c = w - k * n_chunks
@@ -514,8 +541,8 @@ def _adds_work(w, A, b, ix, chunk, partial):
         qy = a10 * px + a11 * py + a12 * pz + b1
         qz = a20 * px + a21 * py + a22 * pz + b2
         cell = _candidate_cell(qx, qy, qz, corigin, cinv_h, cdims)
-        if cell >= 0 and coffsets[cell + 1] > coffsets[cell]:
-            s += np.sqrt(_scan_min(qx, qy, qz, cp, coffsets[cell], coffsets[cell + 1]))
+        if cell >= 0 and ranges[cell, 1] > ranges[cell, 0]:
+            s += np.sqrt(_scan_min(qx, qy, qz, cp, ranges[cell, 0], ranges[cell, 1]))
             continue
         dx = qx - gp[prev, 0]; dy = qy - gp[prev, 1]; dz = qz - gp[prev, 2]
         best = dx * dx + dy * dy + dz * dz
@@ -546,19 +573,6 @@ def _adds_kernel(A, b, ix, chunk, partial):
     """
     for w in prange(A.shape[0] * partial.shape[1]):
         _adds_work(w, A, b, ix, chunk, partial)
-
-
-@jit
-def _grid_assign(pts, origin, inv_h, dims):
-    """Cell id (z fastest) of every point, with the same monotone rule as the queries."""
-    m = pts.shape[0]
-    ids = np.empty(m, dtype=np.int64)
-    for i in range(m):
-        ix = _cell(pts[i, 0], origin[0], inv_h, dims[0])
-        iy = _cell(pts[i, 1], origin[1], inv_h, dims[1])
-        iz = _cell(pts[i, 2], origin[2], inv_h, dims[2])
-        ids[i] = (ix * dims[1] + iy) * dims[2] + iz
-    return ids
 
 
 @jit_parallel
