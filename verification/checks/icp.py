@@ -22,11 +22,13 @@ from ..report import Row
 from .rows import PoseError, icp_fit_rows, measure, pose_rows
 
 __all__ = ["check_icp", "IcpStart", "icp_start", "perturb", "IcpRun", "IcpCase", "icp_and_d", "ICP_METHODS",
-           "PERTURB_DEG", "PERTURB_M", "START_LABEL"]
+           "PERTURB_DEG", "PERTURB_M", "PERTURBATION"]
 
 #: The start of every ICP check: the GT rotated by this angle (degrees) about a random axis and
 #: shifted by this distance (metres) in a random direction.
 PERTURB_DEG, PERTURB_M = 10.0, 0.02
+#: How the perturbation is named in the row labels and details ("10°/2 cm").
+PERTURBATION = f"{PERTURB_DEG:g}°/{PERTURB_M * 100:g} cm"
 #: Both Open3D ICP variants, in the order they run (the last one feeds (d) / (e')).
 ICP_METHODS = ("point_to_point", "point_to_plane")
 #: Surface points sampled from a mesh model for ICP.
@@ -126,10 +128,6 @@ def _icp_rows(prefix: str, results: Sequence[IcpCase], tol_p2p, tol_p2pl, tol_d,
     return rows
 
 
-#: How the start is named in the row labels ("start 10°/2 cm").
-START_LABEL = f"start {PERTURB_DEG:g}°/{PERTURB_M * 100:g} cm"
-
-
 def check_icp(clean: list[Case], noisy: list[Case], rng) -> list[Row]:
     """The ``icp`` rows on ``clean`` then ``noisy`` (every random choice from ``rng``)."""
     # The 32-gon cylinder's turn about its axis is (nearly) unobservable from
@@ -140,7 +138,7 @@ def check_icp(clean: list[Case], noisy: list[Case], rng) -> list[Row]:
     rows = []
     # Point-to-point with a sampled model slides along the planar faces of the
     # prisms (translation along a visible edge is weakly constrained).
-    rows += _icp_rows(f"clean, {START_LABEL}: ", run(clean), (10.0, 15.0), (1.5, 3.0), (1.5, 3.0), 0.0)
-    rows += _icp_rows(f"σ={SYNTHETIC_NOISE * 1e3:g} mm, {START_LABEL}: ", run(noisy), (10.0, 15.0), (1.5, 3.0),
-                      (2.0, 20.0), SYNTHETIC_NOISE * 1e3)
+    rows += _icp_rows(f"clean, start {PERTURBATION}: ", run(clean), (10.0, 15.0), (1.5, 3.0), (1.5, 3.0), 0.0)
+    rows += _icp_rows(f"σ={SYNTHETIC_NOISE * 1e3:g} mm, start {PERTURBATION}: ", run(noisy),
+                      (10.0, 15.0), (1.5, 3.0), (2.0, 20.0), SYNTHETIC_NOISE * 1e3)
     return rows

@@ -37,7 +37,7 @@ from ..formulas import dabc_from_object_points
 from ..icp import nearest_model_points
 from ..real_frames import RealItem, real_frames
 from ..report import Row
-from .icp import ICP_METHODS, START_LABEL, icp_start
+from .icp import ICP_METHODS, PERTURBATION, icp_start
 from .rows import PoseError, icp_fit_rows, max_finite, measure, pose_rows
 
 __all__ = ["check_real", "open3d_serial", "RealIcpRun", "RobustSolve", "RealInstance", "real_icp_and_e",
@@ -217,12 +217,12 @@ def _icp_rows(name: str, results: Sequence[RealInstance], excl: str) -> list[Row
     names = [r.name for r in results]
     for m in ICP_METHODS:
         meth = m.replace("_", "-")
-        for key, label, tol, what in (
-                ("convergence", f"ICP {meth}: {START_LABEL} vs start at GT (convergence)", ICP_CONVERGENCE_TOL,
-                 "same method, points and settings; no annotation in it"),
-                ("annotation", f"ICP {meth} started at GT vs GT (annotation agreement)", ANNOTATION_TOL,
-                 "measures the dataset's GT-depth disagreement, not geo6d")):
-            errs = [getattr(run, key) for r in results for run in r.runs if run.method == m]
+        for pick, label, tol, what in (
+                (lambda run: run.convergence, f"ICP {meth}: start {PERTURBATION} vs start at GT (convergence)",
+                 ICP_CONVERGENCE_TOL, "same method, points and settings; no annotation in it"),
+                (lambda run: run.annotation, f"ICP {meth} started at GT vs GT (annotation agreement)",
+                 ANNOTATION_TOL, "measures the dataset's GT-depth disagreement, not geo6d")):
+            errs = [pick(run) for r in results for run in r.runs if run.method == m]
             # Informational: these rows measure Open3D ICP's basin and the dataset's GT,
             # not geo6d; they are reported, and (e') below only uses converged instances.
             rot, n_rot = max_finite(e.rotation for e in errs)
@@ -269,7 +269,7 @@ def _frame_rows(name: str, results: Sequence[RealInstance], left_out: Sequence[s
     rows = _icp_rows(name, results, excl)
     rows += _e_rows(name, "(e) solve_pose_robust(ΔABC: nearest model points, whole mask)", [r.e for r in results])
     failed = [r.icp_failed for r in results if r.icp_failed]
-    gate = ("ICP passed = point-to-plane from 10°/2 cm converged (convergence tolerance) and lies within "
+    gate = (f"ICP passed = point-to-plane from {PERTURBATION} converged (convergence tolerance) and lies within "
             f"{ICP_TOL[0]:g}°/{ICP_TOL[1]:g} mm of the GT" + (f"; not passed: {', '.join(failed)}" if failed else ""))
     rows += _e_rows(name, "(e') solve_pose_robust(ΔABC from ICP correspondences, where ICP passed)",
                     [r.e_icp for r in results if r.e_icp is not None], gate)
