@@ -621,7 +621,7 @@ def _put(out, i, g, R, t, k):
 
 
 def _render_split(cfg, split, n, meshes, K, W, H, rng, bar=None, stats=None):
-    from .synthetic import _rotation
+    from .synthetic import random_rotation
 
     out = _empty(n, cfg.size)
     O = len(meshes)
@@ -639,7 +639,7 @@ def _render_split(cfg, split, n, meshes, K, W, H, rng, bar=None, stats=None):
             # sideways = perpendicular to the viewing ray (the first two columns of R_ray)
             shift = _ray_rotation(t) @ np.array([s * math.cos(psi), s * math.sin(psi), 0.0])
             scene.append(meshes[j])
-            poses.append((_rotation(rng), t * rng.uniform(0.7, 0.8) + shift))
+            poses.append((random_rotation(rng), t * rng.uniform(0.7, 0.8) + shift))
         g = _render_sample(cfg, scene, poses, K, W, H, rng)
         if isinstance(g, str):
             reasons[g] = reasons.get(g, 0) + 1

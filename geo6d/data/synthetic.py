@@ -43,7 +43,7 @@ from ..camera import LINEMOD_K
 
 __all__ = ["build_crop", "SyntheticConfig", "PoseData", "generate", "load_or_generate", "load", "save", "SPLITS",
            "BENCHMARKS", "load_benchmark",
-           "BASE_K", "load_bop_models"]
+           "BASE_K", "load_bop_models", "random_rotation"]
 
 SPLITS = ("train", "test", "gap")
 
@@ -195,8 +195,9 @@ def _objects(cfg: SyntheticConfig):
 
 
 # ----------------------------------------------------------------------------- rendering
-def _rotation(rng, max_angle_deg: float = 180.0) -> np.ndarray:
-    """Uniform on SO(3) for ``max_angle_deg ≥ 180``; otherwise a uniform axis and an
+def random_rotation(rng, max_angle_deg: float = 180.0) -> np.ndarray:
+    """A (3, 3) rotation drawn with ``rng`` (a numpy Generator), also used by :mod:`geo6d.data.lmo_like`:
+    uniform on SO(3) for ``max_angle_deg ≥ 180``; otherwise a uniform axis and an
     angle uniform in [0, max_angle] about it (Rodrigues)."""
     if max_angle_deg >= 180.0:
         # QR of a Gaussian with the sign fix
@@ -279,7 +280,7 @@ def _render_split(cfg: SyntheticConfig, split: str, n: int, meshes, model_points
     i = 0
     while i < n:
         k = int(rng.integers(O))
-        R, t = _rotation(rng, cfg.rotation_range), _translation(cfg, split, rng)
+        R, t = random_rotation(rng, cfg.rotation_range), _translation(cfg, split, rng)
         scene, poses = [meshes[k]], [(R, t)]
         if O > 1 and rng.uniform() < cfg.occluder_prob:
             j = int(rng.choice([m for m in range(O) if m != k]))
@@ -289,7 +290,7 @@ def _render_split(cfg: SyntheticConfig, split: str, n: int, meshes, model_points
             shift = direction * rng.uniform(0.3, 0.6) * 0.5 * (meshes[k].diameter + meshes[j].diameter)
             tj = t * rng.uniform(0.7, 0.8) + np.array([shift[0], shift[1], 0.0])
             scene.append(meshes[j])
-            poses.append((_rotation(rng), tj))
+            poses.append((random_rotation(rng), tj))
         uc, vc = project(t[None], BASE_K)[0]
         x0, y0 = np.floor(uc - cfg.crop / 2), np.floor(vc - cfg.crop / 2)
         Kc = crop_intrinsics(BASE_K, x0, y0)

@@ -32,8 +32,7 @@ import numpy as np
 
 from geo6d import _validate as _v
 from geo6d._numba import jit
-from geo6d.metrics.errors import _finish, _poses
-from geo6d.metrics.scores import _errors
+from geo6d.metrics._checks import error_array, finish, poses
 
 __all__ = [
     "mssd",
@@ -221,7 +220,7 @@ def mspd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmet
 
 def _min_max(R_est, t_est, R_gt, t_gt, model_points, symmetries, K):
     """Validate, then MSSD (``K`` None) or MSPD through :func:`_min_max_kernel`."""
-    Re, te, Rg, tg, batched, dtype = _poses(R_est, t_est, R_gt, t_gt)
+    Re, te, Rg, tg, batched, dtype = poses(R_est, t_est, R_gt, t_gt)
     pts = _v.points(model_points, "model_points").astype(np.float64)
     SR, St = _symmetries(symmetries)
     if K is None:
@@ -235,7 +234,7 @@ def _min_max(R_est, t_est, R_gt, t_gt, model_points, symmetries, K):
                              f"at z > 0), got z = {z_gt[k].min():.4g} m" + (f" (pose {k})" if batched else ""))
     out = np.empty(Re.shape[0], dtype=np.float64)
     _min_max_kernel(Re, te, Rg, tg, SR, St, Km, pts, K is not None, out)
-    return _finish(out, batched, np.result_type(dtype, _v.infer_dtype(model_points)))
+    return finish(out, batched, np.result_type(dtype, _v.infer_dtype(model_points)))
 
 
 # --------------------------------------------------------------------------- VSD
@@ -465,7 +464,7 @@ def bop_recall(errors: Any, thresholds: Any) -> float:
     e = _v.float_array(errors, "errors", np.float64)
     if e.ndim not in (1, 2):
         raise ValueError(f"expected 'errors' of shape (N,) or (N, T_tau), got shape {e.shape}")
-    flat = _errors(e.reshape(-1), "errors")  # non-negative, no NaN, +inf allowed
+    flat = error_array(e.reshape(-1), "errors")  # non-negative, no NaN, +inf allowed
     e = flat.reshape(e.shape if e.ndim == 2 else (e.shape[0], 1))
     th = _v.float_array(thresholds, "thresholds", np.float64)
     if th.ndim == 1:

@@ -1,8 +1,8 @@
 """Pose errors: ADD, ADD-S, ADD(S), rotation / translation errors and the Eq. 7 decomposition.
 
 See the package docstring of :mod:`geo6d.metrics` for the definitions and conventions;
-the pose-validation helpers here (``_poses``, ``_pair``, ``_finish``, ``_model``) are
-shared by the other metric modules.
+the pose checks the metric modules share (``poses``, ``finish``) are in the private
+``geo6d.metrics._checks``.
 """
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import numpy as np
 
 from geo6d import _validate as _v
 from geo6d.metrics import _kernels as _k
+from geo6d.metrics._checks import finish, poses
 from geo6d.metrics._index import ModelIndex, model_index
 
 __all__ = ["add", "adds", "add_s", "DIRECTIONS", "rotation_error_deg", "translation_error",
@@ -22,32 +23,6 @@ DIRECTIONS = ("gt_to_pred", "pred_to_gt")
 
 
 # --------------------------------------------------------------------------- pose validation
-
-
-def _poses(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any):
-    """Validated float64 (B,3,3),(B,3),(B,3,3),(B,3); batched flag; result dtype."""
-    dtypes = [_v.infer_dtype(x) for x in (R_est, t_est, R_gt, t_gt)]
-    Re, be = _v.rotations(R_est, "R_est")
-    te, bte = _v.vectors3(t_est, "t_est")
-    Rg, bg = _v.rotations(R_gt, "R_gt")
-    tg, btg = _v.vectors3(t_gt, "t_gt")
-    arrays = [Re, te, Rg, tg]
-    flags = [be, bte, bg, btg]
-    names = ["R_est", "t_est", "R_gt", "t_gt"]
-    sizes = {names[i]: arrays[i].shape[0] for i in range(4) if flags[i]}
-    if len(set(sizes.values())) > 1:
-        desc = ", ".join(f"{k}: {v}" for k, v in sizes.items())
-        raise ValueError(f"expected the same batch size B for all batched poses, got {desc}")
-    B = next(iter(sizes.values())) if sizes else 1
-    out = [np.ascontiguousarray(np.broadcast_to(a.astype(np.float64), (B,) + a.shape[1:]))
-           for a in arrays]
-    return (*out, bool(sizes), np.result_type(*dtypes))
-
-
-def _finish(values: np.ndarray, batched: bool, dtype: np.dtype):
-    if batched:
-        return values.astype(dtype)
-    return float(values[0])
 
 
 def _model(model_points: Any, index: ModelIndex | None) -> ModelIndex:
@@ -89,7 +64,7 @@ def add(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any):
     -------
     float or (B,) array
     """
-    Re, te, Rg, tg, batched, dtype = _poses(R_est, t_est, R_gt, t_gt)
+    Re, te, Rg, tg, batched, dtype = poses(R_est, t_est, R_gt, t_gt)
     if isinstance(model_points, ModelIndex):
         pts, pdt = model_points.points, model_points.dtype
     else:
@@ -97,7 +72,7 @@ def add(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any):
         pdt = pts.dtype
     out = np.empty(Re.shape[0], dtype=np.float64)
     _k._add_kernel(Re - Rg, te - tg, pts.astype(np.float64), out)
-    return _finish(out, batched, np.result_type(dtype, pdt))
+    return finish(out, batched, np.result_type(dtype, pdt))
 
 
 def adds(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any,
@@ -137,7 +112,7 @@ def adds(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any,
     """
     if direction not in DIRECTIONS:
         raise ValueError(f"expected 'direction' in {DIRECTIONS}, got {direction!r}")
-    Re, te, Rg, tg, batched, dtype = _poses(R_est, t_est, R_gt, t_gt)
+    Re, te, Rg, tg, batched, dtype = poses(R_est, t_est, R_gt, t_gt)
     idx = _model(model_points, index)
     if direction == "gt_to_pred":  # queries: GT points in the estimate's frame
         Rs, ts, Rq, tq = Re, te, Rg, tg
@@ -145,7 +120,7 @@ def adds(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any,
         Rs, ts, Rq, tq = Rg, tg, Re, te
     A = np.ascontiguousarray(np.einsum("bji,bjk->bik", Rs, Rq))
     b = np.ascontiguousarray(np.einsum("bji,bj->bi", Rs, tq - ts))
-    return _finish(idx._mean_nn(A, b), batched, np.result_type(dtype, idx.dtype))
+    return finish(idx._mean_nn(A, b), batched, np.result_type(dtype, idx.dtype))
 
 
 def add_s(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmetric: bool,
@@ -193,14 +168,14 @@ def rotation_error_deg(R_est: Any, R_gt: Any):
     Rg = np.ascontiguousarray(np.broadcast_to(Rg.astype(np.float64), (B, 3, 3)))
     out = np.empty(B, dtype=np.float64)
     _k._rotation_angle_kernel(Re, Rg, out)
-    return _finish(np.degrees(out), batched, dtype)
+    return finish(np.degrees(out), batched, dtype)
 
 
 def translation_error(t_est: Any, t_gt: Any):
     """Translation error ``‖t̂ − t̄‖`` (units of the inputs: metres). float or (B,)."""
     (te, tg), batched, dtype = _pair(t_est, t_gt, "t_est", "t_gt", _v.vectors3)
     d = te.astype(np.float64) - tg.astype(np.float64)
-    return _finish(np.sqrt(np.einsum("bi,bi->b", d, d)), batched, dtype)
+    return finish(np.sqrt(np.einsum("bi,bi->b", d, d)), batched, dtype)
 
 
 class AddLossParts(NamedTuple):
@@ -233,10 +208,10 @@ def add_loss_decomposition(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, points:
     -------
     AddLossParts(rotation, translation, cross, total)
     """
-    Re, te, Rg, tg, batched, dtype = _poses(R_est, t_est, R_gt, t_gt)
+    Re, te, Rg, tg, batched, dtype = poses(R_est, t_est, R_gt, t_gt)
     pts = _v.points(points, "points")
     B = Re.shape[0]
     parts = [np.empty(B, dtype=np.float64) for _ in range(4)]
     _k._add_decomposition_kernel(Re - Rg, te - tg, pts.astype(np.float64), *parts)
     dt = np.result_type(dtype, pts.dtype)
-    return AddLossParts(*(_finish(p, batched, dt) for p in parts))
+    return AddLossParts(*(finish(p, batched, dt) for p in parts))

@@ -6,7 +6,8 @@ from typing import Any, Hashable, Mapping, Sequence
 
 import numpy as np
 
-from geo6d.metrics.scores import _errors, accuracy, auc_exact, auc_vocap, fraction_below
+from geo6d.metrics._checks import error_array
+from geo6d.metrics.scores import accuracy, auc_exact, auc_vocap, fraction_below
 
 __all__ = ["report"]
 
@@ -56,7 +57,7 @@ def report(add_s_errors: Mapping[Hashable, Any], *, style: str = "linemod",
     if not isinstance(add_s_errors, Mapping) or not add_s_errors:
         raise ValueError("expected a non-empty {object: errors} mapping for 'add_s_errors'")
     objs = list(add_s_errors)
-    errs = {o: _errors(add_s_errors[o], f"add_s_errors[{o!r}]") for o in objs}
+    errs = {o: error_array(add_s_errors[o], f"add_s_errors[{o!r}]") for o in objs}
     names = dict(names or {})
     sym = set(symmetric or ())
 
@@ -79,7 +80,7 @@ def report(add_s_errors: Mapping[Hashable, Any], *, style: str = "linemod",
     else:
         if adds_errors is None or any(o not in adds_errors for o in objs):
             raise ValueError("expected 'adds_errors' (ADD-S for every object) with style='ycbv'")
-        s_errs = {o: _errors(adds_errors[o], f"adds_errors[{o!r}]") for o in objs}
+        s_errs = {o: error_array(adds_errors[o], f"adds_errors[{o!r}]") for o in objs}
         for o in objs:
             if s_errs[o].size != errs[o].size:
                 raise ValueError(f"expected as many ADD-S as ADD(S) errors for {o!r}, "

@@ -10,6 +10,7 @@ import numpy as np
 
 from geo6d import _validate as _v
 from geo6d.metrics import _kernels as _k
+from geo6d.metrics._checks import error_array
 
 __all__ = ["diameter", "Summary", "accuracy", "fraction_below", "auc_vocap", "auc_exact"]
 
@@ -74,19 +75,6 @@ class Summary:
     class_mean: float = 0.0
 
 
-def _errors(errors: Any, name: str = "errors") -> np.ndarray:
-    """1-D float64 errors: non-negative, +inf allowed (a failure), NaN rejected."""
-    e = _v.float_array(errors, name, np.float64)
-    if e.ndim != 1:
-        raise ValueError(f"expected '{name}' of shape (N,), got shape {e.shape}")
-    if np.isnan(e).any():
-        raise ValueError(f"expected no NaN in '{name}', got {int(np.isnan(e).sum())} "
-                         "(mark failed or missing poses with +inf)")
-    if (e < 0).any():
-        raise ValueError(f"expected non-negative '{name}', got minimum {e.min()}")
-    return e
-
-
 def _labels(labels: Any, n: int) -> np.ndarray:
     lab = np.asarray(labels)
     if lab.ndim != 1 or lab.shape[0] != n:
@@ -141,7 +129,7 @@ def accuracy(errors: Any, diameters: Any, fraction: float = 0.1, *, labels: Any 
         with metre errors let every pose pass.  A warning, not an error, because errors and
         diameters both in millimetres are legal and score right (the criterion is a ratio).
     """
-    e = _errors(errors)
+    e = error_array(errors)
     fraction = _v.positive_scalar(fraction, "fraction")
     if isinstance(diameters, Mapping):
         if labels is None:
@@ -185,7 +173,7 @@ def fraction_below(errors: Any, threshold: float = 0.02, *, labels: Any = None):
     ``#{k : e_k < threshold} / N`` over all N poses (+inf counts as a
     failure, as in the YCB-Video toolbox); an empty set scores 0.0.
     """
-    e = _errors(errors)
+    e = error_array(errors)
     threshold = _v.positive_scalar(threshold, "threshold")
 
     def score(err, _):
@@ -228,7 +216,7 @@ def auc_vocap(errors: Any, max_threshold: float = 0.1, *, labels: Any = None):
         (1 m by default): errors in millimetres, which all count as failures.  A warning,
         not an error, because a method that fails everywhere has such errors legally.
     """
-    e = _errors(errors)
+    e = error_array(errors)
     mx = _v.positive_scalar(max_threshold, "max_threshold")
     finite = e[np.isfinite(e)]
     if finite.size and np.median(finite) > MM_ERROR_FACTOR * mx:
@@ -264,7 +252,7 @@ def auc_exact(errors: Any, max_threshold: float = 0.1, *, labels: Any = None):
     YCB-Video tables use VOCap; this one is the area the name promises.  An
     empty set scores 0.0.
     """
-    e = _errors(errors)
+    e = error_array(errors)
     mx = _v.positive_scalar(max_threshold, "max_threshold")
 
     def score(err, _):
