@@ -4,7 +4,7 @@ Subcommands live next to the code they drive; each module exposes
 ``register(subparsers)`` and sets ``func(args) -> int`` on its parsers.  :data:`COMMANDS`
 names, for every subcommand, that module, its one-line help and the extra it needs:
 
-* ``demo``                       — :mod:`geo6d.demo` (the README's main job), ``[all]``
+* ``demo``                       — :mod:`geo6d.app.demo` (the README's main job), ``[all]``
 * ``verify``                     — :mod:`verification.cli`, ``[verify]``
 * ``features``, ``show``, ``score`` — :mod:`geo6d.data.cli`, :mod:`geo6d.data.show`,
   :mod:`geo6d.data.score_cli`, ``[data]``
@@ -38,7 +38,7 @@ class Command(NamedTuple):
 
 
 COMMANDS: dict[str, Command] = {
-    "demo": Command("geo6d.demo", "the main job on embedded data (no arguments needed)", "all"),
+    "demo": Command("geo6d.app.demo", "the main job on embedded data (no arguments needed)", "all"),
     "verify": Command("verification.cli", "check the geometry against closed forms, Open3D and sympy", "verify"),
     "features": Command("geo6d.data.cli", "write one frame's Geo6D samples (BOP or YCB-Video)", "data"),
     "show": Command("geo6d.data.show", "draw GT and estimated poses of one BOP frame over its RGB image (PNG)",
@@ -70,7 +70,7 @@ class _Subparsers:
 
 
 def _import_command_module(name: str):
-    if name in ("verification.cli", "geo6d.demo"):  # the demo runs the verification report too
+    if name in ("verification.cli", "geo6d.app.demo"):  # the demo runs the verification report too
         _check_verification()
     return importlib.import_module(name)
 

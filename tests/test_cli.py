@@ -2,6 +2,7 @@
 import subprocess
 import sys
 
+import numpy as np
 
 from geo6d.cli import build_parser, main
 
@@ -17,11 +18,26 @@ def test_no_command_prints_help_and_fails(capsys):
 
 
 def test_core_demo_section_passes(capsys):
-    from geo6d.demo import run_core_demo
+    from geo6d.app.demo import run_core_demo
 
     assert run_core_demo(seed=0) is True
     out = capsys.readouterr().out
     assert "roi_center_nearest_depth" in out and "solve_pose" in out
+
+
+def test_demo_lives_in_the_app_layer():
+    # geo6d.demo, the old name, still gives the demo's names and imports neither verification nor torch
+    code = ("import sys, geo6d.demo as d, geo6d.app.demo as a; assert d.run_core_demo is a.run_core_demo; "
+            "assert d.register is a.register; print(sorted(m for m in sys.modules "
+            "if m.split('.')[0] in ('verification', 'torch') or m.startswith('geo6d.nn')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    from geo6d.app.demo import _K
+    from geo6d.camera import LINEMOD_K
+
+    # the demo's 128 × 128 crop camera: LineMOD's focal lengths, centre (64, 64), to the bit
+    assert np.array_equal(_K, [[572.4114, 0.0, 64.0], [0.0, 573.57043, 64.0], [0.0, 0.0, 1.0]])
+    assert _K[0, 0] == LINEMOD_K[0, 0] and _K[1, 1] == LINEMOD_K[1, 1]
 
 
 def test_console_entry_point_help():

@@ -157,7 +157,7 @@ try:
 except SystemExit as exc:
     rc = exc.code
 loaded = sorted(m for m in sys.modules if m.split(".")[0] in ("verification", "torch") or m.startswith("geo6d.nn")
-                or m in ("geo6d.demo", "geo6d.data.cli", "geo6d.data.show", "geo6d.data.score_cli"))
+                or m in ("geo6d.app.demo", "geo6d.data.cli", "geo6d.data.show", "geo6d.data.score_cli"))
 print("loaded:", loaded)
 sys.exit(rc)
 """

@@ -45,7 +45,7 @@ class Case:
 
 def crop_K() -> np.ndarray:
     """(3, 3) intrinsics of the crops: LineMOD's focal lengths, principal point at the crop's centre."""
-    from geo6d.data.lmo_like import LINEMOD_K
+    from geo6d.camera import LINEMOD_K
 
     fx, fy = float(LINEMOD_K[0, 0]), float(LINEMOD_K[1, 1])
     return np.array([[fx, 0.0, CROP / 2], [0.0, fy, CROP / 2], [0.0, 0.0, 1.0]])
