@@ -85,6 +85,50 @@ def _adds(r: dict, lines: list[str], targets: list[str]) -> None:
             targets.append(f"| ADD-S B=1000 m={row['m']} vs cKDTree per pose | ≥ 10× | {k:.1f}× | {_verdict(k >= 10)} |")
             targets.append(f"| ADD-S B=1000 m={row['m']} vs torch cdist | > 1× | {c:.1f}× | {_verdict(c > 1)} |")
     lines.append("")
+    if r.get("real"):
+        lines += ["### Real models, warm (the index built in the warm-up)", "",
+                  "| model | m | B | geo6d | scipy cKDTree per pose | cKDTree-per-pose / geo6d |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for row in r["real"]:
+            s = row["seconds"]
+            lines.append(f"| {row['set']} ({row['model']}) | {row['m']:,} | {row['b']} | {_us(s['geo6d'])} | "
+                         f"{_us(s['scipy cKDTree per pose'])} | {s['scipy cKDTree per pose'] / s['geo6d']:.1f}× |")
+        lines.append("")
+    if r.get("cold"):
+        _adds_cold(r["cold"], r.get("started"), lines, targets)
+
+
+def _adds_cold(c: dict, started: str | None, lines: list[str], targets: list[str]) -> None:
+    """The cold-start table of the ADD-S benchmark (fresh processes)."""
+    def sec(v):
+        return "–" if v is None else f"{v:.2f} s"
+
+    lines += [f"### Real models, cold: the first call in a fresh process (B = {c['b']})", "",
+              "Each cell is the median over fresh processes (`subprocess`; the implementations' processes "
+              f"alternate, {c['repeat']} each, {c['empty_cache_repeat']} with an empty numba cache)"
+              + (f", run on {started} by `python -m benchmarks.bench_adds`" if started else "") + ". "
+              "*import + first calls* is `import geo6d` (or `from scipy.spatial import cKDTree`) plus the "
+              "first ADD-S call on each model in turn; geo6d's first call loads its kernels from the numba "
+              "cache (or compiles them: *empty numba cache*) and builds the model's index. *later calls*: "
+              "the same calls again in that process.", "",
+              "| models | implementation | import | first calls | import + first calls | later calls | "
+              "cKDTree / this (import + first) |",
+              "|---|---|---:|---:|---:|---:|---:|"]
+    for name, st in c["sets"].items():
+        ms = st["models"]
+        desc = f"{name} ({len(ms)} models, {sum(ms.values()):,} points)" if len(ms) > 1 else \
+            f"{name} ({next(iter(ms.values())):,} points)"
+        base = st["seconds"]["scipy cKDTree per pose"]["import_and_first_s"]
+        for impl, v in st["seconds"].items():
+            if not v["processes"]:
+                continue
+            lines.append(f"| {desc} | {impl} | {sec(v['import_s'])} | {sec(v['first_calls_s'])} | "
+                         f"{sec(v['import_and_first_s'])} | {sec(v['later_calls_s'])} | "
+                         f"{base / v['import_and_first_s']:.2f}× |")
+        ratio = base / st["seconds"]["geo6d"]["import_and_first_s"]
+        targets.append(f"| ADD-S cold process, {name}, B={c['b']}: import + first call vs cKDTree per pose "
+                       f"| > 1× | {ratio:.2f}× | {_verdict(ratio > 1)} |")
+    lines.append("")
 
 
 def _pose(r: dict, lines: list[str], targets: list[str]) -> None:

@@ -82,3 +82,44 @@ def test_readme_renders_the_compile_rows(tmp_path):
     text = (tmp_path / "README.md").read_text()
     assert "| global | batch 32 | 40.0 | 25.0 | 1.60× | 42 s |" in text
     assert "| dense | batch 32 | 40.0 | 25.0 | 0.90× | 42 s |" in text
+
+
+def _cold_seconds(imp, first, later):
+    return {"processes": 3, "import_s": imp, "first_calls_s": first, "import_and_first_s": imp + first,
+            "process_wall_s": imp + first + 0.1, "later_calls_s": later, "first_call_per_model_s": {}}
+
+
+def test_readme_renders_the_adds_real_and_cold_tables(tmp_path):
+    seconds = {"geo6d": 1e-3, "scipy cKDTree per pose": 3e-2, "torch cdist": 5e-2}
+    cold = {"b": 100, "repeat": 3, "empty_cache_repeat": 1, "sets": {"LM-O driller": {
+        "models": {"obj_000008": 10_215},
+        "seconds": {"geo6d": _cold_seconds(0.5, 0.3, 0.06),
+                    "scipy cKDTree per pose": _cold_seconds(0.4, 1.6, None),
+                    "geo6d, empty numba cache": _cold_seconds(0.5, 30.0, 0.06)}}}}
+    adds = {"rows": [{"b": 1, "m": 500, "seconds": seconds}], "started": "then", "cold": cold,
+            "real": [{"set": "LM-O driller", "model": "obj_000008", "m": 10_215, "b": 100,
+                      "seconds": {"geo6d": 0.05, "scipy cKDTree per pose": 1.5}}]}
+    render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "adds": adds}, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "| LM-O driller (obj_000008) | 10,215 | 100 | 50,000 µs | 1,500.0 ms | 30.0× |" in text
+    assert "| LM-O driller (10,215 points) | geo6d | 0.50 s | 0.30 s | 0.80 s | 0.06 s | 2.50× |" in text
+    assert "| LM-O driller (10,215 points) | scipy cKDTree per pose | 0.40 s | 1.60 s | 2.00 s | – | 1.00× |" in text
+    assert "| geo6d, empty numba cache | 0.50 s | 30.00 s | 30.50 s | 0.06 s | 0.07× |" in text
+    assert ("| ADD-S cold process, LM-O driller, B=100: import + first call vs cKDTree per pose | > 1× | 2.50× "
+            "| met |") in text
+    assert "run on then by `python -m benchmarks.bench_adds`" in text
+
+
+def test_adds_cold_child_agrees_with_ckdtree(tmp_path):
+    """The fresh-process child of the cold benchmark runs both ways and they agree (tiny model)."""
+    import numpy as np
+
+    from benchmarks.bench_adds import _child, model, poses
+
+    Re, te, Rg, tg = poses(2)
+    np.savez(tmp_path / "d.npz", Re=Re, te=te, Rg=Rg, tg=tg, tiny_pts=model(200))
+    ours = _child("geo6d", str(tmp_path / "d.npz"))
+    ref = _child("ckdtree", str(tmp_path / "d.npz"))
+    np.testing.assert_allclose(ours["values"]["tiny"], ref["values"]["tiny"], rtol=1e-10)
+    assert set(ours["first"]) == {"tiny"} and ours["later"]["tiny"] > 0 and ref["later"] == {}
+    assert ours["import"] > 0 and ours["wall"] > ours["import"]

@@ -26,8 +26,10 @@ class ModelIndex:
     k-d tree (leaves of ``leaf_size`` points) for queries far from it.  Both
     return the exact nearest point — the same squared distance
     ``dx² + dy² + dz²`` (float64) a brute-force search finds.  ADD-S also
-    builds, on first use, a finer grid over the padded model box that lists
-    per cell every point that can be nearest to a query in it (exact too).
+    uses a finer grid over the padded model box that lists per cell every
+    point that can be nearest to a query in it (exact too); its cells are
+    built as the queries of ADD-S calls first reach them, so the first call
+    on a model pays only for the cells its poses touch.
 
     Parameters
     ----------
@@ -49,7 +51,8 @@ class ModelIndex:
     _MAX_COLUMNS = 36   # grid columns scanned before the k-d tree is preferred (measured)
     _CHUNK = 4096       # points per parallel work item (fixed: results do not depend on B)
     _CAND_PAD = 0.25    # candidate grid: box padding, fraction of the model's largest extent
-    _CAND_CELLS = 16    # candidate grid: cells per model point (measured: 8-64 time alike)
+    _CAND_CELLS = 8     # candidate grid: cells per model point (measured on the LM-O driller, B = 100:
+                        # 16 gives a ~10 % faster steady state, 8 a ~20 % faster first call)
     _CAND_MAX_CELLS = 250_000  # ... at most (bounds its memory: 16 bytes per cell)
     _CAND_CAP = 64      # candidate grid: longest list kept (longer cells use the search)
     _SERIAL = 100_000   # ADD-S queries (B × m) below which one thread is faster (~4 ms of work;
