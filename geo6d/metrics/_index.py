@@ -51,8 +51,8 @@ class ModelIndex:
     _MAX_COLUMNS = 36   # grid columns scanned before the k-d tree is preferred (measured)
     _CHUNK = 4096       # points per parallel work item (fixed: results do not depend on B)
     _CAND_PAD = 0.25    # candidate grid: box padding, fraction of the model's largest extent
-    _CAND_CELLS = 8     # candidate grid: cells per model point (measured on the LM-O driller, B = 100:
-                        # 16 gives a ~10 % faster steady state, 8 a ~20 % faster first call)
+    _CAND_CELLS = 16    # candidate grid: cells per model point (measured, B = 100: 8 gives a ~20 %
+                        # faster first call on the LM-O driller but a ~35 % slower steady state)
     _CAND_MAX_CELLS = 250_000  # ... at most (bounds its memory: 16 bytes per cell)
     _CAND_CAP = 64      # candidate grid: longest list kept (longer cells use the search)
     _SERIAL = 100_000   # ADD-S queries (B × m) below which one thread is faster (~4 ms of work;
