@@ -33,3 +33,17 @@ def test_auc_vocap_warns_on_millimetre_errors():
     with warnings.catch_warnings():  # errors just within 10 × the threshold: no warning
         warnings.simplefilter("error")
         auc_vocap(np.array([0.5, 0.9, 0.05]))
+
+
+def test_check_units_false_is_silent_where_the_units_are_known():
+    from geo6d.metrics import report
+
+    err_m = np.array([1.5, 2.0, 3.0])  # a method failing everywhere, in metres: legal
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert auc_vocap(err_m, check_units=False) == 0.0
+        assert accuracy(err_m * 1e3, 100.0, check_units=False) == 0.0
+        report({1: err_m}, style="linemod", diameters={1: 0.1}, check_units=False)
+        report({1: err_m}, style="ycbv", adds_errors={1: err_m}, check_units=False)
+    with pytest.warns(UserWarning, match="millimetres"):
+        report({1: err_m}, style="ycbv", adds_errors={1: err_m})

@@ -510,8 +510,8 @@ def _summarise(dataset, scored, skipped, hits, n_tar, vsd, taus, delta, max_thre
     labels = np.array([t.obj_id for t in scored], dtype=np.int64)
     add_s = np.array([t.add_s for t in scored], dtype=np.float64)
     adds = np.array([t.adds for t in scored], dtype=np.float64)
-    acc = metrics.accuracy(add_s, diameters, 0.1, labels=labels)
-    auc = metrics.auc_vocap(adds, max_threshold, labels=labels)
+    acc = metrics.accuracy(add_s, diameters, 0.1, labels=labels, check_units=False)  # metres by construction
+    auc = metrics.auc_vocap(adds, max_threshold, labels=labels, check_units=False)
     total = sum(n_tar.values())
 
     def pooled(m):

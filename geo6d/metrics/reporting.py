@@ -1,6 +1,8 @@
 """The paper's result tables as text: :func:`report`."""
 from __future__ import annotations
 
+import functools
+
 import sys
 from typing import Any, Hashable, Mapping, Sequence
 
@@ -31,8 +33,10 @@ def report(add_s_errors: Mapping[Hashable, Any], *, style: str = "linemod",
            names: Mapping[Hashable, str] | None = None,
            symmetric: Mapping[Hashable, Any] | set | None = None,
            fraction: float = 0.1, max_threshold: float = 0.1, below: float | None = None,
-           auc: str = "vocap", show: bool = False, file=None) -> str:
+           auc: str = "vocap", show: bool = False, file=None, check_units: bool = True) -> str:
     """Format the paper's result tables; return the text (and print it if ``show``).
+
+    ``check_units`` is passed to :func:`accuracy` / :func:`auc_vocap` (their millimetre warnings).
 
     ``style="linemod"`` (LineMOD / LM-O): one row per object with its
     ADD(S)-0.1d accuracy (percent, :func:`accuracy`) and an "Average" row
@@ -71,7 +75,7 @@ def report(add_s_errors: Mapping[Hashable, Any], *, style: str = "linemod",
             raise ValueError(f"expected 'diameters' for every object, got none for {missing}")
         accs = []
         for o in objs:
-            a = accuracy(errs[o], float(diameters[o]), fraction) * 100.0
+            a = accuracy(errs[o], float(diameters[o]), fraction, check_units=check_units) * 100.0
             accs.append(a)
             rows.append([label(o), str(errs[o].size), f"{a:.2f}"])
         mean = float(np.mean(accs))
@@ -85,7 +89,7 @@ def report(add_s_errors: Mapping[Hashable, Any], *, style: str = "linemod",
             if s_errs[o].size != errs[o].size:
                 raise ValueError(f"expected as many ADD-S as ADD(S) errors for {o!r}, "
                                  f"got {s_errs[o].size} and {errs[o].size}")
-        area = auc_vocap if auc == "vocap" else auc_exact
+        area = functools.partial(auc_vocap, check_units=check_units) if auc == "vocap" else auc_exact
         head = ["Object", "N", "ADD-S AUC", "ADD(S) AUC"] + (
             [f"ADD-S<{below * 100:g}cm"] if below is not None else [])
 

@@ -104,7 +104,7 @@ MM_DIAMETER_M = 2.0
 MM_ERROR_FACTOR = 10.0
 
 
-def accuracy(errors: Any, diameters: Any, fraction: float = 0.1, *, labels: Any = None):
+def accuracy(errors: Any, diameters: Any, fraction: float = 0.1, *, labels: Any = None, check_units: bool = True):
     """LineMOD / LM-O accuracy: the fraction of poses with error < fraction × diameter.
 
     ``acc = #{k : e_k < fraction · d_k} / N`` — strictly below, as in the
@@ -128,6 +128,7 @@ def accuracy(errors: Any, diameters: Any, fraction: float = 0.1, *, labels: Any 
         When the median diameter exceeds :data:`MM_DIAMETER_M` (2 m): millimetre diameters
         with metre errors let every pose pass.  A warning, not an error, because errors and
         diameters both in millimetres are legal and score right (the criterion is a ratio).
+        ``check_units=False`` turns the check off where the units are known (geo6d's own callers).
     """
     e = error_array(errors)
     fraction = _v.positive_scalar(fraction, "fraction")
@@ -152,7 +153,7 @@ def accuracy(errors: Any, diameters: Any, fraction: float = 0.1, *, labels: Any 
         raise ValueError("expected finite positive 'diameters', got "
                          f"{d[~(np.isfinite(d) & (d > 0))][:3].tolist()}")
 
-    if np.median(d) > MM_DIAMETER_M:
+    if check_units and d.size and np.median(d) > MM_DIAMETER_M:
         # a warning, not an error: errors and diameters both in mm are a legal input (the
         # criterion is a ratio) and score right; only mm diameters with m errors are wrong
         warnings.warn(f"'diameters' have a median of {float(np.median(d)):.4g}, above any benchmark object's "
@@ -182,7 +183,7 @@ def fraction_below(errors: Any, threshold: float = 0.02, *, labels: Any = None):
     return score(e, None) if labels is None else _grouped(e, labels, score)
 
 
-def auc_vocap(errors: Any, max_threshold: float = 0.1, *, labels: Any = None):
+def auc_vocap(errors: Any, max_threshold: float = 0.1, *, labels: Any = None, check_units: bool = True):
     """AUC of the accuracy–threshold curve exactly as the YCB-Video toolbox's VOCap.
 
     The toolbox's steps (PoseCNN, plot_accuracy_keyframe.m; PVN3D/FFB6D
@@ -215,11 +216,13 @@ def auc_vocap(errors: Any, max_threshold: float = 0.1, *, labels: Any = None):
         When the median finite error exceeds :data:`MM_ERROR_FACTOR` ``· max_threshold``
         (1 m by default): errors in millimetres, which all count as failures.  A warning,
         not an error, because a method that fails everywhere has such errors legally.
+        ``check_units=False`` turns the check off where the units are known (geo6d's own callers,
+        whose errors are metres by construction).
     """
     e = error_array(errors)
     mx = _v.positive_scalar(max_threshold, "max_threshold")
     finite = e[np.isfinite(e)]
-    if finite.size and np.median(finite) > MM_ERROR_FACTOR * mx:
+    if check_units and finite.size and np.median(finite) > MM_ERROR_FACTOR * mx:
         # a warning, not an error: a method that fails everywhere has legal errors far above
         # the threshold too; errors in mm (5-50 for a good method) look the same and score 0
         warnings.warn(f"'errors' have a median of {float(np.median(finite)):.4g} m, {MM_ERROR_FACTOR:g} × "

@@ -205,7 +205,7 @@ def _cmd_eval(args) -> int:
         curves[s] = accuracy_curve(r["errors"], r["diameters"])
         report[s] = {"acc": r["acc"], "adds_mean": r["adds_mean"], "rot_part": r["rot_part"],
                      "trans_part": r["trans_part"], "n": int(len(r["errors"])),
-                     "auc_vocap_0.1m": float(metrics.auc_vocap(r["errors"])),
+                     "auc_vocap_0.1m": float(metrics.auc_vocap(r["errors"], check_units=False)),  # metres
                      "auc_exact_0.1m": float(metrics.auc_exact(r["errors"]))}
         print(f"[eval] {s}: ADD(S)-0.1d {r['acc']:.3f}  mean ADD(S) {r['adds_mean'] * 1000:.1f} mm  (n={len(r['errors'])})")
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_{args.pose_source or 'config'}.json")

@@ -50,6 +50,7 @@ with the largest ADD(S) / diameter (:func:`draw_worst`, :mod:`geo6d.data.show`).
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
@@ -65,7 +66,8 @@ from .._progress import progress_bar
 from ..data.synthetic import build_crop
 from .data import instance_input
 
-__all__ = ["build_crop", "checkpoint_objects", "training_crops", "crop_rule", "CropRule", "evaluate_frames", "main_from_args",
+__all__ = ["build_crop", "checkpoint_objects", "training_crops", "crop_rule", "CropRule", "evaluate_frames",
+           "main_from_args",
            "results_rows", "draw_worst", "LINEMOD_NAMES", "SKIP_NOT_IN_CHECKPOINT", "SKIP_NO_RGB"]
 
 SKIP_NOT_IN_CHECKPOINT = "object not in checkpoint"
@@ -353,17 +355,19 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
     if objects:
         E = {o: np.asarray(errs[o]) for o in objects}
         if bop:
-            text = metrics.report(E, style="linemod", diameters=diam, names=names, symmetric=sym_ids)
+            # errors and diameters are metres by construction: no millimetre checks
+            text = metrics.report(E, style="linemod", diameters=diam, names=names, symmetric=sym_ids,
+                                  check_units=False)
             acc = metrics.accuracy(np.concatenate([E[o] for o in objects]),
                                    np.concatenate([np.full(E[o].size, diam[o]) for o in objects]), 0.1,
-                                   labels=np.concatenate([np.full(E[o].size, o) for o in objects]))
+                                   labels=np.concatenate([np.full(E[o].size, o) for o in objects]), check_units=False)
             summary["accuracy_0.1d"] = {str(o): float(v) for o, v in acc.per_object.items()}
             summary["average_0.1d"] = float(acc.class_mean)
         else:
             S = {o: np.asarray(s_errs[o]) for o in objects}
             text = metrics.report(E, style="ycbv", adds_errors=S, names=names, symmetric=sym_ids, below=0.02,
-                                  auc=auc)
-            area = metrics.auc_vocap if auc == "vocap" else metrics.auc_exact
+                                  auc=auc, check_units=False)
+            area = functools.partial(metrics.auc_vocap, check_units=False) if auc == "vocap" else metrics.auc_exact
             summary["auc"] = auc
             summary["auc_adds"] = {str(o): float(area(S[o])) for o in objects}
             summary["auc_add_s"] = {str(o): float(area(E[o])) for o in objects}
