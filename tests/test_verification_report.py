@@ -102,8 +102,11 @@ def test_real_data_rows_present(real_report):
 
 def test_real_data_robust_rows_and_exclusions(real_report):
     rep = real_report
-    e_rows = [r for r in rep.rows if "(e)" in r.check]
+    e_rows = [r for r in rep.rows if "(e)" in r.check and "reports supported" not in r.check]
     assert len(e_rows) == 6 and all(r.cases > 0 for r in e_rows)
+    # solve_pose_robust's diagnostics are true on the real crops: every accurate fit says supported
+    sup = [r for r in rep.rows if "reports supported" in r.check]
+    assert len(sup) == 6 and all(r.passed and r.worst == 1.0 for r in sup)
     # the stated exclusion (visib_fract < 0.5) names what it left out
     assert any("obj 1 (visib_fract 0.20" in r.detail for r in rep.rows)
     # YCB-V: the robust solver on the whole mask passes, where plain solve_pose is metres off

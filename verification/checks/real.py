@@ -108,13 +108,14 @@ class RealIcpRun(NamedTuple):
 
 class RobustSolve(NamedTuple):
     """(e) or (e') on one instance: robust and plain solve against the GT, the robust solve's translation
-    scale rms·d0/depth_spread (metres) and its inlier fraction."""
+    scale rms·d0/depth_spread (metres), its inlier fraction and whether it says the pose is supported."""
 
     name: str
     robust: PoseError
     plain: PoseError
     scale: float
     inlier_fraction: float
+    supported: bool
 
 
 class RealInstance(NamedTuple):
@@ -135,7 +136,8 @@ def _solve(it: RealItem, p: np.ndarray, t0: np.ndarray, dabc: np.ndarray) -> Rob
     rob = solve_pose_robust(p, t0, dabc, loss="tukey")
     plain = geo6d.solve_pose(p, t0, dabc)
     errs = [measure(s.R, s.t, it.R, it.t, it.symmetries, rotation_defined=it.rotation_defined) for s in (rob, plain)]
-    return RobustSolve(it.name, errs[0], errs[1], rob.rms * float(t0[2]) / rob.depth_spread, rob.inlier_fraction)
+    return RobustSolve(it.name, errs[0], errs[1], rob.rms * float(t0[2]) / rob.depth_spread, rob.inlier_fraction,
+                       bool(rob.supported))
 
 
 def real_icp_and_e(it: RealItem, rng) -> RealInstance:
@@ -256,7 +258,13 @@ def _e_rows(name: str, label: str, solves: Sequence[RobustSolve], gate: str = ""
               f"min inlier fraction {min(s.inlier_fraction for s in solves):.2f}")
     if gate:
         detail = gate + "; " + detail
+    unsupported = [s.name for s in solves if not s.supported]
     return [
+        # the diagnostics must be true: these fits are accurate (the rows below), so each must say so
+        Row("real", f"{name}: {label}: reports supported (inlier majority, t explains the depth)", len(solves),
+            1.0 - len(unsupported) / len(solves), 1.0, "", ">=",
+            detail="fraction of instances with supported=True" + (f"; not: {', '.join(unsupported)}"
+                                                                  if unsupported else "")),
         Row("real", f"{name}: {label} vs GT: rotation", n_rot, rot, ICP_TOL[0], "deg", detail=detail),
         Row("real", f"{name}: {label}: |Δt| / (rms·d0/depth_spread), max", len(e_t), float((e_t / bound).max()),
             E_T_SCALES, detail=f"{E_T_SCALES:g} scales: rms·d0/depth_spread is a one-sigma-like a-posteriori "
