@@ -61,3 +61,13 @@ def data_dir() -> Path:
     if not DATA_DIR.is_dir():
         pytest.skip(f"real test data not found at {DATA_DIR}")
     return DATA_DIR
+
+
+@pytest.fixture(scope="module")
+def synthetic_cache(request, tmp_path_factory) -> Path:
+    """The synthetic point benchmark of the test module's ``DATA`` config, rendered once per module."""
+    from geo6d.data import synthetic
+
+    d = tmp_path_factory.mktemp("cache")
+    synthetic.load_or_generate(synthetic.SyntheticConfig(**request.module.DATA), d)
+    return d

@@ -82,10 +82,8 @@ from geo6d.nn.train import (CHECKPOINT, TrainConfig, config_differences, load_ch
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cache")
-    synthetic.load_or_generate(synthetic.SyntheticConfig(**DATA), d)
-    return d
+def cache(synthetic_cache):  # this module's DATA benchmark (conftest.synthetic_cache)
+    return synthetic_cache
 
 
 def _cfg(out, cache, **kw):

@@ -26,10 +26,8 @@ DATA = dict(n_train=64, n_test=16, n_gap=16, n_points=32, n_model_points=64, see
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cache")
-    synthetic.load_or_generate(synthetic.SyntheticConfig(**DATA), d)
-    return d
+def cache(synthetic_cache):  # this module's DATA benchmark (conftest.synthetic_cache)
+    return synthetic_cache
 
 
 def _cfg(out, cache, **kw):
