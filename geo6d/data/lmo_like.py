@@ -88,6 +88,7 @@ from pathlib import Path
 import numpy as np
 
 from .._config import DictConfig
+from .._progress import progress_bar
 from ..camera import LINEMOD_IMAGE_SIZE, LINEMOD_K
 
 __all__ = ["SPLITS", "LmoLikeConfig", "GridData", "crop_to_grid", "sample_pose", "pose_stats", "generate",
@@ -821,11 +822,8 @@ def generate(cfg: LmoLikeConfig | None = None, *, progress: bool = False, stats:
               "gap_depth": cfg.n_gap}
     tasks = [(cfg.to_dict(), split, c, min(_CHUNK, n - c * _CHUNK))
              for split, n in counts.items() for c in range(max(1, math.ceil(n / _CHUNK)))]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=sum(counts.values()), desc="render lmo_like", leave=False)
+    bar = progress_bar(None, total=sum(counts.values()), desc="render lmo_like", unit="crop", progress=progress,
+                       leave=False)
     parts: dict = {}
     try:
         if workers == 1:

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .._config import DictConfig
+from .._progress import progress_bar
 from ..camera import LINEMOD_K
 
 __all__ = ["build_crop", "SyntheticConfig", "PoseData", "generate", "load_or_generate", "load", "save", "SPLITS",
@@ -324,11 +325,8 @@ def generate(cfg: SyntheticConfig | None = None, *, progress: bool = False) -> d
         symmetric=np.array([bool(m.symmetric) for m in meshes]),
         names=np.array([m.name for m in meshes]),
     )
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=cfg.n_train + cfg.n_test + cfg.n_gap, desc="render", leave=False)
+    bar = progress_bar(None, total=cfg.n_train + cfg.n_test + cfg.n_gap, desc="render", unit="crop",
+                       progress=progress, leave=False)
     splits = {}
     for split, n in (("train", cfg.n_train), ("test", cfg.n_test), ("gap", cfg.n_gap)):
         arrays = _render_split(cfg, split, n, meshes, model_points, np.random.default_rng([cfg.seed, len(split), n]), bar)

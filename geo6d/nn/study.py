@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from .._io import save_figure
+from .._progress import progress_bar
 from .regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
 
 __all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "render_markdown", "render_readme",
@@ -371,11 +372,7 @@ def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose:
         _epochs(cfg, n_train, SCENARIOS[sc])  # fail early on a step budget that does not fit
     trained = sorted({_trained_row(r) for r in cfg.rows}, key=list(ABLATIONS).index)
     sources = {r: sorted({_pose_source(x) for x in cfg.rows if _trained_row(x) == r} | {"head"}) for r in trained}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(desc="study runs", total=0)
+    bar = progress_bar(None, total=0, desc="study runs", unit="run", progress=progress)
 
     def grow(n):
         if bar is not None:
