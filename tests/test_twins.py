@@ -127,3 +127,15 @@ def test_add_s_takes_the_numpy_bool_and_direction():
     assert L.add_or_adds is L.add_s
     with pytest.raises(ValueError, match="expected 'direction'"):
         L.adds(R, t, Rg, t, pts, "both")
+
+
+def test_orthonormalize_twins_refuse_rank_deficient_matrices_alike():
+    import numpy as np
+    import pytest
+
+    R = np.diag([1.0, 0.0, 0.0])  # rank 1: no unique nearest rotation
+    for f, x in ((geo6d.orthonormalize, R), (TR.orthonormalize, torch.as_tensor(R))):
+        with pytest.raises(ValueError, match="expected 'R' of rank >= 2"):
+            f(x)
+    Q = np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0] * np.array([1.0, 1.0, 3.0])  # rank 3
+    np.testing.assert_allclose(TR.orthonormalize(torch.as_tensor(Q)).numpy(), geo6d.orthonormalize(Q), atol=1e-12)

@@ -97,7 +97,12 @@ def orthonormalize(R: torch.Tensor) -> torch.Tensor:
     with ``R = U Σ Vᵀ`` (the twin of :func:`geo6d.orthonormalize`)."""
     if not isinstance(R, torch.Tensor) or R.shape[-2:] != (3, 3):
         raise ValueError(f"expected 'R' of shape (..., 3, 3), got {getattr(R, 'shape', type(R).__name__)}")
-    U, _, Vh = torch.linalg.svd(R)
+    U, sv, Vh = torch.linalg.svd(R)
+    if checks_enabled():  # as the numpy twin: the nearest rotation of a rank < 2 matrix is not unique
+        bad = sv[..., 1] <= 1e-9 * sv[..., 0].clamp_min(1e-300)
+        if bool(bad.any()):
+            raise ValueError("expected 'R' of rank >= 2 (its nearest rotation is otherwise not unique), got "
+                             f"singular values {sv[bad][0].tolist()}")
     det = torch.sign(torch.linalg.det(U @ Vh))
     det = torch.where(det == 0, torch.ones_like(det), det)
     D = torch.diag_embed(torch.stack([torch.ones_like(det), torch.ones_like(det), det], dim=-1))
