@@ -262,3 +262,13 @@ def test_iter_instances_progress(ysynth, monkeypatch, capsys):
     assert len(list(ds.iter_instances(frames[:1], progress=True))) == 1 and "1/1" in tty.getvalue()
     with pytest.raises(ValueError, match="expected 'progress' False, True or 'force', got 1"):
         list(ds.iter_instances(frames, progress=1))
+
+
+def test_frames_lists_what_is_present():
+    if not (YCB / "data" / "0000" / "000001-depth.png").is_file():
+        pytest.skip("real YCB-Video data (../shared/data/ycbv_original) not present")
+    ds = YcbvDataset(YCB)
+    assert ds.frames() == ["data/0000/000001", "data_syn/000000"]
+    assert ds.frames(synthetic=False) == ["data/0000/000001"] and ds.frames(synthetic=True) == ["data_syn/000000"]
+    with pytest.raises(ValueError, match="expected 'synthetic' None, True or False"):
+        ds.frames(synthetic="yes")

@@ -18,7 +18,6 @@ discrete symmetries; YCB-V: ``points.xyz``).  Instances with ``visib_fract <
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple
 
@@ -141,22 +140,10 @@ def _ycb_items(ds, frame: str) -> FrameItems:
     return FrameItems(items, left_out)
 
 
-def _frames_with_depth(root: str, folder: str) -> list[str]:
-    """``folder/NNNNNN`` for every ``NNNNNN-meta.mat`` in ``root/folder`` with its ``-depth.png``, sorted."""
-    d = os.path.join(root, folder)
-    if not os.path.isdir(d):
-        return []
-    stems = sorted(m.group(1) for m in (re.fullmatch(r"(\d+)-meta\.mat", f) for f in os.listdir(d)) if m)
-    return [f"{folder}/{s}" for s in stems if os.path.isfile(os.path.join(d, f"{s}-depth.png"))]
-
-
 def ycbv_frames(ds) -> tuple[list[RealFrame], list[RealFrame]]:
     """(real, synthetic) frames present in a :class:`geo6d.data.YcbvDataset`'s folder, with a depth file:
     ``data/<video>/<frame>`` named "YCB-V real <video>/<frame>", ``data_syn/<frame>`` named "YCB-V syn <frame>"."""
-    data = os.path.join(ds.root, "data")
-    videos = sorted(v for v in os.listdir(data) if re.fullmatch(r"\d+", v)) if os.path.isdir(data) else []
-    real = [f for v in videos for f in _frames_with_depth(ds.root, f"data/{v}")]
-    syn = _frames_with_depth(ds.root, "data_syn")
+    real, syn = ds.frames(synthetic=False), ds.frames(synthetic=True)
 
     def frame(name: str, f: str) -> RealFrame:
         return RealFrame(name, lambda: _ycb_items(ds, f))

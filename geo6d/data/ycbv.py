@@ -167,6 +167,25 @@ class YcbvDataset:
             raise ValueError(f"expected a frame name ending in its frame number, got {frame!r}")
         return (int(mt.group(1)) if mt and prefix.startswith("data/") else None), int(last.group(1))
 
+    def frames(self, *, synthetic: bool | None = None) -> list[str]:
+        """The frames present in the folder with their ``-meta.mat`` and ``-depth.png``, sorted:
+        ``data/<video>/<frame>`` (real captures) then ``data_syn/<frame>`` (rendered).
+        ``synthetic``: None both, False the real ones only, True the rendered ones only."""
+        def present(folder: str) -> list[str]:
+            d = os.path.join(self.root, folder)
+            if not os.path.isdir(d):
+                return []
+            stems = sorted(m.group(1) for m in (re.fullmatch(r"(\d+)-meta\.mat", f) for f in os.listdir(d)) if m)
+            return [f"{folder}/{s}" for s in stems if os.path.isfile(os.path.join(d, f"{s}-depth.png"))]
+
+        if synthetic not in (None, True, False):
+            raise ValueError(f"expected 'synthetic' None, True or False, got {synthetic!r}")
+        data = os.path.join(self.root, "data")
+        videos = sorted(v for v in os.listdir(data) if re.fullmatch(r"\d+", v)) if os.path.isdir(data) else []
+        real = [f for v in videos for f in present(f"data/{v}")] if synthetic is not True else []
+        syn = present("data_syn") if synthetic is not False else []
+        return real + syn
+
     def keyframes(self) -> list[str]:
         """Frames listed in ``image_sets/keyframe.txt`` (the test keyframes), as given there."""
         path = os.path.join(self.root, "image_sets", "keyframe.txt")
