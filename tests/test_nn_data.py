@@ -316,3 +316,9 @@ def test_train_cli_ycbv_image_set(tmp_path):
     empty = tmp_path / "empty.txt"
     empty.write_text("\n")
     assert geo6d_main(["train", "--ycbv-root", str(YCBV), "--image-set", str(empty), "--out", str(out / "e")]) == 2
+
+
+def test_reader_paths(bop):
+    assert bop.image_path(2, "depth", 3) == str(SCENE / "depth" / "000003.png")
+    assert bop.image_path(2, "depth", 8) is None and bop.image_path(2, "rgb", 8) == str(SCENE / "rgb" / "000008.png")
+    assert bop.mask_path(2, 3, 4) == str(SCENE / "mask_visib_derived" / "000003_000004.png")

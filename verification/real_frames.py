@@ -89,13 +89,13 @@ def _lmo_items(ds, scene_id: int, im_id: int) -> FrameItems:
 
     K, depth_scale = ds.camera(scene_id, im_id)
     scale = depth_scale * 1e-3  # BOP depth × depth_scale = mm
-    depth = read_png(os.path.join(ds.scene_dir(scene_id), ds.depth_dir, f"{im_id:06d}.png"), "depth")
+    depth = read_png(ds.image_path(scene_id, ds.depth_dir, im_id), "depth")
     items, left_out = [], []
     for g in ds.gt(scene_id, im_id):
         oid = g.obj_id
         sym = ds.models_info[oid].get("symmetries_discrete")
         mesh = load_mesh(os.path.join(ds.root, ds.models_dir, f"obj_{oid:06d}.ply"), "mm", symmetries=sym)
-        mask = read_mask(os.path.join(ds.scene_dir(scene_id), ds.mask_dir, f"{im_id:06d}_{g.gt_index:06d}.png"))
+        mask = read_mask(ds.mask_path(scene_id, im_id, g.gt_index))
         pts, _ = geo6d.backproject(depth, K, mask=mask, depth_scale=scale)
         visib = 1.0 if g.visib_fract is None else float(g.visib_fract)
         if visib < MIN_VISIB or len(pts) < MIN_POINTS:
@@ -113,7 +113,7 @@ def lmo_frames(ds) -> list[RealFrame]:
     frames = []
     for s in scenes:
         for im in ds.image_ids(s):
-            if os.path.isfile(os.path.join(ds.scene_dir(s), ds.depth_dir, f"{im:06d}.png")):
+            if ds.image_path(s, ds.depth_dir, im) is not None:
                 name = f"LM-O im {im}" if len(scenes) == 1 else f"LM-O scene {s} im {im}"
                 frames.append(RealFrame(name, lambda s=s, im=im: _lmo_items(ds, s, im)))
     return frames

@@ -432,12 +432,18 @@ class BopDataset:
         return out
 
     # ---------------------------------------------------------------- frames
-    def _image_path(self, scene_id: int, folder: str, im_id: int) -> str | None:
+    def image_path(self, scene_id: int, folder: str, im_id: int) -> str | None:
+        """``<scene>/<folder>/IIIIII.png|jpg|tif`` when present (e.g. ``folder=ds.depth_dir`` or
+        ``ds.rgb_dir``), else None."""
         base = os.path.join(self.scene_dir(scene_id), folder, f"{int(im_id):06d}")
         for ext in (".png", ".jpg", ".tif"):
             if os.path.isfile(base + ext):
                 return base + ext
         return None
+
+    def mask_path(self, scene_id: int, im_id: int, gt_index: int) -> str:
+        """``<scene>/<mask_dir>/IIIIII_GGGGGG.png`` of one GT instance (whether or not it exists)."""
+        return os.path.join(self.scene_dir(scene_id), self.mask_dir, f"{int(im_id):06d}_{int(gt_index):06d}.png")
 
     def instances(self, scene_id: int, image: int | None = None) -> list[Instance]:
         """All kept instances of one image (or of every image of the scene when ``image`` is None).
@@ -484,7 +490,7 @@ class BopDataset:
         def ids(g):
             return dict(scene_id=scene_id, im_id=im_id, gt_index=g.gt_index, obj_id=g.obj_id)
 
-        depth_path = self._image_path(scene_id, self.depth_dir, im_id)
+        depth_path = self.image_path(scene_id, self.depth_dir, im_id)
         if depth_path is None:
             for g in gts:
                 self._skip(Skip(**ids(g), reason="no depth", detail=f"no {self.depth_dir}/{im_id:06d}.png",
@@ -497,7 +503,7 @@ class BopDataset:
         K, depth_scale = self.camera(scene_id, im_id)
         try:
             depth = read_depth(depth_path, depth_scale * MM, "depth_scale (scene_camera.json)")
-            rgb_path = self._image_path(scene_id, self.rgb_dir, im_id) if self.with_rgb else None
+            rgb_path = self.image_path(scene_id, self.rgb_dir, im_id) if self.with_rgb else None
             rgb = read_rgb(rgb_path) if rgb_path is not None else None
             if rgb is not None and rgb.shape[:2] != depth.shape:
                 raise DataFileError(rgb_path, f"expected the size of the depth image {depth.shape}, "
@@ -510,7 +516,7 @@ class BopDataset:
             return []
         out = []
         for g in gts:
-            mpath = os.path.join(mask_root, f"{im_id:06d}_{g.gt_index:06d}.png")
+            mpath = self.mask_path(scene_id, im_id, g.gt_index)
             if not os.path.isfile(mpath):
                 self._skip(Skip(**ids(g), reason="no mask", detail=f"no {self.mask_dir}/{os.path.basename(mpath)}",
                                 frame=frame))

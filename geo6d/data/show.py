@@ -282,7 +282,7 @@ def frame_rgb(ds, scene_id: int, im_id: int) -> tuple[np.ndarray, np.ndarray]:
         raise DataFileError(os.path.join(ds.scene_dir(scene_id), "scene_gt.json"),
                             f"expected an annotated image id, got {im_id}")
     K, _ = ds.camera(scene_id, im_id)
-    path = ds._image_path(scene_id, ds.rgb_dir, im_id)
+    path = ds.image_path(scene_id, ds.rgb_dir, im_id)
     if path is None:
         raise DataFileError(os.path.join(ds.scene_dir(scene_id), ds.rgb_dir),
                             f"expected an RGB image {int(im_id):06d}.png/.jpg, got no such file")

@@ -259,8 +259,7 @@ class PoseDataset(torch.utils.data.Dataset):
                     gts = [g for g in gts if (s, im, g.obj_id) in wanted]
                 if not gts:
                     continue
-                scene_dir = ds.scene_dir(s)
-                if not os.path.isfile(os.path.join(scene_dir, ds.depth_dir, f"{im:06d}.png")):
+                if ds.image_path(s, ds.depth_dir, im) is None:
                     for _ in gts:
                         self._count("no depth")
                     continue
@@ -269,7 +268,7 @@ class PoseDataset(torch.utils.data.Dataset):
                         self._count("visib_fract")
                     elif g.px_count_visib is not None and int(g.px_count_visib) < ds.min_points:
                         self._count("too few points")
-                    elif not os.path.isfile(os.path.join(scene_dir, ds.mask_dir, f"{im:06d}_{g.gt_index:06d}.png")):
+                    elif not os.path.isfile(ds.mask_path(s, im, g.gt_index)):
                         self._count("no mask")
                     else:
                         self.keys.append(InstanceKey(s, im, g.gt_index, g.obj_id, f"{ds.split}/{s:06d}/{im:06d}"))
