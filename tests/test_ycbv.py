@@ -230,7 +230,8 @@ def test_real_frame_unit_slips_named(tmp_path, slip):
     meta_path = _ycb_copy(tmp_path / "ycb")
     assert [i.obj_id for i in YcbvDataset(tmp_path / "ycb", with_rgb=False).instances("0000/000001")] == [8, 14, 21]
     keys = ["cls_indexes", "poses", "intrinsic_matrix", "factor_depth"]
-    scipy.io.savemat(meta_path, _meta_slip(slip)(scipy.io.loadmat(meta_path, variable_names=keys)))
+    meta = {k: v for k, v in scipy.io.loadmat(meta_path, variable_names=keys).items() if not k.startswith("__")}
+    scipy.io.savemat(meta_path, _meta_slip(slip)(meta))
     with pytest.raises(UnitSlipError, match=r"000001-meta\.mat \(key 'poses\[:, :, 0\]'\).*" + YCB_SLIPS[slip]):
         YcbvDataset(tmp_path / "ycb", with_rgb=False).instances("0000/000001")
 
