@@ -227,7 +227,9 @@ def test_bop_eval_writes_bop_csv_and_worst_pictures(ckpt, tmp_path, capsys):
     finite = [r for r in rep["instances"] if r["finite_pose"]]
     assert len(rows) == len(finite) == 8 and f"wrote {csv} (8 estimate(s)" in text
     for row, r in zip(rows, finite):
-        assert (row.scene_id, row.im_id, row.obj_id, row.score, row.time) == (2, r["im_id"], r["obj_id"], 1.0, -1.0)
+        # the global host has no confidence (score 1); time: the image's measured seconds, one per image
+        assert (row.scene_id, row.im_id, row.obj_id, row.score) == (2, r["im_id"], r["obj_id"], 1.0)
+        assert row.time == r["image_seconds"] > 0 and row.time == rows[0].time
         np.testing.assert_array_equal(row.R, r["R_pred"])
         np.testing.assert_array_equal(row.t, r["t_pred"])
     mm = np.array(csv.read_text().splitlines()[1].split(",")[5].split(), float)

@@ -267,6 +267,10 @@ def test_eval_of_a_dense_checkpoint_trained_on_bop_frames(tmp_path, bop):
     assert {r["gt_index"]: r["n_used"] for r in records} == used
     rows = read_results(csv)
     assert len(rows) == 8 and {r.obj_id for r in rows} == {1, 5, 6, 8, 9, 10, 11, 12}
+    # the dense host's confidence: the best valid pixel's score, in (0, 1), as in the report
+    by_obj = {r["obj_id"]: r for r in records}
+    assert all(0 < row.score < 1 and row.score == by_obj[row.obj_id]["score"] for row in rows)
+    assert len({row.time for row in rows}) == 1 and rows[0].time > 0  # one image: one time
 
 
 def test_crop_rule_of_every_benchmark():

@@ -187,7 +187,9 @@ def _skip_dict(s, reason=None, detail=None) -> dict:
 @torch.no_grad()
 def _predict(model, crops: list[dict], Ks: list[np.ndarray], device, pose_source):
     """``R`` (B,3,3), ``t`` (B,3) float64 poses of a batch of crops (the float32 rotations projected
-    onto SO(3)) and ``ok`` (B,) whether the pose is finite."""
+    onto SO(3)), ``ok`` (B,) whether the pose is finite and ``conf`` (B,) the confidence: the dense
+    host's best valid per-pixel score (the pixel whose rotation is used), 1 for the global host
+    (it has none)."""
     from geo6d import orthonormalize
 
     T = lambda x: torch.as_tensor(np.stack(x), dtype=torch.float32, device=device)  # noqa: E731
@@ -197,7 +199,10 @@ def _predict(model, crops: list[dict], Ks: list[np.ndarray], device, pose_source
     R, t = out.R.double().cpu().numpy(), out.t.double().cpu().numpy()
     ok = np.isfinite(R).all(axis=(1, 2)) & np.isfinite(t).all(axis=1)
     R[ok] = orthonormalize(R[ok]) if ok.any() else R[ok]
-    return R, t, ok
+    conf = np.ones(len(crops))
+    if out.score is not None:
+        conf = torch.where(mask, out.score, torch.zeros_like(out.score)).amax(dim=1).double().cpu().numpy()
+    return R, t, ok, conf
 
 
 def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, seed: int = 0,
@@ -246,13 +251,18 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
         return float(dataset.model(obj_id).diameter)
 
     records, skipped, pending = [], [], []
+    seconds: dict[str, float] = {}  # per frame: reading + cropping + its instances' share of the forwards
 
     def flush():
         if not pending:
             return
         crops = [p[1] for p in pending]
-        R, t, ok = _predict(model, crops, [p[0].K for p in pending], device, pose_source)
-        for (inst, crop), Ri, ti, oki in zip(pending, R, t, ok):
+        t_batch = time.perf_counter()
+        R, t, ok, conf = _predict(model, crops, [p[0].K for p in pending], device, pose_source)
+        share = (time.perf_counter() - t_batch) / len(pending)  # each instance's share of the batched forward
+        for inst, _ in pending:
+            seconds[inst.frame] = seconds.get(inst.frame, 0.0) + share
+        for (inst, crop), Ri, ti, oki, ci in zip(pending, R, t, ok, conf):
             sym = symmetric(inst, inst.obj_id)
             pts = inst.model_points.astype(np.float64)
             if oki:
@@ -267,12 +277,13 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
                 "roi": crop["roi"].tolist(), "diameter": float(inst.diameter), "symmetric": sym,
                 "R_pred": Ri.tolist(), "t_pred": ti.tolist(), "R_gt": np.asarray(inst.R, float).tolist(),
                 "t_gt": np.asarray(inst.t, float).tolist(), "add": e_add, "adds": e_adds, "add_s": e,
-                "finite_pose": bool(oki), "correct_0.1d": bool(e < 0.1 * inst.diameter),
+                "finite_pose": bool(oki), "correct_0.1d": bool(e < 0.1 * inst.diameter), "score": float(ci),
             })
         pending.clear()
 
     frames = list(frames)
     for fr in progress_bar(frames, total=len(frames), desc="eval", unit="frame", progress=progress):
+        t_frame = time.perf_counter()
         before = len(dataset.skipped)
         if bop:
             scene_id, im_id = fr
@@ -314,8 +325,16 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
                                   margin=rule.margin, with_rgb=uses_rgb)
             pending.append((inst, crop))
             if len(pending) >= batch_size:
+                tag = inst.frame
+                seconds[tag] = seconds.get(tag, 0.0) + time.perf_counter() - t_frame
                 flush()
+                t_frame = time.perf_counter()
+        if insts:
+            tag = insts[0].frame
+            seconds[tag] = seconds.get(tag, 0.0) + time.perf_counter() - t_frame
     flush()
+    for r in records:
+        r["image_seconds"] = seconds.get(r["frame"], -1.0)
 
     # the table: evaluated instances (+ the reader's skips as failures when asked)
     errs, s_errs, diam, names, sym_ids = {}, {}, {}, {}, set()
@@ -397,14 +416,17 @@ def _count(xs) -> dict:
 
 # ----------------------------------------------------------------------------- outputs
 def results_rows(report: dict) -> list:
-    """The report's finite estimates as :class:`geo6d.data.bop.Result` rows (score 1, time -1).
+    """The report's finite estimates as :class:`geo6d.data.bop.Result` rows.
 
+    ``score``: the model's confidence (the dense host's best valid per-pixel score; 1 for the
+    global host, which has none); ``time``: the image's wall seconds in :func:`evaluate_frames`
+    (reading and cropping it plus its instances' share of the batched forwards; -1 when unknown).
     The rows keep the instances' order; ``t`` stays in metres (the CSV writer prints mm).
     """
     from geo6d.data.bop import Result
 
-    return [Result(int(r["scene_id"]), int(r["im_id"]), int(r["obj_id"]), 1.0, np.asarray(r["R_pred"]),
-                   np.asarray(r["t_pred"]), -1.0)
+    return [Result(int(r["scene_id"]), int(r["im_id"]), int(r["obj_id"]), float(r.get("score", 1.0)),
+                   np.asarray(r["R_pred"]), np.asarray(r["t_pred"]), float(r.get("image_seconds", -1.0)))
             for r in report["instances"] if r["finite_pose"] and r["scene_id"] is not None]
 
 
