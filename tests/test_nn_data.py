@@ -326,3 +326,12 @@ def test_reader_paths(bop):
     assert bop.image_path(2, "depth", 3) == str(SCENE / "depth" / "000003.png")
     assert bop.image_path(2, "depth", 8) is None and bop.image_path(2, "rgb", 8) == str(SCENE / "rgb" / "000008.png")
     assert bop.mask_path(2, 3, 4) == str(SCENE / "mask_visib_derived" / "000003_000004.png")
+
+
+def test_a_config_carries_the_selection():
+    cfg = RealDataConfig(kind="bop", root=str(LMO), mask_dir="mask_visib_derived", models_dir="models_eval",
+                         obj_ids=[5, 9], n_points=16)
+    ds = PoseDataset(cfg)
+    assert sorted(k.obj_id for k in ds.keys) == [5, 9] and ds[0]["points"].shape == (16, 3)
+    with pytest.raises(ValueError, match=r"expected the selection in the RealDataConfig, got \['obj_ids'\]"):
+        PoseDataset(cfg, obj_ids=[1])

@@ -186,7 +186,8 @@ class PoseDataset(torch.utils.data.Dataset):
 
     Parameters
     ----------
-    reader : BopDataset or YcbvDataset, or a :class:`RealDataConfig` (then :func:`open_reader`)
+    reader : BopDataset or YcbvDataset, or a :class:`RealDataConfig` (then :func:`open_reader`, and the
+        config's fields replace the keyword arguments below, which must then be left at their defaults)
     host : "global" or "dense", which network input an item holds
     scenes, images : BOP scene / image ids (None = all); frames : YCB-V frame names (None = keyframes)
     obj_ids : objects to keep (None = all)
@@ -208,6 +209,10 @@ class PoseDataset(torch.utils.data.Dataset):
         from geo6d.data import BopDataset, YcbvDataset
 
         if isinstance(reader, RealDataConfig):
+            given = [k for k, v in (("scenes", scenes), ("images", images), ("frames", frames), ("obj_ids", obj_ids),
+                                    ("targets", targets)) if v is not None]
+            if given:
+                raise ValueError(f"expected the selection in the RealDataConfig, got {given} as keywords too")
             cfg = reader
             reader = open_reader(cfg, with_rgb=with_rgb)
             scenes, images, obj_ids = cfg.scenes, cfg.images, cfg.obj_ids
