@@ -345,6 +345,14 @@ class PoseSolution:
 #: explains almost all of the crop's depth variation.
 MIN_RELIABILITY = 0.05
 
+#: ``M``'s second singular value must exceed this fraction of its first for the rotation to be
+#: unique: below it the rotation about one axis (and ``t``, which depends on ``R``) is fixed by
+#: rounding, not by the data.  A planar face seen nearly head-on gives this (``κ`` is then a
+#: linear function of ``q``, so R and t are confounded): measured 2.7e-9 on a float32 ray-cast
+#: wedge, whose pose came out 586 mm off; every other crop measured ≥ 3.7e-3 (rendered), ≥ 0.09
+#: (real LM-O, GT ΔABC), and trained networks' ΔABC ≥ 4.8e-4 on every study split.
+RANK_RTOL = 1e-6
+
 
 def solve_pose(
     points: Any,
@@ -391,8 +399,9 @@ def solve_pose(
     ------
     ValueError
         For fewer than 3 positively weighted points, or a degenerate
-        configuration (rank(M) < 2: collinear ΔABC or image offsets) whose
-        rotation is not unique.
+        configuration (rank(M) < 2 numerically, σ2 ≤ :data:`RANK_RTOL` · σ1: collinear
+        ΔABC or image offsets, a planar surface seen nearly head-on) whose rotation is not
+        unique.
     """
     pts, ref = _crop(points, t0)
     n = pts.shape[0]
@@ -418,10 +427,11 @@ def solve_pose(
     if observable:
         M = M - np.outer(qbar, ubar) / S
     U, sv, Vt = np.linalg.svd(M)
-    if not sv[1] > 1e-12 * max(sv[0], 1e-300) or sv[0] == 0.0:
+    if not sv[1] > RANK_RTOL * max(sv[0], 1e-300) or sv[0] == 0.0:
         raise ValueError(
-            "degenerate configuration: rank(M) < 2 (collinear or coincident points / ΔABC), "
-            f"the rotation is not unique; singular values of M: {sv.tolist()}"
+            f"degenerate configuration: rank(M) < 2 (σ2/σ1 ≤ RANK_RTOL = {RANK_RTOL:g}: collinear or coincident "
+            "points / ΔABC, or a planar surface seen nearly head-on), the rotation is not unique; "
+            f"singular values of M: {sv.tolist()}"
         )
     Vm = Vt.T
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vm @ U.T)) or 1.0])

@@ -289,3 +289,35 @@ def test_solve_pose_kappa_variance_option():
         solve_pose(x, t0, q, kappa_variance=np.zeros(3))
     with pytest.raises(ValueError, match="non-negative 'kappa_variance'"):
         solve_pose(x, t0, q, kappa_variance=-np.ones(300))
+
+
+@pytest.mark.parametrize("tilt_deg", [2.0, 30.0, 60.0])
+@pytest.mark.parametrize("precision", [np.float64, np.float32])
+def test_solve_pose_refuses_a_planar_surface(tilt_deg, precision):
+    # On a plane n·a = c the solver's regressor κ is a linear function of q: n·q_i = c/d_i − c/d0 = −c κ_i
+    # (hand-derived), so R q − κ t = (R + t nᵀ/c) q and only that matrix is identifiable: R and t are
+    # confounded at every tilt.  Float32-rounded points (a ray caster's) lift M's second singular value
+    # to ~1e-9 of the first; the old 1e-12 rank test then returned a pose half a metre off.
+    rng = np.random.default_rng(3)
+    a = np.c_[rng.uniform(-0.04, 0.04, (1500, 2)), np.full(1500, 0.01)]  # the face n·a = c: n = e_z, c = 0.01 m
+    R = Rotation.from_euler("xz", [tilt_deg, 25.0], degrees=True).as_matrix()
+    t = np.array([0.01, -0.02, 0.6])
+    x = (a @ R.T + t).astype(precision).astype(np.float64)
+    t0 = reference_point(x)
+    q = object_targets(x, R, t, t0)
+    kappa = (x[:, 2] - t0[2]) / (x[:, 2] * t0[2])
+    np.testing.assert_allclose(q @ np.array([0.0, 0.0, 1.0]), -0.01 * kappa, atol=1e-6)
+    with pytest.raises(ValueError, match=r"degenerate configuration: rank\(M\) < 2 \(σ2/σ1 ≤ RANK_RTOL"):
+        solve_pose(x, t0, q)
+    torch = pytest.importorskip("torch")
+    from geo6d.nn import functional as F
+
+    T = lambda v: torch.as_tensor(v)[None]  # noqa: E731
+    with pytest.raises(ValueError, match=r"degenerate configuration in rows \[0\]"):  # the torch twin alike
+        F.solve_pose(T(x), T(t0), T(q))
+    # two faces (a box corner) are not planar: the same crop plus a side face solves to rounding
+    side = np.c_[rng.uniform(-0.04, 0.04, 1500), np.full(1500, -0.04), rng.uniform(-0.02, 0.01, 1500)]
+    x2 = (np.r_[a, side] @ R.T + t).astype(precision).astype(np.float64)
+    t02 = reference_point(x2)
+    sol = solve_pose(x2, t02, object_targets(x2, R, t, t02))
+    assert np.linalg.norm(sol.t - t) < (1e-6 if precision is np.float64 else 1e-3)

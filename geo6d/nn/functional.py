@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import torch
 
-from ..constraints import KINDS
+from ..constraints import KINDS, RANK_RTOL
 from ..reference import STRATEGIES
 
 __all__ = [
@@ -519,11 +519,12 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None) -> TorchPoseSolutio
                         torch.zeros_like(M))
     U, sv, Vh = torch.linalg.svd(M)
     # the numpy twin's rule: a rotation is unique only for rank(M) ≥ 2
-    bad = ~(sv[:, 1] > 1e-12 * sv[:, 0].clamp_min(1e-300)) | (sv[:, 0] == 0)
+    bad = ~(sv[:, 1] > RANK_RTOL * sv[:, 0].clamp_min(1e-300)) | (sv[:, 0] == 0)
     if check and bool(bad.any()):
         rows = torch.nonzero(bad).flatten().tolist()
-        raise ValueError(f"degenerate configuration in rows {rows}: rank(M) < 2 (collinear or coincident points / "
-                         f"ΔABC), the rotation is not unique; singular values of M: {sv[bad].tolist()}")
+        raise ValueError(f"degenerate configuration in rows {rows}: rank(M) < 2 (σ2/σ1 ≤ RANK_RTOL = {RANK_RTOL:g}: "
+                         f"collinear or coincident points / ΔABC, or a planar surface seen nearly head-on), the "
+                         f"rotation is not unique; singular values of M: {sv[bad].tolist()}")
     V = Vh.mT
     det = torch.sign(torch.linalg.det(V @ U.mT))  # ±1; sign() keeps its gradient exactly 0
     det = torch.where(det == 0, torch.ones_like(det), det)

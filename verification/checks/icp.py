@@ -19,7 +19,7 @@ from ..cases import SYNTHETIC_NOISE, Case
 from ..formulas import dabc_from_object_points, solver_bias
 from ..icp import IcpResult, estimate_normals, icp, nearest_model_points
 from ..report import Row
-from .rows import PoseError, icp_fit_rows, measure, pose_rows
+from .rows import PoseError, icp_fit_rows, measure, pose_rows, solve_or_refused
 
 __all__ = ["check_icp", "IcpStart", "icp_start", "perturb", "IcpRun", "IcpCase", "icp_and_d", "ICP_METHODS",
            "PERTURB_DEG", "PERTURB_M", "PERTURBATION"]
@@ -92,7 +92,7 @@ class IcpCase(NamedTuple):
     """ICP (every method) and (d) on one crop, with the predicted solver bias (metres)."""
 
     runs: tuple[IcpRun, ...]
-    d: PoseError
+    d: PoseError | None  # None: solve_pose refused the crop as degenerate
     bias: float
 
 
@@ -109,8 +109,9 @@ def icp_and_d(c: Case, rng) -> IcpCase:
     # (d): ΔABC from the nearest model points under the ICP pose, not from the GT.
     a = nearest_model_points(c.points, best.R, best.t, c.mesh)
     t0 = geo6d.reference_point(c.points)
-    sol = geo6d.solve_pose(c.points, t0, dabc_from_object_points(c.points, a, t0))
-    return IcpCase(tuple(runs), measure(sol.R, sol.t, c.R, c.t, sym), solver_bias(c.points, c.t, c.depth_noise))
+    sol = solve_or_refused(c.points, t0, dabc_from_object_points(c.points, a, t0))
+    d = None if sol is None else measure(sol.R, sol.t, c.R, c.t, sym)
+    return IcpCase(tuple(runs), d, solver_bias(c.points, c.t, c.depth_noise))
 
 
 def _icp_rows(prefix: str, results: Sequence[IcpCase], tol_p2p, tol_p2pl, tol_d, noise_mm: float) -> list[Row]:

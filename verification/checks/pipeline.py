@@ -14,18 +14,19 @@ from ..cases import SYNTHETIC_NOISE, Case
 from ..formulas import dabc_from_object_points, solver_bias
 from ..report import Row
 from ..umeyama import umeyama
-from .rows import PoseError, measure, pose_rows
+from .rows import PoseError, measure, pose_rows, solve_or_refused
 
 __all__ = ["check_pipeline", "solve_renderer_targets"]
 
 
-def solve_renderer_targets(c: Case) -> PoseError:
-    """(c): ``geo6d.solve_pose`` on the ΔABC of the renderer's hit points ("mean" t0) against the GT."""
+def solve_renderer_targets(c: Case) -> PoseError | None:
+    """(c): ``geo6d.solve_pose`` on the ΔABC of the renderer's hit points ("mean" t0) against the GT
+    (None when the solver refuses the crop as degenerate)."""
     import geo6d
 
     t0 = geo6d.reference_point(c.points)
-    sol = geo6d.solve_pose(c.points, t0, dabc_from_object_points(c.points, c.object_points, t0))
-    return measure(sol.R, sol.t, c.R, c.t)
+    sol = solve_or_refused(c.points, t0, dabc_from_object_points(c.points, c.object_points, t0))
+    return None if sol is None else measure(sol.R, sol.t, c.R, c.t)
 
 
 def check_pipeline(clean: list[Case], noisy: list[Case]) -> list[Row]:

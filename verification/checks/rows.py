@@ -37,9 +37,31 @@ def max_finite(values: Iterable[float]) -> tuple[float, int]:
     return (max(v) if v else float("nan")), len(v)
 
 
-def pose_rows(group: str, label: str, errs: Sequence[PoseError], tol_deg: float, tol_mm: float,
+def solve_or_refused(points, t0, dabc):
+    """``geo6d.solve_pose(points, t0, dabc)``, or None when it refuses the crop as degenerate (rank(M) < 2
+    numerically, e.g. a planar face seen head-on): refusing is its correct answer there, not a failure."""
+    import geo6d
+
+    try:
+        return geo6d.solve_pose(points, t0, dabc)
+    except ValueError as exc:
+        if str(exc).startswith("degenerate configuration"):
+            return None
+        raise
+
+
+def refused_detail(n: int) -> str:
+    """The detail text naming the crops ``solve_pose`` refused (empty when none)."""
+    return f"{n} crop(s) refused by solve_pose as degenerate (rank(M) < 2 numerically), not scored" if n else ""
+
+
+def pose_rows(group: str, label: str, errs: Sequence[PoseError | None], tol_deg: float, tol_mm: float,
               detail: str = "") -> list[Row]:
-    """The two rows ``{label}: rotation`` (deg) and ``{label}: translation`` (mm) of the worst errors."""
+    """The two rows ``{label}: rotation`` (deg) and ``{label}: translation`` (mm) of the worst errors
+    (``None`` entries, crops the solver refused as degenerate, are left out and counted in the detail)."""
+    refused = sum(e is None for e in errs)
+    errs = [e for e in errs if e is not None]
+    detail = "; ".join(x for x in (detail, refused_detail(refused)) if x)
     rot = max(e.rotation for e in errs) if errs else float("nan")
     tr = max(e.translation for e in errs) * 1e3 if errs else float("nan")
     return [
