@@ -64,9 +64,9 @@ def test_targets_and_objects_filter(bop, tmp_path):
     assert sorted(k.obj_id for k in PoseDataset(bop, obj_ids=[1, 12]).keys) == [1, 12]
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps([{"scene_id": 2, "im_id": 3}]))
-    with pytest.raises(ValueError, match="expected target 0 with integer scene_id, im_id and obj_id"):
+    with pytest.raises(ValueError, match=r"bad\.json.*\[0\].*expected a key 'obj_id'"):
         PoseDataset(bop, targets=bad)
-    with pytest.raises(FileNotFoundError, match="expected a BOP targets file"):
+    with pytest.raises(ValueError, match="missing.json: expected a JSON file, got no such file"):
         PoseDataset(bop, targets=tmp_path / "missing.json")
 
 
@@ -75,6 +75,8 @@ def test_bad_arguments(bop):
         PoseDataset(bop, "sparse")
     with pytest.raises(ValueError, match="expected 'visib_fract_min' in \\[0, 1\\]"):
         PoseDataset(bop, visib_fract_min=1.5)
+    with pytest.raises(ValueError, match="expected a finite 'margin' ≥ 1"):
+        PoseDataset(bop, margin=0.5)  # validated for the dataset as for the config
     with pytest.raises(ValueError, match="expected 'n_points' >= 1, got 0"):
         PoseDataset(bop, n_points=0)
     with pytest.raises(TypeError, match="expected an integer for 'grid_side'"):

@@ -8,7 +8,8 @@ DataLoader's prefetch), never by the split.  Filters at index time (BOP's own co
 
 * ``visib_fract_min`` (BOP's 0.1 by default): instances less visible are not indexed (BOP
   frames only: YCB-V's native files carry no visible fraction);
-* ``targets``: a ``test_targets_bop19.json`` list; only its ``(scene, image, obj)`` are kept;
+* ``targets``: a ``test_targets_bop19.json`` (read by :func:`geo6d.data.scoring.read_targets`); only
+  its ``(scene, image, obj)`` are kept;
 * a frame without its depth file, an instance without its mask file, and (when
   ``scene_gt_info.json`` gives it) one with fewer than ``min_points`` visible pixels are not indexed.
 
@@ -32,7 +33,6 @@ random-order subset of ``model_points`` points of the model, for the ADD loss), 
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -90,20 +90,30 @@ class RealDataConfig(DictConfig):
             raise ValueError(f"expected 'kind' in {REAL_BENCHMARKS}, got {self.kind!r}")
         if not self.root:
             raise ValueError("expected 'root', the dataset folder, got none")
-        for name in ("n_points", "grid_side", "model_points", "min_points"):
-            setattr(self, name, V.positive_int(getattr(self, name), name))
-        if self.grid_side < 4:
-            raise ValueError(f"expected 'grid_side' ≥ 4, got {self.grid_side}")
-        if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin) and self.margin >= 1):
-            raise ValueError(f"expected a finite 'margin' ≥ 1, got {self.margin!r}")
-        if not (isinstance(self.visib_fract_min, (int, float)) and 0 <= self.visib_fract_min <= 1):
-            raise ValueError(f"expected 'visib_fract_min' in [0, 1], got {self.visib_fract_min!r}")
+        self.min_points = V.positive_int(self.min_points, "min_points")
+        (self.n_points, self.grid_side, self.margin, self.model_points,
+         self.visib_fract_min) = _crop_options(self.n_points, self.grid_side, self.margin, self.model_points,
+                                               self.visib_fract_min)
         for name in ("scenes", "images", "obj_ids"):
             v = getattr(self, name)
             if v is not None:
                 setattr(self, name, [int(x) for x in v])
         if self.frames is not None:
             self.frames = [str(f) for f in self.frames]
+
+
+def _crop_options(n_points, grid_side, margin, model_points, visib_fract_min) -> tuple:
+    """The validated crop and selection numbers (one rule for :class:`RealDataConfig` and :class:`PoseDataset`)."""
+    n_points, model_points = V.positive_int(n_points, "n_points"), V.positive_int(model_points, "model_points")
+    grid_side = V.positive_int(grid_side, "grid_side")
+    if grid_side < 4:
+        raise ValueError(f"expected 'grid_side' ≥ 4, got {grid_side}")
+    if isinstance(margin, bool) or not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 1):
+        raise ValueError(f"expected a finite 'margin' ≥ 1, got {margin!r}")
+    if isinstance(visib_fract_min, bool) or not (isinstance(visib_fract_min, (int, float))
+                                                 and 0 <= visib_fract_min <= 1):
+        raise ValueError(f"expected 'visib_fract_min' in [0, 1], got {visib_fract_min!r}")
+    return n_points, grid_side, float(margin), model_points, float(visib_fract_min)
 
 
 def read_image_set(path) -> list[str]:
@@ -207,6 +217,7 @@ class PoseDataset(torch.utils.data.Dataset):
                  n_points: int = 256, grid_side: int = 32, margin: float = 1.25, model_points: int = 512,
                  seed: int = 0, with_rgb: bool = True):
         from geo6d.data import BopDataset, YcbvDataset
+        from geo6d.data.scoring import read_targets
 
         if isinstance(reader, RealDataConfig):
             given = [k for k, v in (("scenes", scenes), ("images", images), ("frames", frames), ("obj_ids", obj_ids),
@@ -225,17 +236,15 @@ class PoseDataset(torch.utils.data.Dataset):
             raise TypeError(f"expected 'reader' as a BopDataset, YcbvDataset or RealDataConfig, got "
                             f"{type(reader).__name__}")
         _check_host(host)
-        if not (isinstance(visib_fract_min, (int, float)) and 0 <= float(visib_fract_min) <= 1):
-            raise ValueError(f"expected 'visib_fract_min' in [0, 1], got {visib_fract_min!r}")
-        for name, v in (("n_points", n_points), ("grid_side", grid_side), ("model_points", model_points)):
-            V.positive_int(v, name)
+        n_points, grid_side, margin, model_points, visib_fract_min = _crop_options(
+            n_points, grid_side, margin, model_points, visib_fract_min)
         self.reader, self.host, self.bop = reader, host, isinstance(reader, BopDataset)
         self.n_points, self.grid_side, self.margin = int(n_points), int(grid_side), float(margin)
         self.n_model_points, self.seed, self.with_rgb = int(model_points), int(seed), bool(with_rgb)
         self.visib_fract_min = float(visib_fract_min)
         self.epoch = 0
         objs = None if obj_ids is None else {int(o) for o in obj_ids}
-        wanted = None if targets is None else _target_triples(targets)
+        wanted = None if targets is None else {(t.scene_id, t.im_id, t.obj_id) for t in read_targets(targets)}
         self.keys: list[InstanceKey] = []
         self.R: list[np.ndarray] = []
         self.t: list[np.ndarray] = []
@@ -347,29 +356,6 @@ class PoseDataset(torch.utils.data.Dataset):
         x = instance_input(inst, self.host, rng, n_points=self.n_points, grid_side=self.grid_side,
                            margin=self.margin, with_rgb=self.with_rgb and inst.rgb is not None)
         return {**item, **x, "K": np.asarray(inst.K, np.float64), "valid": bool(x["mask"].any()), "skip": ""}
-
-
-def _target_triples(targets) -> set:
-    """``{(scene_id, im_id, obj_id)}`` of a ``test_targets_bop19.json`` (path or its parsed list)."""
-    if isinstance(targets, (str, os.PathLike)):
-        path = os.fspath(targets)
-        if not os.path.isfile(path):
-            raise FileNotFoundError(f"expected a BOP targets file (test_targets_bop19.json), got no such file: {path}")
-        with open(path, encoding="utf-8") as f:
-            try:
-                targets = json.load(f)
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"expected JSON in the targets file {path}, got: {exc}") from None
-    if not isinstance(targets, list):
-        raise ValueError(f"expected the targets as a list of {{scene_id, im_id, obj_id, inst_count}}, got "
-                         f"{type(targets).__name__}")
-    out = set()
-    for k, t in enumerate(targets):
-        try:
-            out.add((int(t["scene_id"]), int(t["im_id"]), int(t["obj_id"])))
-        except (KeyError, TypeError, ValueError):
-            raise ValueError(f"expected target {k} with integer scene_id, im_id and obj_id, got {t!r}") from None
-    return out
 
 
 _PADDING = {"points": 1.0, "rgb": 0.0, "mask": False}
