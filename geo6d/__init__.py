@@ -14,6 +14,7 @@ from . import metrics
 from .camera import Intrinsics, backproject, project
 from .constraints import (
     KINDS,
+    DegenerateConfiguration,
     PoseSolution,
     camera_features,
     constraint_residual,
@@ -47,6 +48,7 @@ __all__ = [
     "constraint_residual",
     "paper_eq3_residual",
     "PoseSolution",
+    "DegenerateConfiguration",
     "solve_pose",
     "solve_pose_robust",
     "solve_pose_debiased",

@@ -42,6 +42,7 @@ __all__ = [
     "constraint_residual",
     "paper_eq3_residual",
     "PoseSolution",
+    "DegenerateConfiguration",
     "solve_pose",
 ]
 
@@ -345,6 +346,13 @@ class PoseSolution:
 #: explains almost all of the crop's depth variation.
 MIN_RELIABILITY = 0.05
 
+class DegenerateConfiguration(ValueError):
+    """The crop does not determine the rotation (rank(M) < 2 numerically, see :data:`RANK_RTOL`):
+    collinear or coincident points / ΔABC, or a planar visible surface.  A ``ValueError``, so
+    ``except ValueError`` keeps working; callers that score many crops catch this one to leave
+    such crops out by name."""
+
+
 #: ``M``'s second singular value must exceed this fraction of its first for the rotation to be
 #: unique: below it the rotation about one axis (and ``t``, which depends on ``R``) is fixed by
 #: rounding, not by the data.  A planar face seen nearly head-on gives this (``κ`` is then a
@@ -398,8 +406,8 @@ def solve_pose(
     Raises
     ------
     ValueError
-        For fewer than 3 positively weighted points, or a degenerate
-        configuration (rank(M) < 2 numerically, σ2 ≤ :data:`RANK_RTOL` · σ1: collinear
+        For fewer than 3 positively weighted points; :class:`DegenerateConfiguration` (a
+        ``ValueError``) for a degenerate configuration (rank(M) < 2 numerically, σ2 ≤ :data:`RANK_RTOL` · σ1: collinear
         ΔABC or image offsets, a planar surface seen nearly head-on) whose rotation is not
         unique.
     """
@@ -428,7 +436,7 @@ def solve_pose(
         M = M - np.outer(qbar, ubar) / S
     U, sv, Vt = np.linalg.svd(M)
     if not sv[1] > RANK_RTOL * max(sv[0], 1e-300) or sv[0] == 0.0:
-        raise ValueError(
+        raise DegenerateConfiguration(
             f"degenerate configuration: rank(M) < 2 (σ2/σ1 ≤ RANK_RTOL = {RANK_RTOL:g}: collinear or coincident "
             "points / ΔABC, or a planar surface seen nearly head-on), the rotation is not unique; "
             f"singular values of M: {sv.tolist()}"

@@ -40,14 +40,20 @@ def test_corrected_identity_holds(scene, dtype, strategy):
         assert np.abs(r).max() <= 1e-5 * terms_scale(x, q, R, t, t0)
 
 
+def _box_crop(seed: int, t, half: float, n: int):
+    """A uniform random rotation, points uniform in a cube of half-side ``half`` around ``t`` (m),
+    their mean as t0 and the exact ΔABC: ``(R, t, x, t0, q)``."""
+    rng = np.random.default_rng(seed)
+    R = Rotation.random(random_state=seed).as_matrix()
+    t = np.asarray(t, dtype=np.float64)
+    x = rng.uniform(-half, half, (n, 3)) @ R.T + t
+    t0 = reference_point(x)
+    return R, t, x, t0, object_targets(x, R, t, t0)
+
+
 def test_printed_eq3_does_not_hold_but_corrected_does():
     # the erratum: the paper's printed t0/(d d0) term must be Δd·t0/(d d0)
-    rng = np.random.default_rng(7)
-    R = Rotation.random(random_state=7).as_matrix()
-    t = np.array([0.12, -0.08, 0.9])
-    x = rng.uniform(-0.06, 0.06, (400, 3)) @ R.T + t
-    t0 = reference_point(x)
-    q = object_targets(x, R, t, t0)
+    R, t, x, t0, q = _box_crop(7, [0.12, -0.08, 0.9], 0.06, 400)
     printed = np.abs(paper_eq3_residual(x, t0, q, R, t)).max()
     corrected = np.abs(constraint_residual(x, t0, q, R, t)).max()
     assert printed > 1e-3 and printed > 0.5   # order one, as docs/design.md §3 says (≈1.6 there)
@@ -187,12 +193,7 @@ def test_solve_pose_is_the_least_squares_minimum():
 
 def test_solve_pose_reliability_margin_band():
     # S' = S − Σ var κ must keep more than MIN_RELIABILITY = 5 % of S (not merely stay > 0)
-    rng = np.random.default_rng(8)
-    R = Rotation.random(random_state=8).as_matrix()
-    t = np.array([0.01, -0.02, 0.9])
-    x = rng.uniform(-0.05, 0.05, (200, 3)) @ R.T + t
-    t0 = reference_point(x)
-    q = object_targets(x, R, t, t0)
+    R, t, x, t0, q = _box_crop(8, [0.01, -0.02, 0.9], 0.05, 200)
     kappa = (x[:, 2] - t0[2]) / (x[:, 2] * t0[2])
     S = np.sum(kappa**2)
     assert MIN_RELIABILITY == 0.05
@@ -307,13 +308,14 @@ def test_solve_pose_refuses_a_planar_surface(tilt_deg, precision):
     q = object_targets(x, R, t, t0)
     kappa = (x[:, 2] - t0[2]) / (x[:, 2] * t0[2])
     np.testing.assert_allclose(q @ np.array([0.0, 0.0, 1.0]), -0.01 * kappa, atol=1e-6)
-    with pytest.raises(ValueError, match=r"degenerate configuration: rank\(M\) < 2 \(σ2/σ1 ≤ RANK_RTOL"):
+    with pytest.raises(geo6d.DegenerateConfiguration,
+                       match=r"degenerate configuration: rank\(M\) < 2 \(σ2/σ1 ≤ RANK_RTOL"):
         solve_pose(x, t0, q)
     torch = pytest.importorskip("torch")
     from geo6d.nn import functional as F
 
     T = lambda v: torch.as_tensor(v)[None]  # noqa: E731
-    with pytest.raises(ValueError, match=r"degenerate configuration in rows \[0\]"):  # the torch twin alike
+    with pytest.raises(geo6d.DegenerateConfiguration, match=r"degenerate configuration in rows \[0\]"):  # torch alike
         F.solve_pose(T(x), T(t0), T(q))
     # two faces (a box corner) are not planar: the same crop plus a side face solves to rounding
     side = np.c_[rng.uniform(-0.04, 0.04, 1500), np.full(1500, -0.04), rng.uniform(-0.02, 0.01, 1500)]

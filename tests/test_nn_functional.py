@@ -227,9 +227,9 @@ def test_solve_pose_twins_agree_on_a_degenerate_crop():
     g = np.random.default_rng(4)
     pts = np.c_[g.uniform(-0.05, 0.05, (40, 2)), g.uniform(0.75, 0.85, 40)]
     t0 = pts.mean(0)
-    with pytest.raises(ValueError, match="degenerate configuration"):
+    with pytest.raises(geo6d.DegenerateConfiguration, match="degenerate configuration"):
         geo6d.solve_pose(pts, t0, np.zeros_like(pts))
     good = torch.as_tensor(g.normal(size=(1, 40, 3)) * 0.05)
     dabc = torch.cat([good, torch.zeros(1, 40, 3, dtype=torch.float64)])
-    with pytest.raises(ValueError, match=r"degenerate configuration in rows \[1\]"):
+    with pytest.raises(geo6d.DegenerateConfiguration, match=r"degenerate configuration in rows \[1\]"):
         F.solve_pose(torch.as_tensor(pts)[None].expand(2, -1, -1), torch.as_tensor(t0)[None].expand(2, -1), dabc)

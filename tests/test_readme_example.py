@@ -42,6 +42,9 @@ def test_worked_example_runs(tmp_path):
     lines = (run / "estimates.csv").read_text().splitlines()
     assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(lines) == 9  # the 8 instances of image 3
     score = json.loads((run / "score.json").read_text())
-    assert score  # a report was written; its content is tested in tests/test_score.py
+    # the 8 estimates meet the 8 targets of image 3 (the other images have no depth: not scored)
+    assert score["n_results"] == score["n_considered"] == score["n_targets"] == 8
+    recalls = [score[k] for k in ("recall_vsd", "recall_mssd", "recall_mspd")]
+    assert all(0.0 <= r <= 1.0 for r in recalls) and score["ar"] == pytest.approx(sum(recalls) / 3)
     assert (run / "frame3.png").stat().st_size > 10_000
     assert len(list(run.glob("*worst*.png"))) == 2

@@ -118,9 +118,13 @@ class DatasetSource:
         return len(self.dataset)
 
     def _to(self, b: dict) -> dict:
-        return {k: (v.to(self.device, self.dtype) if torch.is_tensor(v) and v.is_floating_point()
-                    and v.dtype != torch.float64 else v.to(self.device) if torch.is_tensor(v) else v)
-                for k, v in b.items()}
+        """The batch on the device; float32 tensors in the model's dtype (``diameter`` stays float64)."""
+        out = {}
+        for k, v in b.items():
+            if torch.is_tensor(v):
+                v = v.to(self.device, self.dtype) if v.dtype == torch.float32 else v.to(self.device)
+            out[k] = v
+        return out
 
     def batches(self, index_batches, epoch: int = 0):
         from .data import collate

@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import torch
 
-from ..constraints import KINDS, RANK_RTOL
+from ..constraints import KINDS, RANK_RTOL, DegenerateConfiguration
 from ..reference import STRATEGIES
 
 __all__ = [
@@ -522,7 +522,7 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None) -> TorchPoseSolutio
     bad = ~(sv[:, 1] > RANK_RTOL * sv[:, 0].clamp_min(1e-300)) | (sv[:, 0] == 0)
     if check and bool(bad.any()):
         rows = torch.nonzero(bad).flatten().tolist()
-        raise ValueError(f"degenerate configuration in rows {rows}: rank(M) < 2 (σ2/σ1 ≤ RANK_RTOL = {RANK_RTOL:g}: "
+        raise DegenerateConfiguration(f"degenerate configuration in rows {rows}: rank(M) < 2 (σ2/σ1 ≤ RANK_RTOL = {RANK_RTOL:g}: "
                          f"collinear or coincident points / ΔABC, or a planar surface seen nearly head-on), the "
                          f"rotation is not unique; singular values of M: {sv[bad].tolist()}")
     V = Vh.mT

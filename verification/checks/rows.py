@@ -44,10 +44,8 @@ def solve_or_refused(points, t0, dabc):
 
     try:
         return geo6d.solve_pose(points, t0, dabc)
-    except ValueError as exc:
-        if str(exc).startswith("degenerate configuration"):
-            return None
-        raise
+    except geo6d.DegenerateConfiguration:
+        return None
 
 
 def refused_detail(n: int) -> str:
