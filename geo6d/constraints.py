@@ -22,6 +22,7 @@ that the erratum can be demonstrated (tests/test_core_constraints.py).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,6 +45,8 @@ __all__ = [
     "PoseSolution",
     "DegenerateConfiguration",
     "solve_pose",
+    "gate_pose",
+    "confident",
 ]
 
 KINDS = ("geo6d", "offset", "absolute")
@@ -329,8 +332,28 @@ class PoseSolution:
         False when the crop has (numerically) no depth variation, ``S ≈ 0``:
         then ``κ_i ≈ 0`` for every point and the identity does not determine ``t``.
     depth_spread : float
-        ``sqrt(S / Σw)·d0``, the weighted RMS of ``Δd_i/d_i`` that decides observability.
+        ``sqrt(S / Σw)·d0``, the weighted RMS of ``Δd_i/d_i``.
     singular_values : (3,) singular values of ``M``.
+    covariance : (6, 6) float64
+        Linearised least-squares covariance of ``(θ, t)`` at the solution (docs/design.md §5):
+        ``σ̂² H⁻¹`` with ``H = Σ w J_iᵀ J_i``, ``J_i = [−[R q_i]×, −κ_i I]`` (θ a small rotation
+        vector, radians, left-multiplied; t in metres) and ``σ̂² = Σ w‖r‖² / (3 n − 6)``.  The t
+        block is NaN when ``S ≈ 0`` (then H is the rotation block alone).
+    rotation_se : float
+        Standard error of the rotation along its worst axis, radians (``sqrt λmax`` of the θ block).
+    translation_se : float
+        Standard error of ``t`` along its worst direction, metres (NaN when ``S ≈ 0``).
+    translation_bias : float
+        Bound on the errors-in-variables shrinkage of ``t`` by noise in ``κ`` (metres):
+        ``Σ w‖r‖² / (‖t‖ S)`` (0 when ``kappa_variance`` corrected it; NaN when ``S ≈ 0``).
+    sigma : float
+        The residual scale ``σ̂`` (dimensionless).
+    observable : bool
+        The data determine the pose: ``S`` above ``tol`` and the stated error bound
+        ``Z_SE·translation_se + translation_bias ≤`` :data:`TRANSLATION_RTOL` ``·‖t‖`` and
+        ``Z_SE·rotation_se ≤`` :data:`ROTATION_TOL`.  When False, ``t`` is None and ``R`` is only
+        the best fit: a plane, a near-plane or a single face (their R and t are confounded,
+        §5), or noise that swamps the crop's depth variation.
     """
 
     R: np.ndarray
@@ -339,6 +362,22 @@ class PoseSolution:
     observable: bool
     depth_spread: float
     singular_values: np.ndarray
+    covariance: np.ndarray
+    rotation_se: float
+    rotation_bias: float
+    translation_se: float
+    translation_bias: float
+    sigma: float
+
+    @property
+    def translation_bound(self) -> float:
+        """The stated bound on ``‖t̂ − t‖`` (metres): ``Z_SE·translation_se + translation_bias``."""
+        return Z_SE * self.translation_se + self.translation_bias
+
+    @property
+    def rotation_bound(self) -> float:
+        """The stated bound on the rotation error (radians): ``Z_SE·rotation_se + rotation_bias``."""
+        return Z_SE * self.rotation_se + self.rotation_bias
 
 
 #: With ``kappa_variance``, ``t`` counts as unobservable when the corrected
@@ -360,6 +399,115 @@ class DegenerateConfiguration(ValueError):
 #: wedge, whose pose came out 586 mm off; every other crop measured ≥ 3.7e-3 (rendered), ≥ 0.09
 #: (real LM-O, GT ΔABC), and trained networks' ΔABC ≥ 4.8e-4 on every study split.
 RANK_RTOL = 1e-6
+#: Standard errors per stated bound: an error beyond ``Z_SE`` standard errors (plus the bias
+#: bound) is a false confidence; 4 puts a Gaussian coordinate there with probability 6e-5.
+Z_SE = 4.0
+#: ``observable`` needs the stated translation bound within this fraction of ``‖t‖``.
+TRANSLATION_RTOL = 0.1
+#: ``observable`` needs the stated rotation bound within this angle (radians, 5°).
+ROTATION_TOL = float(np.radians(5.0))
+#: Rounding steps allowed per residual component in the float64 solve (its noise floor).
+ROUNDING_ULPS = 64
+
+
+def _skew(p):
+    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+
+@jit
+def _uncertainty_sums(pts, ref, q, w, R, t):
+    """Float64 sums of :func:`_uncertainty` (p = R q, r = p − κ t − u, g = Jᵀr = [p × r, −κ r]):
+    Σ w p pᵀ, Σ w κ p, S = Σ w κ², Σ w² g gᵀ, Σ w‖r‖², Σ w‖p‖²."""
+    x0, y0, d0 = ref[0], ref[1], ref[2]
+    P = np.zeros((3, 3))
+    pk = np.zeros(3)
+    B = np.zeros((6, 6))
+    g = np.zeros(6)
+    p = np.zeros(3)
+    r = np.zeros(3)
+    S = 0.0
+    wrr = 0.0
+    wpp = 0.0
+    for i in range(pts.shape[0]):
+        wi = w[i]
+        if wi == 0.0:
+            continue
+        d = pts[i, 2]
+        k = (d - d0) / (d * d0)
+        for a in range(3):
+            p[a] = R[a, 0] * q[i, 0] + R[a, 1] * q[i, 1] + R[a, 2] * q[i, 2]
+        r[0] = p[0] - k * t[0] - (pts[i, 0] / d - x0 / d0)
+        r[1] = p[1] - k * t[1] - (pts[i, 1] / d - y0 / d0)
+        r[2] = p[2] - k * t[2]
+        g[0] = p[1] * r[2] - p[2] * r[1]
+        g[1] = p[2] * r[0] - p[0] * r[2]
+        g[2] = p[0] * r[1] - p[1] * r[0]
+        for a in range(3):
+            g[3 + a] = -k * r[a]
+            pk[a] += wi * k * p[a]
+            for b in range(3):
+                P[a, b] += wi * p[a] * p[b]
+        for a in range(6):
+            for b in range(6):
+                B[a, b] += wi * wi * g[a] * g[b]
+        S += wi * k * k
+        wrr += wi * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+        wpp += wi * (p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+    return P, pk, S, B, wrr, wpp
+
+
+def _uncertainty(pts, ref, q, w, R, t, corrected, eps):
+    """(covariance, rotation_se, translation_se, rotation_bias, translation_bias, sigma): docs/design.md §5.
+
+    Linearised least squares at the solution with per-point Jacobians ``J_i = [−[p_i]×, −κ_i I]``
+    (``p_i = R q_i``; the t columns dropped when ``t`` is None) and residuals ``r_i``:
+    ``H = Σ w JᵀJ`` and the sandwich ``Cov = H⁻¹ (Σ w² J_iᵀ r_i r_iᵀ J_i) H⁻¹ · 3n/(3n − 6)``, which
+    holds for noise that differs between points and is correlated across a point's three
+    components (depth noise moves κ_i, i.e. r_i along t).  A float64 rounding floor,
+    ``ULPS·eps64`` per component, keeps it from vanishing on exact data.  Errors in the regressors
+    (noisy κ, q) shrink the estimate along H's weak directions by up to ``E / λmin(H')``
+    relative, with ``E = Σ w‖r‖²`` (an upper bound on the regressors' noise energy) and ``H'`` the
+    Hessian in the relative parameters ``(θ, t/‖t‖)``; the solve's forward rounding error,
+    ``ULPS·eps·cond(H')`` relative (``eps`` of the input dtype), is added to that bias bound."""
+    P, pk, S, B, wrr, wpp = _uncertainty_sums(pts, ref, q, w, R, np.zeros(3) if t is None else t)
+    n_pos = int(np.count_nonzero(w > 0))
+    dof = 3 * n_pos - 6
+    e64 = ROUNDING_ULPS * float(np.finfo(np.float64).eps)
+    Wsum = float(w.sum())
+    sq = wrr + Wsum * (e64 * (1.0 + float(np.sqrt(wpp / Wsum)))) ** 2
+    H = np.trace(P) * np.eye(3) - P
+    if t is None:
+        B = B[:3, :3]
+    else:
+        px = _skew(pk)
+        H6 = np.zeros((6, 6))
+        H6[:3, :3], H6[:3, 3:], H6[3:, :3], H6[3:, 3:] = H, -px, px, S * np.eye(3)
+        H = H6
+    m = H.shape[0]
+    lam = np.linalg.eigvalsh(H)
+    cov = np.full((6, 6), np.nan)
+    sigma = float(np.sqrt(sq / dof)) if dof > 0 else float("inf")
+    if not (lam[0] > 0 and dof > 0):
+        cov[:m, :m] = np.inf
+        return cov, float("inf"), float("inf") if t is not None else float("nan"), float("inf"), \
+            float("inf") if t is not None else float("nan"), sigma
+    Hi = np.linalg.inv(H)
+    floor = sq - wrr  # the rounding floor's share of sq
+    cov[:m, :m] = (Hi @ B @ Hi) * (3 * n_pos / dof) + (floor / dof) * Hi
+
+    def se(block):
+        return float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (block + block.T))[-1], 0.0)))
+
+    if t is None:
+        return cov, se(cov[:3, :3]), float("nan"), sq / lam[0] + e64 * lam[-1] / lam[0], float("nan"), sigma
+    tn = float(np.linalg.norm(t))
+    Dg = np.array([1.0, 1.0, 1.0, tn, tn, tn])
+    lam = np.linalg.eigvalsh(H * np.outer(Dg, Dg))
+    if not lam[0] > 0:
+        return cov, se(cov[:3, :3]), se(cov[3:, 3:]), float("inf"), float("inf"), sigma
+    eiv = sq / lam[0]
+    rnd = ROUNDING_ULPS * eps * lam[-1] / lam[0]
+    return cov, se(cov[:3, :3]), se(cov[3:, 3:]), eiv + rnd, ((0.0 if corrected else eiv) + rnd) * tn, sigma
 
 
 def solve_pose(
@@ -370,6 +518,7 @@ def solve_pose(
     *,
     tol: float | None = None,
     kappa_variance: Any = None,
+    gate: bool = True,
 ) -> PoseSolution:
     """Closed-form pose from the identity, given per-point ``ΔABC`` (docs/design.md §5).
 
@@ -390,6 +539,7 @@ def solve_pose(
     tol : float, optional
         Observability threshold on ``depth_spread`` (default ``1e3·eps`` of the
         points' dtype).
+    gate : bool, withhold ``t`` unless the stated error bounds are small (see Returns)
     kappa_variance : (N,) non-negative, optional
         Per-point variance of ``κ_i`` caused by depth noise (``σ_i²/d_i⁴`` to
         first order: :func:`geo6d.robust.kappa_variance`).  Least squares with a
@@ -401,7 +551,14 @@ def solve_pose(
     Returns
     -------
     PoseSolution
-        ``t`` is ``None`` (never made up) when the depth spread is below ``tol``.
+        With its linearised uncertainty (covariance, standard errors, bias bounds; docs/design.md
+        §5).  ``t`` is ``None`` (never made up) and ``observable`` False when the depth spread is
+        below ``tol`` or when the stated error bounds exceed :data:`TRANSLATION_RTOL` ``·‖t‖`` or
+        :data:`ROTATION_TOL`: planes, near-planes and single faces (R and t confounded), and crops
+        whose noise swamps their depth variation.  ``R`` is then only the best fit.
+        ``gate=False`` returns the closed form as it is (``t`` whenever the depth spread allows,
+        ``observable`` that rule alone), for studies of the estimator and for iterations such as
+        IRLS; :func:`gate_pose` then applies the decision.
 
     Raises
     ------
@@ -411,6 +568,29 @@ def solve_pose(
         ΔABC or image offsets, a planar surface seen nearly head-on) whose rotation is not
         unique.
     """
+    sol = _solve_pose(points, t0, dabc, weights, tol=tol, kappa_variance=kappa_variance)
+    return gate_pose(sol) if gate else sol
+
+
+def confident(sol: PoseSolution) -> bool:
+    """``sol``'s stated bounds are within :data:`TRANSLATION_RTOL` ``·‖t‖`` and :data:`ROTATION_TOL`
+    (False when it has no ``t``)."""
+    if sol.t is None:
+        return False
+    tn = float(np.linalg.norm(np.asarray(sol.t, dtype=np.float64)))
+    return bool(sol.translation_bound <= TRANSLATION_RTOL * tn and sol.rotation_bound <= ROTATION_TOL)
+
+
+def gate_pose(sol: PoseSolution) -> PoseSolution:
+    """``sol`` with ``t = None, observable = False`` unless it is :func:`confident`: the data do not
+    fix the pose, and a guess is never returned as an answer (what ``solve_pose`` does by default)."""
+    if sol.t is None or confident(sol):
+        return sol
+    return dataclasses.replace(sol, t=None, observable=False)
+
+
+def _solve_pose(points, t0, dabc, weights=None, *, tol=None, kappa_variance=None) -> PoseSolution:
+    """The closed form of :func:`solve_pose` and its uncertainty, before the confidence gate."""
     pts, ref = _crop(points, t0)
     n = pts.shape[0]
     q = _per_point(dabc, "dabc", n, pts.dtype)
@@ -448,6 +628,9 @@ def solve_pose(
     # unobservable: the residual with the κ terms dropped, i.e. at t = 0
     sq = _weighted_square_residual(pts, ref, q, w, R, np.zeros(3) if t is None else t)
     rms = float(np.sqrt(sq / Wsum))
+    cov, rot_se, t_se, rot_bias, bias, sigma = _uncertainty(
+        pts.astype(np.float64, copy=False), ref.astype(np.float64), q.astype(np.float64, copy=False), w, R,
+        t, kappa_variance is not None, float(np.finfo(pts.dtype).eps))
     return PoseSolution(
         R=R.astype(pts.dtype),
         t=None if t is None else t.astype(pts.dtype),
@@ -455,4 +638,10 @@ def solve_pose(
         observable=bool(observable),
         depth_spread=spread,
         singular_values=sv,
+        covariance=cov,
+        rotation_se=rot_se,
+        rotation_bias=rot_bias,
+        translation_se=t_se,
+        translation_bias=bias,
+        sigma=sigma,
     )

@@ -83,7 +83,7 @@ from typing import Any
 import numpy as np
 
 from . import _validate as V
-from .constraints import MIN_RELIABILITY, PoseSolution, constraint_residual, solve_pose
+from .constraints import MIN_RELIABILITY, PoseSolution, constraint_residual, gate_pose, solve_pose
 from .reference import MIN_POINTS
 
 __all__ = [
@@ -186,12 +186,12 @@ def _debiased(pts, ref, q, w, var_kappa, plain: PoseSolution) -> PoseSolution:
     """The corrected closed form (module docstring) for validated float64 inputs."""
     if not plain.observable:
         return plain
-    return solve_pose(pts, ref, q, w, kappa_variance=var_kappa)
+    return solve_pose(pts, ref, q, w, kappa_variance=var_kappa, gate=False)
 
 
 def _inputs(points, t0, dabc, weights):
     """Validate through solve_pose (its messages), then float64 copies."""
-    plain = solve_pose(points, t0, dabc, weights)
+    plain = solve_pose(points, t0, dabc, weights, gate=False)
     dtype = V.infer_dtype(points)
     pts = np.asarray(points, dtype=np.float64)
     ref = np.asarray(t0, dtype=np.float64).reshape(3)
@@ -203,7 +203,9 @@ def _inputs(points, t0, dabc, weights):
 def _cast(sol: PoseSolution, dtype) -> dict:
     return dict(R=sol.R.astype(dtype), t=None if sol.t is None else np.asarray(sol.t).astype(dtype),
                 rms=float(sol.rms), observable=bool(sol.observable), depth_spread=float(sol.depth_spread),
-                singular_values=np.asarray(sol.singular_values, dtype=np.float64))
+                singular_values=np.asarray(sol.singular_values, dtype=np.float64),
+                covariance=sol.covariance, rotation_se=sol.rotation_se, rotation_bias=sol.rotation_bias, translation_se=sol.translation_se,
+                translation_bias=sol.translation_bias, sigma=sol.sigma)
 
 
 def solve_pose_debiased(points: Any, t0: Any, dabc: Any, weights: Any = None, *, depth_sigma: Any) -> PoseSolution:
@@ -227,7 +229,7 @@ def solve_pose_debiased(points: Any, t0: Any, dabc: Any, weights: Any = None, *,
     """
     plain, dtype, pts, ref, q, w = _inputs(points, t0, dabc, weights)
     var_kappa = kappa_variance(pts, depth_sigma)
-    return PoseSolution(**_cast(_debiased(pts, ref, q, w, var_kappa, plain), dtype))
+    return PoseSolution(**_cast(gate_pose(_debiased(pts, ref, q, w, var_kappa, plain)), dtype))
 
 
 # --------------------------------------------------------------------------- IRLS
@@ -413,7 +415,7 @@ def solve_pose_robust(
             raise ValueError(
                 f"expected at least {MIN_POINTS} points with positive weight after {loss} reweighting, "
                 f"got {n_pos}: the crop is dominated by outliers or 'scale' is too small")
-        sol = solve_pose(pts, ref, q, w)
+        sol = solve_pose(pts, ref, q, w, gate=False)
         return sol if var_kappa is None else _debiased(pts, ref, q, w, var_kappa, sol)
 
     def residuals(sol: PoseSolution) -> np.ndarray:
@@ -452,6 +454,13 @@ def solve_pose_robust(
     # r and s are those of the final pose (recomputed after the last solve)
     inliers = active & (r <= INLIER_THRESHOLD * s)
     inlier_fraction = float(np.count_nonzero(inliers) / max(np.count_nonzero(active), 1))
+    gated = gate_pose(sol)  # the final pose's own uncertainty decides `observable`, as in solve_pose
+    if gated is not sol:  # diagnostics describe the pose reported: t withheld, κ terms dropped
+        sol = gated
+        r = residuals(sol)
+        s = scale_of(r)
+        inliers = active & (r <= INLIER_THRESHOLD * s)
+        inlier_fraction = float(np.count_nonzero(inliers) / max(np.count_nonzero(active), 1))
     supported = False
     if sol.t is not None and inlier_fraction > 0.5:
         r_no_t = residuals(dataclasses.replace(sol, t=None))  # same R, t = 0

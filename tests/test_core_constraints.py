@@ -191,8 +191,14 @@ def test_solve_pose_is_the_least_squares_minimum():
     np.testing.assert_allclose(sol.t, tn, atol=1e-10)
 
 
-def test_solve_pose_reliability_margin_band():
-    # S' = S − Σ var κ must keep more than MIN_RELIABILITY = 5 % of S (not merely stay > 0)
+def test_solve_pose_reliability_margin_band(monkeypatch):
+    # S' = S − Σ var κ must keep more than MIN_RELIABILITY = 5 % of S (not merely stay > 0).  The
+    # variance claimed here is not in the (exact) data, so the corrected pose is off and its
+    # uncertainty says so: the uncertainty rule is switched off to isolate the reliability rule.
+    import geo6d.constraints as C
+
+    monkeypatch.setattr(C, "TRANSLATION_RTOL", np.inf)
+    monkeypatch.setattr(C, "ROTATION_TOL", np.inf)
     R, t, x, t0, q = _box_crop(8, [0.01, -0.02, 0.9], 0.05, 200)
     kappa = (x[:, 2] - t0[2]) / (x[:, 2] * t0[2])
     S = np.sum(kappa**2)
@@ -268,8 +274,9 @@ def test_solve_pose_kappa_variance_option():
         t0n = reference_point(noisy)
         a = (x - t) @ R
         qn = a / noisy[:, 2:3] - R.T @ (t0n - t) / t0n[2]
-        errs_plain.append(solve_pose(noisy, t0n, qn).t - t)
-        errs_corr.append(solve_pose(noisy, t0n, qn, kappa_variance=sigma**2 / noisy[:, 2] ** 4).t - t)
+        # the estimators' statistics, before the confidence gate (a few draws are not vouched for)
+        errs_plain.append(solve_pose(noisy, t0n, qn, gate=False).t - t)
+        errs_corr.append(solve_pose(noisy, t0n, qn, kappa_variance=sigma**2 / noisy[:, 2] ** 4, gate=False).t - t)
     bias_plain = np.linalg.norm(np.mean(errs_plain, 0))
     bias_corr = np.linalg.norm(np.mean(errs_corr, 0))
     assert bias_corr < 0.3 * bias_plain
@@ -280,7 +287,7 @@ def test_solve_pose_kappa_variance_option():
     qa = object_targets(x_aniso, R, t, t0a) + rng2.normal(0, 2e-3, (300, 3))
     kappa_a = (x_aniso[:, 2] - t0a[2]) / (x_aniso[:, 2] * t0a[2])
     kv = np.full(300, 0.4 * np.mean(kappa_a**2))  # S' = 0.6 S
-    got = solve_pose(x_aniso, t0a, qa, kappa_variance=kv)
+    got = solve_pose(x_aniso, t0a, qa, kappa_variance=kv, gate=False)  # the closed form, before the gate
     Rn, tn = solve_pose_naive(x_aniso, t0a, qa, kappa_variance=kv)
     np.testing.assert_allclose(got.R, Rn, atol=1e-12)
     np.testing.assert_allclose(got.t, tn, atol=1e-10)

@@ -90,7 +90,8 @@ def test_residual_and_solver_agree(dtype):
     q_noisy = q + torch.as_tensor(rng.normal(scale=1e-3, size=q.shape), dtype=q.dtype) * mask[..., None]
     w = torch.as_tensor(rng.uniform(0.2, 2.0, size=mask.shape), dtype=pts.dtype)
     res = F.constraint_residual(pts, t0, q_noisy, R, t, mask=mask)
-    sol = F.solve_pose(pts, t0, q_noisy, w, mask=mask)
+    sol = F.solve_pose(pts, t0, q_noisy, w, mask=mask, gate=False)  # the closed forms, compared as they are
+    gated = F.solve_pose(pts, t0, q_noisy, w, mask=mask)
     exact = F.solve_pose(pts, t0, q, mask=mask)
     assert sol.observable.all()
     for b, (p, Rb, tb) in enumerate(crops):
@@ -100,7 +101,11 @@ def test_residual_and_solver_agree(dtype):
         np.testing.assert_allclose(res[b, :n].numpy(),
                                    geo6d.constraint_residual(p, t0b, qb, Rb.astype(dtype), tb.astype(dtype)),
                                    rtol=TOL[dtype], atol=TOL[dtype])
-        ref = geo6d.solve_pose(p, t0b, qb, wb)
+        ref = geo6d.solve_pose(p, t0b, qb, wb, gate=False)
+        # the twins decide alike, and state the same uncertainty
+        assert bool(gated.observable[b]) == geo6d.solve_pose(p, t0b, qb, wb).observable
+        np.testing.assert_allclose(sol.translation_se[b].numpy(), ref.translation_se, rtol=1e-3 if dtype == np.float32 else 1e-9)
+        np.testing.assert_allclose(sol.rotation_bias[b].numpy(), ref.rotation_bias, rtol=1e-3 if dtype == np.float32 else 1e-9)
         np.testing.assert_allclose(sol.R[b].numpy(), ref.R, atol=TOL[dtype])
         np.testing.assert_allclose(sol.t[b].numpy(), ref.t, atol=TOL[dtype])
         np.testing.assert_allclose(float(sol.rms[b]), ref.rms, rtol=1e-3 if dtype == np.float32 else 1e-9)
@@ -169,8 +174,9 @@ def test_gradcheck_float64():
          + torch.as_tensor(rng.normal(scale=1e-2, size=(2, 6, 3))) * mask[..., None]).requires_grad_(True)
     assert gc(lambda p, c, qq, r, tt: F.constraint_residual(p, c, qq, r, tt, mask=mask), (pts, t0, q, Rg, tg))
     w = torch.as_tensor(rng.uniform(0.5, 1.5, size=(2, 6))).requires_grad_(True)
-    assert gc(lambda qq, ww: F.solve_pose(pts.detach(), t0.detach(), qq, ww, mask=mask)[:3], (q, w))
-    assert gc(lambda p, c: F.solve_pose(p, c, q.detach(), mask=mask)[:2], (pts, t0))
+    # the closed form's gradient (gate=False: a 6-point noisy crop is not vouched for, its t would be NaN)
+    assert gc(lambda qq, ww: F.solve_pose(pts.detach(), t0.detach(), qq, ww, mask=mask, gate=False)[:3], (q, w))
+    assert gc(lambda p, c: F.solve_pose(p, c, q.detach(), mask=mask, gate=False)[:2], (pts, t0))
 
 
 def test_padding_gradients_are_zero_and_finite():

@@ -31,8 +31,10 @@ def along_ray(x, d_new):
 
 
 def errors(sol, R, t):
+    """(rotation error in degrees, translation error in metres); a pose the solver would not
+    vouch for (``t`` None: its uncertainty too large) has an infinite translation error."""
     ang = np.degrees(np.linalg.norm(Rotation.from_matrix(sol.R.astype(np.float64).T @ R).as_rotvec()))
-    return ang, float(np.linalg.norm(sol.t.astype(np.float64) - t))
+    return ang, float("inf") if sol.t is None else float(np.linalg.norm(sol.t.astype(np.float64) - t))
 
 
 def outlier_problem(seed, frac, sigma=0.0):
@@ -265,7 +267,8 @@ def test_diagnostics_are_true_at_any_outlier_fraction(frac):
             rob = solve_pose_robust(obs, t0, dabc)
             ang, dt = errors(rob, R, t)
             # the inlier fraction is measured at the final pose with the final scale
-            r = np.linalg.norm(geo6d.constraint_residual(obs, t0, dabc, rob.R, rob.t), axis=1)
+            t_rep = np.zeros(3) if rob.t is None else rob.t  # withheld t: κ terms dropped
+            r = np.linalg.norm(geo6d.constraint_residual(obs, t0, dabc, rob.R, t_rep), axis=1)
             s = 1.4826 * np.median(r)
             assert rob.scale == pytest.approx(s, rel=1e-4)
             np.testing.assert_array_equal(rob.inliers, r <= 3.0 * s)
@@ -275,16 +278,20 @@ def test_diagnostics_are_true_at_any_outlier_fraction(frac):
                 n_supported += 1
                 assert accurate, (seed, sigma, ang, dt)
                 assert rob.inlier_fraction > 0.5
-            if frac <= 0.2 or (frac == 0.4 and sigma <= 0.001):
+                # and within the bounds it states
+                assert dt <= rob.translation_bound and np.radians(ang) <= rob.rotation_bound, (seed, sigma)
+            if frac <= 0.4 and sigma <= 0.001:
                 assert rob.supported and accurate, (seed, sigma, ang, dt)
+            if sigma == 0.006:  # the attenuation bound alone is ~0.2 m: never vouched for
+                assert not rob.supported and rob.t is None
             if sigma == 0.0 and frac <= 0.4:  # exact inliers: the inlier set is the true one
                 good = np.setdiff1d(np.arange(len(obs)), bad)
                 assert rob.inliers[good].all() and not rob.inliers[bad].any()
                 assert rob.inlier_fraction == pytest.approx(1 - frac, abs=2 / len(obs))
             if frac >= 0.6:
                 assert not accurate and not rob.supported  # measured: every one of them collapses
-    if frac <= 0.2:
-        assert n_supported == 12
+    if frac <= 0.4:
+        assert n_supported == 8
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])

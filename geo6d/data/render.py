@@ -42,8 +42,13 @@ to ``depth`` only (labels, normals and object points stay the truth):
   where real sensors return nothing);
 * ``missing_fraction``: drop that fraction of the remaining hit pixels at random.
 
-Ray casting is float32 inside Open3D: depths and object points agree with
-the pose to ~1e-7 relative.  Rendering a 160×160 crop of two procedural
+Ray casting is float32 inside Open3D: its depths and object points agree
+with the pose to a few ε32 relative, divided by ``|cos θ|`` of the incidence
+angle (the hit's position along a grazing ray is ill-conditioned).  With
+``float64_hits=True`` each hit is re-intersected with its triangle in float64
+(Möller–Trumbore on the float64 camera-frame vertices): Open3D then only
+chooses the triangle, and depth, object points and pose agree to float64
+rounding on every machine (docs/design.md §10).  Rendering a 160×160 crop of two procedural
 objects takes ~20 ms on one core (scene build + cast), i.e. thousands per minute.  Open3D is imported lazily, here only.
 """
 from __future__ import annotations
@@ -164,6 +169,34 @@ def _cast(meshes_cam: list[tuple[np.ndarray, np.ndarray]], rays: np.ndarray):
     return t_hit, label, out["primitive_ids"].numpy().astype(np.int64), out["primitive_uvs"].numpy()
 
 
+def _refine_hits(cam, labels, prim, dirs, t_hit, uvs):
+    """Float64 ray parameter and barycentrics of each hit on the triangle Open3D chose (Möller–Trumbore,
+    ray origin at the camera centre).  A ray parallel to its triangle (determinant 0) keeps Open3D's values."""
+    t64 = t_hit.astype(np.float64)
+    b64 = uvs.astype(np.float64)
+    for k, (verts, faces) in enumerate(cam):
+        sel = labels == k
+        if not np.any(sel):
+            continue
+        v = verts[faces[prim[sel]]]  # (n, 3, 3) float64
+        e1, e2 = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
+        d = dirs[sel]
+        h = np.cross(d, e2)
+        det = np.einsum("ni,ni->n", e1, h)
+        ok = det != 0
+        inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
+        s = -v[:, 0]
+        b1 = inv * np.einsum("ni,ni->n", s, h)
+        qv = np.cross(s, e1)
+        b2 = inv * np.einsum("ni,ni->n", d, qv)
+        tt = inv * np.einsum("ni,ni->n", e2, qv)
+        idx = np.flatnonzero(sel.ravel())[ok]
+        t64.reshape(-1)[idx] = tt[ok]
+        b64.reshape(-1, 2)[idx, 0] = b1[ok]
+        b64.reshape(-1, 2)[idx, 1] = b2[ok]
+    return t64, b64
+
+
 def render(
     meshes: Sequence[Mesh],
     poses: Sequence[Any],
@@ -176,6 +209,7 @@ def render(
     min_incidence: float = 0.0,
     amodal: bool = False,
     rng: Any = None,
+    float64_hits: bool = False,
 ) -> RenderResult:
     """Render depth, labels, normals, shaded RGB and object coordinates (see module docstring).
 
@@ -190,6 +224,7 @@ def render(
     min_incidence : float in [0, 1), drop pixels with ``|n·ω| <`` this
     amodal : bool, also render each object alone (full silhouettes)
     rng : seed or ``np.random.Generator`` for the noise
+    float64_hits : bool, re-intersect every hit with its triangle in float64 (module docstring)
 
     Returns
     -------
@@ -220,6 +255,8 @@ def render(
 
     cam = [(m.vertices @ R.T + t, m.faces) for m, (R, t) in zip(meshes, poses)]
     t_hit, labels, prim, uvs = _cast(cam, rays)
+    if float64_hits:
+        t_hit, uvs = _refine_hits(cam, labels, prim, dirs, t_hit, uvs)
     hit = labels >= 0
     depth_clean = np.where(hit, t_hit, 0.0).astype(np.float64)
 

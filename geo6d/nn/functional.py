@@ -33,7 +33,8 @@ from typing import NamedTuple
 
 import torch
 
-from ..constraints import KINDS, RANK_RTOL, DegenerateConfiguration
+from ..constraints import (ROUNDING_ULPS, KINDS, RANK_RTOL, ROTATION_TOL, TRANSLATION_RTOL, Z_SE,
+                           DegenerateConfiguration)
 from ..reference import STRATEGIES
 
 __all__ = [
@@ -451,9 +452,13 @@ class TorchPoseSolution(NamedTuple):
     """Batched closed-form pose.
 
     R : (B, 3, 3); t : (B, 3), NaN in rows where ``observable`` is False;
-    rms : (B,) weighted RMS of the residual ``sqrt(Σ w‖r‖² / Σ w)`` (rotation-only
-    residual where t is unobservable); observable : (B,) bool; depth_spread : (B,)
-    ``sqrt(S/Σw)·d0``, observable when above ``1e3·eps`` (as :func:`geo6d.solve_pose`).
+    rms : (B,) weighted RMS of the residual ``sqrt(Σ w‖r‖² / Σ w)`` at the fitted t (rotation-only
+    residual where the depth spread is below ``1e3·eps``); observable : (B,) bool, per row the
+    rule of :func:`geo6d.solve_pose`: depth spread ``sqrt(S/Σw)·d0`` above ``1e3·eps`` and the
+    stated error bounds within ``TRANSLATION_RTOL·‖t‖`` and ``ROTATION_TOL``; depth_spread : (B,).
+    The uncertainty, float64 and without gradient (a diagnostic), as the numpy twin's:
+    covariance (B, 6, 6) of (θ, t), rotation_se, rotation_bias (radians), translation_se,
+    translation_bias (metres), sigma: each (B,).
     """
 
     R: torch.Tensor
@@ -461,9 +466,90 @@ class TorchPoseSolution(NamedTuple):
     rms: torch.Tensor
     observable: torch.Tensor
     depth_spread: torch.Tensor
+    covariance: torch.Tensor
+    rotation_se: torch.Tensor
+    rotation_bias: torch.Tensor
+    translation_se: torch.Tensor
+    translation_bias: torch.Tensor
+    sigma: torch.Tensor
 
 
-def solve_pose(points, t0, dabc, weights=None, *, mask=None) -> TorchPoseSolution:
+def _skew(p):
+    z = torch.zeros_like(p[..., 0])
+    return torch.stack([torch.stack([z, -p[..., 2], p[..., 1]], -1), torch.stack([p[..., 2], z, -p[..., 0]], -1),
+                        torch.stack([-p[..., 1], p[..., 0], z], -1)], -2)
+
+
+@torch.no_grad()
+def _uncertainty(Rq, k, r, w, t_fit, has_t, eps):
+    """Batched twin of ``geo6d.constraints._uncertainty`` (same formulas, float64, no gradient):
+    the sandwich covariance of (θ, t), its standard errors and the bias bounds.  Rows whose depth
+    spread is negligible get the rotation block alone (their t entries NaN)."""
+    p, k, r, w, t_fit = (x.detach().double() for x in (Rq, k, r, w, t_fit))
+    n_pos = (w > 0).sum(1).double()
+    dof = 3 * n_pos - 6
+    e64 = ROUNDING_ULPS * torch.finfo(torch.float64).eps
+    Wsum = w.sum(1)
+    wrr = (w * (r * r).sum(-1)).sum(1)
+    wpp = (w * (p * p).sum(-1)).sum(1)
+    sq = wrr + Wsum * (e64 * (1 + torch.sqrt(wpp / Wsum))) ** 2
+    P = torch.einsum("bn,bni,bnj->bij", w, p, p)
+    eye3 = torch.eye(3, dtype=p.dtype).expand_as(P)
+    Hrr = P.diagonal(dim1=-2, dim2=-1).sum(-1)[:, None, None] * eye3 - P
+    g = torch.cat([torch.linalg.cross(p, r, dim=-1), -k[..., None] * r], -1)  # J_iᵀ r_i
+    gw = g * w[..., None]
+    Bm = gw.mT @ gw
+    px = _skew(((w * k)[..., None] * p).sum(1))
+    S = (w * k * k).sum(1)
+    H = torch.zeros(p.shape[0], 6, 6, dtype=p.dtype, device=p.device)
+    H[:, :3, :3], H[:, :3, 3:], H[:, 3:, :3] = Hrr, -px, px
+    H[:, 3:, 3:] = S[:, None, None] * eye3
+    # rows without t: the rotation block alone (an identity placeholder for t, masked below)
+    Hnt = torch.zeros_like(H)
+    Hnt[:, :3, :3], Hnt[:, 3:, 3:] = Hrr, eye3
+    Bnt = torch.zeros_like(Bm)
+    Bnt[:, :3, :3] = Bm[:, :3, :3]
+    H = torch.where(has_t[:, None, None], H, Hnt)
+    Bm = torch.where(has_t[:, None, None], Bm, Bnt)
+    lam = torch.linalg.eigvalsh(H)
+    ok = (lam[:, 0] > 0) & (dof > 0)
+    Hi = torch.linalg.inv(torch.where(ok[:, None, None], H, torch.eye(6, dtype=p.dtype, device=p.device).expand_as(H)))
+    floor = sq - wrr
+    dof_s = dof.clamp_min(1)
+    cov = (Hi @ Bm @ Hi) * (3 * n_pos / dof_s)[:, None, None] + (floor / dof_s)[:, None, None] * Hi
+    cov = torch.where(ok[:, None, None], cov, torch.full_like(cov, float("inf")))
+    nan = torch.full_like(cov, float("nan"))
+    tmask = torch.zeros(6, 6, dtype=torch.bool, device=p.device)
+    tmask[3:, :] = tmask[:, 3:] = True
+    cov = torch.where(~has_t[:, None, None] & tmask, nan, cov)
+
+    def se(block):
+        v = torch.linalg.eigvalsh(torch.nan_to_num(0.5 * (block + block.mT), posinf=1e300))[:, -1]
+        return torch.sqrt(v.clamp_min(0))
+
+    rot_se = torch.where(ok, se(cov[:, :3, :3]), torch.full_like(S, float("inf")))
+    t_se = torch.where(ok & has_t, se(torch.nan_to_num(cov[:, 3:, 3:])), torch.full_like(S, float("inf")))
+    tn = torch.linalg.vector_norm(torch.nan_to_num(t_fit), dim=-1)
+    Dg = torch.cat([torch.ones_like(t_fit), tn[:, None].expand(-1, 3)], -1)
+    lam_rel = torch.linalg.eigvalsh(torch.where(has_t[:, None, None], H * Dg[:, :, None] * Dg[:, None, :], H))
+    lam_rr = torch.linalg.eigvalsh(Hrr)
+    lam_min = torch.where(has_t, lam_rel[:, 0], lam_rr[:, 0])
+    lam_max = torch.where(has_t, lam_rel[:, -1], lam_rr[:, -1])
+    good = ok & (lam_min > 0)
+    inf = torch.full_like(S, float("inf"))
+    eiv = torch.where(good, sq / lam_min.clamp_min(1e-300), inf)
+    rnd = torch.where(good, ROUNDING_ULPS * eps * lam_max / lam_min.clamp_min(1e-300), inf)
+    rr_min = lam_rr[:, 0].clamp_min(1e-300)
+    rot_bias = torch.where(has_t, eiv + rnd, torch.where(lam_rr[:, 0] > 0, (sq + e64 * lam_rr[:, -1]) / rr_min, inf))
+    t_bias = torch.where(has_t, (eiv + rnd) * tn, torch.full_like(S, float("nan")))
+    t_se = torch.where(has_t, t_se, torch.full_like(S, float("nan")))
+    sigma = torch.sqrt(sq / dof_s)
+    confident = (has_t & good & (Z_SE * t_se + t_bias <= TRANSLATION_RTOL * tn)
+                 & (Z_SE * rot_se + rot_bias <= ROTATION_TOL))
+    return cov, rot_se, rot_bias, t_se, t_bias, sigma, confident
+
+
+def solve_pose(points, t0, dabc, weights=None, *, mask=None, gate=True) -> TorchPoseSolution:
     """Closed-form least-squares pose from the identity (docs/design.md §5), batched.
 
     Minimises ``Σ_i w_i ‖R q_i − κ_i t − u_i‖²`` with ``q_i = ΔABC_i``,
@@ -478,6 +564,8 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None) -> TorchPoseSolutio
     ----------
     points : (B, N, 3); t0 : (B, 3); dabc : (B, N, 3)
     weights : (B, N) non-negative or None (all 1); mask : (B, N) bool or None (keyword-only)
+    gate : as :func:`geo6d.solve_pose`: False keeps ``t`` wherever the depth spread allows it
+        (``observable`` that rule alone), e.g. for gradients of the closed form
 
     Returns
     -------
@@ -535,5 +623,9 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None) -> TorchPoseSolutio
     t_used = torch.where(observable[:, None], t_all, torch.zeros_like(t_all))
     r = Rq - k[..., None] * t_used[:, None, :] - u
     rms = torch.sqrt((w * (r * r).sum(-1)).sum(1) / w.sum(1))
+    cov, rot_se, rot_bias, t_se, t_bias, sigma, confident = _uncertainty(
+        Rq, k, r, w, t_used, observable, torch.finfo(points.dtype).eps)
+    if gate:
+        observable = observable & confident.to(observable.device)
     t = torch.where(observable[:, None], t_all, torch.full_like(t_all, float("nan")))
-    return TorchPoseSolution(R, t, rms, observable, spread)
+    return TorchPoseSolution(R, t, rms, observable, spread, cov, rot_se, rot_bias, t_se, t_bias, sigma)
