@@ -208,7 +208,8 @@ def _cast(sol: PoseSolution, dtype) -> dict:
                 translation_bias=sol.translation_bias, sigma=sol.sigma)
 
 
-def solve_pose_debiased(points: Any, t0: Any, dabc: Any, weights: Any = None, *, depth_sigma: Any) -> PoseSolution:
+def solve_pose_debiased(points: Any, t0: Any, dabc: Any, weights: Any = None, *, depth_sigma: Any,
+                        gate: bool = True) -> PoseSolution:
     """:func:`geo6d.solve_pose` with the errors-in-variables correction for depth noise.
 
     Same closed form with ``S' = S − Σ w_i σ_i²/d_i⁴`` in place of
@@ -220,6 +221,7 @@ def solve_pose_debiased(points: Any, t0: Any, dabc: Any, weights: Any = None, *,
     ----------
     points, t0, dabc, weights : as :func:`geo6d.solve_pose`
     depth_sigma : scalar or (N,) depth-noise std, metres
+    gate : as :func:`geo6d.solve_pose`
 
     Returns
     -------
@@ -229,7 +231,8 @@ def solve_pose_debiased(points: Any, t0: Any, dabc: Any, weights: Any = None, *,
     """
     plain, dtype, pts, ref, q, w = _inputs(points, t0, dabc, weights)
     var_kappa = kappa_variance(pts, depth_sigma)
-    return PoseSolution(**_cast(gate_pose(_debiased(pts, ref, q, w, var_kappa, plain)), dtype))
+    sol = _debiased(pts, ref, q, w, var_kappa, plain)
+    return PoseSolution(**_cast(gate_pose(sol) if gate else sol, dtype))
 
 
 # --------------------------------------------------------------------------- IRLS
@@ -350,6 +353,7 @@ def solve_pose_robust(
     n_starts: int = 100,
     subset_size: int = 6,
     rng: Any = 0,
+    gate: bool = True,
 ) -> RobustPoseSolution:
     """Robust (IRLS) pose from the identity, optionally corrected for depth noise.
 
@@ -381,6 +385,9 @@ def solve_pose_robust(
     n_starts : random subsets of the LMedS start (0: start from least squares)
     subset_size : points per subset (≥ 3)
     rng : seed or ``numpy.random.Generator`` of the subsets (default 0: reproducible)
+    gate : as :func:`geo6d.solve_pose`: the final pose's own uncertainty decides ``observable``
+        (``t`` withheld, ``supported`` False, diagnostics at the pose reported); False keeps the
+        fitted ``t`` (IRLS's closed form as it is) and decides ``supported`` without it
 
     Returns
     -------
@@ -454,7 +461,7 @@ def solve_pose_robust(
     # r and s are those of the final pose (recomputed after the last solve)
     inliers = active & (r <= INLIER_THRESHOLD * s)
     inlier_fraction = float(np.count_nonzero(inliers) / max(np.count_nonzero(active), 1))
-    gated = gate_pose(sol)  # the final pose's own uncertainty decides `observable`, as in solve_pose
+    gated = gate_pose(sol) if gate else sol  # the final pose's own uncertainty decides `observable`
     if gated is not sol:  # diagnostics describe the pose reported: t withheld, κ terms dropped
         sol = gated
         r = residuals(sol)

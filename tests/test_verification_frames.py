@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from verification.checks.rows import PoseError, icp_fit_rows, max_finite, measure, pose_rows
-from verification.formulas import dabc_from_object_points, solver_bias
+from verification.formulas import dabc_from_object_points
 from verification.real_frames import lmo_frames, real_frames, ycbv_frames
 
 K_ROW = [572.4114, 0.0, 325.2611, 0.0, 573.57043, 242.04899, 0.0, 0.0, 1.0]
@@ -97,12 +97,6 @@ def test_dabc_from_object_points_is_the_pose_free_form():
     # a_0 = mean a_i = Rᵀ(t0 − t) because x = R a + t is affine
     np.testing.assert_allclose(dabc_from_object_points(x, a, t0), a / x[:, 2:3] - (R.T @ (t0 - t)) / t0[2],
                                atol=1e-15)
-
-
-def test_solver_bias_hand_value():
-    pts = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.7]])  # var(d) = 0.01
-    assert solver_bias(pts, np.array([0.0, 0.3, 0.4]), 0.001) == pytest.approx(2 * 1e-6 * 0.5 / 0.01)
-    assert solver_bias(pts, np.zeros(3), 0.0) == 0.0
 
 
 def test_icp_start_is_perturbed_by_10_deg_and_2_cm():

@@ -37,8 +37,10 @@ class Case:
     K: np.ndarray
     result: Any
     points: np.ndarray  # (N, 3) observed, camera frame (back-projected depth of the visible mask)
+    clean_points: np.ndarray  # (N, 3) the same pixels' noise-free depth, back-projected (= points without noise)
     pixels: np.ndarray  # (N, 2) (u, v)
-    object_points: np.ndarray  # (N, 3) renderer hit points, object frame
+    object_points: np.ndarray  # (N, 3) renderer hit points, object frame (float64 intersections)
+    cos: np.ndarray  # (N,) |cos θ| of each pixel's viewing ray against the surface normal
     depth_noise: float
     scene: tuple  # (meshes, poses)
 
@@ -60,6 +62,9 @@ def synthetic_cases(
     fault: str | None = None,
 ) -> list[Case]:
     """Rendered 160×160 crops (LineMOD focal length) of each procedural object, partly occluded.
+
+    Every hit is intersected in float64 (``render(float64_hits=True)``), so points and object
+    points agree to float64 rounding on any machine (verification.bounds).
 
     Poses: uniform random rotation, ``t = (N(0, 2 cm), N(0, 2 cm), U(0.55, 0.8) m)``;
     the occluder (the next procedural object) sits 15 cm nearer, 6 cm to a
@@ -90,16 +95,21 @@ def synthetic_cases(
                 noise_seed = int(rng.integers(2**31))
                 scene = ([meshes[name], meshes[occ_name]], [(R, t), (Ro, to)])
                 res = render(*scene, K, CROP, CROP, depth_noise=depth_noise,
-                             missing_fraction=missing_fraction, rng=noise_seed)
+                             missing_fraction=missing_fraction, rng=noise_seed, float64_hits=True)
                 mask = res.mask(0) & res.valid
                 if mask.sum() >= 300:
                     break
             pts, pix = geo6d.backproject(res.depth, K, mask=mask)
+            clean_pts = geo6d.backproject(res.depth_clean, K, mask=mask)[0]
             obj = res.object_points[pix[:, 1], pix[:, 0]]
+            n = res.normals[pix[:, 1], pix[:, 0]]
+            ray = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+            cos = np.abs(np.einsum("ni,ni->n", ray, n))
             t_rec = t.copy()
             if fault == "pose_offset":
                 t_rec = t + np.array([0.01, 0.0, 0.0])
             elif fault == "mirror_x":
                 pts = pts * np.array([-1.0, 1.0, 1.0])
-            cases.append(Case(meshes[name], R, t_rec, K, res, pts, pix, obj, depth_noise, scene))
+                clean_pts = clean_pts * np.array([-1.0, 1.0, 1.0])
+            cases.append(Case(meshes[name], R, t_rec, K, res, pts, clean_pts, pix, obj, cos, depth_noise, scene))
     return cases

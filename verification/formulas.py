@@ -4,17 +4,14 @@
   ``ΔABC_i = a_i/d_i − a_0/d_0`` with ``a_0 = mean_i a_i``, which is exactly
   ``Rᵀ(t0 − t)`` for the "mean" reference point ``t0 = mean_i x_i`` (because
   ``x_i = R a_i + t`` is affine) -- so no pose enters it.
-* :func:`solver_bias` -- the predicted attenuation of ``solve_pose``'s
-  translation under depth noise: errors in the regressor
-  ``κ_i = Δd_i/(d_i d_0)`` attenuate ``t`` by about ``2 σ² |t| / var(d)``
-  (Umeyama has no such bias); the noisy tolerances of the (c) and (d) rows
-  include it.
+
+The tolerances' error models are in :mod:`verification.bounds`.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["dabc_from_object_points", "solver_bias"]
+__all__ = ["dabc_from_object_points"]
 
 
 def dabc_from_object_points(points: np.ndarray, obj: np.ndarray, t0: np.ndarray) -> np.ndarray:
@@ -31,16 +28,3 @@ def dabc_from_object_points(points: np.ndarray, obj: np.ndarray, t0: np.ndarray)
     (N, 3) ΔABC (dimensionless)
     """
     return obj / points[:, 2:3] - obj.mean(axis=0) / t0[2]
-
-
-def solver_bias(points: np.ndarray, t: np.ndarray, depth_noise: float) -> float:
-    """Predicted bias of solve_pose's t under depth noise (metres): ``2 σ² |t| / var(d)``.
-
-    Parameters
-    ----------
-    points : (N, 3) observed points (metres); ``d = points[:, 2]``
-    t : (3,) the object's translation (metres)
-    depth_noise : σ, the depth noise's standard deviation (metres)
-    """
-    var = float(np.var(points[:, 2]))
-    return 2.0 * depth_noise**2 * float(np.linalg.norm(t)) / max(var, 1e-12)

@@ -39,6 +39,8 @@ class Row:
         Open3D ICP's convergence basin on real crops, GT-depth disagreement), not geo6d;
         it is shown against its tolerance ("info" / "info: over") but does not decide the
         report's outcome.
+    formula : the error model the tolerance came from (docs/design.md §10); the table prints
+        each distinct formula once, numbered, under it.
     """
 
     group: str
@@ -51,6 +53,7 @@ class Row:
     detail: str = ""
     skipped: bool = False
     informational: bool = False
+    formula: str = ""
 
     @property
     def within(self) -> bool:
@@ -129,9 +132,14 @@ class Report:
             return f"{x:.3g}" if 1e-3 <= abs(x) < 1e4 else f"{x:.2e}"
 
         header = ("group", "check", "cases", "worst", "tolerance", "unit", "status")
+        formulas: list[str] = []
         body = []
         for r in self.rows:
             tol = ("≥ " if r.comparison == ">=" else "≤ ") + num(r.tolerance)
+            if r.formula:
+                if r.formula not in formulas:
+                    formulas.append(r.formula)
+                tol += f" [{formulas.index(r.formula) + 1}]"
             body.append((r.group, r.check, str(r.cases), "-" if r.skipped else num(r.worst), tol, r.unit, r.status))
         widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h) for i, h in enumerate(header)]
 
@@ -147,6 +155,9 @@ class Report:
             out.append(text)
             if r.detail and (not r.passed or r.skipped or (r.informational and not r.within)):
                 out.append("      " + r.detail)
+        if formulas:
+            out.append("tolerances from (docs/design.md §10):")
+            out += [f"  [{i + 1}] {f}" for i, f in enumerate(formulas)]
         n_fail = len(self.failures)
         verdict = "all checks passed" if n_fail == 0 else f"{n_fail} check(s) FAILED"
         n_info = sum(r.informational and not r.skipped and not r.within for r in self.rows)

@@ -38,7 +38,9 @@ from ..icp import nearest_model_points
 from ..real_frames import RealItem, real_frames
 from ..report import Row
 from .icp import ICP_METHODS, PERTURBATION, icp_start
-from .rows import PoseError, icp_fit_rows, max_finite, measure, pose_rows
+from ..bounds import first_order, identity_jacobian
+from .pipeline import first_order_rows
+from .rows import PoseError, icp_fit_rows, max_finite, measure, solve_or_refused
 
 __all__ = ["check_real", "open3d_serial", "RealIcpRun", "RobustSolve", "RealInstance", "real_icp_and_e",
            "MAX_FRAMES"]
@@ -115,7 +117,8 @@ class RobustSolve(NamedTuple):
     plain: PoseError
     scale: float
     inlier_fraction: float
-    supported: bool
+    supported: bool  # IRLS's own diagnostics (gate=False)
+    vouched: bool  # supported with the default gate: the pose's stated bounds are small
 
 
 class RealInstance(NamedTuple):
@@ -133,11 +136,13 @@ def _solve(it: RealItem, p: np.ndarray, t0: np.ndarray, dabc: np.ndarray) -> Rob
     import geo6d
     from geo6d.robust import solve_pose_robust
 
-    rob = solve_pose_robust(p, t0, dabc, loss="tukey")
-    plain = geo6d.solve_pose(p, t0, dabc)
+    # the accuracy rows take the fitted pose as it is (gate=False); the gated solve is the one users get
+    rob = solve_pose_robust(p, t0, dabc, loss="tukey", gate=False)
+    gated = solve_pose_robust(p, t0, dabc, loss="tukey")
+    plain = geo6d.solve_pose(p, t0, dabc, gate=False)
     errs = [measure(s.R, s.t, it.R, it.t, it.symmetries, rotation_defined=it.rotation_defined) for s in (rob, plain)]
     return RobustSolve(it.name, errs[0], errs[1], rob.rms * float(t0[2]) / rob.depth_spread, rob.inlier_fraction,
-                       bool(rob.supported))
+                       bool(rob.supported), bool(gated.supported))
 
 
 def real_icp_and_e(it: RealItem, rng) -> RealInstance:
@@ -259,13 +264,21 @@ def _e_rows(name: str, label: str, solves: Sequence[RobustSolve], gate: str = ""
     if gate:
         detail = gate + "; " + detail
     unsupported = [s.name for s in solves if not s.supported]
+    vouched = [s for s in solves if s.vouched]
+    bad = [s.name for s in vouched if not (s.robust.translation <= E_T_SCALES * s.scale
+                                          and not s.robust.rotation > ICP_TOL[0])]
     return [
+        Row("real", f"{name}: {label}: vouched for (default gate) and inaccurate", len(solves), len(bad), 0,
+            "instances", detail=f"vouched for {len(vouched)} of {len(solves)} (the others: t withheld, stated "
+                                f"bounds over 10 % of ‖t‖ or 5°)" + (f"; inaccurate: {', '.join(bad)}" if bad else "")),
         # the diagnostics must be true: these fits are accurate (the rows below), so each must say so
         Row("real", f"{name}: {label}: reports supported (inlier majority, t explains the depth)", len(solves),
             1.0 - len(unsupported) / len(solves), 1.0, "", ">=",
             detail="fraction of instances with supported=True" + (f"; not: {', '.join(unsupported)}"
                                                                   if unsupported else "")),
-        Row("real", f"{name}: {label} vs GT: rotation", n_rot, rot, ICP_TOL[0], "deg", detail=detail),
+        Row("real", f"{name}: {label} vs GT: rotation", n_rot, rot, ICP_TOL[0], "deg", skipped=n_rot == 0,
+            detail=("no instance with a defined rotation (shape-symmetric objects only); " if n_rot == 0 else "")
+            + detail),
         Row("real", f"{name}: {label}: |Δt| / (rms·d0/depth_spread), max", len(e_t), float((e_t / bound).max()),
             E_T_SCALES, detail=f"{E_T_SCALES:g} scales: rms·d0/depth_spread is a one-sigma-like a-posteriori "
                                f"estimate that ignores the coupling of t with the rotation error; {detail}"),
@@ -300,12 +313,14 @@ def check_real(data_dir: str, rng, *, max_frames: int = MAX_FRAMES) -> list[Row]
                                 detail="no instance kept" + (f"; left out: {', '.join(left_out)}" if left_out else "")))
                 continue
             # Exactness on real points: ΔABC of the (re-orthonormalised) GT gives back the GT.
-            errs = []
+            res = []
             for it in items:
                 t0 = geo6d.reference_point(it.points)
-                sol = geo6d.solve_pose(it.points, t0, geo6d.object_targets(it.points, it.R, it.t, t0))
-                errs.append(measure(sol.R, sol.t, it.R, it.t))
-            rows += pose_rows("real", f"{frame.name}: solve_pose(object_targets(GT)) = GT", errs, 1e-6, 1e-6)
+                dabc = geo6d.object_targets(it.points, it.R, it.t, t0)
+                sol = solve_or_refused(it.points, t0, dabc)
+                res.append((None if sol is None else measure(sol.R, sol.t, it.R, it.t),
+                            first_order(*identity_jacobian(it.points, t0, dabc, it.R, it.t), it.t)))
+            rows += first_order_rows("real", f"{frame.name}: solve_pose(object_targets(GT)) = GT", res)
             with open3d_serial():
                 results = [real_icp_and_e(it, rng) for it in items]
             rows += _frame_rows(frame.name, results, left_out)

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..bounds import Bound, mesh_distance_bound, position_error, projection_bound, sliver_ratio
 from ..cases import CROP, Case
 from ..report import Row
+from .rows import bounded_row
 
 __all__ = ["check_render"]
 
@@ -18,16 +20,18 @@ def check_render(cases: list[Case]) -> list[Row]:
     import geo6d
     from geo6d.data.render import render
 
-    dist, proj, mism, n_px = 0.0, 0.0, 0, 0
+    dist, proj, mism, n_px = [], [], 0, 0
     for c in cases:
+        delta = position_error(c.points, c.cos)
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor(c.mesh.vertices.astype(np.float32)),
                             o3d.core.Tensor(c.mesh.faces.astype(np.uint32)))
         a = (c.points - c.t) @ c.R  # Rᵀ(x − t) of the back-projected depth
         d = scene.compute_distance(o3d.core.Tensor(a.astype(np.float32))).numpy()
-        dist = max(dist, float(d.max()))
+        b = mesh_distance_bound(c.object_points, delta, sliver_ratio(c.mesh.vertices, c.mesh.faces))
+        dist.append((float(d.max()) * 1e3, Bound(b.value * 1e3, b.formula)))
         uv = geo6d.project(c.object_points @ c.R.T + c.t, c.K)
-        proj = max(proj, float(np.abs(uv - c.pixels).max()))
+        proj.append((float(np.abs(uv - c.pixels).max()), projection_bound(c.points, c.K, delta)))
         # Occlusion: labels must equal the arg-min of per-object depths (a z-buffer).
         meshes, poses = c.scene
         solo = np.stack([render([m], [p], c.K, CROP, CROP).depth_clean for m, p in zip(meshes, poses)])
@@ -36,9 +40,8 @@ def check_render(cases: list[Case]) -> list[Row]:
         mism += int(np.count_nonzero(zbuf != c.result.labels))
         n_px += zbuf.size
     return [
-        Row("render", "depth points (GT pose) to mesh surface (Open3D compute_distance)", len(cases), dist * 1e3, 1e-3, "mm"),
-        Row("render", "geo6d.project(hit points) vs pixel (u, v)", len(cases), proj, 1e-3, "px"),
+        bounded_row("render", "depth points (GT pose) to mesh surface (Open3D compute_distance)", dist, "mm"),
+        bounded_row("render", "geo6d.project(hit points) vs pixel (u, v)", proj, "px"),
         Row("render", "mutual occlusion = z-buffer of per-object renders: mismatched pixels", len(cases), mism, 0,
             "px", detail=f"{n_px} pixels compared"),
     ]
-

@@ -9,12 +9,17 @@ the ICP groups (synthetic and real) add their fitness / inlier-RMSE rows with
 from __future__ import annotations
 
 import math
-from typing import Iterable, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Iterable, NamedTuple, Sequence
+
+import numpy as np
 
 from ..icp import pose_error
 from ..report import Row
 
-__all__ = ["PoseError", "measure", "pose_rows", "icp_fit_rows", "max_finite"]
+if TYPE_CHECKING:
+    from ..bounds import Bound
+
+__all__ = ["PoseError", "measure", "pose_rows", "icp_fit_rows", "max_finite", "bounded_row", "solve_or_refused"]
 
 
 class PoseError(NamedTuple):
@@ -26,7 +31,10 @@ class PoseError(NamedTuple):
 
 def measure(R, t, R_ref, t_ref, symmetries=None, *, rotation_defined: bool = True) -> PoseError:
     """:func:`verification.icp.pose_error` as a :class:`PoseError`; rotation NaN when ``rotation_defined`` is False
-    (a shape-symmetric object without symmetry transforms)."""
+    (a shape-symmetric object without symmetry transforms); translation NaN when ``t`` is None (withheld)."""
+    if t is None:
+        rot, _ = pose_error(R, t_ref, R_ref, t_ref, symmetries)
+        return PoseError(rot if rotation_defined else float("nan"), float("nan"))
     rot, tr = pose_error(R, t, R_ref, t_ref, symmetries)
     return PoseError(rot if rotation_defined else float("nan"), tr)
 
@@ -38,19 +46,38 @@ def max_finite(values: Iterable[float]) -> tuple[float, int]:
 
 
 def solve_or_refused(points, t0, dabc):
-    """``geo6d.solve_pose(points, t0, dabc)``, or None when it refuses the crop as degenerate (rank(M) < 2
-    numerically, e.g. a planar face seen head-on): refusing is its correct answer there, not a failure."""
+    """``geo6d.solve_pose(points, t0, dabc)``, or None when it refuses the crop (rank(M) < 2 numerically) or
+    withholds ``t`` (its stated error bounds too large: a plane, a near-plane, a single face): declining is
+    its correct answer there, not a failure."""
     import geo6d
 
     try:
-        return geo6d.solve_pose(points, t0, dabc)
+        sol = geo6d.solve_pose(points, t0, dabc)
     except geo6d.DegenerateConfiguration:
         return None
+    return sol if sol.observable else None
 
 
 def refused_detail(n: int) -> str:
-    """The detail text naming the crops ``solve_pose`` refused (empty when none)."""
-    return f"{n} crop(s) refused by solve_pose as degenerate (rank(M) < 2 numerically), not scored" if n else ""
+    """The detail text counting the crops ``solve_pose`` declined (empty when none)."""
+    return (f"{n} crop(s) declined by solve_pose (degenerate, or t withheld: its stated bounds too large), "
+            "not scored" if n else "")
+
+
+def bounded_row(group: str, check: str, pairs: Sequence[tuple[float, "Bound"]], unit: str, detail: str = "",
+                informational: bool = False) -> Row:
+    """A row of per-case errors against per-case derived bounds: ``worst = max error/bound ≤ 1``, the
+    formula of the bound and, in the detail, the worst case's error and bound in ``unit``."""
+    pairs = [(float(e), b) for e, b in pairs if e is not None and math.isfinite(float(e))]
+    if not pairs:
+        return Row(group, check, 0, float("nan"), 1.0, "× bound", detail=detail or "no case", skipped=True)
+    ratios = [e / b.value if b.value > 0 else (0.0 if e == 0 else float("inf")) for e, b in pairs]
+    k = int(np.argmax(ratios))
+    e, b = pairs[k]
+    text = f"worst case: {e:.3g} {unit} against its bound {b.value:.3g} {unit}".strip()
+    return Row(group, check, len(pairs), float(ratios[k]), 1.0, "× bound",
+               detail="; ".join(x for x in (text, detail) if x), formula=pairs[0][1].formula,
+               informational=informational)
 
 
 def pose_rows(group: str, label: str, errs: Sequence[PoseError | None], tol_deg: float, tol_mm: float,

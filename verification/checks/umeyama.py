@@ -12,9 +12,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..bounds import KABSCH_FORMULA, Bound, kabsch_bound
 from ..icp import o3d_point_to_point
 from ..report import Row
 from ..umeyama import umeyama
+from .rows import bounded_row
 
 __all__ = ["check_umeyama", "random_problems", "Problems"]
 
@@ -54,45 +56,53 @@ def check_umeyama(rng) -> list[Row]:
     src, dst, R, t, s = random_problems(rng, B, N, scale=True)
     w = rng.uniform(0.1, 1.0, (B, N))
     res = umeyama(src, dst, with_scale=True, weights=w)
-    err = max(np.abs(res.R - R).max(), np.abs(res.t - t).max(), np.abs(res.scale - s).max())
-    rows.append(Row("umeyama", "exact similarity recovered (batched, weighted): max |ΔR|,|Δt|,|Δs|", B, err, 1e-9))
+
+    def bound(b, k=1.0, sc=None, dt=None, ww=None):
+        return Bound(k * kabsch_bound(src[b] if sc is None else sc, dst[b] if dt is None else dt, t[b],
+                                      None if ww is None else ww), f"{k:g}× " + KABSCH_FORMULA if k != 1 else KABSCH_FORMULA)
+
+    pairs = [(max(np.abs(res.R[b] - R[b]).max(), np.abs(res.t[b] - t[b]).max(), abs(res.scale[b] - s[b])),
+              bound(b, ww=w[b])) for b in range(B)]
+    rows.append(bounded_row("umeyama", "exact similarity recovered (batched, weighted): max |ΔR|,|Δt|,|Δs|", pairs, ""))
     # Coplanar points (rank-2 covariance) are still a unique, proper solution.
     src, dst, R, t, _ = random_problems(rng, 100, 12, planar=True)
     res = umeyama(src, dst)
-    err = max(np.abs(res.R - R).max(), np.abs(res.t - t).max(), np.abs(np.linalg.det(res.R) - 1).max())
-    rows.append(Row("umeyama", "coplanar points: exact rotation, det +1", 100, err, 1e-9))
+    pairs = [(max(np.abs(res.R[b] - R[b]).max(), np.abs(res.t[b] - t[b]).max(), abs(np.linalg.det(res.R[b]) - 1)),
+              bound(b)) for b in range(100)]
+    rows.append(bounded_row("umeyama", "coplanar points: exact rotation, det +1", pairs, ""))
     # Noisy weighted problems vs scipy's Kabsch (align_vectors), one by one.
     B = 100
-    src, dst, _, _, _ = random_problems(rng, B, 25)
+    src, dst, _, t, _ = random_problems(rng, B, 25)
     dst = dst + rng.normal(0, 0.02, dst.shape)
     w = rng.uniform(0.1, 1.0, (B, 25))
     res = umeyama(src, dst, weights=w)
-    worst = 0.0
+    pairs = []
     for b in range(B):
         wn = w[b] / w[b].sum()
         sc = src[b] - wn @ src[b]
         dc = dst[b] - wn @ dst[b]
         Rs = Rotation.align_vectors(dc, sc, weights=w[b])[0].as_matrix()
-        worst = max(worst, np.abs(res.R[b] - Rs).max())
-    rows.append(Row("umeyama", "noisy weighted problems vs scipy Rotation.align_vectors: max |ΔR|", B, worst, 1e-9))
+        pairs.append((np.abs(res.R[b] - Rs).max(), bound(b, 2.0, ww=w[b])))  # two solvers' rounding
+    rows.append(bounded_row("umeyama", "noisy weighted problems vs scipy Rotation.align_vectors: max |ΔR|", pairs, ""))
     # Reflected data: the best proper rotation, never a reflection.
-    src, dst, _, _, _ = random_problems(rng, B, 20)
+    src, dst, _, t, _ = random_problems(rng, B, 20)
     dst = dst * np.array([1.0, 1.0, -1.0])
     res = umeyama(src, dst)
-    worst = float(np.abs(np.linalg.det(res.R) - 1).max())
+    pairs = []
     for b in range(B):
         Rs = Rotation.align_vectors(dst[b] - dst[b].mean(0), src[b] - src[b].mean(0))[0].as_matrix()
-        worst = max(worst, np.abs(res.R[b] - Rs).max())
-    rows.append(Row("umeyama", "mirrored data: det +1 and = align_vectors: max |ΔR|, |det−1|", B, worst, 1e-9))
+        pairs.append((max(np.abs(res.R[b] - Rs).max(), abs(np.linalg.det(res.R[b]) - 1)), bound(b, 2.0)))
+    rows.append(bounded_row("umeyama", "mirrored data: det +1 and = align_vectors: max |ΔR|, |det−1|", pairs, ""))
     # Batch path = loop of single problems.
-    src, dst, _, _, _ = random_problems(rng, 50, 10, scale=True)
+    src, dst, _, t, _ = random_problems(rng, 50, 10, scale=True)
     dst = dst + rng.normal(0, 0.01, dst.shape)
     bat = umeyama(src, dst, with_scale=True)
-    worst = 0.0
+    pairs = []
     for b in range(50):
         one = umeyama(src[b], dst[b], with_scale=True)
-        worst = max(worst, np.abs(one.R - bat.R[b]).max(), np.abs(one.t - bat.t[b]).max(), abs(one.scale - bat.scale[b]))
-    rows.append(Row("umeyama", "batched = one-by-one: max difference", 50, worst, 1e-12))
+        pairs.append((max(np.abs(one.R - bat.R[b]).max(), np.abs(one.t - bat.t[b]).max(), abs(one.scale - bat.scale[b])),
+                      bound(b, 2.0)))  # the same formulas, summed in another order
+    rows.append(bounded_row("umeyama", "batched = one-by-one: max difference", pairs, ""))
     # Degenerate inputs: a clear ValueError; with allow_degenerate, finite, det +1, flagged.
     p = rng.normal(size=(10, 3))
     line = np.outer(np.linspace(-1, 1, 10), [0.3, -0.2, 0.9]) + 0.1
@@ -118,15 +128,16 @@ def check_umeyama(rng) -> list[Row]:
     rows.append(Row("umeyama", "degenerate (N<3, collinear, coincident): raise / flag, never NaN or reflection",
                     len(degenerate), bad, 0, "failures"))
     # Open3D's TransformationEstimationPointToPoint on the same correspondences.
-    worst = 0.0
-    src, dst, _, _, _ = random_problems(rng, 40, 50, scale=True)
+    pairs = []
+    src, dst, _, t, _ = random_problems(rng, 40, 50, scale=True)
     dst = dst + rng.normal(0, 0.01, dst.shape)
     for with_scale in (False, True):
         res = umeyama(src, dst, with_scale=with_scale)
         for b in range(len(src)):
             Ro, to, so = o3d_point_to_point(src[b], dst[b], with_scale=with_scale)
-            worst = max(worst, np.abs(Ro - res.R[b]).max(), np.abs(to - res.t[b]).max(), abs(so - res.scale[b]))
-    rows.append(Row("umeyama", "= Open3D TransformationEstimationPointToPoint (±scale): max difference",
-                    2 * len(src), worst, 1e-9))
+            pairs.append((max(np.abs(Ro - res.R[b]).max(), np.abs(to - res.t[b]).max(), abs(so - res.scale[b])),
+                          bound(b, 2.0)))
+    rows.append(bounded_row("umeyama", "= Open3D TransformationEstimationPointToPoint (±scale): max difference",
+                            pairs, ""))
     return rows
 
