@@ -457,7 +457,7 @@ def _uncertainty_sums(pts, ref, q, w, R, t):
     return P, pk, S, B, wrr, wpp
 
 
-def _uncertainty(pts, ref, q, w, R, t, correction, eps):
+def _uncertainty(pts, ref, q, w, R, t, var_sum, eps):
     """(covariance, rotation_se, translation_se, rotation_bias, translation_bias, sigma): docs/design.md §5.
 
     Linearised least squares at the solution with per-point Jacobians ``J_i = [−[p_i]×, −κ_i I]``
@@ -470,8 +470,8 @@ def _uncertainty(pts, ref, q, w, R, t, correction, eps):
     relative, with ``E = Σ w‖r‖²`` (an upper bound on the regressors' noise energy) and ``H'`` the
     Hessian in the relative parameters ``(θ, t/‖t‖)``; the solve's forward rounding error,
     ``ULPS·eps·cond(H')`` relative (``eps`` of the input dtype), is added to that bias bound, and
-    so is the relative size of a ``kappa_variance`` correction, ``correction = Σ w var κ / S'``
-    (what it removed, were the stated variance wrong)."""
+    so is what a ``kappa_variance`` correction moved, ``Σ w var κ · ‖t‖² / λmin(H')`` (the same
+    perturbation argument: it is all error were the stated variance wrong)."""
     P, pk, S, B, wrr, wpp = _uncertainty_sums(pts, ref, q, w, R, np.zeros(3) if t is None else t)
     n_pos = int(np.count_nonzero(w > 0))
     dof = 3 * n_pos - 6
@@ -510,7 +510,7 @@ def _uncertainty(pts, ref, q, w, R, t, correction, eps):
         return cov, se(cov[:3, :3]), se(cov[3:, 3:]), float("inf"), float("inf"), sigma
     eiv = sq / lam[0]
     rnd = ROUNDING_ULPS * eps * lam[-1] / lam[0]
-    rel = eiv + rnd + correction
+    rel = eiv + rnd + var_sum * tn * tn / lam[0]
     return cov, se(cov[:3, :3]), se(cov[3:, 3:]), rel, rel * tn, sigma
 
 
@@ -614,7 +614,7 @@ def _solve_pose(points, t0, dabc, weights=None, *, tol=None, kappa_variance=None
         kv = _non_negative(kappa_variance, "kappa_variance", n)
         S_raw, S = S, S - float(w @ kv)
         reliable = S > MIN_RELIABILITY * S_raw
-    correction = (S_raw - S) / S if kappa_variance is not None and S > 0 else 0.0
+    var_sum = S_raw - S if kappa_variance is not None else 0.0
     spread = float(np.sqrt(max(S, 0.0) / Wsum) * ref[2])
     observable = reliable and spread > tol
     if observable:
@@ -635,7 +635,7 @@ def _solve_pose(points, t0, dabc, weights=None, *, tol=None, kappa_variance=None
     rms = float(np.sqrt(sq / Wsum))
     cov, rot_se, t_se, rot_bias, bias, sigma = _uncertainty(
         pts.astype(np.float64, copy=False), ref.astype(np.float64), q.astype(np.float64, copy=False), w, R,
-        t, correction, float(np.finfo(pts.dtype).eps))
+        t, var_sum, float(np.finfo(pts.dtype).eps))
     return PoseSolution(
         R=R.astype(pts.dtype),
         t=None if t is None else t.astype(pts.dtype),

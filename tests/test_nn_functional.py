@@ -239,3 +239,33 @@ def test_solve_pose_twins_agree_on_a_degenerate_crop():
     dabc = torch.cat([good, torch.zeros(1, 40, 3, dtype=torch.float64)])
     with pytest.raises(geo6d.DegenerateConfiguration, match=r"degenerate configuration in rows \[1\]"):
         F.solve_pose(torch.as_tensor(pts)[None].expand(2, -1, -1), torch.as_tensor(t0)[None].expand(2, -1), dabc)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_twin_withholds_what_numpy_withholds_on_planes_and_answers_curved(seed):
+    """Per item of a batch: the torch flag equals numpy's on planes, near-planes and curved crops
+    (verification.checks.solver draws them), and no item is confident and wrong."""
+    from verification.checks.solver import curved_crops, planar_crops
+
+    rng = np.random.default_rng(seed)
+    crops = [c for c in planar_crops(rng, 24) + curved_crops(rng, 24) if c.points.dtype == np.float64]
+    keep = []
+    for c in crops:  # a crop the numpy twin refuses as degenerate would make the whole batch raise
+        try:
+            keep.append((c, geo6d.solve_pose(c.points, c.t0, c.dabc)))
+        except geo6d.DegenerateConfiguration:
+            pass
+    sol = F.solve_pose(torch.as_tensor(np.stack([c.points for c, _ in keep])),
+                       torch.as_tensor(np.stack([c.t0 for c, _ in keep])),
+                       torch.as_tensor(np.stack([c.dabc for c, _ in keep])))
+    flags = [bool(f) for f in sol.observable]
+    assert flags == [ref.observable for _, ref in keep]
+    assert not any(flags[j] for j, (c, _) in enumerate(keep) if c.kind == "plane")
+    assert sum(flags[j] for j, (c, _) in enumerate(keep) if c.kind == "curved") >= 0.9 * sum(
+        c.kind == "curved" for c, _ in keep)
+    for j, (c, _) in enumerate(keep):
+        if flags[j]:
+            er = np.linalg.norm(Rotation.from_matrix(sol.R[j].numpy().T @ c.R).as_rotvec())
+            et = np.linalg.norm(sol.t[j].numpy() - c.t)
+            assert er <= float(sol.rotation_bias[j] + geo6d.constraints.Z_SE * sol.rotation_se[j])
+            assert et <= float(sol.translation_bias[j] + geo6d.constraints.Z_SE * sol.translation_se[j])

@@ -80,20 +80,43 @@ def test_plane_depth_normals_and_object_points():
     np.testing.assert_allclose(r.rgb[v, u], 0.7 * (0.3 + 0.7 * w[2] / np.linalg.norm(w)), rtol=1e-9)
 
 
+@pytest.mark.parametrize("float64_hits", [False, True])
 @pytest.mark.parametrize("name", PROCEDURAL_OBJECTS)
-def test_hit_points_consistent_with_pose_and_camera(name):
+def test_hit_points_consistent_with_pose_and_camera(name, float64_hits):
+    # Error model (verification.bounds): a ray-triangle hit is good to a few ε of |x| divided by the
+    # incidence |cos θ| (float32 inside Open3D, float64 when re-intersected); 32 ε covers the dozen
+    # rounding steps of the intersection and the barycentric interpolation.
+    eps = np.finfo(np.float64 if float64_hits else np.float32).eps
     m = procedural_object(name)
-    R = Rotation.random(random_state=len(name)).as_matrix()
-    t = np.array([0.01, -0.02, 0.6])
-    r = render([m], [(R, t)], K, 128, 128)
-    pts, pix = geo6d.backproject(r.depth, K, mask=r.mask(0))
-    assert len(pts) > 500
-    a = r.object_points[pix[:, 1], pix[:, 0]]
-    np.testing.assert_allclose(a @ R.T + t, pts, atol=5e-7)
-    np.testing.assert_allclose(geo6d.project(a @ R.T + t, K), pix, atol=1e-3)
-    # the normal faces the camera on visible surfaces
-    n = r.normals[pix[:, 1], pix[:, 0]]
-    assert np.all(np.einsum("ij,ij->i", n, pts) < 0)
+    for seed in range(3):
+        R = Rotation.random(random_state=len(name) + 10 * seed).as_matrix()
+        t = np.array([0.01, -0.02, 0.6 + 0.2 * seed])
+        r = render([m], [(R, t)], K, 128, 128, float64_hits=float64_hits)
+        pts, pix = geo6d.backproject(r.depth, K, mask=r.mask(0))
+        assert len(pts) > 300
+        a = r.object_points[pix[:, 1], pix[:, 0]]
+        n = r.normals[pix[:, 1], pix[:, 0]]
+        cos = np.abs(np.einsum("ij,ij->i", n, pts / np.linalg.norm(pts, axis=1, keepdims=True)))
+        bound = 32 * eps * np.linalg.norm(pts, axis=1) / cos
+        err = np.linalg.norm(a @ R.T + t - pts, axis=1)
+        assert np.all(err <= bound), float(np.max(err / bound))
+        f = K[0, 0]
+        px_bound = f * bound / pts[:, 2] * (1 + np.linalg.norm(pts[:, :2], axis=1) / pts[:, 2]) + 1e-9
+        assert np.all(np.abs(geo6d.project(a @ R.T + t, K) - pix).max(axis=1) <= px_bound)
+        # the normal faces the camera on visible surfaces
+        assert np.all(np.einsum("ij,ij->i", n, pts) < 0)
+
+
+def test_float64_hits_change_only_the_rounding():
+    m = procedural_object("rock")
+    R = Rotation.random(random_state=2).as_matrix()
+    t = np.array([0.0, 0.01, 0.7])
+    r32 = render([m], [(R, t)], K, 128, 128)
+    r64 = render([m], [(R, t)], K, 128, 128, float64_hits=True)
+    np.testing.assert_array_equal(r32.labels, r64.labels)
+    hit = r32.labels >= 0
+    np.testing.assert_allclose(r64.depth[hit], r32.depth[hit], rtol=64 * np.finfo(np.float32).eps / 0.05)
+    assert np.abs(r64.depth[hit] - r32.depth[hit]).max() > 0  # and they do differ: not the same numbers
 
 
 def test_box_front_face_depth_is_analytic():

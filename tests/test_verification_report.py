@@ -4,6 +4,7 @@ import json
 import math
 import os
 
+import numpy as np
 import pytest
 
 pytest.importorskip("open3d")
@@ -11,21 +12,80 @@ pytest.importorskip("sympy")
 
 from verification import FAULTS, Report, Row, run_all  # noqa: E402
 from verification.cli import main, register  # noqa: E402
-from verification.pipeline import _guard  # noqa: E402
+from verification.pipeline import FAST_CHECKS, _guard  # noqa: E402
 
 DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")
 
 
 @pytest.fixture(scope="module")
 def clean_report():
-    return run_all(checks=("umeyama", "identity", "render", "pipeline"))
+    return run_all(checks=FAST_CHECKS)
 
 
 def test_clean_run_passes(clean_report):
     assert clean_report.ok, clean_report.format(color=False)
     groups = {r.group for r in clean_report.rows}
-    assert groups == {"umeyama", "identity", "render", "pipeline"}
+    assert groups == set(FAST_CHECKS)
     assert all(r.cases > 0 and math.isfinite(r.worst) for r in clean_report.rows)
+    # every derived tolerance names its formula, and the table prints it
+    derived = [r for r in clean_report.rows if r.unit == "× bound"]
+    assert len(derived) >= 15 and all(r.formula for r in derived)
+    assert "tolerances from (docs/design.md §10):" in clean_report.format(color=False)
+
+
+# The seed that CI sweeps (the committed 100-seed sweep is docs/verify_seeds.json, scripts/verify_seeds.py).
+SEEDS = range(1, 10)
+
+
+@pytest.mark.slow_without_jit
+def test_fast_groups_pass_at_every_seed():
+    failed = {}
+    for seed in SEEDS:
+        rep = run_all(seed=seed, checks=FAST_CHECKS)
+        if not rep.ok:
+            failed[seed] = [(r.check, r.worst, r.tolerance) for r in rep.failures]
+    assert not failed, failed
+
+
+def test_a_group_alone_draws_the_cases_of_the_full_run():
+    # each group has its own random stream: --only G reproduces the full run's rows for G
+    full = run_all(seed=4, checks=("umeyama", "pipeline", "solver"))
+    alone = run_all(seed=4, checks=("solver",))
+    assert [r for r in full.rows if r.group == "solver"] == alone.rows
+    assert [r for r in full.rows if r.group == "umeyama"] == run_all(seed=4, checks=("umeyama",)).rows
+
+
+def _ulp_noise(monkeypatch, ulps: int, seed: int):
+    """Emulate another CPU's float32 rounding: the ray caster's float32 outputs moved by up to ±ulps."""
+    import geo6d.data.render as render_mod
+
+    cast = render_mod._cast
+    rng = np.random.default_rng(seed)
+
+    def noisy_cast(meshes_cam, rays):
+        t_hit, label, prim, uvs = cast(meshes_cam, rays)
+
+        def shift(a):
+            k = rng.integers(-ulps, ulps + 1, size=a.shape)
+            out = a.astype(np.float32).copy()
+            for _ in range(ulps):
+                up, down = k > 0, k < 0
+                out[up] = np.nextafter(out[up], np.float32(np.inf))
+                out[down] = np.nextafter(out[down], np.float32(-np.inf))
+                k = k - np.sign(k)
+            return out
+
+        return shift(t_hit), label, prim, shift(uvs)
+
+    monkeypatch.setattr(render_mod, "_cast", noisy_cast)
+
+
+@pytest.mark.slow_without_jit
+@pytest.mark.parametrize("seed", [0, 7])
+def test_report_passes_under_another_machines_rounding(monkeypatch, seed):
+    _ulp_noise(monkeypatch, 4, seed)
+    rep = run_all(seed=seed, checks=FAST_CHECKS)
+    assert rep.ok, rep.format(color=False)
 
 
 @pytest.mark.parametrize("fault", FAULTS)
@@ -103,7 +163,10 @@ def test_real_data_rows_present(real_report):
 def test_real_data_robust_rows_and_exclusions(real_report):
     rep = real_report
     e_rows = [r for r in rep.rows if "(e)" in r.check and "reports supported" not in r.check]
-    assert len(e_rows) == 6 and all(r.cases > 0 for r in e_rows)
+    assert len(e_rows) == 9 and all(r.cases > 0 for r in e_rows)
+    # what the default (gated) robust solve vouches for is accurate: never vouched-for and wrong
+    vouched = [r for r in e_rows if "vouched for" in r.check]
+    assert len(vouched) == 3 and all(r.passed and r.worst == 0 for r in vouched)
     # solve_pose_robust's diagnostics are true on the real crops: every accurate fit says supported
     sup = [r for r in rep.rows if "reports supported" in r.check]
     assert len(sup) == 6 and all(r.passed and r.worst == 1.0 for r in sup)
@@ -112,7 +175,7 @@ def test_real_data_robust_rows_and_exclusions(real_report):
     # YCB-V: the robust solver on the whole mask passes, where plain solve_pose is metres off
     ycb = [r for r in e_rows if "YCB-V" in r.check]
     assert ycb and all(r.passed for r in ycb)
-    assert all("plain solve_pose" in r.detail for r in e_rows)
+    assert all("plain solve_pose" in r.detail for r in e_rows if r not in vouched)
 
 
 @pytest.fixture(scope="module")

@@ -37,8 +37,9 @@ __all__ = ["EPS64", "EPS32", "Bound", "position_error", "incidence_cos", "identi
 
 EPS64 = float(np.finfo(np.float64).eps)
 EPS32 = float(np.finfo(np.float32).eps)
-#: Rounding steps of one float64 ray-triangle intersection (cross and dot products, one division).
-C_HIT = 8.0
+#: Rounding steps of one float64 ray-triangle intersection (cross and dot products, one division) and of
+#: moving the triangle into the camera frame (measured: at most 18.5 ε·‖x‖/|cos θ| over 100 renders).
+C_HIT = 32.0
 #: Rounding steps of evaluating one of geo6d's per-point formulas (a handful of products and sums each).
 C_EVAL = 16.0
 #: Rounding steps of Open3D's float32 point-to-triangle distance (the query and vertices cast to float32).

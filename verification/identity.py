@@ -23,6 +23,7 @@ named term is non-zero.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 __all__ = ["IdentityProof", "prove_identity"]
@@ -56,8 +57,9 @@ class IdentityProof:
                      and self.witness_value != 0.0)
 
 
+@functools.lru_cache(maxsize=1)
 def prove_identity() -> IdentityProof:
-    """Run the symbolic proof (about a second)."""
+    """Run the symbolic proof (about a second; once per process: it depends on nothing)."""
     import sympy as sp
 
     R = sp.Matrix(3, 3, sp.symbols("r0:9"))

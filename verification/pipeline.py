@@ -14,7 +14,7 @@ the table):
 * ``pipeline`` (:mod:`verification.checks.pipeline`) -- (a) ``object_targets``
   = ΔABC from the renderer's hit points; (b) Umeyama; (c) ``solve_pose``;
   clean and with 1 mm depth noise.
-* ``solver`` (:mod:`verification.checks.solver`) -- ``solve_pose``, its torch twin and
+* ``solver`` (:mod:`verification.checks.solver`) -- ``solve_pose`` and
   ``solve_pose_robust`` never answer confidently and wrongly (planes, near-planes, curved crops).
 * ``icp`` (:mod:`verification.checks.icp`) -- Open3D ICP from the GT
   perturbed by 10° and 2 cm, and (d) ``solve_pose`` on ICP's correspondences.

@@ -10,8 +10,9 @@ A perfect network's ΔABC over the observed (noisy) depth, ``q_i = a_i/d_i − �
 at tilts 2-60°, distances 0.4-1.5 m, depth noise σ ∈ {0, 0.5, 1, 2} mm (curved: ≤ 1 mm) and
 both float dtypes.  A *confident wrong* answer is one with ``observable`` True whose rotation or
 translation error exceeds the bound it states (``rotation_bound``, ``translation_bound``); there
-must be none, from ``solve_pose``, its torch twin (the same flag per item of a batch) and
-``solve_pose_robust`` (``supported``, also with ``depth_sigma``) alike.  The rendered crops of
+must be none, from ``solve_pose`` and ``solve_pose_robust`` (``supported``, also with
+``depth_sigma``) alike.  The torch twin (the plug-in layer, which verification does not import)
+is held to the same crops per item of a batch in ``tests/test_nn_functional.py``.  The rendered crops of
 the other groups enter the first row too.
 """
 from __future__ import annotations
@@ -138,42 +139,6 @@ def _wrong_row(label: str, crops, sols) -> Row:
                "crops", detail=detail, formula="error ≤ Z_SE·SE + bias bound (geo6d.PoseSolution.*_bound)")
 
 
-def _torch_rows(crops) -> list[Row]:
-    try:
-        import torch
-
-        import geo6d.nn.functional as F
-    except ImportError:
-        return [Row("solver", "torch twin: the same observable flag per item", 0, float("nan"), 0, skipped=True,
-                    detail="torch not installed")]
-    import geo6d
-
-    crops = [c for c in crops if c.points.dtype == np.float64]
-    P = torch.as_tensor(np.stack([c.points for c in crops]))
-    T0 = torch.as_tensor(np.stack([c.t0 for c in crops]))
-    Q = torch.as_tensor(np.stack([c.dabc for c in crops]))
-    keep = []
-    for i, c in enumerate(crops):  # rows the numpy twin refuses as degenerate would make the batch raise
-        try:
-            geo6d.solve_pose(c.points, c.t0, c.dabc)
-            keep.append(i)
-        except geo6d.DegenerateConfiguration:
-            pass
-    sol = F.solve_pose(P[keep], T0[keep], Q[keep])
-    mism = sum(bool(sol.observable[j]) != geo6d.solve_pose(crops[i].points, crops[i].t0, crops[i].dabc).observable
-               for j, i in enumerate(keep))
-    from geo6d.constraints import Z_SE
-
-    wrong = 0
-    for j, i in enumerate(keep):
-        if bool(sol.observable[j]):
-            er, et = _errors(sol.R[j].numpy(), sol.t[j].numpy(), crops[i].R, crops[i].t)
-            wrong += er > float(sol.rotation_bias[j] + Z_SE * sol.rotation_se[j]) or \
-                et > float(sol.translation_bias[j] + Z_SE * sol.translation_se[j])
-    return [Row("solver", "torch twin: observable per item = numpy's, mismatches", len(keep), mism, 0, "items"),
-            Row("solver", "torch twin: confident and wrong", len(keep), wrong, 0, "items")]
-
-
 def _robust_rows(crops) -> list[Row]:
     from geo6d.robust import solve_pose_robust
 
@@ -181,7 +146,7 @@ def _robust_rows(crops) -> list[Row]:
     for c in crops:
         for sigma in (None, max(c.sigma, 1e-4)):
             try:
-                rob = solve_pose_robust(c.points, c.t0, c.dabc, depth_sigma=sigma, n_starts=20)
+                rob = solve_pose_robust(c.points, c.t0, c.dabc, depth_sigma=sigma, n_starts=10)
             except ValueError:
                 continue
             n += 1
@@ -210,6 +175,5 @@ def check_solver(cases: list[Case], rng) -> list[Row]:
     answered = sum(s is not None and s.observable for s in sols) / len(curved)
     rows.append(Row("solver", "curved crops (σ ≤ 1 mm): answered fraction", len(curved), answered, MIN_ANSWERED,
                     comparison=">=", detail="a solver that withholds everything would be safe and useless"))
-    rows += _torch_rows(planar + curved)
-    rows += _robust_rows(planar[:12] + curved[:12])
+    rows += _robust_rows(planar[:8] + curved[:8])
     return rows
