@@ -109,8 +109,9 @@ def monte_carlo_bias(seed, sigma, runs, q_clean):
         # q from the noise-free surface coordinates: divided by the true depth (the derivation's
         # assumption) or by the observed one (as object_targets defines ΔABC)
         dabc = geo6d.object_targets(x, R, t, t0c) if q_clean else a / obs[:, 2:3] - ((t0 - t) @ R) / t0[2]
-        plain = geo6d.solve_pose(obs, t0, dabc)
-        cor = solve_pose_debiased(obs, t0, dabc, depth_sigma=sigma)
+        # the raw estimators (gate=False): this is a study of their bias, not of the answers they vouch for
+        plain = geo6d.solve_pose(obs, t0, dabc, gate=False)
+        cor = solve_pose_debiased(obs, t0, dabc, depth_sigma=sigma, gate=False)
         S = (plain.depth_spread / t0[2]) ** 2 * len(obs)  # depth_spread = sqrt(S/W)·d0
         S_c = S - kappa_variance(obs, sigma).sum()
         out["plain"].append(plain.t - t)
