@@ -335,10 +335,11 @@ class PoseSolution:
         ``sqrt(S / Σw)·d0``, the weighted RMS of ``Δd_i/d_i``.
     singular_values : (3,) singular values of ``M``.
     covariance : (6, 6) float64
-        Linearised least-squares covariance of ``(θ, t)`` at the solution (docs/design.md §5):
-        ``σ̂² H⁻¹`` with ``H = Σ w J_iᵀ J_i``, ``J_i = [−[R q_i]×, −κ_i I]`` (θ a small rotation
-        vector, radians, left-multiplied; t in metres) and ``σ̂² = Σ w‖r‖² / (3 n − 6)``.  The t
-        block is NaN when ``S ≈ 0`` (then H is the rotation block alone).
+        Linearised least-squares (sandwich) covariance of ``(θ, t)`` at the solution
+        (docs/design.md §5): ``H⁻¹ (Σ w² J_iᵀ r_i r_iᵀ J_i) H⁻¹ · 3n/(3n − 6)`` with
+        ``H = Σ w J_iᵀ J_i``, ``J_i = [−[R q_i]×, −κ_i I]`` (θ a small rotation vector, radians,
+        left-multiplied; t in metres).  The t block is NaN when ``S ≈ 0`` (then H is the
+        rotation block alone).
     rotation_se : float
         Standard error of the rotation along its worst axis, radians (``sqrt λmax`` of the θ block).
     translation_se : float
@@ -400,9 +401,13 @@ class DegenerateConfiguration(ValueError):
 #: wedge, whose pose came out 586 mm off; every other crop measured ≥ 3.7e-3 (rendered), ≥ 0.09
 #: (real LM-O, GT ΔABC), and trained networks' ΔABC ≥ 4.8e-4 on every study split.
 RANK_RTOL = 1e-6
-#: Standard errors per stated bound: an error beyond ``Z_SE`` standard errors (plus the bias
-#: bound) is a false confidence; 4 puts a Gaussian coordinate there with probability 6e-5.
-Z_SE = 4.0
+#: Standard errors per stated bound.  The bounds are on the *norm* of a 3-vector error (the
+#: rotation angle ‖θ‖, ‖t̂ − t‖) whose covariance is at most ``se²·I`` (se: the worst direction's
+#: standard error), so ‖error‖/se is at most a χ with 3 degrees of freedom; Z_SE is its quantile
+#: at the tail of four standard errors of one coordinate, P(|z| > 4) = 6.3e-5:
+#: ``sqrt(chi2.isf(2·norm.sf(4), 3))`` (tests/test_core_constraints.py checks it with scipy).
+#: (4 alone, a one-dimensional z applied to a 3-D norm, was exceeded once in 6000 curved crops.)
+Z_SE = 4.697
 #: ``observable`` needs the stated translation bound within this fraction of ``‖t‖``.
 TRANSLATION_RTOL = 0.1
 #: ``observable`` needs the stated rotation bound within this angle (radians, 5°).

@@ -330,3 +330,46 @@ def test_solve_pose_refuses_a_planar_surface(tilt_deg, precision):
     t02 = reference_point(x2)
     sol = solve_pose(x2, t02, object_targets(x2, R, t, t02))
     assert np.linalg.norm(sol.t - t) < (1e-6 if precision is np.float64 else 1e-3)
+
+
+def test_z_se_is_the_chi3_quantile_of_four_standard_errors():
+    from scipy.stats import chi2, norm
+
+    from geo6d.constraints import Z_SE
+
+    assert Z_SE == pytest.approx(np.sqrt(chi2.isf(2 * norm.sf(4.0), 3)), abs=5e-4)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_stated_standard_errors_match_a_monte_carlo(seed):
+    """rotation_se / translation_se are the worst direction's standard error: against the spread of
+    400 noisy re-draws of one curved crop (σ = 0.5 mm; the Monte Carlo std is good to ~4 %), and the
+    error norms stay within the stated bounds."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(2400, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    a = v * (0.05 * (1 + 0.15 * np.sin(3 * v[:, 0]) * np.cos(2 * v[:, 1])))[:, None]
+    R = Rotation.random(random_state=seed).as_matrix()
+    t = np.array([0.03, -0.02, 0.9])
+    x = a @ R.T + t
+    keep = np.einsum("ij,ij->i", v @ R.T, x) < 0
+    a, x = a[keep][:400], x[keep][:400]
+    sig = 0.5e-3
+    th, tr, se_r, se_t, out = [], [], [], [], 0
+    for _ in range(400):
+        d = x[:, 2] + rng.normal(0.0, sig, len(x))
+        pts = x / x[:, 2:3] * d[:, None]
+        t0 = pts.mean(axis=0)
+        q = a / d[:, None] - ((t0 - t) @ R) / t0[2]  # a perfect network's ΔABC over the noisy depth
+        s = geo6d.solve_pose(pts, t0, q, gate=False)
+        th.append(Rotation.from_matrix(s.R @ R.T).as_rotvec())
+        tr.append(s.t - t)
+        se_r.append(s.rotation_se)
+        se_t.append(s.translation_se)
+        out += (np.linalg.norm(th[-1]) > s.rotation_bound) or (np.linalg.norm(tr[-1]) > s.translation_bound)
+    worst = [np.sqrt(np.linalg.eigvalsh(np.cov(np.array(e).T))[-1]) for e in (th, tr)]
+    assert worst[0] == pytest.approx(np.median(se_r), rel=0.15)
+    assert worst[1] == pytest.approx(np.median(se_t), rel=0.15)
+    assert out == 0

@@ -89,7 +89,7 @@ def _rows(gts, shift=None, objs=OBJS, score=1.0):
     for o in objs:
         g = gts[o]
         t = g.t if shift is None else g.t + np.asarray(shift)
-        out.append(Result(2, 3, o, score, g.R, t, -1.0))
+        out.append(Result(2, 3, o, score, g.R_stored, t, -1.0))  # the GT as stored: what BOP scores against
     return out
 
 
@@ -121,7 +121,8 @@ def test_perturbed_estimate_scores_lower_and_matches_the_metrics(lmo):
         g, m = gts[t.obj_id], ds.model(t.obj_id)
         # a pure translation moves every point by |shift|
         assert t.mssd == pytest.approx(np.linalg.norm(shift), rel=1e-9)
-        assert t.mspd == pytest.approx(bop19.mspd(g.R, g.t + shift, g.R, g.t, m.points, m.symmetries, K), rel=1e-12)
+        assert t.mspd == pytest.approx(bop19.mspd(g.R_stored, g.t + shift, g.R_stored, g.t, m.points,
+                                                             m.symmetries, K, rotation_tol=0.1), rel=1e-12)
     # recalls counted by hand from the per-target errors (one instance per object)
     want = np.mean([[t.mssd < f * ds.model(t.obj_id).diameter for f in bop19.MSSD_FRACTIONS]
                     for t in res.targets])
@@ -142,7 +143,7 @@ def test_vsd_against_a_full_frame_recomputation(lmo):
     ds, gts = lmo
     oid = 9
     g, m = gts[oid], ds.model(oid)
-    R = Rotation.from_rotvec([0.0, 0.08, 0.0]).as_matrix() @ g.R
+    R = Rotation.from_rotvec([0.0, 0.08, 0.0]).as_matrix() @ g.R_stored
     t = g.t + [0.004, 0.0, 0.0]
     from geo6d.data.bop import Result
 
@@ -151,8 +152,8 @@ def test_vsd_against_a_full_frame_recomputation(lmo):
     test = read_depth(LMO / "test" / "000002" / "depth" / "000003.png", scale * 1e-3)
     mesh = load_mesh(m.path, "mm")
     H, W = test.shape
-    de = render([mesh], [(R, t)], K, W, H).depth
-    dg = render([mesh], [(g.R, g.t)], K, W, H).depth
+    de = render([mesh], [(R, t)], K, W, H, rotation_tol=0.1).depth
+    dg = render([mesh], [(g.R_stored, g.t)], K, W, H, rotation_tol=0.1).depth  # as stored, as BOP renders it
     v, u = np.mgrid[0:H, 0:W]
     rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
     s = np.linalg.norm(rays, axis=0).reshape(H, W)
@@ -174,9 +175,9 @@ def test_symmetric_pose_missing_estimate_and_score_order(lmo):
 
     g = gts[10]
     S = ds.model(10).symmetries[1]
-    flip = Result(2, 3, 10, 0.9, g.R @ S[:3, :3], g.R @ S[:3, 3] + g.t)  # the eggbox seen through its symmetry
-    bad = Result(2, 3, 1, 0.5, gts[1].R, gts[1].t + [0.0, 0.0, 0.2])   # far off, but the best-scored ape
-    good = Result(2, 3, 1, 0.4, gts[1].R, gts[1].t)                       # exact, lower score: not used
+    flip = Result(2, 3, 10, 0.9, g.R_stored @ S[:3, :3], g.R_stored @ S[:3, 3] + g.t)  # the eggbox seen through its symmetry
+    bad = Result(2, 3, 1, 0.5, gts[1].R_stored, gts[1].t + [0.0, 0.0, 0.2])   # far off, but the best-scored ape
+    good = Result(2, 3, 1, 0.4, gts[1].R_stored, gts[1].t)                   # exact, lower score: not used
     res = score_results([flip, bad, good], ds, targets=TARGETS)        # no duck estimate: a failure
     by = {t.obj_id: t for t in res.targets}
     assert by[10].mssd < 1e-9 and by[10].mspd < 0.5
@@ -210,9 +211,65 @@ def test_score_results_validation(lmo):
         score_results([], ds, targets=TARGETS, taus=[0.1, 0.0])
     with pytest.raises(ValueError, match="expected a finite positive 'delta'"):
         score_results([], ds, targets=TARGETS, delta=-1)
-    # images without a depth file cannot be scored with VSD: skipped, and said so
-    res = score_results([], ds, targets=[Target(2, 8, 1, 1)] + TARGETS[:1])
-    assert res.skipped == ((2, 8, 1, "no depth"),) and len(res.targets) == 1 and res.ar == 0.0
+    # images without a depth file are not scored, with VSD or without: the same target set, said so
+    for vsd in (True, False):
+        res = score_results([], ds, targets=[Target(2, 8, 1, 1)] + TARGETS[:1], vsd=vsd)
+        assert res.skipped == ((2, 8, 1, "no depth file"),) and len(res.targets) == 1
+        assert res.recall_mssd == 0.0 and res.ar == (0.0 if vsd else None)
+    with pytest.raises(TypeError, match="expected a bool for 'orthonormalize'"):
+        score_results([], ds, targets=TARGETS, orthonormalize="yes")
+
+
+# --------------------------------------------------------------------------- as the official evaluation
+
+
+def test_thresholds_as_bop_forms_them_hand_worked():
+    # a VSD error of exactly 0.3 (3 of 10 pixels) fails at θ = 0.3 (bop_toolkit: e < 0.3): it passes
+    # θ = 0.35 … 0.5 only, 4 of the 10 thresholds.  With θ formed as 0.05·6 = 0.30000000000000004 it
+    # passed 5 of 10.
+    e = np.full((1, 10), 3 / 10)
+    assert bop19.bop_recall(e, bop19.VSD_THRESHOLDS) == pytest.approx(0.4, abs=0)
+    assert _matches(np.array([[0.3]]), bop19.VSD_THRESHOLDS[5]) == 0
+    assert _matches(np.array([[0.3]]), bop19.VSD_THRESHOLDS[6]) == 1
+    # the official values are the decimals 0.05 … 0.5 and 5 … 50 to within one rounding of a sum
+    np.testing.assert_allclose(bop19.MSSD_FRACTIONS, [k / 20 for k in range(1, 11)], rtol=2 ** -51, atol=0)
+    np.testing.assert_array_equal(bop19.MSPD_PIXELS, [5.0 * k for k in range(1, 11)])
+    assert bop19.VSD_THRESHOLDS[5] == 0.3 and bop19.VSD_TAUS[5] == 0.3 and bop19.MSSD_FRACTIONS[5] == 0.3
+
+
+def _stored_rotation(obj_id):
+    """cam_R_m2c of scene 2, image 3 read straight from the file (an oracle independent of the reader)."""
+    gt = json.loads((LMO / "test" / "000002" / "scene_gt.json").read_text())["3"]
+    return np.array(next(g["cam_R_m2c"] for g in gt if g["obj_id"] == obj_id), dtype=np.float64).reshape(3, 3)
+
+
+@needs_lmo
+def test_gt_is_scored_as_stored_by_default(lmo):
+    """BOP scores against cam_R_m2c as stored.  An estimate that is the *nearest rotation* of the
+    stored GT therefore has a small non-zero MSSD: max_i ‖(R_o − R_s) p_i‖ over the model points,
+    computed here by hand from the file.  With orthonormalize=True it is exactly 0."""
+    from geo6d import orthonormalize
+    from geo6d.data import BopDataset
+    from geo6d.data.bop import Result
+
+    ds = BopDataset(LMO, models_dir="models_eval", mask_dir="mask_visib_derived")
+    objs = (1, 8, 9)  # ape, driller (stored R off SO(3) by ~2e-3), duck: asymmetric
+    gts = {g.obj_id: g for g in ds.gt(2, 3)}
+    rows = [Result(2, 3, o, 1.0, orthonormalize(_stored_rotation(o)), gts[o].t) for o in objs]
+    targets = [Target(2, 3, o, 1) for o in objs]
+    res = score_results(rows, ds, targets=targets, vsd=False)
+    alt = score_results(rows, ds, targets=targets, vsd=False, orthonormalize=True)
+    assert res.settings["rotations"].startswith("as stored") and alt.settings["rotations"] == "orthonormalised"
+    for t, u in zip(res.targets, alt.targets):
+        Rs = _stored_rotation(t.obj_id)
+        np.testing.assert_array_equal(gts[t.obj_id].R_stored, Rs)
+        pts = ds.model(t.obj_id).points
+        want = np.linalg.norm(pts @ (orthonormalize(Rs) - Rs).T, axis=1).max()
+        assert t.mssd == pytest.approx(want, rel=1e-9) and want > 0
+        assert u.mssd < 1e-12
+        assert t.add_s == u.add_s  # ADD(S) (geo6d's, not BOP's) always compares rotations
+    driller = next(t for t in res.targets if t.obj_id == 8)
+    assert driller.mssd > 1e-4  # 0.1 mm and more: the stored matrix is that far off a rotation
 
 
 # --------------------------------------------------------------------------- CLI
@@ -235,6 +292,24 @@ def test_cli_end_to_end(lmo, tmp_path, capsys):
     rep = json.loads(out.read_text())
     assert rep["ar"] == 1.0 and rep["settings"]["models_dir"] == "models_eval" and rep["n_targets"] == 3
     assert rep["settings"]["vsd_delta_m"] == 0.015
+
+
+@needs_lmo
+def test_cli_names_estimates_of_a_scene_the_dataset_lacks(lmo, tmp_path, capsys):
+    from geo6d.data.bop import Result, write_results
+
+    ds, gts = lmo
+    csv = tmp_path / "r.csv"
+    g = gts[1]
+    write_results(csv, _rows(gts, objs=(1,)) + [Result(99, 3, 1, 1.0, g.R_stored, g.t, -1.0),
+                                                Result(2, 3, 5, 1.0, g.R_stored, g.t, -1.0)])
+    tj = tmp_path / "targets.json"
+    tj.write_text(json.dumps([{"scene_id": 2, "im_id": 3, "obj_id": 1, "inst_count": 1}]))
+    assert main(["score", str(csv), "--bop-root", str(LMO), "--targets", str(tj), "--no-vsd", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "1 estimate(s) not used: scene id(s) 99 not in the dataset's test split" in text
+    assert "1 estimate(s) not used: the object is not a target of its image" in text
+    assert "best-scored" not in text
 
 
 @needs_lmo

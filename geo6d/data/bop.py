@@ -202,8 +202,9 @@ def read_ply_vertices(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray |
 class GroundTruth:
     """One annotated instance of an image, converted to metres.
 
-    ``R`` is the re-orthonormalised ``cam_R_m2c``; ``raw_deviation`` is
-    max |RᵀR − I| of the stored matrix.  Boxes are [x, y, w, h] px or None.
+    ``R`` is the re-orthonormalised ``cam_R_m2c``, ``R_stored`` the matrix as stored (what
+    BOP's evaluation scores against); ``raw_deviation`` is max |RᵀR − I| of the stored matrix.
+    Boxes are [x, y, w, h] px or None.
     """
 
     gt_index: int
@@ -215,6 +216,7 @@ class GroundTruth:
     bbox_visib: tuple | None = None
     visib_fract: float | None = None
     px_count_visib: int | None = None
+    R_stored: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- dataset
@@ -428,7 +430,7 @@ class BopDataset:
                 extra = dict(bbox_obj=tuple(bo) if bo is not None else None,
                              bbox_visib=tuple(bv) if bv is not None else None,
                              visib_fract=gi.get("visib_fract"), px_count_visib=gi.get("px_count_visib"))
-            out.append(GroundTruth(g, int(oid), orthonormalize(R_raw), t, dev, **extra))
+            out.append(GroundTruth(g, int(oid), orthonormalize(R_raw), t, dev, R_stored=R_raw, **extra))
         return out
 
     # ---------------------------------------------------------------- frames

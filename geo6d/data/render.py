@@ -124,7 +124,7 @@ def _intrinsics(K: Any) -> np.ndarray:
     return Km
 
 
-def _check_poses(poses: Sequence[Any], n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def _check_poses(poses: Sequence[Any], n: int, rotation_tol: float) -> list[tuple[np.ndarray, np.ndarray]]:
     if len(poses) != n:
         raise ValueError(f"expected one pose per mesh ({n}), got {len(poses)}")
     out = []
@@ -138,7 +138,7 @@ def _check_poses(poses: Sequence[Any], n: int) -> list[tuple[np.ndarray, np.ndar
         if R.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
             raise ValueError(f"expected 'poses[{i}]' as finite R (3, 3) and t (3,), got {R.shape} and {t.shape}")
         dev = np.abs(R.T @ R - np.eye(3)).max()
-        if dev > 1e-6 or np.linalg.det(R) < 0:
+        if not dev <= rotation_tol or np.linalg.det(R) < 0:
             raise ValueError(
                 f"expected 'poses[{i}]' R to be a proper rotation, got max |RᵀR − I| = {dev:.3g}, "
                 f"det {np.linalg.det(R):.3f} (re-orthonormalise with geo6d.orthonormalize)"
@@ -210,6 +210,7 @@ def render(
     amodal: bool = False,
     rng: Any = None,
     float64_hits: bool = False,
+    rotation_tol: float = 1e-6,
 ) -> RenderResult:
     """Render depth, labels, normals, shaded RGB and object coordinates (see module docstring).
 
@@ -225,6 +226,8 @@ def render(
     amodal : bool, also render each object alone (full silhouettes)
     rng : seed or ``np.random.Generator`` for the noise
     float64_hits : bool, re-intersect every hit with its triangle in float64 (module docstring)
+    rotation_tol : float, the largest max |RᵀR − I| accepted of a pose's R; the vertices are
+        mapped by R as given (BOP's evaluation renders annotations as stored)
 
     Returns
     -------
@@ -235,7 +238,7 @@ def render(
         raise TypeError("expected 'meshes' as a non-empty sequence of geo6d.data.objects.Mesh")
     if isinstance(poses, tuple) and len(poses) == 2 and np.shape(poses[0]) == (3, 3) and len(meshes) == 1:
         poses = [poses]
-    poses = _check_poses(list(poses), len(meshes))
+    poses = _check_poses(list(poses), len(meshes), rotation_tol)
     Km = _intrinsics(K)
     width, height = int(width), int(height)
     if width < 1 or height < 1:

@@ -35,9 +35,40 @@ def register(subparsers) -> None:
     p.add_argument("--mask-dir", default="mask_visib", help="visible-mask folder of the dataset (default: mask_visib)")
     p.add_argument("--no-vsd", action="store_true",
                    help="skip VSD (no rendering, no depth needed); AR is then not given")
+    p.add_argument("--orthonormalize", action="store_true",
+                   help="score the nearest rotations of the GT and the estimates (default: as stored, as the "
+                        "official BOP evaluation does; a different number)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", metavar="report.json", help="write the full report (per-target errors) here")
     p.set_defaults(func=run_score)
+
+
+def _unused(rows, ds, res) -> list[str]:
+    """Why estimates were not used, by reason: a scene or image the dataset does not have, an
+    object that is not a target of its image, or beyond the best-scored ones of a target."""
+    unused = res.n_results - res.n_considered
+    if not unused:
+        return []
+    scenes = set(ds.scene_ids())
+    images = {s: set(ds.image_ids(s)) for s in {r.scene_id for r in rows} & scenes}
+    targets = {(t.scene_id, t.im_id, t.obj_id) for t in res.targets} | {s[:3] for s in res.skipped}
+    no_scene = sorted({r.scene_id for r in rows if r.scene_id not in scenes})
+    no_image = sum(r.scene_id in scenes and r.im_id not in images[r.scene_id] for r in rows)
+    not_target = sum(r.scene_id in scenes and r.im_id in images[r.scene_id]
+                     and (r.scene_id, r.im_id, r.obj_id) not in targets for r in rows)
+    out = []
+    if no_scene:
+        n = sum(r.scene_id in no_scene for r in rows)
+        out.append(f"{n} estimate(s) not used: scene id(s) {', '.join(map(str, no_scene[:5]))} not in the dataset's "
+                   f"{ds.split} split")
+    if no_image:
+        out.append(f"{no_image} estimate(s) not used: image id not in its scene")
+    if not_target:
+        out.append(f"{not_target} estimate(s) not used: the object is not a target of its image")
+    rest = unused - sum(r.scene_id in no_scene for r in rows) - no_image - not_target
+    if rest > 0:
+        out.append(f"{rest} estimate(s) not used: not among the best-scored of a target (or of a skipped one)")
+    return out
 
 
 def run_score(args) -> int:
@@ -63,11 +94,11 @@ def run_score(args) -> int:
     print(f"[score] {args.results}: {len(rows)} estimate(s); models: {models_dir}; targets: "
           f"{targets if targets is not None else 'GT instances with visib_fract >= 0.1'}")
     progress = not args.no_progress
-    res = score_results(rows, ds, targets=targets, vsd=not args.no_vsd, progress=progress)
+    res = score_results(rows, ds, targets=targets, vsd=not args.no_vsd, orthonormalize=args.orthonormalize,
+                        progress=progress)
     print(res.table())
-    unused = res.n_results - res.n_considered
-    if unused:
-        print(f"[score] {unused} estimate(s) not used (not among the best-scored of a target)")
+    for line in _unused(rows, ds, res):
+        print(f"[score] {line}")
     if args.out:
         atomic_write_text(args.out, json.dumps(res.to_dict(), indent=1) + "\n")
         print(f"[score] wrote {args.out}")

@@ -26,9 +26,16 @@
   one instance per object and image (LM-O) a target's error is the smallest among its
   kept estimates, below a threshold exactly when BOP's matching succeeds there.
 
-Rotations of the results that are off by more than the metrics' tolerance (max |RᵀR − I| >
-1e-6; files print them to a few digits) are replaced by the nearest rotation.  Open3D is
-imported only when VSD is computed.
+**As the official evaluation, by default**: the GT rotations and the estimates' rotations
+are used as stored (``cam_R_m2c`` and the CSV's R; LM-O's annotations are off SO(3) by up to
+2e-3, and MSSD, MSPD and VSD apply the matrices as given), and the thresholds are formed as
+bop_toolkit forms them (:data:`geo6d.metrics.bop19.MSSD_FRACTIONS` …) and compared, strictly,
+with the normalised errors (MSSD / diameter, MSPD × 640 / width), as ``eval_calc_scores.py``
+does.  ``orthonormalize=True`` replaces both by their nearest rotations first (a different
+number: not BOP's).  ADD(S) and ADD-S (geo6d's, not BOP's) always use the nearest rotations.
+A rotation off SO(3) by more than 0.1 is an error.  The targets of an image without a depth
+file are never scored (with or without VSD: the target set does not depend on ``vsd``; they
+are listed in ``skipped``).  Open3D is imported only when VSD is computed.
 """
 from __future__ import annotations
 
@@ -46,7 +53,8 @@ from ..metrics import bop19
 from .bop import MM, read_json
 from .images import DataFileError, read_depth
 
-__all__ = ["Target", "read_targets", "TargetScore", "ScoreResult", "score_results", "VISIB_GT_MIN"]
+__all__ = ["Target", "read_targets", "TargetScore", "ScoreResult", "score_results", "VISIB_GT_MIN",
+           "STORED_ROTATION_TOL"]
 
 #: Minimum visible fraction of a GT instance to be a target when no targets file is given.
 VISIB_GT_MIN = 0.1
@@ -317,27 +325,38 @@ def _vsd_pair(mesh, Re, te, Rg, tg, depth, K, diameter, delta, taus) -> np.ndarr
         return np.ones(len(taus))
     x0, y0, x1, y1 = box
     Kc = crop_intrinsics(K, x0, y0)
-    d_est = render([mesh], [(Re, te)], Kc, x1 - x0, y1 - y0).depth
-    d_gt = render([mesh], [(Rg, tg)], Kc, x1 - x0, y1 - y0).depth
+    # the matrices as given (as stored, like BOP's renderer), up to STORED_ROTATION_TOL
+    d_est = render([mesh], [(Re, te)], Kc, x1 - x0, y1 - y0, rotation_tol=STORED_ROTATION_TOL).depth
+    d_gt = render([mesh], [(Rg, tg)], Kc, x1 - x0, y1 - y0, rotation_tol=STORED_ROTATION_TOL).depth
     return bop19.vsd(d_est, d_gt, depth[y0:y1, x0:x1], diameter, K=Kc, delta=delta, taus=taus)
 
 
 # --------------------------------------------------------------------------- scoring
 
 
-def _rotation(R: Any, i: int) -> np.ndarray:
+#: The largest max |RᵀR − I| of a stored rotation that is scored (as stored, or orthonormalised).
+STORED_ROTATION_TOL = 0.1
+
+
+def _nearest(R: np.ndarray) -> np.ndarray:
+    """The nearest rotation; a rotation as exact as the metrics ask for is kept bit for bit."""
     from geo6d import orthonormalize
     from geo6d._validate import ROTATION_TOL, rotation_deviation
+
+    return R if rotation_deviation(R) <= ROTATION_TOL[np.dtype(np.float64)] else orthonormalize(R)
+
+
+def _rotation(R: Any, i: int) -> np.ndarray:
+    from geo6d._validate import rotation_deviation
 
     R = np.asarray(R, dtype=np.float64)
     if R.shape != (3, 3) or not np.all(np.isfinite(R)):
         raise ValueError(f"expected results[{i}].R a finite (3, 3) rotation, got shape {R.shape}")
     dev = rotation_deviation(R)
-    if dev > 0.1 or np.linalg.det(R) <= 0:
+    if dev > STORED_ROTATION_TOL or np.linalg.det(R) <= 0:
         raise ValueError(f"expected results[{i}].R a rotation matrix, got max |RᵀR − I| = {dev:.3g}, "
                          f"det {np.linalg.det(R):.3f}")
-    # a rotation as exact as the metrics ask for is kept bit for bit (GT rows score exactly 0)
-    return R if dev <= ROTATION_TOL[np.dtype(np.float64)] else orthonormalize(R)
+    return R
 
 
 def _rows(results: Sequence) -> list[tuple]:
@@ -353,8 +372,14 @@ def _rows(results: Sequence) -> list[tuple]:
         if t.shape != (3,) or not np.all(np.isfinite(t)) or not math.isfinite(score):
             raise ValueError(f"expected results[{i}] with a finite score and t (3,) in metres, got score {score}, "
                              f"t {t.tolist()}")
-        out.append((*ids, score, _rotation(r.R, i), t, i))
+        R = _rotation(r.R, i)
+        out.append((*ids, score, R, t, i, _nearest(R)))
     return out
+
+
+def _stored(g) -> np.ndarray:
+    """A GT instance's rotation as stored (the nearest rotation when the reader kept none)."""
+    return g.R if g.R_stored is None else np.asarray(g.R_stored, dtype=np.float64)
 
 
 def _image_width(dataset, scene_id: int, im_id: int, depth) -> int:
@@ -378,7 +403,7 @@ def _depth_path(dataset, scene_id: int, im_id: int) -> str | None:
 
 def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool = True,
                   delta: float = bop19.VSD_DELTA, taus: Any = bop19.VSD_TAUS, max_threshold: float = 0.1,
-                  progress: bool | str = False) -> ScoreResult:
+                  orthonormalize: bool = False, progress: bool | str = False) -> ScoreResult:
     """Score BOP19 result rows against ``dataset``'s ground truth (see the module docstring).
 
     Parameters
@@ -394,14 +419,17 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
     delta : float, metres — VSD visibility tolerance (BOP19: 0.015)
     taus : (T,) VSD misalignment tolerances, fractions of the diameter (BOP19: 0.05 … 0.5)
     max_threshold : float, metres — upper end of the ADD-S AUC
+    orthonormalize : bool — score the nearest rotations of the GT and the estimates instead
+        of the matrices as stored (default False: as the official evaluation)
     progress : False, True (when stderr is a terminal) or "force" — a tqdm bar over the images
 
     Returns
     -------
     ScoreResult
     """
-    if not isinstance(vsd, bool):
-        raise TypeError(f"expected a bool for 'vsd', got {type(vsd).__name__}")
+    for name, flag in (("vsd", vsd), ("orthonormalize", orthonormalize)):
+        if not isinstance(flag, bool):
+            raise TypeError(f"expected a bool for '{name}', got {type(flag).__name__}")
     delta = float(delta)
     if not (math.isfinite(delta) and delta > 0):
         raise ValueError(f"expected a finite positive 'delta' (metres), got {delta}")
@@ -427,11 +455,11 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
         gts = dataset.gt(scene_id, im_id)
         K, depth_scale = dataset.camera(scene_id, im_id)
         depth = None
+        path = _depth_path(dataset, scene_id, im_id)
+        if path is None:  # in either mode: the target set must not depend on vsd
+            skipped.extend((scene_id, im_id, t.obj_id, "no depth file") for t in by_image[(scene_id, im_id)])
+            continue
         if vsd:
-            path = _depth_path(dataset, scene_id, im_id)
-            if path is None:
-                skipped.extend((scene_id, im_id, t.obj_id, "no depth") for t in by_image[(scene_id, im_id)])
-                continue
             depth = read_depth(path, depth_scale * MM, "depth_scale (scene_camera.json)")
         width = _image_width(dataset, scene_id, im_id, depth)
         for tgt in by_image[(scene_id, im_id)]:
@@ -450,32 +478,39 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
             err = {m: np.full((E, G), np.inf) for m in _METRICS if m != "vsd"}
             err_vsd = np.ones((E, G, taus.size))
             if E:
-                Re = np.stack([r[4] for r in ests for _ in valid])
+                # BOP's metrics: the matrices as stored (unless orthonormalize); ADD(S), ADD-S: rotations
+                Rn = np.stack([r[7] for r in ests for _ in valid])
+                Rgn = np.stack([g.R for _ in ests for g in valid])
+                Re = Rn if orthonormalize else np.stack([r[4] for r in ests for _ in valid])
+                Rg = Rgn if orthonormalize else np.stack([_stored(g) for _ in ests for g in valid])
                 te = np.stack([r[5] for r in ests for _ in valid])
-                Rg = np.stack([g.R for _ in ests for g in valid])
                 tg = np.stack([g.t for _ in ests for g in valid])
                 pts = model.points
-                err["add_s"] = metrics.add_s(Re, te, Rg, tg, pts, bool(model.symmetric)).reshape(E, G)
-                err["adds"] = metrics.adds(Re, te, Rg, tg, pts).reshape(E, G)
-                err["mssd"] = bop19.mssd(Re, te, Rg, tg, pts, model.symmetries).reshape(E, G)
-                err["mspd"] = bop19.mspd(Re, te, Rg, tg, pts, model.symmetries, K).reshape(E, G)
+                err["add_s"] = metrics.add_s(Rn, te, Rgn, tg, pts, bool(model.symmetric)).reshape(E, G)
+                err["adds"] = metrics.adds(Rn, te, Rgn, tg, pts).reshape(E, G)
+                tol = dict(rotation_tol=STORED_ROTATION_TOL)
+                err["mssd"] = bop19.mssd(Re, te, Rg, tg, pts, model.symmetries, **tol).reshape(E, G)
+                err["mspd"] = bop19.mspd(Re, te, Rg, tg, pts, model.symmetries, K, **tol).reshape(E, G)
                 if vsd:
                     if oid not in meshes:
                         from .objects import load_mesh
 
                         meshes[oid] = load_mesh(model.path, "mm")
-                    for a, r in enumerate(ests):
-                        for b, g in enumerate(valid):
-                            err_vsd[a, b] = _vsd_pair(meshes[oid], r[4], r[5], g.R, g.t, depth, K,
+                    for a in range(E):
+                        for b in range(G):
+                            k = a * G + b
+                            err_vsd[a, b] = _vsd_pair(meshes[oid], Re[k], te[k], Rg[k], tg[k], depth, K,
                                                       model.diameter, delta, taus)
             # BOP recalls: greedy matching per threshold
             h = hits.setdefault(oid, {"mssd": np.zeros(10), "mspd": np.zeros(10),
                                       "vsd": np.zeros((taus.size, bop19.VSD_THRESHOLDS.size))})
             n_tar[oid] = n_tar.get(oid, 0) + G
-            for j, th in enumerate(bop19.mssd_thresholds(model.diameter)):
-                h["mssd"][j] += _matches(err["mssd"], th)
-            for j, th in enumerate(bop19.mspd_thresholds(width)):
-                h["mspd"][j] += _matches(err["mspd"], th)
+            # normalised errors against the thresholds, as eval_calc_scores.py compares them
+            mssd_n, mspd_n = err["mssd"] / model.diameter, err["mspd"] * (640.0 / width)
+            for j, th in enumerate(bop19.MSSD_FRACTIONS):
+                h["mssd"][j] += _matches(mssd_n, th)
+            for j, th in enumerate(bop19.MSPD_PIXELS):
+                h["mspd"][j] += _matches(mspd_n, th)
             if vsd:
                 for a in range(taus.size):
                     for j, th in enumerate(bop19.VSD_THRESHOLDS):
@@ -498,11 +533,11 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
                     e_of("add_s"), e_of("adds"), e_of("mssd"), e_of("mspd"), vs))
 
     return _summarise(dataset, scored, skipped, hits, n_tar, vsd, taus, delta, max_threshold, targets,
-                      len(rows), n_considered)
+                      len(rows), n_considered, orthonormalize)
 
 
 def _summarise(dataset, scored, skipped, hits, n_tar, vsd, taus, delta, max_threshold, targets, n_rows,
-               n_considered) -> ScoreResult:
+               n_considered, orthonormalize) -> ScoreResult:
     from .show import object_names
 
     objs = sorted(n_tar)
@@ -538,6 +573,7 @@ def _summarise(dataset, scored, skipped, hits, n_tar, vsd, taus, delta, max_thre
         "mssd_fractions": [float(x) for x in bop19.MSSD_FRACTIONS],
         "mspd_pixels_at_640": [float(x) for x in bop19.MSPD_PIXELS],
         "adds_auc_max_m": max_threshold,
+        "rotations": "orthonormalised" if orthonormalize else "as stored (BOP's evaluation)",
     }
     names = object_names(dataset)
     return ScoreResult(tuple(scored), tuple(skipped), diameters, {o: names.get(o, str(o)) for o in objs},

@@ -17,12 +17,15 @@ from geo6d import _validate as _v
 __all__ = ["poses", "finish", "error_array"]
 
 
-def poses(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any):
-    """Validated float64 (B,3,3),(B,3),(B,3,3),(B,3); batched flag; result dtype."""
+def poses(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, rotation_tol: float | None = None):
+    """Validated float64 (B,3,3),(B,3),(B,3,3),(B,3); batched flag; result dtype.
+    ``rotation_tol``: the largest max |RᵀR − I| accepted (None: the library's, per dtype)."""
+    if rotation_tol is not None:
+        rotation_tol = _v.positive_scalar(rotation_tol, "rotation_tol")
     dtypes = [_v.infer_dtype(x) for x in (R_est, t_est, R_gt, t_gt)]
-    Re, be = _v.rotations(R_est, "R_est")
+    Re, be = _v.rotations(R_est, "R_est", tol=rotation_tol)
     te, bte = _v.vectors3(t_est, "t_est")
-    Rg, bg = _v.rotations(R_gt, "R_gt")
+    Rg, bg = _v.rotations(R_gt, "R_gt", tol=rotation_tol)
     tg, btg = _v.vectors3(t_gt, "t_gt")
     arrays = [Re, te, Rg, tg]
     flags = [be, bte, bg, btg]

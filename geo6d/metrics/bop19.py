@@ -51,14 +51,17 @@ __all__ = [
     "VSD_DELTA",
 ]
 
+# The thresholds are formed exactly as bop_toolkit's eval_bop19_pose.py forms them
+# (np.arange(0.05, 0.51, 0.05), np.arange(5, 51, 5)): its 0.3 is 0.3, where 0.05 * 6 is
+# 0.30000000000000004 and would let a VSD error of exactly 0.3 (a ratio of pixel counts) pass.
 #: MSSD correctness thresholds as fractions of the object diameter (BOP19: 0.05 … 0.5).
-MSSD_FRACTIONS = 0.05 * np.arange(1, 11)
-#: MSPD correctness thresholds in pixels for a 640-pixel-wide image (BOP19: 5 … 50).
-MSPD_PIXELS = 5.0 * np.arange(1, 11)
+MSSD_FRACTIONS = np.arange(0.05, 0.51, 0.05)
+#: MSPD correctness thresholds in pixels at an image width of 640 (BOP19: 5 … 50).
+MSPD_PIXELS = np.arange(5, 51, 5).astype(np.float64)
 #: VSD misalignment tolerances τ as fractions of the diameter (BOP19: 0.05 … 0.5).
-VSD_TAUS = 0.05 * np.arange(1, 11)
+VSD_TAUS = np.arange(0.05, 0.51, 0.05)
 #: VSD correctness thresholds θ on the error in [0, 1] (BOP19: 0.05 … 0.5).
-VSD_THRESHOLDS = 0.05 * np.arange(1, 11)
+VSD_THRESHOLDS = np.arange(0.05, 0.51, 0.05)
 #: VSD visibility tolerance δ in metres (BOP19: 15 mm for every dataset but ITODD's 5 mm).
 VSD_DELTA = 0.015
 
@@ -167,7 +170,8 @@ def _intrinsics(K: Any, B: int) -> np.ndarray:
 # --------------------------------------------------------------------------- MSSD, MSPD
 
 
-def mssd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmetries: Any):
+def mssd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmetries: Any, *,
+         rotation_tol: float | None = None):
     """Maximum Symmetry-aware Surface Distance (metres).
 
     ``MSSD = min_{S ∈ symmetries} max_i ‖(R̂ p_i + t̂) − (R̄ (S_R p_i + S_t) + t̄)‖``
@@ -183,15 +187,21 @@ def mssd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmet
     model_points : (m, 3) model points in the object frame, metres
     symmetries : (S, 4, 4) symmetry transforms, translations in metres (identity included;
         ``np.eye(4)[None]`` for an object without symmetries)
+    rotation_tol : float, optional
+        the largest max |RᵀR − I| accepted of ``R_est`` and ``R_gt`` (default: the library's
+        rotation tolerance, 1e-6 in float64).  The metric applies the matrices as given, so
+        annotations can be scored as stored, as BOP's evaluation does (LM-O's are off SO(3) by
+        up to 2e-3): :func:`geo6d.data.scoring.score_results` passes 0.1.
 
     Returns
     -------
     float or (B,) array, metres, in the float dtype of the poses and points
     """
-    return _min_max(R_est, t_est, R_gt, t_gt, model_points, symmetries, None)
+    return _min_max(R_est, t_est, R_gt, t_gt, model_points, symmetries, None, rotation_tol)
 
 
-def mspd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmetries: Any, K: Any):
+def mspd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmetries: Any, K: Any, *,
+         rotation_tol: float | None = None):
     """Maximum Symmetry-aware Projection Distance (pixels).
 
     ``MSPD = min_{S ∈ symmetries} max_i ‖π(K, R̂ p_i + t̂) − π(K, R̄ (S_R p_i + S_t) + t̄)‖``
@@ -208,6 +218,11 @@ def mspd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmet
     model_points : (m, 3) model points in the object frame, metres
     symmetries : (S, 4, 4) symmetry transforms, translations in metres
     K : (3, 3) or (B, 3, 3) camera matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``, pixels
+    rotation_tol : float, optional
+        the largest max |RᵀR − I| accepted of ``R_est`` and ``R_gt`` (default: the library's
+        rotation tolerance, 1e-6 in float64).  The metric applies the matrices as given, so
+        annotations can be scored as stored, as BOP's evaluation does (LM-O's are off SO(3) by
+        up to 2e-3): :func:`geo6d.data.scoring.score_results` passes 0.1.
 
     Returns
     -------
@@ -215,12 +230,12 @@ def mspd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmet
     """
     if K is None:
         raise ValueError("expected a (3, 3) or (B, 3, 3) camera matrix 'K', got None")
-    return _min_max(R_est, t_est, R_gt, t_gt, model_points, symmetries, K)
+    return _min_max(R_est, t_est, R_gt, t_gt, model_points, symmetries, K, rotation_tol)
 
 
-def _min_max(R_est, t_est, R_gt, t_gt, model_points, symmetries, K):
+def _min_max(R_est, t_est, R_gt, t_gt, model_points, symmetries, K, rotation_tol):
     """Validate, then MSSD (``K`` None) or MSPD through :func:`_min_max_kernel`."""
-    Re, te, Rg, tg, batched, dtype = poses(R_est, t_est, R_gt, t_gt)
+    Re, te, Rg, tg, batched, dtype = poses(R_est, t_est, R_gt, t_gt, rotation_tol)
     pts = _v.points(model_points, "model_points").astype(np.float64)
     SR, St = _symmetries(symmetries)
     if K is None:
