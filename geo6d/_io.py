@@ -86,3 +86,27 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 110) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def input_file_problem(path: str | os.PathLike) -> str | None:
+    """Why ``path`` cannot be read as a file ("no such file", "a directory"), or None."""
+    p = Path(path)
+    if p.is_dir():
+        return "a directory"
+    if not p.is_file():
+        return "no such file"
+    return None
+
+
+def check_output_file(path: str | os.PathLike, flag: str) -> Path:
+    """``path`` as a file to write, checked before any work: not a directory, its folder existing.
+    ``flag`` names the argument in the message (``--json``, ``out=``)."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"expected {flag} as a file to write, got {os.fspath(path)!r}, which is a directory")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"expected {flag} as a file to write, got {os.fspath(path)!r}, whose folder "
+                         f"{os.fspath(parent)!r} does not exist")
+    return p
+

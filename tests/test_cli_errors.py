@@ -61,6 +61,28 @@ def test_score_and_show_missing_files(capsys, tmp_path):
                     "expected a BOP dataset folder, got no such folder")
 
 
+def test_directories_and_output_paths_are_named_before_any_work(capsys, tmp_path):
+    (tmp_path / "runs").mkdir()
+    _one_error_line(capsys, ["score", str(tmp_path / "runs"), "--bop-root", str(tmp_path)],
+                    "expected a BOP19 results CSV, got a directory")
+    t0 = time.perf_counter()
+    _one_error_line(capsys, ["verify", "--json", str(tmp_path / "runs"), "--only", "identity"],
+                    f"expected --json as a file to write, got '{tmp_path / 'runs'}', which is a directory")
+    _one_error_line(capsys, ["verify", "--json", str(tmp_path / "no" / "r.json"), "--only", "identity"],
+                    "whose folder")
+    assert time.perf_counter() - t0 < 5.0  # refused before the checks ran
+    csv = tmp_path / "r.csv"
+    csv.write_text("scene_id,im_id,obj_id,score,R,t,time\n")
+    _one_error_line(capsys, ["score", str(csv), "--bop-root", str(tmp_path), "--out", str(tmp_path / "runs")],
+                    "expected --out as a file to write")
+    _one_error_line(capsys, ["show", "--bop-root", str(tmp_path), "--scene", "1", "--image", "1",
+                             "--out", str(tmp_path / "runs")], "expected --out as a file to write")
+    if pytest.importorskip("torch"):
+        _one_error_line(capsys, ["eval", str(tmp_path / "runs")], "expected a checkpoint file, got a directory")
+        _one_error_line(capsys, ["eval", str(csv), "--out", str(tmp_path / "runs")],
+                        "expected --out as a file to write")
+
+
 def test_eval_missing_and_foreign_checkpoint(capsys, tmp_path):
     pytest.importorskip("torch")
     _one_error_line(capsys, ["eval", str(tmp_path / "nonexistent.pt")], "expected a checkpoint file, got no such file")
@@ -68,7 +90,12 @@ def test_eval_missing_and_foreign_checkpoint(capsys, tmp_path):
     passwd.write_text("root:x:0:0:root:/root:/bin/bash\ndaemon:x:1:1:daemon:/usr/sbin:/usr/sbin/nologin\n")
     for path in (passwd, Path("/etc/passwd")):
         if path.is_file():
-            _one_error_line(capsys, ["eval", str(path)], "expected a checkpoint written by geo6d train (torch.save)")
+            err = _one_error_line(capsys, ["eval", str(path)],
+                                  "expected a checkpoint written by geo6d train (torch.save)")
+            assert len(err) < 300 and "weights_only" not in err, err  # torch's advice is not the user's problem
+    # an OSError is "what: 'file'", not "[Errno 2] …"
+    err = _one_error_line(capsys, ["eval", str(tmp_path / "nonexistent.pt")], "no such file")
+    assert "Errno" not in err
 
 
 def test_device_cuda_without_cuda(capsys, tmp_path):
@@ -181,6 +208,7 @@ def test_core_install_help_and_extras(tmp_path):
                                                 "pip install 'geo6d[all]'")):
         r = _run(["-c", _CORE, *args])
         assert r.returncode == 2 and r.stderr.strip() == line, (args, r.stderr)
+        assert "== geo6d demo" not in r.stdout  # refused before its first line
     r = _run(["-c", _CORE, "read_png"])
     assert r.stdout.strip() == "PIL: reading dataset images (BopDataset, YcbvDataset) needs Pillow: " \
                                "pip install 'geo6d[data]'", r.stdout + r.stderr
@@ -196,3 +224,12 @@ def test_users_verification_module_does_not_break_help(tmp_path):
     r = _run(["-m", "geo6d", "verify", "--only", "umeyama"], cwd=harmless)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.startswith("error: expected geo6d's 'verification' package") and "verification.py" in r.stderr
+
+
+def test_missing_mask_folder_names_the_flag(capsys):
+    lmo = Path("/work/shared/data/lmo")
+    if not (lmo / "test" / "000002").is_dir():
+        pytest.skip("real LM-O data (../shared/data/lmo) not present")
+    assert main(["features", "--bop-root", str(lmo), "--scene", "2", "--image", "3", "--mask-dir", "nope"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--mask-dir" in err and "expected a mask folder 'nope'" in err, err

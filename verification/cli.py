@@ -37,6 +37,10 @@ def run(args: argparse.Namespace) -> int:
                          "which is not a folder")
     if args.seed < 0:
         raise ValueError(f"expected a non-negative --seed, got {args.seed}")
+    if args.json:  # before the run, not after it
+        from geo6d._io import check_output_file
+
+        check_output_file(args.json, "--json")
     report = run_all(args.data, seed=args.seed, fault=args.inject_fault,
                      checks=None if not args.only else tuple(args.only), progress=not args.no_progress)
     print(report.format(color=False if args.no_color else None))

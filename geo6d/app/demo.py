@@ -83,6 +83,12 @@ def run_core_demo(seed: int = 0, out=print) -> bool:
 def _run(args: argparse.Namespace) -> int:
     if args.seed < 0:  # numpy's generators take seeds ≥ 0: fail before the demo starts, not halfway
         raise ValueError(f"expected a non-negative --seed, got {args.seed}")
+    # the optional dependencies, before the first line of output (not half-way through the demo)
+    import importlib.util
+
+    for module in ("open3d", "sympy") + (() if args.no_study else ("torch",)):
+        if importlib.util.find_spec(module) is None:
+            raise ModuleNotFoundError(f"No module named {module!r}", name=module)
     t_start = time.perf_counter()
     print("== geo6d demo: Geo6D features, the corrected identity and its closed-form pose ==")
     ok = run_core_demo(args.seed)

@@ -501,7 +501,7 @@ class BopDataset:
         mask_root = os.path.join(self.scene_dir(scene_id), self.mask_dir)
         if not os.path.isdir(mask_root):
             raise DataFileError(mask_root, f"expected a mask folder '{self.mask_dir}' in the scene, got none; "
-                                "pass mask_dir= (e.g. 'mask_visib_derived')")
+                                "pass the mask folder (mask_dir=, --mask-dir on the command line; e.g. 'mask_visib_derived')")
         K, depth_scale = self.camera(scene_id, im_id)
         try:
             depth = read_depth(depth_path, depth_scale * MM, "depth_scale (scene_camera.json)")

@@ -227,9 +227,12 @@ def read_results(path: str | os.PathLike) -> list[Result]:
         non-finite value, ``R`` not 9 or ``t`` not 3 numbers, or a negative ``time`` other
         than -1.
     """
+    from .._io import input_file_problem
+
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise DataFileError(path, "expected a BOP19 results CSV, got no such file")
+    problem = input_file_problem(path)
+    if problem is not None:
+        raise DataFileError(path, f"expected a BOP19 results CSV, got {problem}")
     try:
         with open(path, encoding="utf-8") as f:
             text = f.read()

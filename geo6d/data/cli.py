@@ -84,7 +84,11 @@ def run_features(args) -> int:
     """Entry point of ``geo6d features``; returns the exit code (0 ok, 2 bad input or data)."""
     from .images import DataFileError
 
+    from geo6d._io import check_output_file
+
     try:
+        if args.out:  # before the frame is read
+            check_output_file(args.out, "--out")
         ds, insts, frame = _collect(args)
     except (DataFileError, ValueError, TypeError) as exc:
         print(f"geo6d features: error: {exc}", file=sys.stderr)

@@ -83,6 +83,10 @@ def run_score(args) -> int:
     root = args.bop_root
     if not os.path.isdir(root):
         raise DataFileError(root, "expected a BOP dataset folder, got no such folder")
+    if args.out:  # before the scoring, not after it
+        from geo6d._io import check_output_file
+
+        check_output_file(args.out, "--out")
     models_dir = args.models_dir
     if models_dir is None:
         models_dir = "models_eval" if os.path.isdir(os.path.join(root, "models_eval")) else "models"

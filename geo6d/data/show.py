@@ -357,6 +357,10 @@ def register(subparsers) -> None:
 
 def run_show(args) -> int:
     """Entry point of ``geo6d show``; bad input raises (the main CLI prints one ``error:`` line, exit 2)."""
+    from geo6d._io import check_output_file
+
+    if args.out:
+        check_output_file(args.out, "--out")
     from .bop import BopDataset
     from .bop_results import read_results
 

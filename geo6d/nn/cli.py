@@ -170,6 +170,11 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_eval(args) -> int:
+    from geo6d._io import check_output_file
+
+    for flag, value in (("--out", args.out), ("--bop-csv", getattr(args, "bop_csv", None))):
+        if value:  # before the model is loaded and the frames evaluated
+            check_output_file(value, flag)
     import torch
 
     from geo6d import metrics

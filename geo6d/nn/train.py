@@ -37,7 +37,7 @@ from .losses import Geo6DLoss
 from .batches import make_source
 from .regressor import build_regressor
 from .._config import DictConfig
-from .._io import atomic_write_bytes, atomic_write_text, remove_stale_temporaries, save_figure
+from .._io import atomic_write_bytes, atomic_write_text, input_file_problem, remove_stale_temporaries, save_figure
 from .._progress import progress_bar
 
 __all__ = ["TrainConfig", "train", "evaluate", "load_checkpoint", "load_data", "accuracy_curve",
@@ -136,15 +136,18 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` for one that is not a
     ``torch.save`` file (torch's unpickler fails on foreign bytes with assorted exceptions)."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(errno.ENOENT, "expected a checkpoint file, got no such file", str(path))
+    problem = input_file_problem(path)
+    if problem is not None:
+        raise FileNotFoundError(errno.ENOENT, f"expected a checkpoint file, got {problem}", str(path))
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except OSError:
         raise
     except Exception as exc:  # noqa: BLE001 - UnpicklingError, RuntimeError, IndexError, EOFError, ...
+        # torch's own message runs to several lines of advice: its first sentence says what failed
+        first = next((line.strip() for line in str(exc).splitlines() if line.strip()), "").split(". ")[0][:120]
         raise ValueError(f"expected a checkpoint written by geo6d train (torch.save), got {path}, which "
-                         f"torch.load cannot read ({type(exc).__name__}: {exc})") from exc
+                         f"torch.load cannot read ({type(exc).__name__}: {first})") from exc
 
 
 def _write_metrics(out: Path, history: list[dict]) -> None:
