@@ -110,3 +110,21 @@ def check_output_file(path: str | os.PathLike, flag: str) -> Path:
                          f"{os.fspath(parent)!r} does not exist")
     return p
 
+
+def write_section(path: str | os.PathLike, markers: tuple[str, str], body: str, *, check: bool = False) -> bool:
+    """Put ``body`` between the two ``markers`` lines of the text file ``path`` (a README's
+    generated section), atomically.  With ``check=True`` nothing is written; returns whether the
+    section already holds ``body``."""
+    begin, end = markers
+    text = Path(path).read_text(encoding="utf-8")
+    if begin not in text or end not in text:
+        raise ValueError(f"expected the markers {begin!r} and {end!r} in {os.fspath(path)}, got none")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    new = f"{head}{begin}\n{body}\n{end}{tail}"
+    if check:
+        return new == text
+    if new != text:
+        atomic_write_text(path, new)
+    return True
+

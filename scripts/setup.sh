@@ -20,8 +20,16 @@ fi
 echo "[setup] building .venv"
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-# torch first and pinned: any other spelling resolves to a multi-GB CUDA build.
-.venv/bin/python -m pip install -q torch==2.13.0
+# torch first and pinned: any other spelling resolves to a multi-GB CUDA build.  PyTorch's CPU
+# index where it is reachable (a CPU build for certain); else the configured registry, whose
+# torch==2.13.0 is the CPU build on the machines this project targets (said below if it is not).
+if ! .venv/bin/python -m pip install -q --timeout 10 --retries 0 torch==2.13.0 \
+        --index-url https://download.pytorch.org/whl/cpu 2>/dev/null; then
+    echo "[setup] PyTorch's CPU index is not reachable: torch==2.13.0 from the configured registry"
+    .venv/bin/python -m pip install -q torch==2.13.0
+fi
+.venv/bin/python -c "import torch, sys; cuda = torch.version.cuda; \
+print(f'[setup] torch {torch.__version__}: ' + (f'a CUDA {cuda} build' if cuda else 'CPU build'))"
 .venv/bin/python -m pip install -q -e '.[all,dev]'
 echo "$want" > "$stamp"
 echo "[setup] done"

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import platform
+import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -41,8 +42,12 @@ def _one(args):
             ratio = w / r.tolerance
         elif math.isfinite(w) and r.comparison == ">=" and w > 0:
             ratio = r.tolerance / w
-        rows.append({"group": r.group, "check": r.check, "status": r.status,
-                     "worst": w if math.isfinite(w) else None, "tolerance": r.tolerance, "ratio": ratio})
+        row = {"group": r.group, "check": r.check, "status": r.status, "cases": r.cases,
+               "worst": w if math.isfinite(w) else None, "tolerance": r.tolerance, "ratio": ratio}
+        m = re.search(r"(?:answered|supported) (\d+) of (\d+)", r.detail or "")
+        if r.group == "solver" and m:  # how many the solver answered (vouched for), not only how many were wrong
+            row["answered"] = int(m.group(1))
+        rows.append(row)
     return seed, {"ok": rep.ok, "seconds": round(rep.seconds, 2), "cpu": _cpu(), "rows": rows}
 
 
@@ -90,32 +95,38 @@ def render_markdown(doc: dict) -> str:
     lines = [f"{s['passed']} of {s['seeds']} seeds pass (groups: {', '.join(doc.get('only') or ['all'])}; "
              f"{'; '.join(cpus)}, Python {m.get('python', '?')}; "
              f"{secs[0]:.1f}–{secs[-1]:.1f} s per seed).", "",
-             "| group | check | seeds failed | worst/tolerance: median | max (seed) |", "|---|---|---|---|---|"]
+             "| group | check | seeds failed | worst over its bound: median | max (seed) |", "|---|---|---|---|---|"]
+    counts = []
     for (group, check), rows in per.items():
-        key = f"[{group}] {check}"
-        v = s["rows"][key]
+        v = s["rows"][f"[{group}] {check}"]
+        label = check.replace("|", "¦") + (" *(informational)*" if rows[0]["status"].startswith("info") else "")
+        if rows[0]["tolerance"] == 0 and all(r["ratio"] is None for r in rows):  # a count of failures
+            counts.append((group, check, rows, v))
+            continue
         ratios = sorted(r["ratio"] for r in rows if r["ratio"] is not None)
         if not ratios:
             continue
         med = ratios[len(ratios) // 2]
-        lines.append(f"| {group} | {check.replace('|', '¦')} | {len(v['failed_seeds'])} | {med:.2g} | "
+        lines.append(f"| {group} | {label} | {len(v['failed_seeds'])} | {med:.2g} | "
                      f"{v['worst_ratio']:.2g} ({v['worst_seed']}) |")
-    lines += ["", "worst/tolerance is the row's worst error over its bound (≤ 1 passes); for the "
-                  "answered-fraction row, the required fraction over the measured one."]
+    lines += ["", "Rows that count failures (over all seeds):", "",
+              "| group | check | cases | answered (vouched for) | failures |", "|---|---|---|---|---|"]
+    for group, check, rows, v in counts:
+        n = sum(r["cases"] for r in rows)
+        ans = sum(r.get("answered", 0) for r in rows) if any("answered" in r for r in rows) else None
+        bad = sum(int(r["worst"] or 0) for r in rows)
+        lines.append(f"| {group} | {check.replace('|', '¦')} | {n} | "
+                     f"{'' if ans is None else f'{ans} ({ans / max(n, 1):.1%})'} | {bad} |")
+    lines += ["", "worst over its bound: the row's worst error over its derived tolerance (≤ 1 passes); for the "
+                  "answered-fraction row, the required fraction over the measured one. Informational rows "
+                  "(Open3D ICP outside geo6d) do not decide the outcome."]
     return "\n".join(lines)
 
 
 def render_readme(doc: dict, readme: str) -> None:
-    from geo6d._io import atomic_write_text
+    from geo6d._io import write_section
 
-    with open(readme) as f:
-        text = f.read()
-    begin, end = README_MARKERS
-    if begin not in text or end not in text:
-        raise SystemExit(f"error: expected the markers {begin!r} and {end!r} in {readme}, got none")
-    head, rest = text.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    atomic_write_text(readme, f"{head}{begin}\n{render_markdown(doc)}\n{end}{tail}")
+    write_section(readme, README_MARKERS, render_markdown(doc))
 
 
 def main(argv=None) -> int:

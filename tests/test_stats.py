@@ -29,6 +29,13 @@ def test_instance_case_by_hand():
     assert d80.lo == 0.25 and d80.hi == 0.75
 
 
+def test_one_seed_gives_no_verdict():
+    # one seed, every instance better: the instance interval excludes 0, but the seed's luck is unknown
+    d = paired_bootstrap([[1] * 50], [[0] * 50], n_boot=2000)
+    assert d.lo > 0.99 and d.n_seeds == 1 and d.verdict == "unresolved"
+    assert paired_bootstrap([[1] * 50] * 2, [[0] * 50] * 2, n_boot=2000).verdict == "better"
+
+
 def test_pairing_cancels_what_the_rows_share():
     g = np.random.default_rng(0)
     hard = g.uniform(size=(3, 400)) < 0.5  # instances both rows get right or wrong together

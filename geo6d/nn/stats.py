@@ -16,7 +16,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["PairedDifference", "paired_bootstrap"]
+__all__ = ["PairedDifference", "paired_bootstrap", "MIN_SEEDS"]
+
+#: Seeds a verdict needs: with one, the interval holds the test set's sampling only, and a
+#: training seed's luck would read as an effect.
+MIN_SEEDS = 2
 
 
 @dataclass(frozen=True)
@@ -33,7 +37,10 @@ class PairedDifference:
 
     @property
     def verdict(self) -> str:
-        """``"better"`` (interval above 0), ``"worse"`` (below 0) or ``"unresolved"`` (contains 0)."""
+        """``"better"`` (interval above 0), ``"worse"`` (below 0) or ``"unresolved"`` (contains 0,
+        or fewer than :data:`MIN_SEEDS` seeds)."""
+        if self.n_seeds < MIN_SEEDS:
+            return "unresolved"
         if self.lo > 0:
             return "better"
         if self.hi < 0:

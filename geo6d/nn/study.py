@@ -567,21 +567,10 @@ def render_readme(results_json: str | os.PathLike, readme: str | os.PathLike, *,
 
     With ``check=True`` nothing is written; returns whether the section already matches.
     """
-    from geo6d._io import atomic_write_text
+    from geo6d._io import write_section
 
     doc = json.loads(Path(results_json).read_text())
-    text = Path(readme).read_text()
-    begin, end = README_MARKERS
-    if begin not in text or end not in text:
-        raise ValueError(f"expected the markers {begin!r} and {end!r} in {readme}, got none")
-    head, rest = text.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    new = f"{head}{begin}\n{render_markdown(doc)}\n{end}{tail}"
-    if check:
-        return new == text
-    if new != text:
-        atomic_write_text(Path(readme), new)
-    return True
+    return write_section(readme, README_MARKERS, render_markdown(doc), check=check)
 
 
 # ----------------------------------------------------------------------------- plots

@@ -168,8 +168,11 @@ def check_solver(cases: list[Case], rng) -> list[Row]:
                                    c.depth_noise, c.mesh.name))
     planar = planar_crops(rng)
     curved = curved_crops(rng)
+    planes = [c for c in planar if c.kind == "plane"]
+    caps = [c for c in planar if c.kind != "plane"]
     rows = [_wrong_row("rendered crops (clean, σ=1 mm)", rendered, [_solve(c) for c in rendered]),
-            _wrong_row("planes and near-planes (σ 0-2 mm)", planar, [_solve(c) for c in planar])]
+            _wrong_row("planes (σ 0-2 mm)", planes, [_solve(c) for c in planes]),
+            _wrong_row("near-planes: caps of sagitta 0.05-3 mm (σ 0-2 mm)", caps, [_solve(c) for c in caps])]
     sols = [_solve(c) for c in curved]
     rows.append(_wrong_row("curved crops (σ ≤ 1 mm)", curved, sols))
     answered = sum(s is not None and s.observable for s in sols) / len(curved)
