@@ -99,15 +99,18 @@ def input_file_problem(path: str | os.PathLike) -> str | None:
 
 
 def check_output_file(path: str | os.PathLike, flag: str) -> Path:
-    """``path`` as a file to write, checked before any work: not a directory, its folder existing.
-    ``flag`` names the argument in the message (``--json``, ``out=``)."""
+    """``path`` as a file to write, checked before any work: not a directory, and its folder a
+    folder or creatable (the writers make missing folders), not under a file.  ``flag`` names the
+    argument in the message (``--json``, ``out=``)."""
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"expected {flag} as a file to write, got {os.fspath(path)!r}, which is a directory")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise ValueError(f"expected {flag} as a file to write, got {os.fspath(path)!r}, whose folder "
-                         f"{os.fspath(parent)!r} does not exist")
+    for parent in p.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"expected {flag} as a file to write, got {os.fspath(path)!r}, under "
+                                 f"{os.fspath(parent)!r}, which is a file")
+            break
     return p
 
 

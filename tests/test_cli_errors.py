@@ -68,8 +68,9 @@ def test_directories_and_output_paths_are_named_before_any_work(capsys, tmp_path
     t0 = time.perf_counter()
     _one_error_line(capsys, ["verify", "--json", str(tmp_path / "runs"), "--only", "identity"],
                     f"expected --json as a file to write, got '{tmp_path / 'runs'}', which is a directory")
-    _one_error_line(capsys, ["verify", "--json", str(tmp_path / "no" / "r.json"), "--only", "identity"],
-                    "whose folder")
+    (tmp_path / "file").write_text("")
+    _one_error_line(capsys, ["verify", "--json", str(tmp_path / "file" / "r.json"), "--only", "identity"],
+                    "which is a file")
     assert time.perf_counter() - t0 < 5.0  # refused before the checks ran
     csv = tmp_path / "r.csv"
     csv.write_text("scene_id,im_id,obj_id,score,R,t,time\n")

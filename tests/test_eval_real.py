@@ -273,3 +273,18 @@ def test_bop_csv_and_viz_need_bop_root(ckpt, tmp_path, capsys):
     assert geo6d_main(["eval", str(ckpt), *BOP_ARGS, "--image", "3", "--viz", "-1"]) == 2
     assert capsys.readouterr().err.strip() == "error: expected --viz N an integer ≥ 0, got -1"
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_worst_caption_says_where_the_error_is():
+    from scipy.spatial.transform import Rotation
+
+    from geo6d.nn.evaluate_real import worst_caption
+
+    R = Rotation.from_rotvec([0.3, -0.2, 0.1]).as_matrix()
+    r = {"add_s": 0.032, "diameter": 0.05, "finite_pose": True, "frame": "test/000002/000003", "gt_index": 4,
+         "R_gt": R.tolist(), "R_pred": (Rotation.from_rotvec([0.0, 0.0, np.radians(10.0)]).as_matrix() @ R).tolist(),
+         "t_gt": [0.1, 0.0, 0.9], "t_pred": [0.101, -0.002, 0.930]}
+    cap = worst_caption(r, "duck", 1)
+    assert cap.startswith("#1 worst: test/000002/000003 #4 duck, ADD(S) 32.0 mm = 0.64 d")
+    assert "Δt = (+1, -2, +30) mm (x, y, depth), rotation 10.0°" in cap
+    assert "Δt" not in worst_caption({**r, "finite_pose": False, "add_s": float("inf")}, "duck", 2)

@@ -106,6 +106,8 @@ def test_gt_as_estimate_scores_ar_one(lmo):
     assert set(res.per_object) == set(OBJS) and all(po["ar"] == 1.0 for po in res.per_object.values())
     text = res.table()
     assert "10 eggbox" in text and "100.0" in text
+    # one target per object: its VOCap AUC is 100 by the right-end rule, and the table says so
+    assert "100.0*" in text and "* fewer than 10 targets: VOCap" in text
     d = json.loads(json.dumps(res.to_dict()))  # JSON-ready
     assert d["ar"] == 1.0 and len(d["targets"]) == 3
 

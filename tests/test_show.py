@@ -212,3 +212,19 @@ def test_cli_show_bad_results_and_missing_rgb(lmo, tmp_path, capsys):
     assert geo6d_main(["show", "--bop-root", str(root), "--scene", "2", "--image", "8"]) == 2
     assert "rgb: expected an RGB image 000008.png/.jpg, got no such file" in _one_error_line(capsys)
     assert not (tmp_path / "x.png").exists()
+
+
+def test_labels_never_cover_each_other():
+    from geo6d.data.show import _overlaps, _place_label
+
+    # twelve labels that all want the same spot (two objects whose outlines start at one pixel),
+    # some near the image's edges
+    placed = []
+    for k in range(12):
+        u, top = (300.0, 100.0) if k < 8 else (630.0, 2.0)
+        placed.append(_place_label(u, top, 90.0, 14.0, -1 if k % 2 else 1, placed, 640, 480))
+    for i, a in enumerate(placed):
+        assert 2 <= a[0] and a[2] <= 638 and 2 <= a[1] and a[3] <= 478, a
+        assert not any(_overlaps(a, b) for b in placed[:i]), (i, a)
+    # the first one takes the spot it asked for
+    assert placed[0] == (300.0, 100.0, 390.0, 114.0)

@@ -56,6 +56,9 @@ from .images import DataFileError, read_depth
 __all__ = ["Target", "read_targets", "TargetScore", "ScoreResult", "score_results", "VISIB_GT_MIN",
            "STORED_ROTATION_TOL"]
 
+#: Below this many targets an object's ADD-S AUC is marked in the table (VOCap's right-end rule).
+FEW_TARGETS = 10
+
 #: Minimum visible fraction of a GT instance to be a target when no targets file is given.
 VISIB_GT_MIN = 0.1
 
@@ -237,9 +240,11 @@ class ScoreResult:
 
         head = ["Object", "N", "ADD(S)-0.1d", "ADD-S AUC", "MSSD", "MSPD", "VSD", "AR"]
         rows = []
+        few = [oid for oid, po in self.per_object.items() if po["targets"] < FEW_TARGETS]
         for oid, po in self.per_object.items():
+            auc = f"{self.adds_auc.per_object[oid]:.1f}" + ("*" if oid in few else "")
             rows.append([self.names.get(oid, str(oid)), str(po["targets"]), pct(self.add_s_accuracy.per_object[oid]),
-                         f"{self.adds_auc.per_object[oid]:.1f}", pct(po["mssd"]), pct(po["mspd"]),
+                         auc, pct(po["mssd"]), pct(po["mspd"]),
                          pct(po["vsd"]), pct(po["ar"])])
         mean = ["Mean", str(len(self.targets)), pct(self.add_s_accuracy.class_mean),
                 f"{self.adds_auc.class_mean:.1f}", "", "", "", ""]
@@ -255,6 +260,9 @@ class ScoreResult:
         out = [line(head), rule] + [line(r) for r in rows] + [rule, line(mean), line(all_)]
         out.append("ADD(S)-0.1d and recalls in %; 'Mean' = mean over objects, 'All' = pooled over targets "
                    "(BOP's recall and AR); ADD-S AUC: VOCap, 0-0.1 m")
+        if few:
+            out.append(f"* fewer than {FEW_TARGETS} targets: VOCap's AUC (the area under the accuracy curve closed "
+                       "at its right end) is 100.0 for one error below the end; read the pooled value")
         if self.skipped:
             out.append(f"{len(self.skipped)} target(s) not scored (e.g. {self.skipped[0][3]})")
         return "\n".join(out)

@@ -154,6 +154,37 @@ def silhouette(points, R, t, K, shape) -> tuple[np.ndarray, tuple[int, int]]:
 # --------------------------------------------------------------------------- drawing
 
 
+def _overlaps(a, b) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
+def _place_label(u: float, top: float, width: float, height: float, direction: int, placed, W: int, H: int):
+    """The box (u0, v0, u1, v1), pixels, nearest to (u, top) that lies in the W × H image and
+    overlaps none of ``placed``: tried in steps of its height, first in ``direction`` (-1 up,
+    +1 down), then the other way, then shifted sideways; the least-overlapping one if none is free."""
+    u = float(np.clip(u, 2, max(2.0, W - 2 - width)))
+    tops = [top + direction * k * height for k in range(0, 2 * int(H / max(height, 1)) + 2)]
+    tops += [top - direction * k * height for k in range(1, 2 * int(H / max(height, 1)) + 2)]
+    lefts = [u] + [float(np.clip(u + sgn * k * width / 2, 2, max(2.0, W - 2 - width)))
+                   for k in range(1, 6) for sgn in (1, -1)]
+    best, best_cost = None, np.inf
+    for left in lefts:
+        for v in tops:
+            if v < 2 or v + height > H - 2:
+                continue
+            box = (left, v, left + width, v + height)
+            cost = sum(max(0.0, min(box[2], b[2]) - max(box[0], b[0])) * max(0.0, min(box[3], b[3]) - max(box[1], b[1]))
+                       for b in placed)
+            if cost == 0:
+                return box
+            if cost < best_cost:
+                best, best_cost = box, cost
+    if best is None:  # taller than the image: top-left
+        v = float(np.clip(top, 0, max(0.0, H - height)))
+        best = (u, v, u + width, v + height)
+    return best
+
+
 def draw_poses(rgb, K, items: Sequence[PoseDrawing], path: str | os.PathLike, *, title: str | None = None,
                dpi: int = 100) -> Path:
     """Write a PNG of ``rgb`` with the outline of every pose in ``items``.
@@ -203,7 +234,6 @@ def draw_poses(rgb, K, items: Sequence[PoseDrawing], path: str | os.PathLike, *,
     from matplotlib import patheffects
 
     fs = max(6.0, min(W, H) / 60)
-    line_h = fs * dpi / 72 * 1.45  # a label's height in pixels
     halo = [patheffects.withStroke(linewidth=3.2, foreground="black", alpha=0.6)]
     placed: list[tuple[float, float, float, float]] = []  # label boxes (u0, v0, u1, v1), px
     seen = set()
@@ -218,21 +248,17 @@ def draw_poses(rgb, K, items: Sequence[PoseDrawing], path: str | os.PathLike, *,
                         linestyles="solid" if it.kind == "gt" else "dashed")
         cs.set_path_effects(halo)  # a dark rim keeps the line visible on bright pixels
         vs, us = np.nonzero(mask)
-        # GT labels go above the outline, estimates below; a label that would cover an earlier
-        # one moves on (up / down) by its height
-        width = len(it.label) * fs * dpi / 72 * 0.62
-        uu = float(np.clip(us.min() + u0, 2, max(2, W - 2 - width)))
-        step = -line_h if it.kind == "gt" else line_h
-        top = vs.min() + v0 - 3 - line_h if it.kind == "gt" else vs.max() + v0 + 3
-        for _ in range(8):
-            top = float(np.clip(top, 2, H - 2 - line_h))
-            box = (uu, top, uu + width, top + line_h)
-            if not any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3] for b in placed):
-                break
-            top += step
+        # GT labels go above the outline, estimates below, each where it covers no earlier label
+        # (its size measured from the rendered text, not guessed from its length)
+        text = ax.text(0, 0, it.label, color="black", fontsize=fs, va="top", ha="left",
+                       bbox=dict(boxstyle="round,pad=0.15", facecolor=color, edgecolor="none", alpha=0.8))
+        ext = text.get_window_extent(renderer=fig.canvas.get_renderer())
+        width, height = float(ext.width) + 2, float(ext.height) + 2
+        want = vs.min() + v0 - 3 - height if it.kind == "gt" else vs.max() + v0 + 3
+        box = _place_label(float(us.min() + u0), float(want), width, height, -1 if it.kind == "gt" else 1,
+                           placed, W, H)
         placed.append(box)
-        ax.text(uu, top, it.label, color="black", fontsize=fs, va="top", ha="left",
-                bbox=dict(boxstyle="round,pad=0.15", facecolor=color, edgecolor="none", alpha=0.8))
+        text.set_position((box[0], box[1]))
     handles = [Line2D([], [], color=GT_COLOR, lw=2, label="ground truth"),
                Line2D([], [], color=EST_COLOR, lw=2, ls="--", label="estimate")]
     ax.legend(handles=[h for h, k in zip(handles, _KINDS) if k in seen or not items] or handles,

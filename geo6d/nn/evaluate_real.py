@@ -430,6 +430,22 @@ def results_rows(report: dict) -> list:
             for r in report["instances"] if r["finite_pose"] and r["scene_id"] is not None]
 
 
+def worst_caption(r: dict, name: str, k: int) -> str:
+    """The title of :func:`draw_worst`'s k-th picture: the error relative to the diameter, and where
+    it is (Δt per camera axis, the rotation error): two outlines can nearly coincide for an error
+    along the viewing ray."""
+    from geo6d import metrics, orthonormalize
+
+    rel = r["add_s"] / r["diameter"]
+    what = f"ADD(S) {r['add_s'] * 1e3:.1f} mm = {rel:.2f} d" if np.isfinite(rel) else "no finite estimate"
+    if r["finite_pose"]:
+        dt = (np.asarray(r["t_pred"], dtype=np.float64) - np.asarray(r["t_gt"], dtype=np.float64)) * 1e3
+        rot = metrics.rotation_error_deg(orthonormalize(np.asarray(r["R_pred"], dtype=np.float64)),
+                                         orthonormalize(np.asarray(r["R_gt"], dtype=np.float64)))
+        what += f"; Δt = ({dt[0]:+.0f}, {dt[1]:+.0f}, {dt[2]:+.0f}) mm (x, y, depth), rotation {rot:.1f}°"
+    return f"#{k} worst: {r['frame']} #{r['gt_index']} {name}, {what}"
+
+
 def draw_worst(dataset, report: dict, n: int, report_path: str | os.PathLike) -> list[Path]:
     """PNGs of the ``n`` instances with the largest ADD(S) / diameter (failed poses first).
 
@@ -458,12 +474,10 @@ def draw_worst(dataset, report: dict, n: int, report_path: str | os.PathLike) ->
         name = names.get(r["obj_id"], f"obj {r['obj_id']}")
         est = [Result(r["scene_id"], r["im_id"], r["obj_id"], 1.0, np.asarray(r["R_pred"]), np.asarray(r["t_pred"]))] \
             if r["finite_pose"] else []
-        what = f"ADD(S) {r['add_s'] * 1e3:.1f} mm = {rel:.2f} d" if np.isfinite(rel) else "no finite estimate"
         path = report_path.with_name(f"{report_path.stem}_worst{k:02d}_{r['scene_id']:06d}_{r['im_id']:06d}"
                                      f"_g{r['gt_index']:02d}.png")
         draw_frame(dataset, r["scene_id"], r["im_id"], est, path, gt_indices=[r["gt_index"]],
-                   est_labels=[f"{name}: {rel:.2f} d"], title=f"#{k} worst: {r['frame']} #{r['gt_index']} "
-                   f"{name}, {what}")
+                   est_labels=[f"{name}: {rel:.2f} d"], title=worst_caption(r, name, k))
         paths.append(path)
     return paths
 
