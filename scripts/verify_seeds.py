@@ -160,10 +160,10 @@ def main(argv=None) -> int:
         for seed, run in ex.map(_one, [(s, only) for s in todo]):
             doc["runs"][str(seed)] = run
             doc["summary"] = summarise(doc["runs"])
-            atomic_write_text(a.out, json.dumps(doc, indent=1) + "\n")
+            atomic_write_text(a.out, json.dumps(doc, separators=(",", ":")) + "\n")
             print(f"seed {seed}: {'pass' if run['ok'] else 'FAIL'} ({run['seconds']} s)", flush=True)
     doc["summary"] = summarise(doc["runs"])
-    atomic_write_text(a.out, json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(a.out, json.dumps(doc, separators=(",", ":")) + "\n")
     s = doc["summary"]
     print(f"{s['passed']} of {s['seeds']} seeds pass ({time.time() - t0:.0f} s)")
     for k, v in s["rows"].items():
