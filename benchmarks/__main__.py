@@ -15,7 +15,7 @@ from .harness import machine, write_json_atomic
 from .render import render_readme
 
 HERE = Path(__file__).resolve().parent
-MODULES = ("features", "adds", "pose", "training", "compile")
+MODULES = ("cold", "features", "adds", "pose", "training", "compile")
 
 
 def main(argv=None) -> int:
@@ -25,7 +25,15 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=HERE)
     args = ap.parse_args(argv)
     results = {"machine": machine(), "quick": args.quick, "started": time.strftime("%Y-%m-%d %H:%M:%S")}
-    for name in args.only.split(","):
+    previous = args.out / "results.json"
+    only = args.only.split(",")
+    if set(only) != set(MODULES) and previous.is_file():  # a partial run keeps the other benchmarks' results
+        import json
+
+        old = json.loads(previous.read_text())
+        if old.get("machine") == results["machine"]:
+            results = {**old, **{k: results[k] for k in ("quick", "started")}}
+    for name in only:
         t0 = time.perf_counter()
         print(f"[bench] {name} ...", flush=True)
         mod = importlib.import_module(f"benchmarks.bench_{name}")

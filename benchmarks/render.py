@@ -177,6 +177,29 @@ def _compile(r: dict, lines: list[str], targets: list[str]) -> None:
     lines += ["", f"{r['description']}; the first compiled step includes the compilation{when}.", ""]
 
 
+def _cold(r: dict, lines: list[str], targets: list[str]) -> None:
+    def cell(v):
+        return f"{v['median']:.2f} s ({v['min']:.2f}–{v['max']:.2f})" if v["median"] >= 0.01 else \
+            f"{v['median'] * 1e6:,.0f} µs ({v['min'] * 1e6:,.0f}–{v['max'] * 1e6:,.0f})"
+
+    lines += ["## Cold start: the README's core snippet in a fresh process", "",
+              f"Median (range) over {r['processes']} fresh processes each; *empty cache*: a new "
+              "`NUMBA_CACHE_DIR` per process (what a first user meets: the kernels compile), *warm*: one "
+              "filled before (`python -m benchmarks.bench_cold`).", "",
+              "| numba cache | import geo6d | first sample | first solve_pose | later sample | later solve_pose |",
+              "|---|---:|---:|---:|---:|---:|"]
+    for label, key in (("empty", "empty_cache"), ("warm", "warm_cache")):
+        v = r[key]
+        lines.append(f"| {label} | " + " | ".join(cell(v[k]) for k in ("import_s", "first_sample_s", "first_solve_s",
+                                                                        "later_sample_s", "later_solve_s")) + " |")
+    lines.append("")
+    imp = r["empty_cache"]["import_s"]["max"]
+    first = r["empty_cache"]["first_sample_s"]["max"]
+    targets.append(f"| `import geo6d`, empty numba cache (worst process) | ≤ 0.5 s | {imp:.2f} s | {_verdict(imp <= 0.5)} |")
+    targets.append(f"| first `geo6d.sample`, empty numba cache (worst process) | ≤ 3 s | {first:.2f} s "
+                   f"| {_verdict(first <= 3.0)} |")
+
+
 def _why_missed(results: dict) -> list[str]:
     """Explanations for the targets this machine misses (numbers from the same run)."""
     notes: list[str] = []
@@ -273,10 +296,10 @@ def render_readme(results: dict, out: Path) -> None:
              "implementations measured in the same run on the same machine.", "",
              "Machine: " + ", ".join(f"{k} {v}" for k, v in m.items() if k != "blas") + ".", "",
              "![scaling](scaling.png)", ""]
-    targets = ["## Targets (issue 7)", "", "| target | wanted | measured | verdict |", "|---|---|---|---|"]
+    targets = ["## Targets (issues 7, 19)", "", "| target | wanted | measured | verdict |", "|---|---|---|---|"]
     body: list[str] = []
-    for name, fn in (("features", _features), ("adds", _adds), ("pose", _pose), ("training", _training),
-                     ("compile", _compile)):
+    for name, fn in (("cold", _cold), ("features", _features), ("adds", _adds), ("pose", _pose),
+                     ("training", _training), ("compile", _compile)):
         if name in results:
             fn(results[name], body, targets)
     text = "\n".join(lines + targets + [""] + _why_missed(results) + body) + "\n"

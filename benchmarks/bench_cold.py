@@ -1,0 +1,73 @@
+"""Cold start, as a user meets it: a fresh process, an empty ``NUMBA_CACHE_DIR``, then a warm one.
+
+Each process runs the README's core snippet (``geo6d.sample`` on a 640×480 frame, then
+``geo6d.solve_pose``) and times ``import geo6d``, the first ``sample`` and the first
+``solve_pose`` (both compile or load their kernels there) and the same calls once more.  The
+empty-cache processes each get a new cache folder; the warm ones share a folder filled by one
+process before them.  Medians and ranges over the processes (issue 19's goals: import ≤ 0.5 s,
+the first ``sample`` ≤ 3 s with an empty cache).
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+CHILD = r"""
+import json, time
+t0 = time.perf_counter()
+import geo6d
+t1 = time.perf_counter()
+import numpy as np
+K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+depth = np.zeros((480, 640))
+depth[200:280, 280:360] = np.linspace(0.78, 0.82, 80)[:, None]
+mask = depth > 0
+R, t = np.eye(3), np.array([0.0, 0.0, 0.8])
+a = time.perf_counter()
+s = geo6d.sample(depth, K, mask, R, t)
+b = time.perf_counter()
+sol = geo6d.solve_pose(s.points, s.t0, s.targets)
+c = time.perf_counter()
+geo6d.sample(depth, K, mask, R, t)
+d = time.perf_counter()
+geo6d.solve_pose(s.points, s.t0, s.targets)
+e = time.perf_counter()
+print(json.dumps(dict(import_s=t1 - t0, first_sample_s=b - a, first_solve_s=c - b, later_sample_s=d - c,
+                      later_solve_s=e - d)))
+"""
+
+KEYS = ("import_s", "first_sample_s", "first_solve_s", "later_sample_s", "later_solve_s")
+
+
+def _child(cache: str) -> dict:
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONWARNINGS": "ignore"}
+    r = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, timeout=600,
+                       check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _stats(runs: list[dict]) -> dict:
+    out = {}
+    for k in KEYS:
+        v = sorted(r[k] for r in runs)
+        out[k] = {"median": v[len(v) // 2], "min": v[0], "max": v[-1]}
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    n = 2 if quick else 3
+    empty, warm = [], []
+    with tempfile.TemporaryDirectory() as shared:
+        _child(shared)  # fills the warm cache
+        for _ in range(n):  # alternate, so that both see the same machine load
+            with tempfile.TemporaryDirectory() as fresh:
+                empty.append(_child(fresh))
+            warm.append(_child(shared))
+    return {"processes": n, "empty_cache": _stats(empty), "warm_cache": _stats(warm)}
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(quick="--quick" in sys.argv), indent=1))
