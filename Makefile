@@ -13,13 +13,14 @@ demo: setup
 
 # The full suite, then the numpy-core and metrics tests once more with the JIT
 # off: the kernels must be correct as plain Python too (numba's semantics, not
-# luck).  Tests marked slow_without_jit are left out of that run.
+# luck).  Tests marked slow_without_jit are left out of that run.  Both runs spread the test
+# files over the cores (pytest-xdist, one file per worker at a time: module fixtures run once).
 NOJIT_TESTS := tests/test_core_camera.py tests/test_core_reference.py tests/test_core_constraints.py \
 	tests/test_core_validation.py tests/test_core_sample.py tests/test_metrics.py tests/test_metrics_bop19.py
 
 test: setup
-	@$(PY) -m pytest -q
-	@NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -m "not slow_without_jit" $(NOJIT_TESTS)
+	@$(PY) -m pytest -q -n auto --dist loadfile
+	@NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -n auto --dist loadfile -m "not slow_without_jit" $(NOJIT_TESTS)
 
 bench: setup
 	@$(PY) -m benchmarks

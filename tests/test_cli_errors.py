@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -40,11 +39,21 @@ def test_version(capsys):
     assert capsys.readouterr().out.strip() == f"geo6d {geo6d.__version__}"
 
 
-def test_verify_missing_data_folder_fails_fast(capsys, tmp_path):
-    t0 = time.perf_counter()
+def _no_checks(monkeypatch):
+    """Make running the checks an error: what is refused must be refused before they run (a check
+    of order, not of wall-clock time, which a busy machine stretches)."""
+    import verification.pipeline
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the checks ran before the bad argument was refused")
+
+    monkeypatch.setattr(verification.pipeline, "run_all", refuse)
+
+
+def test_verify_missing_data_folder_fails_fast(capsys, tmp_path, monkeypatch):
+    _no_checks(monkeypatch)
     _one_error_line(capsys, ["verify", "--data", str(tmp_path / "nonexistent")],
                     "expected --data as the shared data folder (with lmo/, ycbv_original/), got ")
-    assert time.perf_counter() - t0 < 2.0  # before the ~10 s of synthetic checks
 
 
 def test_demo_negative_seed(capsys):
@@ -61,17 +70,16 @@ def test_score_and_show_missing_files(capsys, tmp_path):
                     "expected a BOP dataset folder, got no such folder")
 
 
-def test_directories_and_output_paths_are_named_before_any_work(capsys, tmp_path):
+def test_directories_and_output_paths_are_named_before_any_work(capsys, tmp_path, monkeypatch):
     (tmp_path / "runs").mkdir()
     _one_error_line(capsys, ["score", str(tmp_path / "runs"), "--bop-root", str(tmp_path)],
                     "expected a BOP19 results CSV, got a directory")
-    t0 = time.perf_counter()
+    _no_checks(monkeypatch)
     _one_error_line(capsys, ["verify", "--json", str(tmp_path / "runs"), "--only", "identity"],
                     f"expected --json as a file to write, got '{tmp_path / 'runs'}', which is a directory")
     (tmp_path / "file").write_text("")
     _one_error_line(capsys, ["verify", "--json", str(tmp_path / "file" / "r.json"), "--only", "identity"],
                     "which is a file")
-    assert time.perf_counter() - t0 < 5.0  # refused before the checks ran
     csv = tmp_path / "r.csv"
     csv.write_text("scene_id,im_id,obj_id,score,R,t,time\n")
     _one_error_line(capsys, ["score", str(csv), "--bop-root", str(tmp_path), "--out", str(tmp_path / "runs")],

@@ -545,12 +545,23 @@ def test_diameter_hull_path_exact_and_fast_on_100k():
     if NO_JIT:
         return  # the 100k timing below is about the compiled kernel
     big = _cloud(100_000, seed=10)
-    t0 = time.perf_counter()
-    d = M.diameter(big)
-    elapsed = time.perf_counter() - t0
+    sizes = []
+    kernel = K._max_pairwise_kernel
+
+    def counting(p):
+        sizes.append(len(p))
+        return kernel(p)
+
+    import geo6d.metrics.scores as scores
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(scores._k, "_max_pairwise_kernel", counting)
+        d = M.diameter(big)
     far = big[np.argsort(np.linalg.norm(big - big.mean(0), axis=1))[-3000:]]
     assert d == pytest.approx(pdist(far).max(), rel=1e-15)  # the tips hold the farthest pair
-    assert elapsed < 5.0
+    # the O(h²) pass ran over the hull's vertices only, not over 100k points (was a wall-clock bound,
+    # which a busy machine broke)
+    assert sizes and max(sizes) < 0.05 * len(big)
     # Flat (Qhull-degenerate) large input falls back to brute force.
     flat = np.c_[np.random.default_rng(0).random((2500, 2)), np.zeros(2500)]
     assert M.diameter(flat) == pytest.approx(pdist(flat).max(), rel=1e-15)
