@@ -337,3 +337,64 @@ def test_a_config_carries_the_selection():
     assert sorted(k.obj_id for k in ds.keys) == [5, 9] and ds[0]["points"].shape == (16, 3)
     with pytest.raises(ValueError, match=r"expected the selection in the RealDataConfig, got \['obj_ids'\]"):
         PoseDataset(cfg, obj_ids=[1])
+
+
+@pytest.mark.parametrize("host", ["global", "dense"])
+def test_a_frame_is_decoded_once_for_its_instances(bop, host, monkeypatch):
+    """The items of one frame cost one decode of its depth (and one build of each instance) while
+    the frame stays in the LRU; the items are the same bits as without the cache, in any order."""
+    import geo6d.data.bop as bop_mod
+
+    calls = {"depth": 0}
+    read_depth = bop_mod.read_depth
+
+    def counting(*args, **kwargs):
+        calls["depth"] += 1
+        return read_depth(*args, **kwargs)
+
+    monkeypatch.setattr(bop_mod, "read_depth", counting)
+    plain = PoseDataset(bop, host, frame_cache=0)
+    cached = PoseDataset(bop, host)
+    n = len(cached)
+    assert n >= 7 and len({k.frame for k in cached.keys}) == 1
+    order = list(np.random.default_rng(0).permutation(n)) + [0, n - 1]
+    calls["depth"] = 0
+    got = [cached[int(i)] for i in order]
+    assert calls["depth"] == 1  # one frame: one decode for every item, in a shuffled order
+    calls["depth"] = 0
+    want = [plain[int(i)] for i in order]
+    assert calls["depth"] == len(order)  # without the cache every item decodes its frame
+    for a, b in zip(got, want):
+        assert a.keys() == b.keys()
+        for k in a:
+            if isinstance(a[k], np.ndarray):
+                np.testing.assert_array_equal(a[k], b[k])
+            else:
+                assert a[k] == b[k], k
+    with pytest.raises(ValueError, match="expected 'frame_cache' an integer ≥ 0"):
+        PoseDataset(bop, host, frame_cache=-1)
+
+
+@pytest.mark.parametrize("size, decodes", [(1, 6), (2, 2), (0, 6)])
+def test_frame_cache_holds_at_most_its_size(monkeypatch, size, decodes):
+    """Two YCB-V frames, items alternating between them: an LRU of one frame decodes every item's
+    frame, one of two frames decodes each frame once."""
+    if not (YCBV / "data" / "0000" / "000001-depth.png").is_file():
+        pytest.skip("YCB-Video frames absent")
+    import geo6d.data.ycbv as ycbv_mod
+
+    calls = {"n": 0}
+    read_depth = ycbv_mod.read_depth
+
+    def counting(*args, **kwargs):
+        calls["n"] += 1
+        return read_depth(*args, **kwargs)
+
+    monkeypatch.setattr(ycbv_mod, "read_depth", counting)
+    ds = PoseDataset(YcbvDataset(YCBV), frames=["data/0000/000001", "data_syn/000000"], n_points=32,
+                     frame_cache=size)
+    first = [i for i, k in enumerate(ds.keys) if k.frame == "data/0000/000001"]
+    second = [i for i, k in enumerate(ds.keys) if k.frame != "data/0000/000001"]
+    for a, b in zip(first[:3], second[:3]):
+        ds[a], ds[b]
+    assert calls["n"] == decodes and len(ds._frames) == size

@@ -207,7 +207,8 @@ def _unit_findings(uv, d, mask_box, R, t, K, tree, r_max, diameter) -> list[str]
     return bad
 
 
-def check_instance_units(ds, *, depth_m, K, mask, valid, R, t, model: ObjectModel, where: tuple, names: dict):
+def check_instance_units(ds, *, depth_m, K, mask, valid, R, t, model: ObjectModel, where: tuple, names: dict,
+                         roi: tuple | None = None):
     """Raise :class:`UnitSlipError` when an instance's GT pose, depth, mask and K disagree.
 
     Three checks (tolerances and measured margins: :data:`UNIT_CHECK_TOLERANCES`): the GT
@@ -218,14 +219,17 @@ def check_instance_units(ds, *, depth_m, K, mask, valid, R, t, model: ObjectMode
     three checks pass.
 
     ``where`` is ``(path, key)`` of the annotation blamed; ``names`` maps "depth", "t", "R"
-    and "K" to the names of those fields in the source.
+    and "K" to the names of those fields in the source.  ``roi`` (x, y, w, h), the mask's box
+    when the caller has it, limits the scans to it (the same pixels, in the same order).
     """
-    vs, us = np.nonzero(valid)
+    x0, y0, w, h = mask_roi(mask) if roi is None else roi
+    win = (slice(y0, y0 + h), slice(x0, x0 + w))
+    vs, us = np.nonzero(valid[win])
+    vs, us = vs + y0, us + x0
     step = max(1, len(us) // _SURFACE_POINTS)
     uv = np.c_[us[::step], vs[::step]].astype(np.float64)
     d = np.asarray(depth_m[vs[::step], us[::step]], np.float64)
-    mvs, mus = np.nonzero(mask)
-    box = (mus.min(), mvs.min(), mus.max(), mvs.max())
+    box = (x0, y0, x0 + w - 1, y0 + h - 1)
     tree, r_max = _model_index(ds, model)
     R = np.asarray(R, np.float64)
     t = np.asarray(t, np.float64)
@@ -260,8 +264,8 @@ def check_instance_units(ds, *, depth_m, K, mask, valid, R, t, model: ObjectMode
 
 def mask_roi(mask: np.ndarray) -> tuple[int, int, int, int]:
     """(x, y, w, h) of the True pixels of a non-empty mask (w, h counted inclusively)."""
-    vs, us = np.nonzero(mask)
-    return int(us.min()), int(vs.min()), int(us.max() - us.min() + 1), int(vs.max() - vs.min() + 1)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))  # not a full nonzero
+    return int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)
 
 
 def make_instance(ds, *, depth_m, K, mask, R, t, rgb_img, model: ObjectModel, ids: dict,
@@ -274,19 +278,23 @@ def make_instance(ds, *, depth_m, K, mask, R, t, rgb_img, model: ObjectModel, id
     """
     import geo6d
 
-    n_mask = int(mask.sum())
-    valid = mask & (depth_m > 0) & np.isfinite(depth_m)
-    n_valid = int(valid.sum())
+    # every per-pixel step works in the mask's box (the frame is 10-100 × larger than an object)
+    roi = mask_roi(mask) if mask.any() else (0, 0, 0, 0)
+    x, y, w, h = roi
+    win = (slice(y, y + h), slice(x, x + w))
+    n_mask = int(mask[win].sum())
+    d_win = depth_m[win]
+    valid = np.zeros(mask.shape, dtype=bool)
+    valid[win] = mask[win] & (d_win > 0) & np.isfinite(d_win)
+    n_valid = int(valid[win].sum())
     if n_valid < ds.min_points:
         return Skip(**ids, reason="too few points",
                     detail=f"{n_valid} valid depth pixels in a mask of {n_mask} (min_points={ds.min_points})",
                     frame=frame)
     if getattr(ds, "check_units", True):
         check_instance_units(ds, depth_m=depth_m, K=K, mask=mask, valid=valid, R=R, t=t, model=model, where=where,
-                             names=names or dict(depth="depth scale", t="t", R="R", K="K"))
-    roi = mask_roi(mask)
-    dt = np.dtype(ds.dtype)
-    x, y, w, h = roi  # geo6d.sample takes the box as (u0, v0, u1, v1), both ends inclusive
+                             names=names or dict(depth="depth scale", t="t", R="R", K="K"), roi=roi)
+    dt = np.dtype(ds.dtype)  # geo6d.sample takes the box as (u0, v0, u1, v1), both ends inclusive
     smp = geo6d.sample(depth_m.astype(dt, copy=False), K.astype(dt), valid, R=R.astype(dt), t=t.astype(dt),
                        strategy=ds.strategy, kind=ds.kind, depth_scale=1.0, roi=(x, y, x + w - 1, y + h - 1),
                        exact=ds.exact)

@@ -33,6 +33,7 @@ random-order subset of ``model_points`` points of the model, for the ADD loss), 
 """
 from __future__ import annotations
 
+import collections
 import math
 import os
 from dataclasses import dataclass
@@ -203,6 +204,10 @@ class PoseDataset(torch.utils.data.Dataset):
     obj_ids : objects to keep (None = all)
     visib_fract_min, targets, n_points, grid_side, margin, model_points, seed : see the module docstring
     with_rgb : read colour (False: ``rgb`` is 0)
+    frame_cache : frames whose decoded instances are kept (least recently used first out; 0: none).
+        A frame is decoded once for all of its indexed instances (images, masks and the per-instance
+        unit checks), so the items of one frame cost one decode while it stays in the cache; each
+        DataLoader worker holds its own.
 
     Items are dicts of numpy arrays: ``points``, ``mask``, ``rgb``, ``roi``, ``K`` (3, 3),
     ``R`` (3, 3), ``t`` (3,), ``model_points`` (model_points, 3), ``symmetric``, ``symmetries``
@@ -215,7 +220,7 @@ class PoseDataset(torch.utils.data.Dataset):
                  images: Iterable[int] | None = None, frames: Sequence[str] | None = None,
                  obj_ids: Iterable[int] | None = None, visib_fract_min: float = 0.1, targets=None,
                  n_points: int = 256, grid_side: int = 32, margin: float = 1.25, model_points: int = 512,
-                 seed: int = 0, with_rgb: bool = True):
+                 seed: int = 0, with_rgb: bool = True, frame_cache: int = 8):
         from geo6d.data import BopDataset, YcbvDataset
         from geo6d.data.scoring import read_targets
 
@@ -258,7 +263,13 @@ class PoseDataset(torch.utils.data.Dataset):
         self.R, self.t = np.asarray(self.R, np.float64).reshape(-1, 3, 3), np.asarray(self.t, np.float64).reshape(-1, 3)
         self.obj_ids = sorted({k.obj_id for k in self.keys})
         self._model_cache: dict[int, np.ndarray] = {}
-        self._frame_cache: tuple = (None, [], {})
+        if isinstance(frame_cache, bool) or not isinstance(frame_cache, (int, np.integer)) or frame_cache < 0:
+            raise ValueError(f"expected 'frame_cache' an integer ≥ 0 (frames kept), got {frame_cache!r}")
+        self.frame_cache = int(frame_cache)
+        self._frame_objs: dict[str, set[int]] = {}  # frame -> the objects indexed there
+        for k in self.keys:
+            self._frame_objs.setdefault(k.frame, set()).add(k.obj_id)
+        self._frames: collections.OrderedDict = collections.OrderedDict()
 
     # ---------------------------------------------------------------- index
     def _count(self, reason: str) -> None:
@@ -318,21 +329,28 @@ class PoseDataset(torch.utils.data.Dataset):
             self._model_cache[obj_id] = pts[sel].astype(np.float32)
         return self._model_cache[obj_id]
 
-    def _frame(self, key: InstanceKey) -> list:
-        """The reader's instances of the key's frame and object (the last frame is kept: items of one
-        frame in a row decode it once)."""
-        tag = (key.frame, key.obj_id)
-        if self._frame_cache[0] != tag:
-            r = self.reader
-            before = len(r.skipped)
-            if self.bop:
-                insts = list(r.iter_instances([key.scene_id], [key.im_id], obj_ids={key.obj_id}))
-            else:
-                insts = [i for i in r.instances(key.frame) if i.obj_id == key.obj_id]
-            skips = {s.gt_index: s.reason for s in r.skipped[before:]}
-            del r.skipped[before:]  # an epoch's skips are the same every epoch: do not grow the list
-            self._frame_cache = (tag, insts, skips)
-        return self._frame_cache[1:]
+    def _frame(self, key: InstanceKey) -> tuple[dict, dict]:
+        """({gt_index: Instance}, {gt_index: skip reason}) of the key's frame: every indexed object of
+        the frame is built from one decode, kept in an LRU of :attr:`frame_cache` frames."""
+        hit = self._frames.get(key.frame)
+        if hit is not None:
+            self._frames.move_to_end(key.frame)
+            return hit
+        r = self.reader
+        objs = self._frame_objs[key.frame]
+        before = len(r.skipped)
+        if self.bop:
+            insts = list(r.iter_instances([key.scene_id], [key.im_id], obj_ids=objs))
+        else:
+            insts = [i for i in r.instances(key.frame) if i.obj_id in objs]
+        skips = {s.gt_index: s.reason for s in r.skipped[before:]}
+        del r.skipped[before:]  # an epoch's skips are the same every epoch: do not grow the list
+        entry = ({i.gt_index: i for i in insts}, skips)
+        if self.frame_cache:
+            self._frames[key.frame] = entry
+            while len(self._frames) > self.frame_cache:
+                self._frames.popitem(last=False)
+        return entry
 
     def __getitem__(self, i: int) -> dict:
         if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)):
@@ -343,7 +361,7 @@ class PoseDataset(torch.utils.data.Dataset):
         i = int(i) % n
         key = self.keys[i]
         insts, skips = self._frame(key)
-        inst = next((x for x in insts if x.gt_index == key.gt_index), None)
+        inst = insts.get(key.gt_index)
         model = self.reader.model(key.obj_id)
         item = {"R": self.R[i].copy(), "t": self.t[i].copy(), "model_points": self.model_points(key.obj_id),
                 "symmetric": bool(model.symmetric), "symmetries": np.asarray(model.symmetries, np.float32),
