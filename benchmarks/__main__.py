@@ -15,7 +15,7 @@ from .harness import machine, write_json_atomic
 from .render import render_readme
 
 HERE = Path(__file__).resolve().parent
-MODULES = ("cold", "features", "adds", "pose", "training", "compile")
+MODULES = ("cold", "loader", "features", "adds", "pose", "training", "compile")
 
 
 def main(argv=None) -> int:

@@ -200,6 +200,26 @@ def _cold(r: dict, lines: list[str], targets: list[str]) -> None:
                    f"| {_verdict(first <= 3.0)} |")
 
 
+def _loader(r: dict, lines: list[str], targets: list[str]) -> None:
+    if "skipped" in r:
+        lines += ["## Loading real frames", "", f"Skipped: {r['skipped']}.", ""]
+        return
+    dec = r["frame_decode_s"]
+    lines += ["## Loading real frames (LM-O scene 2, image 3, 8 instances, dense host)", "",
+              f"Items per second, median (range) over {r['epochs']} epochs; each epoch decodes the frame again "
+              f"(one frame's depth + RGB decode: {dec * 1e3:.1f} ms). The plain loader reads the depth and the "
+              "mask with PIL, crops the mask's box and calls `geo6d.sample` (no RGB, no unit checks); the "
+              "worker rows include the workers' start-up, which 8 items do not amortise "
+              "(`python -m benchmarks --only loader`).", "",
+              "| loader | items/s | ms per item | per item / frame decode |", "|---|---:|---:|---:|"]
+    for k, (med, lo, hi) in r["items_per_s"].items():
+        lines.append(f"| {k} | {med:,.0f} ({lo:,.0f}–{hi:,.0f}) | {1e3 / med:.1f} | {1 / med / dec:.2f}× |")
+    lines.append("")
+    med = r["items_per_s"]["PoseDataset, 0 workers"][0]
+    ratio = 1 / med / dec
+    targets.append(f"| PoseDataset item on LM-O vs one frame's decode | ≤ 0.5× | {ratio:.2f}× | {_verdict(ratio <= 0.5)} |")
+
+
 def _why_missed(results: dict) -> list[str]:
     """Explanations for the targets this machine misses (numbers from the same run)."""
     notes: list[str] = []
@@ -298,7 +318,7 @@ def render_readme(results: dict, out: Path) -> None:
              "![scaling](scaling.png)", ""]
     targets = ["## Targets (issues 7, 19)", "", "| target | wanted | measured | verdict |", "|---|---|---|---|"]
     body: list[str] = []
-    for name, fn in (("cold", _cold), ("features", _features), ("adds", _adds), ("pose", _pose),
+    for name, fn in (("cold", _cold), ("loader", _loader), ("features", _features), ("adds", _adds), ("pose", _pose),
                      ("training", _training), ("compile", _compile)):
         if name in results:
             fn(results[name], body, targets)

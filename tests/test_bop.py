@@ -553,3 +553,26 @@ def test_iter_instances_progress(synth, monkeypatch, capsys):
     assert "1/1" in tty.getvalue()
     with pytest.raises(ValueError, match="expected 'progress' False, True or 'force', got 'yes'"):
         list(ds.iter_instances(progress="yes"))
+
+
+def test_projected_box_of_the_hull_is_the_box_of_every_point():
+    """The unit check's projected-model box uses the hull's vertices: a pinhole projection's
+    extremes over a polytope in front of the camera lie at vertices (u = x/z is linear-fractional)."""
+    from scipy.spatial import ConvexHull
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(0)
+    K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
+    for k in range(50):
+        pts = rng.normal(size=(3000, 3)) * rng.uniform(0.01, 0.1, 3)
+        hull = pts[ConvexHull(pts).vertices]
+        R = Rotation.random(random_state=k).as_matrix()
+        t = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(0.3, 1.5)])
+
+        def box(p):
+            x = p @ R.T + t
+            uv = x[:, :2] / x[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+            return np.r_[uv.min(0), uv.max(0)]
+
+        np.testing.assert_allclose(box(hull), box(pts), rtol=0, atol=1e-9)
+        assert len(hull) < len(pts) / 5

@@ -168,18 +168,23 @@ _SURFACE_POINTS = 1000  # visible points (an even stride) the surface check look
 
 
 def _model_index(ds, model: ObjectModel):
-    """(cKDTree of the model points, r = max ‖p‖), cached on the dataset per model."""
-    from scipy.spatial import cKDTree
+    """(cKDTree of the model points, r = max ‖p‖, the convex hull's vertices), cached on the
+    dataset per model."""
+    from scipy.spatial import ConvexHull, QhullError, cKDTree
 
     cache = ds.__dict__.setdefault("_unit_index", {})
     key = (model.obj_id, model.path)
     if key not in cache:
         pts = np.asarray(model.points, np.float64)
-        cache[key] = (cKDTree(pts), float(np.linalg.norm(pts, axis=1).max()))
+        try:
+            hull = pts[ConvexHull(pts).vertices]
+        except (QhullError, ValueError):  # flat or tiny: every point
+            hull = pts
+        cache[key] = (cKDTree(pts), float(np.linalg.norm(pts, axis=1).max()), hull)
     return cache[key]
 
 
-def _unit_findings(uv, d, mask_box, R, t, K, tree, r_max, diameter) -> list[str]:
+def _unit_findings(uv, d, mask_box, R, t, K, tree, r_max, diameter, hull=None) -> list[str]:
     """Which checks the pose (R, t), intrinsics K and depths d (at pixels uv) fail; [] if none."""
     tol = UNIT_CHECK_TOLERANCES
     bad = []
@@ -187,7 +192,15 @@ def _unit_findings(uv, d, mask_box, R, t, K, tree, r_max, diameter) -> list[str]
     if abs(med - t[2]) > r_max + max(tol["depth_abs"], tol["depth_rel"] * abs(t[2])):
         bad.append(f"the median masked depth {med:.4g} m is {med / t[2]:.3g} × the GT t_z {t[2]:.4g} m "
                    f"(the object's surface lies within ±{r_max:.3g} m of t_z)")
-    x = tree.data @ R.T + t
+    # the projected model's box: a pinhole projection's extremes over a polytope in front of the
+    # camera lie at its vertices, so the hull's vertices give the same box as every point
+    x = None
+    if hull is not None:
+        x = hull @ R.T + t
+        if not np.all(x[:, 2] > 1e-6):
+            x = None
+    if x is None:
+        x = tree.data @ R.T + t
     front = x[:, 2] > 1e-6
     if np.count_nonzero(front) < 2:
         bad.append("the GT-posed model lies behind the camera")
@@ -230,11 +243,11 @@ def check_instance_units(ds, *, depth_m, K, mask, valid, R, t, model: ObjectMode
     uv = np.c_[us[::step], vs[::step]].astype(np.float64)
     d = np.asarray(depth_m[vs[::step], us[::step]], np.float64)
     box = (x0, y0, x0 + w - 1, y0 + h - 1)
-    tree, r_max = _model_index(ds, model)
+    tree, r_max, hull = _model_index(ds, model)
     R = np.asarray(R, np.float64)
     t = np.asarray(t, np.float64)
     K = np.asarray(K, np.float64)
-    bad = _unit_findings(uv, d, box, R, t, K, tree, r_max, model.diameter)
+    bad = _unit_findings(uv, d, box, R, t, K, tree, r_max, model.diameter, hull)
     if not bad:
         return
     K_half, K_double = K.copy(), K.copy()
@@ -254,7 +267,7 @@ def check_instance_units(ds, *, depth_m, K, mask, valid, R, t, model: ObjectMode
     for cause, fix in candidates:
         args = dict(d=d, R=R, t=t, K=K)
         args.update(fix)
-        if not _unit_findings(uv, args["d"], box, args["R"], args["t"], args["K"], tree, r_max, model.diameter):
+        if not _unit_findings(uv, args["d"], box, args["R"], args["t"], args["K"], tree, r_max, model.diameter, hull):
             causes.append(cause)
     likely = ("likely cause: " + " or ".join(causes)) if causes else (
         "none of the usual slips (depth or t × 10 / × 0.1, R transposed, K × 2) explains it")
