@@ -95,4 +95,38 @@ def run(quick: bool = False) -> dict:
         read_rgb(FRAME / "rgb" / "000003.png")
         ts.append(time.perf_counter() - t0)
     res["frame_decode_s"] = float(np.median(ts))
+    res["full_frame_vs_crop"] = _full_frame_vs_crop(bop, K, scale * 1e-3, epochs)
     return res
+
+
+def _full_frame_vs_crop(bop, K, scale, repeat) -> dict:
+    """``geo6d.sample`` of each instance on its 640×480 mask against the same call on the mask's
+    bounding-box crop (principal point moved), interleaved; the median per instance and their sum."""
+    from geo6d.data.images import read_depth, read_mask
+
+    import geo6d
+
+    from .harness import timeit_many
+
+    depth = read_depth(FRAME / "depth" / "000003.png", scale, "depth_scale")
+    full_s = crop_s = 0.0
+    n = 0
+    for g in bop.gt(2, 3):
+        path = FRAME / "mask_visib_derived" / f"000003_{g.gt_index:06d}.png"
+        if not path.is_file():
+            continue
+        m = read_mask(path, depth.shape) & (depth > 0)
+        if m.sum() < 50:
+            continue
+        vs, us = np.nonzero(m)
+        y0, y1, x0, x1 = vs.min(), vs.max() + 1, us.min(), us.max() + 1
+        Kc = K.copy()
+        Kc[0, 2] -= x0
+        Kc[1, 2] -= y0
+        dc, mc = np.ascontiguousarray(depth[y0:y1, x0:x1]), np.ascontiguousarray(m[y0:y1, x0:x1])
+        t = timeit_many({"full": lambda: geo6d.sample(depth, K, m, g.R, g.t),
+                         "crop": lambda: geo6d.sample(dc, Kc, mc, g.R, g.t)}, repeat=max(repeat, 9))
+        full_s += t["full"]
+        crop_s += t["crop"]
+        n += 1
+    return {"instances": n, "full_s": full_s, "crop_s": crop_s}

@@ -214,6 +214,14 @@ def _loader(r: dict, lines: list[str], targets: list[str]) -> None:
               "| loader | items/s | ms per item | per item / frame decode |", "|---|---:|---:|---:|"]
     for k, (med, lo, hi) in r["items_per_s"].items():
         lines.append(f"| {k} | {med:,.0f} ({lo:,.0f}–{hi:,.0f}) | {1e3 / med:.1f} | {1 / med / dec:.2f}× |")
+    ff = r.get("full_frame_vs_crop")
+    if ff:
+        ratio_ff = ff["full_s"] / ff["crop_s"]
+        lines += ["", f"`geo6d.sample` on each instance's full-frame 640×480 mask: {_us(ff['full_s'] / ff['instances'])} "
+                  f"per instance, against {_us(ff['crop_s'] / ff['instances'])} on its bounding-box crop "
+                  f"({ratio_ff:.2f}×, {ff['instances']} instances; the scan follows the mask's box)."]
+        targets.append(f"| sample on a full-frame mask vs its crop (LM-O) | ≤ 1.3× | {ratio_ff:.2f}× "
+                       f"| {_verdict(ratio_ff <= 1.3)} |")
     lines.append("")
     med = r["items_per_s"]["PoseDataset, 0 workers"][0]
     ratio = 1 / med / dec

@@ -70,8 +70,8 @@ def _rows(points, lo, hi, t0, R, t, a0, with_pose, inputs, targets, one):
 
 
 @jit(inline="always")
-def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, points, pixels, start, total, sums, done):
-    # Back-project rows v0..v1 into rows start.. of points/pixels and, on the way, sum
+def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pixels, start, total, sums, done):
+    # Back-project rows v0..v1 (columns u0..u1, the mask's box) into rows start.. of points/pixels and, on the way, sum
     # the points of each MEAN_BLOCK block of rows that lies wholly in this range
     # (sums[b], done[b]), exactly as _column_mean sums it.  A block cut by the range's
     # edges is left to _mean_of_blocks; the range that ends the points (n == total,
@@ -83,7 +83,7 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, points, pixels, sta
     by = 0.0
     bz = 0.0
     for v in range(v0, v1):
-        for u in range(depth.shape[1]):
+        for u in range(u0, u1):
             d = depth[v, u] * scale
             if _valid(mask[v, u], d):
                 x, y = _put_point(points, pixels, n, u, v, xs[u], ys[v], d)
@@ -138,12 +138,14 @@ def _block_tables(n_max):
 
 
 @jit
-def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one):
+def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one, box):
     # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and two
     # passes: back-projection summing the mean's blocks, then features and targets.
+    # ``box`` (v0, v1, u0, u1), end exclusive, holds every mask pixel: the scan stays in it.
     xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points)
     sums, done = _block_tables(points.shape[0])
-    n = _backproject_summing(depth, mask, scale, xs, ys, 0, depth.shape[0], points, pixels, 0, -1, sums, done)
+    n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
+                             sums, done)
     t0 = np.zeros(3, dtype=points.dtype)
     if n < 3:
         return n, t0
@@ -154,7 +156,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
 
 @jit_parallel
 def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one,
-                               chunks):
+                               box, chunks):
     # The same pipeline with its passes split into ``chunks`` bands (one per thread):
     # (1) count the valid pixels of each band of image rows, (2) back-project each band
     # straight into its final rows, summing the mean's blocks, (3) features and targets
@@ -171,7 +173,8 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
     xs, ys = _rays(cam, h, depth.shape[1], points)
     sums, done = _block_tables(points.shape[0])
     for c in prange(chunks):
-        _backproject_summing(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), points, pixels,
+        _backproject_summing(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), 0,
+                             depth.shape[1], points, pixels,
                              offsets[c], n, sums, done)
     t0 = np.empty(3, dtype=points.dtype)
     t0[0] = t0[1] = t0[2] = 0
@@ -277,20 +280,35 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
         tv = V.vector3(t, "t", dtype)
     else:
         Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
-    n_max = int(np.count_nonzero(mask))
+    box = _mask_box(mask)
+    n_max = int(np.count_nonzero(mask[box[0]:box[1], box[2]:box[3]]))
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _outputs(n_max, len(names), dtype, with_pose, workspace)
     args = (depth, mask, dtype.type(scale), cam, Rm, tv, with_pose, points, pixels, inputs, targets,
             dtype.type(1))
     chunks = min(threads, depth.shape[0]) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() \
         else 1
-    n, t0 = _fused_geo6d_mean_parallel(*args, chunks) if chunks > 1 else _fused_geo6d_mean(*args)
+    n, t0 = _fused_geo6d_mean_parallel(*args, box, chunks) if chunks > 1 else _fused_geo6d_mean(*args, box)
     if n < MIN_POINTS:
         _too_few(n, mask)
     check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here
     return Sample(points[:n], pixels[:n], t0, inputs[:n], names,
                   targets[:n] if with_pose else None, (tv - t0) if with_pose else None,
                   Rm if with_pose else None, tv if with_pose else None, "geo6d", "mean")
+
+
+def _mask_box(mask: np.ndarray) -> np.ndarray:
+    """(v0, v1, u0, u1), end exclusive, of the mask's True pixels ((0, 0, 0, 0) when none): the kernels
+    scan this box, not the frame (the same pixels, in the same order)."""
+    H, W = mask.shape
+    if W % 8 == 0 and mask.flags.c_contiguous and mask.itemsize == 1:  # 8 pixels a word: a quick row scan
+        rows = np.flatnonzero(mask.view(np.uint64).reshape(H, W // 8).any(axis=1))
+    else:
+        rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return np.zeros(4, dtype=np.int64)
+    cols = np.flatnonzero(mask[rows[0]:rows[-1] + 1].any(axis=0))
+    return np.array([rows[0], rows[-1] + 1, cols[0], cols[-1] + 1], dtype=np.int64)
 
 
 def _too_few(n: int, mask: Any) -> None:
@@ -381,12 +399,12 @@ def sample(
 
 @jit_parallel
 def _fused_batch(depths, masks, scale, cam, Rs, ts, with_pose, offsets, points, pixels, inputs, targets,
-                 counts, t0s, one):
+                 counts, t0s, one, boxes):
     # Crops in parallel; crop b writes rows offsets[b] .. offsets[b+1] (its mask count).
     for b in prange(depths.shape[0]):
         lo, hi = offsets[b], offsets[b + 1]
         n, t0 = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
-                                  points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one)
+                                  points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one, boxes[b])
         counts[b] = n
         t0s[b] = t0
 
@@ -426,7 +444,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
     counts = np.empty(B, dtype=np.int64)
     t0s = np.empty((B, 3), dtype=dtype)
     _fused_batch(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
-                 counts, t0s, dtype.type(1))
+                 counts, t0s, dtype.type(1), np.stack([_mask_box(m) for m in M]))
     out = []
     for b in range(B):
         n, lo = int(counts[b]), int(offsets[b])

@@ -170,8 +170,12 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
         return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
 
-    ser = run(sample_module._fused_geo6d_mean)
-    par = run(sample_module._fused_geo6d_mean_parallel, chunks)
+    box = sample_module._mask_box(mask)
+    ser = run(sample_module._fused_geo6d_mean, box)
+    par = run(sample_module._fused_geo6d_mean_parallel, box, chunks)
+    whole = run(sample_module._fused_geo6d_mean, np.array([0, mask.shape[0], 0, mask.shape[1]]))
+    for a, b in zip(ser, whole):  # the box is only where to look: scanning the frame gives the same bits
+        np.testing.assert_array_equal(a, b)
     pts, _ = backproject(depth, LINEMOD_K, mask)
     assert par[0] == ser[0] == len(pts)
     np.testing.assert_array_equal(ser[1], reference_point(pts))
@@ -337,3 +341,22 @@ def test_default_roi_is_the_masks_inclusive_box(dtype, strategy):
     assert s.t0.dtype == dtype
     # the same as reference_point with the box given explicitly
     np.testing.assert_array_equal(s.t0, reference_point(s.points, strategy, roi=(3, 2, 6, 5), K=K))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_full_frame_mask_equals_its_crop(dtype):
+    """sample() on a 640×480 frame with a small mask scans the mask's box only: the result is the
+    same bits as on the bounding-box crop with the principal point moved (points, pixels shifted)."""
+    rng = np.random.default_rng(1)
+    depth = np.zeros((480, 640), dtype)
+    depth[150:230, 400:470] = rng.uniform(0.7, 0.9, (80, 70)).astype(dtype)
+    mask = depth > 0
+    mask[150:160, 400:410] = False  # not a rectangle
+    box = sample_module._mask_box(mask)
+    np.testing.assert_array_equal(box, [150, 230, 400, 470])
+    np.testing.assert_array_equal(sample_module._mask_box(np.zeros((4, 5), bool)), [0, 0, 0, 0])
+    full = geo6d.sample(depth, LINEMOD_K, mask)
+    pts, pix = backproject(depth, LINEMOD_K, mask)
+    np.testing.assert_array_equal(full.points, pts)
+    np.testing.assert_array_equal(full.pixels, pix)
+    assert full.points.dtype == dtype
