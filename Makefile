@@ -1,7 +1,7 @@
 # The two commands of the README.  Each does the whole set-up it needs
 # (scripts/setup.sh: libusb for open3d, .venv, torch==2.13.0 CPU first, the
 # package editable) and is a no-op for the set-up when it is already done.
-.PHONY: demo test setup bench
+.PHONY: demo test setup bench mutate
 
 PY := .venv/bin/python
 
@@ -24,3 +24,10 @@ test: setup
 
 bench: setup
 	@$(PY) -m benchmarks
+
+# Mutation testing (slow: each mutant reruns its module's tests in a scratch copy; not part of
+# make test).  Resumable: docs/mutation.json keeps what has run; docs/mutation.md is its report.
+mutate: setup
+	@$(PY) scripts/mutate.py --out docs/mutation.json
+	@$(PY) scripts/mutate.py --out docs/mutation.json --render docs/mutation.md
+

@@ -1,0 +1,236 @@
+"""Mutation testing of the modules whose slips matter most (``make mutate``; docs/mutation.md).
+
+A small driver of our own rather than mutmut: the package's numba kernels are compiled and cached
+next to their source, and the suite runs from the repository root (``pythonpath = .``), so each
+mutant is run in a scratch copy of the repository, where its kernels compile afresh and nothing of
+the working tree is touched.
+
+Mutants are one-line slips of the kinds a developer makes, found in each module's syntax tree:
+a comparison flipped at its boundary (``<`` ↔ ``<=``, ``>`` ↔ ``>=``, ``==`` ↔ ``!=``), an
+arithmetic operator swapped (``+`` ↔ ``-``, ``*`` ↔ ``/``), ``and`` ↔ ``or``, a ``not``
+dropped, an integer constant off by one, a float constant scaled by 1.5.  Per module a fixed
+number are drawn with a fixed seed (the same mutants every run); each runs the test files that
+cover its module (``TARGETS``) and is *killed* when they fail (or time out), *survives* when they
+pass.  Survivors are listed with the line and the change; one that no test can tell apart from
+the original (an equivalent mutant) is to be named so, with the reason, in docs/mutation.md.
+
+    python scripts/mutate.py [--per-module 8] [--only geo6d/robust.py] [--out docs/mutation.json]
+    python scripts/mutate.py --render docs/mutation.md    # the report, from the JSON
+
+Resumable: mutants already in ``--out`` are skipped (written atomically after each one).
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: module → the test files a developer runs for it.
+TARGETS = {
+    "geo6d/metrics/bop19.py": ["tests/test_metrics_bop19.py", "tests/test_score.py"],
+    "geo6d/data/scoring.py": ["tests/test_score.py"],
+    "geo6d/data/bop_results.py": ["tests/test_bop_results.py"],
+    "geo6d/constraints.py": ["tests/test_core_constraints.py", "tests/test_robust.py"],
+    "geo6d/robust.py": ["tests/test_robust.py"],
+    "geo6d/nn/data.py": ["tests/test_nn_data.py"],
+    "geo6d/sample.py": ["tests/test_core_sample.py"],
+    "geo6d/reference.py": ["tests/test_core_reference.py"],
+}
+
+_CMP = {ast.Lt: "<=", ast.LtE: "<", ast.Gt: ">=", ast.GtE: ">", ast.Eq: "!=", ast.NotEq: "=="}
+_BIN = {ast.Add: "-", ast.Sub: "+", ast.Mult: "/", ast.Div: "*"}
+_CMP_TXT = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
+_BIN_TXT = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
+
+
+def _docstring_lines(tree) -> set[int]:
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+                out.update(range(first.lineno, first.end_lineno + 1))
+    return out
+
+
+def candidates(path: Path) -> list[dict]:
+    """Every one-line mutation site of the module: {line, col, end, old, new, kind}."""
+    src = path.read_text()
+    lines = src.splitlines()
+    tree = ast.parse(src)
+    skip = _docstring_lines(tree)
+    out = []
+
+    def add(node_line, col, end, new, kind):
+        text = lines[node_line - 1]
+        old = text[col:end]
+        if node_line in skip or not old.strip() or old == new:
+            return
+        out.append(dict(line=node_line, col=col, end=end, old=old, new=new, kind=kind))
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Compare) and node.lineno == node.end_lineno:
+            seg_line = lines[node.lineno - 1]
+            left_end = node.left.end_col_offset
+            for op, right in zip(node.ops, node.comparators):
+                if type(op) not in _CMP:
+                    break
+                gap = seg_line[left_end:right.col_offset]
+                sym = _CMP_TXT[type(op)]
+                i = gap.find(sym)
+                if i >= 0 and gap.count(sym) == 1:
+                    add(node.lineno, left_end + i, left_end + i + len(sym), _CMP[type(op)], "comparison")
+                left_end = right.end_col_offset
+        elif isinstance(node, ast.BinOp) and type(node.op) in _BIN and node.lineno == node.end_lineno \
+                and node.left.end_lineno == node.right.lineno:
+            seg = lines[node.lineno - 1][node.left.end_col_offset:node.right.col_offset]
+            sym = _BIN_TXT[type(node.op)]
+            if seg.count(sym) == 1 and "**" not in seg and "//" not in seg:
+                i = node.left.end_col_offset + seg.find(sym)
+                add(node.lineno, i, i + 1, _BIN[type(node.op)], "arithmetic")
+        elif isinstance(node, ast.BoolOp) and node.lineno == node.end_lineno:
+            word, other = ("and", "or") if isinstance(node.op, ast.And) else ("or", "and")
+            a, b = node.values[0], node.values[1]
+            if a.end_lineno == b.lineno == node.lineno:
+                seg = lines[node.lineno - 1][a.end_col_offset:b.col_offset]
+                if seg.count(word) == 1:
+                    i = a.end_col_offset + seg.find(word)
+                    add(node.lineno, i, i + len(word), other, "boolean")
+        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not) and node.lineno == node.operand.lineno:
+            add(node.lineno, node.col_offset, node.operand.col_offset, "", "negation")
+        elif isinstance(node, ast.Constant) and node.lineno == node.end_lineno and not isinstance(node.value, bool):
+            if isinstance(node.value, int):
+                add(node.lineno, node.col_offset, node.end_col_offset, str(node.value + 1), "constant")
+            elif isinstance(node.value, float) and node.value != 0.0:
+                add(node.lineno, node.col_offset, node.end_col_offset, repr(node.value * 1.5), "constant")
+    for c in out:  # a mutant must still parse
+        c["id"] = f"{c['line']}:{c['col']}:{c['kind']}"
+    return out
+
+
+def _valid(src_lines, c) -> bool:
+    text = src_lines[c["line"] - 1]
+    new = text[:c["col"]] + c["new"] + text[c["end"]:]
+    try:
+        ast.parse("\n".join(src_lines[:c["line"] - 1] + [new] + src_lines[c["line"]:]))
+    except SyntaxError:
+        return False
+    return True
+
+
+def draw(module: str, n: int, seed: int = 0) -> list[dict]:
+    path = ROOT / module
+    src_lines = path.read_text().splitlines()
+    cands = [c for c in candidates(path) if _valid(src_lines, c)]
+    rng = random.Random(f"{seed}:{module}")
+    return sorted(rng.sample(cands, min(n, len(cands))), key=lambda c: c["line"])
+
+
+def _scratch() -> Path:
+    # beside the repository, so that tests finding ../shared/data from their own path still find it
+    d = Path(tempfile.mkdtemp(prefix=".geo6d-mutate-", dir=ROOT.parent))
+    for name in ("geo6d", "verification", "tests", "setup.cfg", "pyproject.toml"):
+        src = ROOT / name
+        if src.is_dir():
+            shutil.copytree(src, d / name, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+        elif src.exists():
+            shutil.copy2(src, d / name)
+    return d
+
+
+def run_tests(where: Path, tests: list[str], timeout: int) -> tuple[str, float]:
+    t0 = time.perf_counter()
+    env = {**os.environ, "PYTHONPATH": str(where), "PYTHONDONTWRITEBYTECODE": "1"}
+    try:
+        r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
+                           cwd=where, env=env, capture_output=True, text=True, timeout=timeout)
+        status = "survived" if r.returncode == 0 else "killed"
+    except subprocess.TimeoutExpired:
+        status = "killed (timeout)"
+    return status, time.perf_counter() - t0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--per-module", type=int, default=8)
+    ap.add_argument("--only", action="append", default=None, help="a module of TARGETS (repeatable)")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "mutation.json"))
+    ap.add_argument("--timeout", type=int, default=600)
+    ap.add_argument("--render", metavar="MD", help="write the report from --out (no run)")
+    a = ap.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    from geo6d._io import atomic_write_text
+
+    out = Path(a.out)
+    doc = json.loads(out.read_text()) if out.is_file() else {"mutants": {}}
+    if a.render:
+        atomic_write_text(a.render, render(doc))
+        return 0
+    scratch = _scratch()
+    try:
+        for module in a.only or list(TARGETS):
+            tests = TARGETS[module]
+            original = (ROOT / module).read_text()
+            todo = [c for c in draw(module, a.per_module) if f"{module}:{c['id']}" not in doc["mutants"]]
+            if not todo:
+                continue
+            status, secs = run_tests(scratch, tests, a.timeout)  # the unmutated module must pass first
+            if status != "survived":
+                raise SystemExit(f"error: {', '.join(tests)} fail on the unmutated {module}: fix them first")
+            for c in todo:
+                key = f"{module}:{c['id']}"
+                lines = original.splitlines(keepends=True)
+                text = lines[c["line"] - 1]
+                lines[c["line"] - 1] = text[:c["col"]] + c["new"] + text[c["end"]:]
+                (scratch / module).write_text("".join(lines))
+                status, secs = run_tests(scratch, tests, a.timeout)
+                (scratch / module).write_text(original)
+                doc["mutants"][key] = {**c, "module": module, "status": status, "seconds": round(secs, 1),
+                                       "source": text.strip()}
+                atomic_write_text(out, json.dumps(doc, indent=1) + "\n")
+                print(f"{status:>16}  {module}:{c['line']}  {c['old']!r} -> {c['new']!r}  ({secs:.0f} s)", flush=True)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    atomic_write_text(out, json.dumps(doc, indent=1) + "\n")
+    print(render(doc).split("\n\n")[1])
+    return 0
+
+
+def render(doc: dict) -> str:
+    ms = list(doc["mutants"].values())
+    by: dict = {}
+    for m in ms:
+        by.setdefault(m["module"], []).append(m)
+    killed = sum(m["status"].startswith("killed") for m in ms)
+    lines = ["# Mutation testing", "",
+             f"{killed} of {len(ms)} mutants killed ({killed / max(len(ms), 1):.1%}); generated by "
+             "`make mutate` (`python scripts/mutate.py`, then `--render docs/mutation.md`; do not edit).", "",
+             "| module | tests | mutants | killed | score |", "|---|---|---:|---:|---:|"]
+    for mod, rows in by.items():
+        k = sum(r["status"].startswith("killed") for r in rows)
+        lines.append(f"| `{mod}` | {', '.join(f'`{t}`' for t in TARGETS.get(mod, []))} | {len(rows)} | {k} | "
+                     f"{k / len(rows):.0%} |")
+    lines += ["", "## Survivors", "",
+              "Each is a slip the tests above do not catch: a test of meaning is missing, or the mutant is "
+              "equivalent (the reason is then given here).", "",
+              "| module:line | kind | change | source line |", "|---|---|---|---|"]
+    for m in ms:
+        if m["status"] == "survived":
+            src = m["source"].replace("|", "¦")
+            lines.append(f"| `{m['module']}:{m['line']}` | {m['kind']} | `{m['old']}` → `{m['new'] or '(removed)'}` "
+                         f"| `{src[:110]}` |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
