@@ -179,3 +179,42 @@ def test_the_checker_catches(source, expected, tmp_path, monkeypatch):
     monkeypatch.setitem(MODULES, "geo6d.fake", (path, False))
     upward, private = violations()
     assert any(expected in v for v in upward + private), (upward, private)
+
+
+def cycles() -> list[list[str]]:
+    """Import cycles among the modules (packages' ``__init__`` left out: they re-export), lazy imports
+    included: each strongly connected component of more than one module (Tarjan)."""
+    nodes = [m for m, (_, is_pkg) in MODULES.items() if not is_pkg]
+    edges = {m: sorted({t for t, _, _, _ in imports(m) if t in MODULES and not MODULES[t][1] and t != m})
+             for m in nodes}
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in edges[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in nodes:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycles():
+    assert not cycles(), cycles()

@@ -500,7 +500,7 @@ def pose_stats(R, t) -> dict[str, np.ndarray]:
 def _bop_meshes(models_dir: str) -> dict:
     """All meshes of a BOP models folder by id (metres); cached: the PLYs take seconds."""
     from .bop import read_json
-    from .synthetic import load_bop_models
+    from .objects import load_bop_models
 
     ids = sorted(int(k) for k in read_json(Path(models_dir) / "models_info.json"))
     return dict(zip(ids, load_bop_models(models_dir, ids)))
@@ -622,7 +622,7 @@ def _put(out, i, g, R, t, k):
 
 
 def _render_split(cfg, split, n, meshes, K, W, H, rng, bar=None, stats=None):
-    from .synthetic import random_rotation
+    from .poses import random_rotation
 
     out = _empty(n, cfg.size)
     O = len(meshes)

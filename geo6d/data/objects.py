@@ -37,14 +37,16 @@ Open3D is imported lazily (only by :func:`load_mesh` and ``Mesh.to_open3d``).
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 
-__all__ = ["Mesh", "PROCEDURAL_OBJECTS", "procedural_object", "load_mesh"]
+__all__ = ["Mesh", "PROCEDURAL_OBJECTS", "procedural_object", "load_mesh", "load_bop_models"]
 
 _UNITS = {"mm": 1e-3, "m": 1.0}
 
@@ -356,3 +358,25 @@ def load_mesh(
     if name is None:
         name = os.path.splitext(os.path.basename(path))[0]
     return Mesh(verts, faces, name, symmetries=sym, vertex_colors=colors, color=color)
+
+
+def load_bop_models(models_dir: str | os.PathLike, object_ids=None):
+    """Meshes (metres) of a BOP models folder, symmetric iff ``models_info.json`` lists
+    ``symmetries_discrete`` or ``symmetries_continuous`` for the object."""
+    models_dir = Path(models_dir)
+    info_path = models_dir / "models_info.json"
+    if not info_path.is_file():
+        raise FileNotFoundError(f"expected {info_path} (a BOP models folder), got no such file")
+    info = json.loads(info_path.read_text())
+    ids = sorted(int(k) for k in info) if object_ids is None else list(object_ids)
+    meshes = []
+    for i in ids:
+        if str(i) not in info:
+            raise ValueError(f"expected object id {i} in {info_path}, got ids {sorted(int(k) for k in info)}")
+        entry = info[str(i)]
+        sym = entry.get("symmetries_discrete")
+        mesh = load_mesh(models_dir / f"obj_{i:06d}.ply", "mm", name=f"obj_{i:06d}", symmetries=sym)
+        if entry.get("symmetries_continuous") and not mesh.symmetric:
+            mesh.symmetric = True  # continuous symmetry: evaluated with ADD-S
+        meshes.append(mesh)
+    return meshes
