@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
@@ -373,3 +373,39 @@ def test_stated_standard_errors_match_a_monte_carlo(seed):
     assert worst[0] == pytest.approx(np.median(se_r), rel=0.15)
     assert worst[1] == pytest.approx(np.median(se_t), rel=0.15)
     assert out == 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(tilt=st.floats(2.0, 60.0), dist=st.floats(0.4, 1.5), half=st.floats(0.03, 0.12),
+       sagitta=st.sampled_from([0.0, 0.05e-3, 0.5e-3, 3e-3]), sigma=st.sampled_from([0.0, 0.5e-3, 1e-3, 2e-3]),
+       f32=st.booleans(), seed=st.integers(0, 2**31 - 1))
+def test_no_confident_wrong_pose_on_planes_and_near_planes(tilt, dist, half, sagitta, sigma, f32, seed):
+    """A perfect network's ΔABC over the noisy depth of a plane or a shallow cap: solve_pose either
+    withholds t (observable False), refuses the crop as degenerate, or is within the bounds it states."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-half, half, (400, 2))
+    a = np.c_[xy, sagitta * (xy**2).sum(1) / half**2]
+    ax = rng.normal(size=3)
+    ax[2] = 0.0
+    R = (Rotation.from_rotvec(np.radians(tilt) * ax / np.linalg.norm(ax))
+         * Rotation.from_euler("z", rng.uniform(0, 2 * np.pi))).as_matrix()
+    t = np.array([rng.normal(0, 0.05), rng.normal(0, 0.05), dist])
+    x = a @ R.T + t
+    d = x[:, 2] + rng.normal(0.0, sigma, len(x))
+    pts = x / x[:, 2:3] * d[:, None]
+    t0 = pts.mean(axis=0)
+    q = a / d[:, None] - ((t0 - t) @ R) / t0[2]
+    dtype = np.float32 if f32 else np.float64
+    try:
+        sol = solve_pose(pts.astype(dtype), t0.astype(dtype), q.astype(dtype))
+    except geo6d.DegenerateConfiguration:
+        return
+    if not sol.observable:
+        assert sol.t is None
+        return
+    err_r = np.linalg.norm(Rotation.from_matrix(np.asarray(sol.R, np.float64) @ R.T).as_rotvec())
+    err_t = np.linalg.norm(np.asarray(sol.t, np.float64) - t)
+    assert err_r <= sol.rotation_bound and err_t <= sol.translation_bound, (err_r, sol.rotation_bound, err_t,
+                                                                            sol.translation_bound)
+    if sagitta == 0.0 and sigma > 0:
+        pytest.fail("a noisy plane was answered")  # R and t are confounded there: never an answer
