@@ -15,6 +15,8 @@ import json
 import sys
 from pathlib import Path
 
+from geo6d import STRATEGIES
+
 __all__ = ["register", "main", "config_from_args"]
 
 _MODEL_FLAGS = {  # flag dest -> ModelConfig field
@@ -40,8 +42,7 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
                    help="drop the t0/(d·d0) channels")
     g.add_argument("--exact-kappa", action="store_true", default=None, help="add the exact κ channel")
     g.add_argument("--rgb", action="store_true", default=None, help="add per-point RGB")
-    g.add_argument("--strategy", choices=("mean", "roi_center_mean_depth", "roi_center_nearest_depth", "median",
-                                          "trimmed_mean"), help="reference-point strategy (geo6d.STRATEGIES)")
+    g.add_argument("--strategy", choices=STRATEGIES, help="reference-point strategy (geo6d.STRATEGIES)")
     g.add_argument("--translation", choices=("offset", "absolute", "auto"))
     g.add_argument("--no-geo-head", dest="geo_head", action="store_false", default=None)
     g.add_argument("--geo-target", choices=("relative", "offset", "absolute"))

@@ -44,13 +44,13 @@ import torch
 
 from .. import _validate as V
 from .._config import DictConfig
+from .head import HOSTS  # noqa: F401 - the one definition, re-exported here (its old home)
 
 __all__ = ["RealDataConfig", "PoseDataset", "InstanceKey", "collate", "instance_input", "REAL_BENCHMARKS",
            "open_reader", "read_image_set"]
 
 #: ``TrainConfig.benchmark`` values that stream real frames through :class:`PoseDataset`.
 REAL_BENCHMARKS = ("bop", "ycbv")
-HOSTS = ("global", "dense")
 
 
 @dataclass
