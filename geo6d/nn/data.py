@@ -44,7 +44,7 @@ import torch
 
 from .. import _validate as V
 from .._config import DictConfig
-from .head import HOSTS  # noqa: F401 - the one definition, re-exported here (its old home)
+from .head import HOSTS  # the one definition of the hosts
 
 __all__ = ["RealDataConfig", "PoseDataset", "InstanceKey", "collate", "instance_input", "REAL_BENCHMARKS",
            "open_reader", "read_image_set"]
