@@ -297,18 +297,25 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
                   Rm if with_pose else None, tv if with_pose else None, "geo6d", "mean")
 
 
+#: Frames of at most this many pixels are scanned whole: finding a box costs more than it saves.
+BOX_MIN_PIXELS = 16384
+
+
 def _mask_box(mask: np.ndarray) -> np.ndarray:
-    """(v0, v1, u0, u1), end exclusive, of the mask's True pixels ((0, 0, 0, 0) when none): the kernels
-    scan this box, not the frame (the same pixels, in the same order)."""
+    """(v0, v1, u0, u1), end exclusive, of the mask's True pixels ((0, 0, 0, 0) when none; the whole
+    frame when it is small): the kernels scan this box, not the frame (the same pixels, in order)."""
     H, W = mask.shape
+    if H * W <= BOX_MIN_PIXELS:
+        return np.array([0, H, 0, W], dtype=np.int64)
     if W % 8 == 0 and mask.flags.c_contiguous and mask.itemsize == 1:  # 8 pixels a word: a quick row scan
-        rows = np.flatnonzero(mask.view(np.uint64).reshape(H, W // 8).any(axis=1))
+        rows = np.bitwise_or.reduce(mask.view(np.uint64).reshape(H, W // 8), axis=1) != 0  # numpy's quickest
     else:
-        rows = np.flatnonzero(mask.any(axis=1))
-    if rows.size == 0:
+        rows = mask.any(axis=1)
+    if not rows.any():
         return np.zeros(4, dtype=np.int64)
-    cols = np.flatnonzero(mask[rows[0]:rows[-1] + 1].any(axis=0))
-    return np.array([rows[0], rows[-1] + 1, cols[0], cols[-1] + 1], dtype=np.int64)
+    v0, v1 = int(rows.argmax()), H - int(rows[::-1].argmax())
+    cols = mask[v0:v1].any(axis=0)
+    return np.array([v0, v1, int(cols.argmax()), W - int(cols[::-1].argmax())], dtype=np.int64)
 
 
 def _too_few(n: int, mask: Any) -> None:

@@ -354,7 +354,11 @@ def test_full_frame_mask_equals_its_crop(dtype):
     mask[150:160, 400:410] = False  # not a rectangle
     box = sample_module._mask_box(mask)
     np.testing.assert_array_equal(box, [150, 230, 400, 470])
-    np.testing.assert_array_equal(sample_module._mask_box(np.zeros((4, 5), bool)), [0, 0, 0, 0])
+    np.testing.assert_array_equal(sample_module._mask_box(np.zeros((480, 640), bool)), [0, 0, 0, 0])
+    np.testing.assert_array_equal(sample_module._mask_box(np.zeros((4, 5), bool)), [0, 4, 0, 5])  # small: whole
+    odd = np.zeros((300, 201), bool)  # a width the word scan cannot take
+    odd[7, 200] = odd[299, 3] = True
+    np.testing.assert_array_equal(sample_module._mask_box(odd), [7, 300, 3, 201])
     full = geo6d.sample(depth, LINEMOD_K, mask)
     pts, pix = backproject(depth, LINEMOD_K, mask)
     np.testing.assert_array_equal(full.points, pts)
