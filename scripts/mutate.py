@@ -50,6 +50,9 @@ TARGETS = {
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.
 #: Keyed by the source text, not the line number, so that edits elsewhere do not orphan them.
 EQUIVALENT = {
+    ("geo6d/robust.py", "best = cands[0]", "0", "1"):
+        "the refinement loop keeps the smallest median over the refined candidates, cands[0]'s among them "
+        "(never worse than its own, the least): only an exact tie of two medians could end elsewhere",
     ("geo6d/metrics/bop19.py", "Km = np.zeros((1, 3, 3))  # unused without projection", "1", "2"):
         "the placeholder camera of MSSD is never read (MSSD does not project); any shape works",
     ("geo6d/data/bop_results.py", "if -12 <= d.adjusted() <= 20:", "20", "21"):
@@ -176,6 +179,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "mutation.json"))
     ap.add_argument("--timeout", type=int, default=600)
     ap.add_argument("--render", metavar="MD", help="write the report from --out (no run)")
+    ap.add_argument("--retest", action="store_true", help="run the survivors of --out again (after new tests)")
     a = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     from geo6d._io import atomic_write_text
@@ -185,6 +189,8 @@ def main(argv=None) -> int:
     if a.render:
         atomic_write_text(a.render, render(doc))
         return 0
+    if a.retest:
+        doc["mutants"] = {k: v for k, v in doc["mutants"].items() if v["status"] != "survived"}
     scratch = _scratch()
     try:
         for module in a.only or list(TARGETS):

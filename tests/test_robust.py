@@ -136,6 +136,11 @@ def test_noise_correction_shrinks_the_bias(q_clean):
     assert worst_factor > (5.0 if q_clean else 4.0), worst_factor
 
 
+def test_kappa_variance_of_one_point_by_hand():
+    # σ²/d⁴ for a single point (a crop of one pixel is a valid input to the noise model)
+    np.testing.assert_allclose(kappa_variance(np.array([[0.1, 0.0, 0.5]]), 0.002), [0.002**2 / 0.5**4], rtol=1e-15)
+
+
 def test_noise_larger_than_depth_spread_gives_no_translation():
     # a fronto-parallel-ish patch: depth spread ~1 mm, noise 5 mm → S' < MIN_RELIABILITY·S
     rng = np.random.default_rng(2)
@@ -309,3 +314,29 @@ def test_outlier_free_crops_are_supported(dtype, scene):
     tol = 1e-6 if dtype == np.float64 else 5e-2
     assert np.linalg.norm(rob.t.astype(np.float64) - t) < tol * np.linalg.norm(t)
     assert rob.supported and rob.converged
+
+
+def test_withheld_answer_reports_diagnostics_of_the_pose_it_reports():
+    """A noisy plane with outliers: the gate withholds t, and inliers / inlier_fraction / scale then
+    describe the reported pose (R alone): r_i = ‖R q_i − u_i‖ written out here, the scale its MAD,
+    inliers r ≤ INLIER_THRESHOLD · scale."""
+    from geo6d.robust import INLIER_THRESHOLD
+
+    rng = np.random.default_rng(4)
+    a = np.c_[rng.uniform(-0.06, 0.06, (400, 2)), np.zeros(400)]
+    R = Rotation.from_rotvec([0.4, -0.2, 0.3]).as_matrix()
+    t = np.array([0.02, -0.01, 0.8])
+    x = a @ R.T + t
+    d = x[:, 2] + rng.normal(0.0, 1e-3, len(x))
+    d[:60] *= rng.uniform(0.8, 1.2, 60)  # outliers along their rays
+    obs = x / x[:, 2:3] * d[:, None]
+    t0 = geo6d.reference_point(obs)
+    q = a / d[:, None] - ((t0 - t) @ R) / t0[2]
+    rob = solve_pose_robust(obs, t0, q, n_starts=10)
+    assert rob.t is None and not rob.observable and not rob.supported
+    assert solve_pose_robust(obs, t0, q, n_starts=10, gate=False).t is not None  # withheld by the gate
+    u = np.c_[obs[:, 0] / obs[:, 2] - t0[0] / t0[2], obs[:, 1] / obs[:, 2] - t0[1] / t0[2], np.zeros(len(obs))]
+    r = np.linalg.norm(q @ np.asarray(rob.R).T - u, axis=1)
+    assert rob.scale == pytest.approx(1.4826 * np.median(r), rel=1e-3)
+    np.testing.assert_array_equal(rob.inliers, r <= INLIER_THRESHOLD * rob.scale)
+    assert rob.inlier_fraction == pytest.approx(rob.inliers.mean())
