@@ -81,6 +81,11 @@ def test_bad_arguments(bop):
         PoseDataset(bop, n_points=0)
     with pytest.raises(TypeError, match="expected an integer for 'grid_side'"):
         PoseDataset(bop, grid_side=8.5)
+    # the boundaries themselves: a 4×4 grid and a margin of exactly 1 are the smallest allowed
+    with pytest.raises(ValueError, match="expected 'grid_side' ≥ 4, got 3"):
+        PoseDataset(bop, "dense", grid_side=3)
+    small = PoseDataset(bop, "dense", grid_side=4, margin=1)
+    assert small[0]["points"].shape == (16, 3)
     with pytest.raises(TypeError, match="expected 'reader' as a BopDataset"):
         PoseDataset("lmo")
     ds = PoseDataset(bop)
