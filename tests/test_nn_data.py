@@ -84,6 +84,8 @@ def test_bad_arguments(bop):
     # the boundaries themselves: a 4×4 grid and a margin of exactly 1 are the smallest allowed
     with pytest.raises(ValueError, match="expected 'grid_side' ≥ 4, got 3"):
         PoseDataset(bop, "dense", grid_side=3)
+    assert len(PoseDataset(bop, visib_fract_min=1)) == 0 and len(PoseDataset(bop, visib_fract_min=0)) == len(
+        PoseDataset(bop, visib_fract_min=0.0))  # both ends of [0, 1] are allowed
     small = PoseDataset(bop, "dense", grid_side=4, margin=1)
     assert small[0]["points"].shape == (16, 3)
     with pytest.raises(TypeError, match="expected 'reader' as a BopDataset"):
