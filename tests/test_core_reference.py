@@ -60,3 +60,25 @@ def test_reference_errors():
     with pytest.raises(ValueError, match=r"'trim' in \[0, 0.5\)"):
         reference_point(CROP, "trimmed_mean", trim=0.5)
     assert len(STRATEGIES) == 5
+
+
+def test_mean_is_the_documented_block_sum_of_2048_rows():
+    """The mean's summation order is part of its definition (docs: blocks of 2048 rows, each summed in
+    order in float64, block sums added in order): written out here with the literal 2048, not read
+    back from the module, and shown to differ from another block size on the same data."""
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(-3, 3, (5 * 2048 + 37, 3))
+    pts[:, 2] = rng.uniform(0.5, 1.5, len(pts))  # positive depth
+
+    def blockwise(block):
+        total = np.zeros(3)
+        for lo in range(0, len(pts), block):
+            s = np.zeros(3)
+            for p in pts[lo:lo + block]:
+                s += p
+            total += s
+        return total / len(pts)
+
+    want = blockwise(2048)
+    np.testing.assert_array_equal(reference_point(pts), want)
+    assert not np.array_equal(blockwise(2049), want)  # the block size is visible in the bits
