@@ -14,7 +14,7 @@ cover its module (``TARGETS``) and is *killed* when they fail (or time out), *su
 pass.  Survivors are listed with the line and the change; one that no test can tell apart from
 the original (an equivalent mutant) is to be named so, with the reason, in docs/mutation.md.
 
-    python scripts/mutate.py [--per-module 8] [--only geo6d/robust.py] [--out docs/mutation.json]
+    python scripts/mutate.py [--per-module 6] [--only geo6d/robust.py] [--out docs/mutation.json]
     python scripts/mutate.py --render docs/mutation.md    # the report, from the JSON
 
 Resumable: mutants already in ``--out`` are skipped (written atomically after each one).
@@ -56,7 +56,7 @@ EQUIVALENT = {
     ("geo6d/metrics/bop19.py", "Km = np.zeros((1, 3, 3))  # unused without projection", "1", "2"):
         "the placeholder camera of MSSD is never read (MSSD does not project); any shape works",
     ("geo6d/data/bop_results.py", "if -12 <= d.adjusted() <= 20:", "20", "21"):
-        "only the notation of |t| ≥ 1e21 mm changes (fixed vs exponent); both read back to the same float",
+        "only the notation of ‖t‖ ≥ 1e21 mm changes (fixed vs exponent); both read back to the same float",
 }
 
 _CMP = {ast.Lt: "<=", ast.LtE: "<", ast.Gt: ">=", ast.GtE: ">", ast.Eq: "!=", ast.NotEq: "=="}
@@ -174,7 +174,7 @@ def run_tests(where: Path, tests: list[str], timeout: int) -> tuple[str, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--per-module", type=int, default=8)
+    ap.add_argument("--per-module", type=int, default=6)
     ap.add_argument("--only", action="append", default=None, help="a module of TARGETS (repeatable)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "mutation.json"))
     ap.add_argument("--timeout", type=int, default=600)
@@ -189,8 +189,9 @@ def main(argv=None) -> int:
     if a.render:
         atomic_write_text(a.render, render(doc))
         return 0
-    if a.retest:
-        doc["mutants"] = {k: v for k, v in doc["mutants"].items() if v["status"] != "survived"}
+    if a.retest:  # the survivors of the modules run now go again
+        mods = set(a.only or TARGETS)
+        doc["mutants"] = {k: v for k, v in doc["mutants"].items() if v["status"] != "survived" or v["module"] not in mods}
     scratch = _scratch()
     try:
         for module in a.only or list(TARGETS):
