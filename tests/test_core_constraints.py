@@ -375,7 +375,7 @@ def test_stated_standard_errors_match_a_monte_carlo(seed):
     assert out == 0
 
 
-@settings(max_examples=60, deadline=None)
+@settings(deadline=None)  # examples: the profile of conftest.py (GEO6D_HYPOTHESIS_EXAMPLES)
 @given(tilt=st.floats(2.0, 60.0), dist=st.floats(0.4, 1.5), half=st.floats(0.03, 0.12),
        sagitta=st.sampled_from([0.0, 0.05e-3, 0.5e-3, 3e-3]), sigma=st.sampled_from([0.0, 0.5e-3, 1e-3, 2e-3]),
        f32=st.booleans(), seed=st.integers(0, 2**31 - 1))
