@@ -55,6 +55,8 @@ EQUIVALENT = {
         "(never worse than its own, the least): only an exact tie of two medians could end elsewhere",
     ("geo6d/metrics/bop19.py", "Km = np.zeros((1, 3, 3))  # unused without projection", "1", "2"):
         "the placeholder camera of MSSD is never read (MSSD does not project); any shape works",
+    ("geo6d/data/bop_results.py", 'return "-0.0" if math.copysign(1.0, x) < 0 else "0.0"', "<", "<="):
+        "copysign(1.0, x) is ±1, never 0",
     ("geo6d/data/bop_results.py", "if -12 <= d.adjusted() <= 20:", "20", "21"):
         "only the notation of ‖t‖ ≥ 1e21 mm changes (fixed vs exponent); both read back to the same float",
 }

@@ -387,3 +387,16 @@ def test_error_messages():
         B.mspd_thresholds(640.5)
     with pytest.raises(ValueError, match=r"expected 'recall_mspd' in \[0, 1\]"):
         B.average_recall(0.1, 0.2, 1.5)
+
+
+def test_vsd_takes_one_tau_and_mspd_names_a_bad_camera():
+    # boundaries of the validation: a single misalignment tolerance is a valid (T,) = (1,) input;
+    # a (3, 4) camera matrix is refused by name
+    d = np.zeros((8, 8))
+    d[2:6, 2:6] = 0.8
+    e = B.vsd(d, d, d, 0.1, taus=[0.05])
+    assert np.shape(e) == (1,) and float(np.asarray(e)[0]) == 0.0
+    R, t = np.eye(3), np.array([0.0, 0.0, 0.8])
+    pts = np.random.default_rng(0).normal(size=(20, 3)) * 0.02
+    with pytest.raises(ValueError, match=r"expected 'K' of shape \(3, 3\) or \(B, 3, 3\)"):
+        B.mspd(R, t, R, t, pts, np.eye(4)[None], np.zeros((3, 4)))

@@ -340,3 +340,26 @@ def test_withheld_answer_reports_diagnostics_of_the_pose_it_reports():
     assert rob.scale == pytest.approx(1.4826 * np.median(r), rel=1e-3)
     np.testing.assert_array_equal(rob.inliers, r <= INLIER_THRESHOLD * rob.scale)
     assert rob.inlier_fraction == pytest.approx(rob.inliers.mean())
+
+
+@pytest.mark.parametrize("loss", LOSSES)
+def test_tuning_constants_give_95_percent_gaussian_efficiency(loss):
+    """The constants' definition (Huber 1964; Holland & Welsch 1977): the M-estimator of location with
+    ψ(z) = z·w(z) has asymptotic efficiency (E ψ')² / E ψ² = 0.95 at the standard normal.  Integrated
+    here with scipy over ψ from loss_weights, not read back from TUNING."""
+    from scipy import integrate, stats
+
+    def psi(z):
+        return z * loss_weights(np.atleast_1d(z), loss)[0]
+
+    h = 1e-6
+    dpsi = lambda z: (psi(z + h) - psi(z - h)) / (2 * h)  # noqa: E731
+    pts = [-TUNING[loss], TUNING[loss]]  # the kinks of Huber's and Tukey's ψ
+    e1 = integrate.quad(lambda z: dpsi(z) * stats.norm.pdf(z), -12, 12, points=pts, limit=200)[0]
+    e2 = integrate.quad(lambda z: psi(z) ** 2 * stats.norm.pdf(z), -12, 12, points=pts, limit=200)[0]
+    assert e1 * e1 / e2 == pytest.approx(0.95, abs=1.5e-3)
+
+
+def test_kappa_variance_refuses_zero_depth():
+    with pytest.raises(ValueError, match="expected positive depth d in 'points', got 1 points with d <= 0"):
+        kappa_variance(np.array([[0.0, 0.0, 0.5], [0.1, 0.0, 0.0]]), 0.001)

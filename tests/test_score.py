@@ -37,6 +37,8 @@ def test_read_targets(tmp_path):
     p.write_text(json.dumps([{"im_id": 3, "inst_count": 1, "obj_id": 5, "scene_id": 2},
                              {"scene_id": 2, "im_id": 8, "obj_id": 1, "inst_count": 2}]))
     assert read_targets(p) == [Target(2, 3, 5, 1), Target(2, 8, 1, 2)]
+    p.write_text(json.dumps([{"scene_id": 0, "im_id": 0, "obj_id": 0, "inst_count": 1}]))  # ids may be 0
+    assert read_targets(p) == [Target(0, 0, 0, 1)]
     p.write_text(json.dumps({"scene_id": 2}))
     with pytest.raises(DataFileError, match="expected a JSON list of targets"):
         read_targets(p)
