@@ -50,6 +50,9 @@ TARGETS = {
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.
 #: Keyed by the source text, not the line number, so that edits elsewhere do not orphan them.
 EQUIVALENT = {
+    ("geo6d/robust.py", "if n_starts > 0 and len(idx) > subset_size:", ">", ">="):
+        "with exactly subset_size points every random subset is the whole set: the LMedS start is the "
+        "least-squares fit it would replace",
     ("geo6d/robust.py", "best = cands[0]", "0", "1"):
         "the refinement loop keeps the smallest median over the refined candidates, cands[0]'s among them "
         "(never worse than its own, the least): only an exact tie of two medians could end elsewhere",

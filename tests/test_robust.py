@@ -363,3 +363,15 @@ def test_tuning_constants_give_95_percent_gaussian_efficiency(loss):
 def test_kappa_variance_refuses_zero_depth():
     with pytest.raises(ValueError, match="expected positive depth d in 'points', got 1 points with d <= 0"):
         kappa_variance(np.array([[0.0, 0.0, 0.5], [0.1, 0.0, 0.0]]), 0.001)
+
+
+def test_documented_defaults_are_the_signature():
+    """The docstring's promises about defaults (reproducible subsets: rng 0) hold for the signature."""
+    import inspect
+
+    sig = inspect.signature(solve_pose_robust).parameters
+    assert "default 0: reproducible" in solve_pose_robust.__doc__ and sig["rng"].default == 0
+    obs, t0, dabc, *_ = outlier_problem(5, 0.3)
+    a, b = solve_pose_robust(obs, t0, dabc), solve_pose_robust(obs, t0, dabc, rng=0)
+    np.testing.assert_array_equal(a.R, b.R)
+    np.testing.assert_array_equal(a.weights, b.weights)
