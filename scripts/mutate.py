@@ -50,6 +50,12 @@ TARGETS = {
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.
 #: Keyed by the source text, not the line number, so that edits elsewhere do not orphan them.
 EQUIVALENT = {
+    ("geo6d/sample.py", "return n - start", "-", "+"):
+        "every caller that reads the count passes start = 0 (the parallel kernel takes its counts from its "
+        "own first pass and ignores this one)",
+    ("geo6d/nn/data.py", "self.R, self.t = np.asarray(self.R, np.float64).reshape(-1, 3, 3), np.asarray(self.t, "
+     "np.float64).reshape(-1, 3)", "1", "2"):
+        "numpy's reshape takes any negative size as the unknown one: reshape(-2, 3, 3) is reshape(-1, 3, 3)",
     ("geo6d/robust.py", "if n_starts > 0 and len(idx) > subset_size:", ">", ">="):
         "with exactly subset_size points every random subset is the whole set: the LMedS start is the "
         "least-squares fit it would replace",

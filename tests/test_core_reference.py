@@ -82,3 +82,14 @@ def test_mean_is_the_documented_block_sum_of_2048_rows():
     want = blockwise(2048)
     np.testing.assert_array_equal(reference_point(pts), want)
     assert not np.array_equal(blockwise(2049), want)  # the block size is visible in the bits
+
+
+@pytest.mark.parametrize("strategy", ["roi_center_mean_depth", "roi_center_nearest_depth"])
+def test_roi_center_hand_worked(strategy):
+    # the ROI's centre (200, 150) px, off the principal point (320, 240), at fx = 500, fy = 400:
+    # x0 = (200 − 320)·d0/500, y0 = (150 − 240)·d0/400, d0 the mean (or nearest) depth
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 400.0, 240.0], [0.0, 0.0, 1.0]])
+    pts = np.array([[0.0, 0.0, 0.8], [0.1, 0.0, 1.0], [0.0, 0.1, 1.2]])
+    d0 = 1.0 if strategy == "roi_center_mean_depth" else 0.8
+    np.testing.assert_allclose(reference_point(pts, strategy, roi=(100, 50, 300, 250), K=K),
+                               [-120 * d0 / 500, -90 * d0 / 400, d0], rtol=1e-15)

@@ -396,6 +396,8 @@ def test_vsd_takes_one_tau_and_mspd_names_a_bad_camera():
     d[2:6, 2:6] = 0.8
     e = B.vsd(d, d, d, 0.1, taus=[0.05])
     assert np.shape(e) == (1,) and float(np.asarray(e)[0]) == 0.0
+    with pytest.raises(ValueError, match="expected finite positive 'taus'"):
+        B.vsd(d, d, d, 0.1, taus=[0.0])  # a tolerance of exactly 0 is refused
     R, t = np.eye(3), np.array([0.0, 0.0, 0.8])
     pts = np.random.default_rng(0).normal(size=(20, 3)) * 0.02
     with pytest.raises(ValueError, match=r"expected 'K' of shape \(3, 3\) or \(B, 3, 3\)"):
