@@ -329,3 +329,17 @@ def test_cli_bad_input_is_one_line_and_exit_2(bad, tmp_path, capsys):
     assert main(["score", *args, "--no-vsd"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ")
+
+
+def test_vsd_window_of_a_pose_beside_the_image_is_empty():
+    """_window's boxes are end-exclusive: projections left of the image, u ∈ [-10, -2.5] px, give
+    x0 = max(0, ⌊-10⌋ - 1) = 0 and x1 = ⌈-2.5⌉ + 2 = 0: no pixel, so no window (VSD error 1)."""
+    from geo6d.data.scoring import _window
+
+    K = np.array([[100.0, 0.0, 0.0], [0.0, 100.0, 0.0], [0.0, 0.0, 1.0]])
+    z = 1.0
+    pts = np.array([[-0.1, 0.1, z], [-0.025, 0.2, z]])
+    assert _window(pts, [(np.eye(3), np.zeros(3))], K, 64, 64) is None
+    assert _window(pts[:, [1, 0, 2]], [(np.eye(3), np.zeros(3))], K, 64, 64) is None  # above it, alike
+    # one pixel to the right (u ∈ [-9, -1.5]): x1 = ⌈-1.5⌉ + 2 = 1, one column; v ∈ [10, 20]: rows 9 … 21
+    assert _window(pts + [0.01, 0.0, 0.0], [(np.eye(3), np.zeros(3))], K, 64, 64) == (0, 9, 1, 22)
