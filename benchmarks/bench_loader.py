@@ -18,7 +18,7 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lmo"
 FRAME = DATA / "test" / "000002"
 
 
-def _plain_items(K, gts, scale):
+def _plain_items(K, scale):
     from PIL import Image
 
     import geo6d
@@ -52,7 +52,7 @@ def run(quick: bool = False) -> dict:
     ds = PoseDataset(bop, "dense", images=[3], scenes=[2])
     n = len(ds)
     gts = [dict(i=k.gt_index, R=ds.R[j], t=ds.t[j]) for j, k in enumerate(ds.keys)]
-    item = _plain_items(K, gts, scale * 1e-3)
+    item = _plain_items(K, scale * 1e-3)
     for g in gts:  # warm: compile, models
         item(g)
     for i in range(n):

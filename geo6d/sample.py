@@ -156,7 +156,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
 
 @jit_parallel
 def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one,
-                               box, chunks):
+                               chunks):
     # The same pipeline with its passes split into ``chunks`` bands (one per thread):
     # (1) count the valid pixels of each band of image rows, (2) back-project each band
     # straight into its final rows, summing the mean's blocks, (3) features and targets
@@ -288,7 +288,8 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
             dtype.type(1))
     chunks = min(threads, depth.shape[0]) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() \
         else 1
-    n, t0 = _fused_geo6d_mean_parallel(*args, box, chunks) if chunks > 1 else _fused_geo6d_mean(*args, box)
+    # the split path scans whole rows in bands (its crops are large: ≥ PARALLEL_MIN_PIXELS mask pixels)
+    n, t0 = _fused_geo6d_mean_parallel(*args, chunks) if chunks > 1 else _fused_geo6d_mean(*args, box)
     if n < MIN_POINTS:
         _too_few(n, mask)
     check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here

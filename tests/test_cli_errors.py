@@ -86,10 +86,12 @@ def test_directories_and_output_paths_are_named_before_any_work(capsys, tmp_path
                     "expected --out as a file to write")
     _one_error_line(capsys, ["show", "--bop-root", str(tmp_path), "--scene", "1", "--image", "1",
                              "--out", str(tmp_path / "runs")], "expected --out as a file to write")
-    if pytest.importorskip("torch"):
-        _one_error_line(capsys, ["eval", str(tmp_path / "runs")], "expected a checkpoint file, got a directory")
-        _one_error_line(capsys, ["eval", str(csv), "--out", str(tmp_path / "runs")],
-                        "expected --out as a file to write")
+    try:
+        import torch  # noqa: F401 - eval needs it
+    except ImportError:
+        return
+    _one_error_line(capsys, ["eval", str(tmp_path / "runs")], "expected a checkpoint file, got a directory")
+    _one_error_line(capsys, ["eval", str(csv), "--out", str(tmp_path / "runs")], "expected --out as a file to write")
 
 
 def test_eval_missing_and_foreign_checkpoint(capsys, tmp_path):

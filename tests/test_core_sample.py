@@ -172,7 +172,7 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
 
     box = sample_module._mask_box(mask)
     ser = run(sample_module._fused_geo6d_mean, box)
-    par = run(sample_module._fused_geo6d_mean_parallel, box, chunks)
+    par = run(sample_module._fused_geo6d_mean_parallel, chunks)
     whole = run(sample_module._fused_geo6d_mean, np.array([0, mask.shape[0], 0, mask.shape[1]]))
     for a, b in zip(ser, whole):  # the box is only where to look: scanning the frame gives the same bits
         np.testing.assert_array_equal(a, b)

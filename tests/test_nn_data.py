@@ -346,31 +346,37 @@ def test_a_config_carries_the_selection():
         PoseDataset(cfg, obj_ids=[1])
 
 
+def _count_depth_reads(monkeypatch, module) -> dict:
+    """Count the calls of ``module.read_depth`` (a frame's decode) from now on: ``{"n": count}``."""
+    calls = {"n": 0}
+    read_depth = module.read_depth
+
+    def counting(*args, **kwargs):
+        calls["n"] += 1
+        return read_depth(*args, **kwargs)
+
+    monkeypatch.setattr(module, "read_depth", counting)
+    return calls
+
+
 @pytest.mark.parametrize("host", ["global", "dense"])
 def test_a_frame_is_decoded_once_for_its_instances(bop, host, monkeypatch):
     """The items of one frame cost one decode of its depth (and one build of each instance) while
     the frame stays in the LRU; the items are the same bits as without the cache, in any order."""
     import geo6d.data.bop as bop_mod
 
-    calls = {"depth": 0}
-    read_depth = bop_mod.read_depth
-
-    def counting(*args, **kwargs):
-        calls["depth"] += 1
-        return read_depth(*args, **kwargs)
-
-    monkeypatch.setattr(bop_mod, "read_depth", counting)
+    calls = _count_depth_reads(monkeypatch, bop_mod)
     plain = PoseDataset(bop, host, frame_cache=0)
     cached = PoseDataset(bop, host)
     n = len(cached)
     assert n >= 7 and len({k.frame for k in cached.keys}) == 1
     order = list(np.random.default_rng(0).permutation(n)) + [0, n - 1]
-    calls["depth"] = 0
+    calls["n"] = 0
     got = [cached[int(i)] for i in order]
-    assert calls["depth"] == 1  # one frame: one decode for every item, in a shuffled order
-    calls["depth"] = 0
+    assert calls["n"] == 1  # one frame: one decode for every item, in a shuffled order
+    calls["n"] = 0
     want = [plain[int(i)] for i in order]
-    assert calls["depth"] == len(order)  # without the cache every item decodes its frame
+    assert calls["n"] == len(order)  # without the cache every item decodes its frame
     for a, b in zip(got, want):
         assert a.keys() == b.keys()
         for k in a:
@@ -390,14 +396,7 @@ def test_frame_cache_holds_at_most_its_size(monkeypatch, size, decodes):
         pytest.skip("YCB-Video frames absent")
     import geo6d.data.ycbv as ycbv_mod
 
-    calls = {"n": 0}
-    read_depth = ycbv_mod.read_depth
-
-    def counting(*args, **kwargs):
-        calls["n"] += 1
-        return read_depth(*args, **kwargs)
-
-    monkeypatch.setattr(ycbv_mod, "read_depth", counting)
+    calls = _count_depth_reads(monkeypatch, ycbv_mod)
     ds = PoseDataset(YcbvDataset(YCBV), frames=["data/0000/000001", "data_syn/000000"], n_points=32,
                      frame_cache=size)
     first = [i for i, k in enumerate(ds.keys) if k.frame == "data/0000/000001"]
