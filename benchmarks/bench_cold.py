@@ -4,7 +4,8 @@ Each process runs the README's core snippet (``geo6d.sample`` on a 640×480 fram
 ``geo6d.solve_pose``) and times ``import geo6d``, the first ``sample`` and the first
 ``solve_pose`` (both compile or load their kernels there) and the same calls once more.  The
 empty-cache processes each get a new cache folder; the warm ones share a folder filled by one
-process before them.  Medians and ranges over the processes (issue 19's goals: import ≤ 0.5 s,
+process before them.  ``kernels`` lists what the snippet compiled (kernel → specialisations;
+issue 19: only what a call uses, no parallel variant before it runs).  Medians and ranges over the processes (issue 19's goals: import ≤ 0.5 s,
 the first ``sample`` ≤ 3 s with an empty cache).
 """
 from __future__ import annotations
@@ -35,8 +36,9 @@ geo6d.sample(depth, K, mask, R, t)
 d = time.perf_counter()
 geo6d.solve_pose(s.points, s.t0, s.targets)
 e = time.perf_counter()
+from geo6d._numba import compiled_kernels
 print(json.dumps(dict(import_s=t1 - t0, first_sample_s=b - a, first_solve_s=c - b, later_sample_s=d - c,
-                      later_solve_s=e - d)))
+                      later_solve_s=e - d, kernels=compiled_kernels())))
 """
 
 KEYS = ("import_s", "first_sample_s", "first_solve_s", "later_sample_s", "later_solve_s")
@@ -66,7 +68,8 @@ def run(quick: bool = False) -> dict:
             with tempfile.TemporaryDirectory() as fresh:
                 empty.append(_child(fresh))
             warm.append(_child(shared))
-    return {"processes": n, "empty_cache": _stats(empty), "warm_cache": _stats(warm)}
+    # what the snippet compiled: the same in every process (kernel → specialisations)
+    return {"processes": n, "empty_cache": _stats(empty), "warm_cache": _stats(warm), "kernels": empty[0]["kernels"]}
 
 
 if __name__ == "__main__":

@@ -193,6 +193,12 @@ def _cold(r: dict, lines: list[str], targets: list[str]) -> None:
         lines.append(f"| {label} | " + " | ".join(cell(v[k]) for k in ("import_s", "first_sample_s", "first_solve_s",
                                                                         "later_sample_s", "later_solve_s")) + " |")
     lines.append("")
+    if "kernels" in r:
+        k = r["kernels"]
+        par = sorted(n for n in k if n.endswith("[parallel]"))
+        lines += [f"The snippet compiles {len(k)} kernels, {sum(k.values())} specialisations in all "
+                  f"({', '.join(f'`{n.rsplit(chr(46), 1)[-1]}`' for n in sorted(k))}); "
+                  f"{len(par)} parallel variants.", ""]
     imp = r["empty_cache"]["import_s"]["max"]
     first = r["empty_cache"]["first_sample_s"]["max"]
     targets.append(f"| `import geo6d`, empty numba cache (worst process) | ≤ 0.5 s | {imp:.2f} s | {_verdict(imp <= 0.5)} |")

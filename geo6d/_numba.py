@@ -56,7 +56,7 @@ import warnings
 import numba
 
 __all__ = ["jit", "jit_parallel", "ParallelKernel", "prange", "NUMBA_VERSION", "threads",
-           "parallel_allowed"]
+           "parallel_allowed", "compiled_kernels"]
 
 NUMBA_VERSION: str = numba.__version__
 prange = numba.prange
@@ -206,3 +206,32 @@ def parallel_allowed() -> bool:
     ``NUMBA_NUM_THREADS``, :func:`threads`).
     """
     return os.getpid() == _IMPORT_PID
+
+
+def compiled_kernels() -> dict[str, int]:
+    """The kernels of the imported geo6d modules that this process has compiled or loaded from the cache.
+
+    ``{"module.function": number of specialisations}``; a :class:`ParallelKernel` appears as
+    ``"module.function[parallel]"`` and ``"module.function[serial]"``, each only once that
+    variant has run.  For auditing what a call costs on first use (``benchmarks.bench_cold``,
+    ``tests/test_numba_cache.py``): a call should compile only the kernels it uses, once per dtype.
+    """
+    import sys
+
+    from numba.core.registry import CPUDispatcher
+
+    out: dict[str, int] = {}
+    for name, mod in list(sys.modules.items()):
+        if not (name == "geo6d" or name.startswith("geo6d.")) or mod is None:
+            continue
+        for obj in list(vars(mod).values()):
+            if isinstance(obj, ParallelKernel):
+                pairs = ((obj.parallel, "[parallel]"), (obj.serial, "[serial]"))
+            elif isinstance(obj, CPUDispatcher):
+                pairs = ((obj, ""),)
+            else:
+                continue
+            for disp, tag in pairs:
+                if disp.signatures and disp.py_func.__module__ == name:  # re-exports counted once, at home
+                    out[f"{name}.{obj.py_func.__name__}{tag}"] = len(disp.signatures)
+    return out

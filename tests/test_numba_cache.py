@@ -78,3 +78,57 @@ def test_import_with_a_writable_numba_cache_dir_does_not_warn(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "numba cannot write its cache" not in proc.stderr
     assert list((tmp_path / "numba-cache").rglob("*.nbi"))
+
+
+# --------------------------------------------------------------------------- what a first call compiles
+
+FIRST_CALLS = """
+import json
+import numpy as np
+import geo6d
+from geo6d._numba import compiled_kernels
+seen = {"import": compiled_kernels()}
+K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+depth = np.zeros((480, 640))
+depth[200:280, 280:360] = np.linspace(0.78, 0.82, 80)[:, None]
+mask = depth > 0
+R, t = np.eye(3), np.array([0.0, 0.0, 0.8])
+s = geo6d.sample(depth, K, mask, R, t)
+seen["sample"] = compiled_kernels()
+geo6d.solve_pose(s.points, s.t0, s.targets)
+seen["solve"] = compiled_kernels()
+geo6d.sample(*(a.astype(np.float32) for a in (depth, K)), mask, R.astype(np.float32), t.astype(np.float32))
+seen["float32"] = compiled_kernels()
+big = np.zeros((480, 640)); big[40:440, 40:600] = 0.8   # above PARALLEL_MIN_PIXELS
+geo6d.sample(big, K, big > 0, R, t, threads=2)
+seen["threads"] = compiled_kernels()
+print(json.dumps(seen))
+"""
+
+
+def test_a_call_compiles_only_the_kernels_it_uses():
+    """Issue 19: nothing compiles at import, a call compiles its own kernels once per dtype, and a
+    parallel variant only when a parallel call runs (counted from numba's dispatchers in a fresh process;
+    the kernels may come from the cache, which registers the same signatures)."""
+    import json
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
+    r = subprocess.run([sys.executable, "-c", FIRST_CALLS], env=env, capture_output=True, text=True, timeout=600,
+                       check=True)
+    seen = json.loads(r.stdout.strip().splitlines()[-1])
+    assert seen["import"] == {}
+    fused = "geo6d.sample._fused_geo6d_mean"
+    first = seen["sample"]
+    assert first.get(fused) == 1 and set(first.values()) == {1}   # one specialisation each
+    assert not any(k.endswith("[parallel]") for k in first)
+    assert {k.rsplit(".", 1)[0] for k in first} <= {"geo6d.sample", "geo6d._validate", "geo6d._kernels"}
+    # solve_pose adds the solver's kernels and recompiles none of sample's
+    added = {k: v for k, v in seen["solve"].items() if k not in first}
+    assert added and all(k.startswith("geo6d.constraints.") for k in added)
+    assert all(seen["solve"][k] == v for k, v in first.items())
+    # float32 input: a second specialisation of the same kernel, nothing else new
+    assert seen["float32"][fused] == 2
+    assert not any(k.endswith("[parallel]") for k in seen["float32"])
+    # only a split call compiles a parallel variant
+    par = [k for k in seen["threads"] if k.endswith("[parallel]")]
+    assert par and all(k.startswith("geo6d.sample.") for k in par)
