@@ -276,6 +276,24 @@ def test_gt_is_scored_as_stored_by_default(lmo):
     assert driller.mssd > 1e-4  # 0.1 mm and more: the stored matrix is that far off a rotation
 
 
+@needs_lmo
+def test_tied_scores_keep_the_file_order(lmo):
+    """bop_toolkit keeps the inst_count best-scored estimates with Python's stable sort: among equal
+    scores the row that comes first in the file is used.  One ape target, two rows of score 0.7."""
+    ds, gts = lmo
+    from geo6d.data.bop import Result
+
+    g = gts[1]
+    exact = Result(2, 3, 1, 0.7, g.R_stored, g.t)
+    far = Result(2, 3, 1, 0.7, g.R_stored, g.t + [0.0, 0.0, 0.2])
+    lower = Result(2, 3, 1, 0.2, g.R_stored, g.t)
+    target = [Target(2, 3, 1, 1)]
+    for rows, used, mssd in (([exact, far], 0, 0.0), ([far, exact], 0, 0.2), ([lower, far, exact], 1, 0.2)):
+        res = score_results(rows, ds, targets=target, vsd=False)
+        assert res.targets[0].est_index == used and res.targets[0].mssd == pytest.approx(mssd, abs=1e-12)
+        assert res.recall_mssd == (1.0 if mssd == 0.0 else 0.0) and res.n_considered == 1
+
+
 # --------------------------------------------------------------------------- CLI
 
 
