@@ -280,8 +280,7 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
         tv = V.vector3(t, "t", dtype)
     else:
         Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
-    box = _mask_box(mask)
-    n_max = int(np.count_nonzero(mask[box[0]:box[1], box[2]:box[3]]))
+    box, n_max = _mask_box_count(mask)
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _outputs(n_max, len(names), dtype, with_pose, workspace)
     args = (depth, mask, dtype.type(scale), cam, Rm, tv, with_pose, points, pixels, inputs, targets,
@@ -301,17 +300,103 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
 #: Frames of at most this many pixels are scanned whole: finding a box costs more than it saves.
 BOX_MIN_PIXELS = 16384
 
+#: Words OR-ed per step of the row scan: a fixed-length inner loop that LLVM vectorises.
+_SCAN_WORDS = 32
 
-def _mask_box(mask: np.ndarray) -> np.ndarray:
+
+@jit
+def _first_nonzero_word(words):
+    # The first i with words[i] != 0, else words.size; blocks of _SCAN_WORDS first.  The index
+    # starts at 0 and only grows, which lets LLVM drop numba's negative-index wraparound and
+    # vectorise the block (3× quicker than a scan from a lower bound passed in).
+    n = words.size
+    i = 0
+    while i + _SCAN_WORDS <= n:
+        acc = np.uint64(0)
+        for k in range(_SCAN_WORDS):
+            acc |= words[i + k]
+        if acc != 0:
+            break
+        i += _SCAN_WORDS
+    while i < n and words[i] == 0:
+        i += 1
+    return i
+
+
+@jit
+def _last_nonzero_word(words):
+    # One past the last i with words[i] != 0, else 0 (the mirror of _first_nonzero_word).
+    i = words.size
+    while i >= _SCAN_WORDS:
+        acc = np.uint64(0)
+        for k in range(_SCAN_WORDS):
+            acc |= words[i - _SCAN_WORDS + k]
+        if acc != 0:
+            break
+        i -= _SCAN_WORDS
+    while i > 0 and words[i - 1] == 0:
+        i -= 1
+    return i
+
+
+@jit
+def _box_and_count(mask):
+    # (v0, v1, u0, u1, count) of the nonzero bytes of a C-contiguous bool mask (H, W), W % 8 == 0,
+    # read as words (little-endian: byte k of word j is pixel 8j + k); zeros when none.  The rows
+    # above and below the object are read once, in vectorised blocks; the count and the column
+    # extent read only the object's rows.
+    H, W = mask.shape
+    nw = W // 8
+    words = mask.reshape(-1).view(np.uint64)
+    mask = mask.view(np.uint8)
+    first = _first_nonzero_word(words)
+    if first == words.size:
+        return 0, 0, 0, 0, 0
+    last = _last_nonzero_word(words)
+    v0, v1 = first // nw, (last - 1) // nw + 1
+    col = np.zeros(nw, np.uint64)
+    for v in range(v0, v1):  # row slices: indices from 0 (see _first_nonzero_word)
+        row = words[v * nw:(v + 1) * nw]
+        for j in range(nw):
+            col[j] |= row[j]
+    j0, j1 = 0, nw
+    while col[j0] == 0:
+        j0 += 1
+    while col[j1 - 1] == 0:
+        j1 -= 1
+    k0 = 0
+    while (col[j0] >> np.uint64(8 * k0)) & np.uint64(255) == 0:
+        k0 += 1
+    k1 = 7
+    while (col[j1 - 1] >> np.uint64(8 * k1)) & np.uint64(255) == 0:
+        k1 -= 1
+    u0, u1 = 8 * j0 + k0, 8 * (j1 - 1) + k1 + 1
+    n = 0
+    for v in range(v0, v1):
+        seg = mask[v, u0:u1]
+        for u in range(u1 - u0):
+            n += seg[u] != 0
+    return v0, v1, u0, u1, n
+
+
+def _mask_box_count(mask: np.ndarray) -> tuple[np.ndarray, int]:
     """(v0, v1, u0, u1), end exclusive, of the mask's True pixels ((0, 0, 0, 0) when none; the whole
-    frame when it is small): the kernels scan this box, not the frame (the same pixels, in order)."""
+    frame when it is small), and how many there are: the kernels scan this box, not the frame (the
+    same pixels, in order), into outputs of that many rows.  ``mask``: C-contiguous bool."""
     H, W = mask.shape
     if H * W <= BOX_MIN_PIXELS:
-        return np.array([0, H, 0, W], dtype=np.int64)
-    if W % 8 == 0 and mask.flags.c_contiguous and mask.itemsize == 1:  # 8 pixels a word: a quick row scan
-        rows = np.bitwise_or.reduce(mask.view(np.uint64).reshape(H, W // 8), axis=1) != 0  # numpy's quickest
-    else:
-        rows = mask.any(axis=1)
+        return np.array([0, H, 0, W], dtype=np.int64), int(np.count_nonzero(mask))
+    if W % 8 == 0 and sys.byteorder == "little" and mask.flags.c_contiguous:
+        *box, n = _box_and_count(mask)
+        return np.array(box, dtype=np.int64), n
+    box = _mask_box_naive(mask)
+    return box, int(np.count_nonzero(mask[box[0]:box[1], box[2]:box[3]]))
+
+
+def _mask_box_naive(mask: np.ndarray) -> np.ndarray:
+    """The box of :func:`_mask_box_count` with numpy (its oracle, and its path for other widths)."""
+    H, W = mask.shape
+    rows = mask.any(axis=1)
     if not rows.any():
         return np.zeros(4, dtype=np.int64)
     v0, v1 = int(rows.argmax()), H - int(rows[::-1].argmax())
@@ -452,7 +537,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
     counts = np.empty(B, dtype=np.int64)
     t0s = np.empty((B, 3), dtype=dtype)
     _fused_batch(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
-                 counts, t0s, dtype.type(1), np.stack([_mask_box(m) for m in M]))
+                 counts, t0s, dtype.type(1), np.stack([_mask_box_count(m)[0] for m in M]))
     out = []
     for b in range(B):
         n, lo = int(counts[b]), int(offsets[b])

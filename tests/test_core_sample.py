@@ -170,7 +170,7 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
         return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
 
-    box = sample_module._mask_box(mask)
+    box = sample_module._mask_box_count(mask)[0]
     ser = run(sample_module._fused_geo6d_mean, box)
     par = run(sample_module._fused_geo6d_mean_parallel, chunks)
     whole = run(sample_module._fused_geo6d_mean, np.array([0, mask.shape[0], 0, mask.shape[1]]))
@@ -343,6 +343,45 @@ def test_default_roi_is_the_masks_inclusive_box(dtype, strategy):
     np.testing.assert_array_equal(s.t0, reference_point(s.points, strategy, roi=(3, 2, 6, 5), K=K))
 
 
+def _box_oracle(mask):
+    """The box (end exclusive) and count from np.nonzero: independent of both scans."""
+    vs, us = np.nonzero(mask)
+    if vs.size == 0:
+        return [0, 0, 0, 0], 0
+    return [vs.min(), vs.max() + 1, us.min(), us.max() + 1], vs.size
+
+
+@given(h=st.integers(129, 300), w8=st.integers(16, 90), extra=st.integers(0, 7), seed=st.integers(0, 2 ** 32 - 1),
+       n=st.integers(0, 40), edge=st.sampled_from(["none", "corners", "first_row", "last_col", "one_pixel"]))
+def test_mask_box_count_against_nonzero(h, w8, extra, seed, n, edge):
+    """Issue 20: the box and count come from a word-wise scan (8 pixels a uint64, blocks of 32 words);
+    widths not a multiple of 8 take numpy's path.  Both equal np.nonzero's box and count, for masks
+    with pixels on the frame's edges, in the first/last word of a row, in one pixel, or none."""
+    rng = np.random.default_rng(seed)
+    W = 8 * w8 + extra
+    mask = np.zeros((h, W), bool)
+    mask[rng.integers(0, h, n), rng.integers(0, W, n)] = True
+    if edge == "corners":
+        mask[0, 0] = mask[-1, -1] = True
+    elif edge == "first_row":
+        mask[0, rng.integers(0, W)] = True
+    elif edge == "last_col":
+        mask[rng.integers(0, h), W - 1] = True
+    elif edge == "one_pixel":
+        mask[:] = False
+        mask[rng.integers(0, h), rng.integers(0, W)] = True
+    box, count = sample_module._mask_box_count(mask)
+    want_box, want_count = _box_oracle(mask)
+    assert count == want_count
+    np.testing.assert_array_equal(box, want_box)
+    np.testing.assert_array_equal(sample_module._mask_box_naive(mask), want_box)
+    # mask bytes other than 1 (a uint8 array viewed as bool) are True everywhere in numpy: here too
+    raw = mask.view(np.uint8) * np.uint8(rng.integers(1, 256))
+    box2, count2 = sample_module._mask_box_count(raw.view(bool))
+    assert count2 == want_count
+    np.testing.assert_array_equal(box2, want_box)
+
+
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_full_frame_mask_equals_its_crop(dtype):
     """sample() on a 640×480 frame with a small mask scans the mask's box only: the result is the
@@ -352,13 +391,13 @@ def test_full_frame_mask_equals_its_crop(dtype):
     depth[150:230, 400:470] = rng.uniform(0.7, 0.9, (80, 70)).astype(dtype)
     mask = depth > 0
     mask[150:160, 400:410] = False  # not a rectangle
-    box = sample_module._mask_box(mask)
+    box = sample_module._mask_box_count(mask)[0]
     np.testing.assert_array_equal(box, [150, 230, 400, 470])
-    np.testing.assert_array_equal(sample_module._mask_box(np.zeros((480, 640), bool)), [0, 0, 0, 0])
-    np.testing.assert_array_equal(sample_module._mask_box(np.zeros((4, 5), bool)), [0, 4, 0, 5])  # small: whole
+    np.testing.assert_array_equal(sample_module._mask_box_count(np.zeros((480, 640), bool))[0], [0, 0, 0, 0])
+    np.testing.assert_array_equal(sample_module._mask_box_count(np.zeros((4, 5), bool))[0], [0, 4, 0, 5])  # small: whole
     odd = np.zeros((300, 201), bool)  # a width the word scan cannot take
     odd[7, 200] = odd[299, 3] = True
-    np.testing.assert_array_equal(sample_module._mask_box(odd), [7, 300, 3, 201])
+    np.testing.assert_array_equal(sample_module._mask_box_count(odd)[0], [7, 300, 3, 201])
     full = geo6d.sample(depth, LINEMOD_K, mask)
     pts, pix = backproject(depth, LINEMOD_K, mask)
     np.testing.assert_array_equal(full.points, pts)
