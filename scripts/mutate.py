@@ -35,16 +35,24 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: module → the test files a developer runs for it.
+#: module → the test files a developer runs for it (the fast, focused ones first: ``-x`` stops a killed
+#: mutant at its first failure, so only survivors pay for the slow files).
 TARGETS = {
-    "geo6d/metrics/bop19.py": ["tests/test_metrics_bop19.py", "tests/test_score.py"],
-    "geo6d/data/scoring.py": ["tests/test_score.py"],
+    "geo6d/metrics/bop19.py": ["tests/test_metrics_bop19.py", "tests/test_score.py", "tests/test_slips_bop19.py"],
+    "geo6d/data/scoring.py": ["tests/test_score.py", "tests/test_slips_scoring.py"],
     "geo6d/data/bop_results.py": ["tests/test_bop_results.py"],
-    "geo6d/constraints.py": ["tests/test_core_constraints.py", "tests/test_robust.py"],
-    "geo6d/robust.py": ["tests/test_robust.py"],
-    "geo6d/nn/data.py": ["tests/test_nn_data.py"],
+    "geo6d/constraints.py": ["tests/test_core_constraints.py", "tests/test_robust.py",
+                             "tests/test_slips_constraints.py"],
+    "geo6d/robust.py": ["tests/test_robust.py", "tests/test_slips_robust.py"],
+    "geo6d/nn/data.py": ["tests/test_nn_data.py", "tests/test_slips_nn_data.py"],
     "geo6d/sample.py": ["tests/test_core_sample.py"],
     "geo6d/reference.py": ["tests/test_core_reference.py"],
+    # the error models of every verification tolerance: only the report's checks use them
+    "verification/bounds.py": ["tests/test_slips_bounds.py", "tests/test_verification_report.py"],
+    # the readers' mask-box scan (mask_roi) and unit checks
+    "geo6d/data/instances.py": ["tests/test_slips_instances.py", "tests/test_bop.py", "tests/test_ycbv.py"],
+    # the ray caster and its float64 hits
+    "geo6d/data/render.py": ["tests/test_slips_render.py", "tests/test_render.py"],
 }
 
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.
