@@ -106,7 +106,17 @@ def run(quick: bool = False) -> dict:
             "floor": lambda: src.copy(),
         }, repeat=21, min_time=0.05)
         rows.append({"n": n, "bytes_in": in_bytes, "bytes_out": out_bytes, "seconds": times})
-    return {"rows": rows, "batch": run_batch(quick), "contention": run_contention()}
+    return {"rows": rows, "fixed": run_fixed(), "batch": run_batch(quick), "contention": run_contention()}
+
+
+def run_fixed() -> dict:
+    """The fixed per-call cost of ``geo6d.sample`` (issue 20): a 4×4 float32 crop, 16 points, with
+    and without a pose, so that validation, allocation, dispatch and the result object dominate."""
+    depth, mask, R, t = make_crop(16)
+    return {"n": int(mask.sum()), "seconds": timeit_many({
+        "with pose": lambda: geo6d.sample(depth, K, mask, R, t),
+        "no pose": lambda: geo6d.sample(depth, K, mask),
+    }, repeat=21, min_time=0.05)}
 
 
 def run_contention(n: int = 16_384) -> dict:

@@ -44,10 +44,19 @@ def _features(r: dict, lines: list[str], targets: list[str]) -> None:
     if at:
         a, b, c = at["numpy"] / at["geo6d"], at["torch"] / at["geo6d"], at["geo6d"] / at["floor"]
         a2, c2 = at["numpy"] / at[PAR], at[PAR] / at["floor"]
-        targets.append(f"| features N=16k vs numpy | ≥ 5× | {a:.1f}× (threads=2: {a2:.1f}×) | {_verdict(a >= 5)} |")
+        targets.append(f"| features N=16k vs numpy | ≥ 8× | {a:.1f}× (threads=2: {a2:.1f}×) | {_verdict(a >= 8)} |")
         targets.append(f"| features N=16k vs torch CPU | ≥ 2× | {b:.1f}× | {_verdict(b >= 2)} |")
-        targets.append(f"| features N=16k vs memory floor | ≤ 3× | threads=2: {c2:.1f}× (default, serial: {c:.1f}×) "
-                       f"| {_verdict(c2 <= 3)} (threads=2) |")
+        targets.append(f"| features N=16k vs memory floor | ≤ 2.5× | threads=2: {c2:.1f}× (default, serial: {c:.1f}×) "
+                       f"| {_verdict(c2 <= 2.5)} (threads=2) |")
+    k1 = {row["n"]: row["seconds"] for row in r["rows"]}.get(1_024)
+    if "fixed" in r:
+        fx = r["fixed"]["seconds"]
+        lines += ["", f"Fixed cost per call ({r['fixed']['n']}-point crop): {_us(fx['with pose'])} with a pose, "
+                  f"{_us(fx['no pose'])} without (validation, allocation, dispatch, the result object).", ""]
+        targets.append(f"| fixed cost of `sample` ({r['fixed']['n']} points, with a pose) | ≤ 15 µs | "
+                       f"{_us(fx['with pose'])} | {_verdict(fx['with pose'] <= 15e-6)} |")
+    if k1:
+        targets.append(f"| `sample` at 1k points | ≤ 30 µs | {_us(k1['geo6d'])} | {_verdict(k1['geo6d'] <= 30e-6)} |")
     bt = r["batch"]
     fresh, reused = _batch_speedups(bt)
     lines += ["", f"### Batch driver: {bt['crops']} crops of {bt['n']:,} points "
@@ -240,18 +249,19 @@ def _why_missed(results: dict) -> list[str]:
     if "features" in results:
         f = {row["n"]: row["seconds"] for row in results["features"]["rows"]}
         r = lambda n, a, b: f[n][a] / f[n][b] if n in f else float("nan")  # noqa: E731
-        if 16_384 in f and r(16_384, "numpy", "geo6d") < 5:
+        if 16_384 in f and r(16_384, "numpy", "geo6d") < 8:
             notes.append(
                 f"* **Feature extraction vs numpy at N = 16k: {r(16_384, 'numpy', 'geo6d'):.1f}× "
-                f"({r(16_384, 'numpy', PAR):.1f}× with threads=2; wanted 5×).** Besides its two passes "
+                f"({r(16_384, 'numpy', PAR):.1f}× with threads=2; wanted 8×).** Besides its two passes "
                 "(back-projection summing the mean on the way, then features and targets with one division per point) a "
-                "16k-point crop pays ~20 µs of fixed per-call costs (validation, allocation, the result "
+                f"16k-point crop pays {_us(results['features'].get('fixed', {}).get('seconds', {}).get('with pose', 20e-6))} "
+                "of fixed per-call costs (validation, allocation, dispatch, the result "
                 f"object): at 1k points that is most of the call. The ratio grows with N: "
                 f"{r(65_536, 'numpy', 'geo6d'):.1f}× at 64k, {r(262_144, 'numpy', 'geo6d'):.1f}× at 256k.")
-        if 16_384 in f and r(16_384, "geo6d", "floor") > 3:
+        if 16_384 in f and r(16_384, "geo6d", "floor") > 2.5:
             notes.append(
                 f"* **Feature extraction vs the memory floor at 16k: {r(16_384, PAR, 'floor'):.1f}× with threads=2, "
-                f"{r(16_384, 'geo6d', 'floor'):.1f}× for the default serial call (wanted ≤ 3×).** At this size the floor "
+                f"{r(16_384, 'geo6d', 'floor'):.1f}× for the default serial call (wanted ≤ 2.5×).** At this size the floor "
                 "(a copy of the output bytes into recycled memory) runs from cache, while the kernel does "
                 "about 30 flops, one division and 15 scalar stores per point into row-major (N, C) outputs, "
                 "which LLVM does not vectorise (no fastmath, by policy). Out of cache the gap closes: "
@@ -330,7 +340,7 @@ def render_readme(results: dict, out: Path) -> None:
              "implementations measured in the same run on the same machine.", "",
              "Machine: " + ", ".join(f"{k} {v}" for k, v in m.items() if k != "blas") + ".", "",
              "![scaling](scaling.png)", ""]
-    targets = ["## Targets (issues 7, 19)", "", "| target | wanted | measured | verdict |", "|---|---|---|---|"]
+    targets = ["## Targets (issues 7, 19, 20)", "", "| target | wanted | measured | verdict |", "|---|---|---|---|"]
     body: list[str] = []
     for name, fn in (("cold", _cold), ("loader", _loader), ("features", _features), ("adds", _adds), ("pose", _pose),
                      ("training", _training), ("compile", _compile)):

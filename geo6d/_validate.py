@@ -153,6 +153,27 @@ def rotation(x: Any, name: str, dtype: np.dtype, tol: float | None = None) -> np
     return arr
 
 
+@jit
+def _pose_check(R, t):
+    # rotation()'s and vector3()'s checks of a (3, 3) R and a (3,) t in one compiled call:
+    # (both finite, max |RᵀR − I|, det R).
+    finite, dev, det = _rotation_check(R)
+    for i in range(3):
+        finite = finite and np.isfinite(t[i])
+    return finite, dev, det
+
+
+def pose(R: Any, t: Any, dtype: np.dtype, tol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(rotation(R, "R", dtype, tol), vector3(t, "t", dtype))``, checked in one compiled call when
+    both pass (a per-crop saving); anything that fails goes through those two, for their errors."""
+    Rm, tv = float_array(R, "R", dtype), float_array(t, "t", dtype)
+    if Rm.shape == (3, 3) and tv.shape == (3,):
+        finite, dev, det = _pose_check(Rm, tv)
+        if finite and dev <= (ROTATION_TOL[Rm.dtype] if tol is None else tol) and det > 0:
+            return Rm, tv
+    return rotation(R, "R", dtype, tol), vector3(t, "t", dtype)
+
+
 def rotations(x: Any, name: str, dtype: np.dtype | None = None, tol: float | None = None) -> tuple[np.ndarray, bool]:
     """(B, 3, 3) proper rotations from (3, 3) or (B, 3, 3); returns (array, was_batched)."""
     arr = float_array(x, name, infer_dtype(x) if dtype is None else dtype)

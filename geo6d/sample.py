@@ -231,20 +231,23 @@ def _outputs(n: int, channels: int, dtype: np.dtype, with_pose: bool, workspace:
     would make malloc grow and trim the heap on every crop.  Each view starts on a
     64-byte offset (the buffer itself is malloc-aligned)."""
     size = dtype.itemsize
-    o1 = -(-16 * n // 64) * 64
-    o2 = o1 + -(-3 * size * n // 64) * 64
-    o3 = o2 + -(-channels * size * n // 64) * 64
+    o1 = (16 * n + 63) & -64
+    o2 = o1 + ((3 * size * n + 63) & -64)
+    o3 = o2 + ((channels * size * n + 63) & -64)
     m = n if with_pose else 0
     total = o3 + 3 * size * m
-
-    def views(buf):
-        return (np.ndarray((n, 2), _INT64, buf, 0), np.ndarray((n, 3), dtype, buf, o1),
-                np.ndarray((n, channels), dtype, buf, o2), np.ndarray((m, 3), dtype, buf, o3))
-
     if workspace is None:
-        return views(np.empty(total, dtype=np.uint8))
-    with workspace._lock:
-        return views(workspace._take(total))
+        buf = np.empty(total, dtype=np.uint8)
+    else:
+        with workspace._lock:  # held until the views exist (see Workspace._take)
+            buf = workspace._take(total)
+            return _views(buf, n, channels, m, dtype, o1, o2, o3)
+    return _views(buf, n, channels, m, dtype, o1, o2, o3)
+
+
+def _views(buf, n, channels, m, dtype, o1, o2, o3):
+    return (np.ndarray((n, 2), _INT64, buf, 0), np.ndarray((n, 3), dtype, buf, o1),
+            np.ndarray((n, channels), dtype, buf, o2), np.ndarray((m, 3), dtype, buf, o3))
 
 
 def _check_workspace(workspace: Any) -> None:
@@ -257,6 +260,9 @@ def _check_workspace(workspace: Any) -> None:
 #: these 2-core VMs: 2 threads were no faster than 1 at 4k points, 1.2× faster at
 #: 8k, 1.5× at 16k on one VM; on another, busier one only from 64k–256k points).
 PARALLEL_MIN_PIXELS = 8192
+
+
+_ONE = {np.dtype(np.float32): np.float32(1), np.dtype(np.float64): np.float64(1)}
 
 
 def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float):
@@ -276,15 +282,15 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     depth, mask, dtype, cam, scale = _prepare(depth, mask, K, depth_scale)
     with_pose = R is not None
     if with_pose:
-        Rm = V.rotation(R, "R", dtype)
-        tv = V.vector3(t, "t", dtype)
+        Rm, tv = V.pose(R, t, dtype)
     else:
         Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
     box, n_max = _mask_box_count(mask)
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _outputs(n_max, len(names), dtype, with_pose, workspace)
-    args = (depth, mask, dtype.type(scale), cam, Rm, tv, with_pose, points, pixels, inputs, targets,
-            dtype.type(1))
+    one = _ONE[dtype]  # the kernels' scalars in the working dtype (one signature per dtype)
+    args = (depth, mask, one if scale == 1.0 else dtype.type(scale), cam, Rm, tv, with_pose, points, pixels,
+            inputs, targets, one)
     chunks = min(threads, depth.shape[0]) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() \
         else 1
     # the split path scans whole rows in bands (its crops are large: ≥ PARALLEL_MIN_PIXELS mask pixels)
@@ -292,9 +298,20 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     if n < MIN_POINTS:
         _too_few(n, mask)
     check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here
-    return Sample(points[:n], pixels[:n], t0, inputs[:n], names,
-                  targets[:n] if with_pose else None, (tv - t0) if with_pose else None,
-                  Rm if with_pose else None, tv if with_pose else None, "geo6d", "mean")
+    return _sample_of(points[:n], pixels[:n], t0, inputs[:n], names,
+                      targets[:n] if with_pose else None, (tv - t0) if with_pose else None,
+                      Rm if with_pose else None, tv if with_pose else None, "geo6d", "mean")
+
+
+_SAMPLE_FIELDS = tuple(Sample.__dataclass_fields__)
+
+
+def _sample_of(*values) -> Sample:
+    # Sample(*values) without the frozen dataclass's per-field object.__setattr__ (half of its
+    # cost, ~1 µs of a small crop's call); the instance is the same (fields, eq, repr, frozen).
+    out = object.__new__(Sample)
+    out.__dict__.update(zip(_SAMPLE_FIELDS, values))
+    return out
 
 
 #: Frames of at most this many pixels are scanned whole: finding a box costs more than it saves.
@@ -379,18 +396,18 @@ def _box_and_count(mask):
     return v0, v1, u0, u1, n
 
 
-def _mask_box_count(mask: np.ndarray) -> tuple[np.ndarray, int]:
-    """(v0, v1, u0, u1), end exclusive, of the mask's True pixels ((0, 0, 0, 0) when none; the whole
+def _mask_box_count(mask: np.ndarray) -> tuple[tuple[int, int, int, int], int]:
+    """(v0, v1, u0, u1) (Python ints: the kernels take it as a tuple), end exclusive, of the mask's True pixels ((0, 0, 0, 0) when none; the whole
     frame when it is small), and how many there are: the kernels scan this box, not the frame (the
     same pixels, in order), into outputs of that many rows.  ``mask``: C-contiguous bool."""
     H, W = mask.shape
     if H * W <= BOX_MIN_PIXELS:
-        return np.array([0, H, 0, W], dtype=np.int64), int(np.count_nonzero(mask))
+        return (0, H, 0, W), int(np.count_nonzero(mask))
     if W % 8 == 0 and sys.byteorder == "little" and mask.flags.c_contiguous:
-        *box, n = _box_and_count(mask)
-        return np.array(box, dtype=np.int64), n
-    box = _mask_box_naive(mask)
-    return box, int(np.count_nonzero(mask[box[0]:box[1], box[2]:box[3]]))
+        v0, v1, u0, u1, n = _box_and_count(mask)
+        return (v0, v1, u0, u1), n
+    v0, v1, u0, u1 = (int(x) for x in _mask_box_naive(mask))
+    return (v0, v1, u0, u1), int(np.count_nonzero(mask[v0:v1, u0:u1]))
 
 
 def _mask_box_naive(mask: np.ndarray) -> np.ndarray:
@@ -497,7 +514,8 @@ def _fused_batch(depths, masks, scale, cam, Rs, ts, with_pose, offsets, points, 
     for b in prange(depths.shape[0]):
         lo, hi = offsets[b], offsets[b + 1]
         n, t0 = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
-                                  points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one, boxes[b])
+                                  points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one,
+                                  (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]))
         counts[b] = n
         t0s[b] = t0
 
@@ -537,7 +555,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
     counts = np.empty(B, dtype=np.int64)
     t0s = np.empty((B, 3), dtype=dtype)
     _fused_batch(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
-                 counts, t0s, dtype.type(1), np.stack([_mask_box_count(m)[0] for m in M]))
+                 counts, t0s, dtype.type(1), np.array([_mask_box_count(m)[0] for m in M], dtype=np.int64).reshape(B, 4))
     out = []
     for b in range(B):
         n, lo = int(counts[b]), int(offsets[b])

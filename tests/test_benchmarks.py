@@ -36,7 +36,7 @@ def fake_results(numpy_s, floor_s, reused=(0.010, 0.006)):
 
 
 @pytest.mark.parametrize("numpy_s, floor_s, reused, verdicts", [
-    (1e-3, 4e-5, (0.010, 0.006), ["met", "met", "met (threads=2)", "met"]),
+    (1.5e-3, 5e-5, (0.010, 0.006), ["met", "met", "met (threads=2)", "met"]),
     (4e-4, 2e-5, (0.010, 0.009), ["**missed**", "met", "**missed** (threads=2)", "**missed**"]),
 ])
 def test_readme_verdicts_follow_the_numbers(tmp_path, numpy_s, floor_s, reused, verdicts):

@@ -173,7 +173,7 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
     box = sample_module._mask_box_count(mask)[0]
     ser = run(sample_module._fused_geo6d_mean, box)
     par = run(sample_module._fused_geo6d_mean_parallel, chunks)
-    whole = run(sample_module._fused_geo6d_mean, np.array([0, mask.shape[0], 0, mask.shape[1]]))
+    whole = run(sample_module._fused_geo6d_mean, (0, mask.shape[0], 0, mask.shape[1]))
     for a, b in zip(ser, whole):  # the box is only where to look: scanning the frame gives the same bits
         np.testing.assert_array_equal(a, b)
     pts, _ = backproject(depth, LINEMOD_K, mask)
@@ -403,3 +403,16 @@ def test_full_frame_mask_equals_its_crop(dtype):
     np.testing.assert_array_equal(full.points, pts)
     np.testing.assert_array_equal(full.pixels, pix)
     assert full.points.dtype == dtype
+
+
+def test_the_quick_result_constructor_builds_a_plain_frozen_sample():
+    """_sample_of skips the frozen dataclass's per-field setattr: the result must be the same Sample."""
+    import dataclasses
+
+    vals = (np.zeros((2, 3)), np.zeros((2, 2), np.int64), np.ones(3), np.zeros((2, 7)), ("a",), None, None,
+            None, None, "geo6d", "mean")
+    a, b = sample_module._sample_of(*vals), geo6d.Sample(*vals)
+    assert type(a) is geo6d.Sample and repr(a) == repr(b) and a.n_points == 2
+    assert [getattr(a, f.name) is v for f, v in zip(dataclasses.fields(geo6d.Sample), vals)] == [True] * len(vals)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.kind = "offset"

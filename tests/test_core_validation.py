@@ -154,3 +154,52 @@ def test_rotation_check_agrees_with_numpy(seed, dtype, noise):
     assert rotation_deviation(M) == dev
     M[rng.integers(3), rng.integers(3)] = np.nan
     assert not _rotation_check(M)[0]
+
+
+def _outcome(fn):
+    try:
+        return ("ok", [a.copy() for a in fn()])
+    except (TypeError, ValueError) as exc:
+        return (type(exc).__name__, str(exc))
+
+
+@given(seed=st.integers(0, 2 ** 32 - 1), dtype=st.sampled_from(DTYPES),
+       r_case=st.sampled_from(["rotation", "off", "barely", "reflection", "nan", "shape", "int", "list"]),
+       t_case=st.sampled_from(["ok", "nan", "inf", "shape", "list"]))
+def test_pose_check_in_one_call_equals_rotation_then_vector3(seed, dtype, r_case, t_case):
+    """sample()'s one-call pose check (geo6d._validate.pose) accepts exactly what rotation() and
+    vector3() accept, returns the same arrays, and raises their errors, R's first."""
+    from geo6d import _validate as V
+
+    rng = np.random.default_rng(seed)
+    dt = np.dtype(dtype)
+    tol = V.ROTATION_TOL[dt]
+    R = Rotation.random(random_state=seed).as_matrix()
+    if r_case == "off":
+        R = R * (1 + 3 * tol)
+    elif r_case == "barely":  # within the tolerance: accepted by both
+        R = R * (1 + 0.3 * tol)
+    elif r_case == "reflection":
+        R = -R
+    elif r_case == "nan":
+        R[rng.integers(3), rng.integers(3)] = np.nan
+    elif r_case == "shape":
+        R = R[:2]
+    elif r_case == "int":
+        R = np.eye(3, dtype=np.int64)
+    elif r_case == "list":
+        R = R.tolist()
+    t = rng.normal(size=3)
+    if t_case in ("nan", "inf"):
+        t[rng.integers(3)] = np.nan if t_case == "nan" else np.inf
+    elif t_case == "shape":
+        t = t[:2]
+    elif t_case == "list":
+        t = t.tolist()
+    one = _outcome(lambda: V.pose(R, t, dt))
+    two = _outcome(lambda: (V.rotation(R, "R", dt), V.vector3(t, "t", dt)))
+    assert one[0] == two[0] and (one[1] == two[1] if one[0] != "ok" else True)
+    if one[0] == "ok":
+        for a, b in zip(one[1], two[1]):
+            assert a.dtype == b.dtype == dt
+            np.testing.assert_array_equal(a, b)

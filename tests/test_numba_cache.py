@@ -124,7 +124,7 @@ def test_a_call_compiles_only_the_kernels_it_uses():
     assert {k.rsplit(".", 1)[0] for k in first} <= {"geo6d.sample", "geo6d._validate", "geo6d._kernels"}
     # solve_pose adds the solver's kernels and recompiles none of sample's
     added = {k: v for k, v in seen["solve"].items() if k not in first}
-    assert added and all(k.startswith("geo6d.constraints.") for k in added)
+    assert added and all(k.startswith(("geo6d.constraints.", "geo6d._validate.")) for k in added)
     assert all(seen["solve"][k] == v for k, v in first.items())
     # float32 input: a second specialisation of the same kernel, nothing else new
     assert seen["float32"][fused] == 2
