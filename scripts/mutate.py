@@ -76,6 +76,12 @@ EQUIVALENT = {
         "copysign(1.0, x) is ±1, never 0",
     ("geo6d/data/bop_results.py", "if -12 <= d.adjusted() <= 20:", "20", "21"):
         "only the notation of ‖t‖ ≥ 1e21 mm changes (fixed vs exponent); both read back to the same float",
+    ("geo6d/data/instances.py", "proj = x[front, :2] / x[front, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]",
+     "3", "4"):
+        "x has 3 columns: numpy clips a slice at the end, so x[:, 2:4] is x[:, 2:3]",
+    ("geo6d/data/instances.py", "K_half[:2] *= 0.5", "2", "3"):
+        "the checks read only fx, fy, cx, cy of K (rows 0 and 1): halving its last row [0, 0, 1] as well "
+        "changes nothing they compute",
 }
 
 _CMP = {ast.Lt: "<=", ast.LtE: "<", ast.Gt: ">=", ast.GtE: ">", ast.Eq: "!=", ast.NotEq: "=="}

@@ -112,3 +112,86 @@ def test_a_model_behind_the_camera_is_named():
     pts = np.array([[0.0, 0.0, 0.5]] * 3)
     got = _findings(pts, (0, 0, 10, 10), t, model, 0.035)
     assert any("behind the camera" in f for f in got)
+
+
+def test_the_surface_tolerance_is_inclusive():
+    # "median distance ≤ max(5 % diameter, 5 mm)": a distance of exactly 5 mm passes.  With K = I, the
+    # pose (I, (0, 0, 1)) and depth 1 every step of the check is exact in binary: the points sit
+    # 0.005 m (as a float) from the model point at the origin, and sqrt(x²) = x
+    Ki = np.eye(3)
+    model = np.vstack([np.zeros(3), _cube(0.02)])
+    t = np.array([0.0, 0.0, 1.0])
+    lo, hi = (model[:, :2] / (model[:, 2:3] + 1.0)).min(0), (model[:, :2] / (model[:, 2:3] + 1.0)).max(0)
+    pts = np.array([[0.005, 0.0, 1.0]] * 5)
+    assert _findings(pts, (lo[0], lo[1], hi[0], hi[1]), t, model, 0.08, Km=Ki) == []
+    pts = np.array([[np.nextafter(0.005, 1.0), 0.0, 1.0]] * 5)
+    assert any("surface" in f for f in _findings(pts, (lo[0], lo[1], hi[0], hi[1]), t, model, 0.08, Km=Ki))
+
+
+# ------------------------------------------------------------------ check_instance_units on a rendered square
+
+
+class _Reader:
+    """What check_instance_units needs of a reader: a place for its per-model index."""
+
+
+def _square_frame(t=(0.01, -0.005, 0.6), W=640, H=480):
+    """A 4 cm square (object plane z = 0, 0.5 mm grid of model points) facing the camera at ``t``:
+    its depth image (every pixel whose ray hits the square, at depth t_z) and mask, written here."""
+    from geo6d.data.instances import ObjectModel
+
+    g = np.arange(-0.02, 0.02 + 1e-9, 0.0005)
+    pts = np.array([(x, y, 0.0) for x in g for y in g])
+    model = ObjectModel(1, "square", pts, float(np.linalg.norm(pts.max(0) - pts.min(0))), False,
+                        np.eye(4)[None], path="square.ply")
+    t = np.asarray(t)
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    X, Y = (u - K[0, 2]) / K[0, 0] * t[2], (v - K[1, 2]) / K[1, 1] * t[2]
+    mask = (np.abs(X - t[0]) <= 0.02) & (np.abs(Y - t[1]) <= 0.02)
+    return model, np.where(mask, t[2], 0.0), mask, t
+
+
+def _check(model, depth, mask, R, t, Km, valid=None):
+    from geo6d.data.instances import check_instance_units
+
+    check_instance_units(_Reader(), depth_m=depth, K=Km, mask=mask, valid=mask if valid is None else valid,
+                         R=R, t=t, model=model, where=("scene_gt.json", "3[0]"),
+                         names=dict(depth="depth scale", t="cam_t", R="cam_R", K="cam_K"))
+
+
+def test_unit_slips_are_caught_and_named():
+    """The true square passes; each slip fails, and the message names the one that explains it:
+    K given × 2 → 'cam_K × 2', K × 0.5 → 'cam_K × 0.5', t × 10 / × 0.1, depth × 10 / × 0.1 (for a
+    fronto-parallel face a depth × 10 and a t × 0.1 explain the data alike: both are named)."""
+    model, depth, mask, t = _square_frame()
+    R = np.eye(3)
+    _check(model, depth, mask, R, t, K)
+    K2, K05 = K.copy(), K.copy()
+    K2[:2] *= 2.0
+    K05[:2] *= 0.5
+    for kw, cause in ((dict(Km=K2), r"cam_K × 2 "), (dict(Km=K05), r"cam_K × 0\.5 "),
+                      (dict(t=t * 10), r"cam_t × 10 "), (dict(t=t * 0.1), r"cam_t × 0\.1 "),
+                      (dict(depth=depth * 10), r"depth scale off by × 10 "),
+                      (dict(depth=depth * 0.1), r"depth scale off by × 0\.1 ")):
+        args = dict(model=model, depth=depth, mask=mask, R=R, t=t, Km=K)
+        args.update(kw)
+        with pytest.raises(UnitSlipError, match=r"likely cause: [^;]*" + cause):  # among those named
+            _check(**args)
+
+
+def test_every_pixel_of_a_small_mask_is_looked_at():
+    """Below _SURFACE_POINTS (1000) valid pixels the checks see all of them (an even stride of 1): a
+    mask of three pixels, one of them far behind (1.5 m for 1 m), passes on the medians of all three;
+    every other pixel would leave the far one in half of the medians' votes."""
+    model = np.vstack([[[0.0, 0.0, 0.0], [0.002, 0.0, 0.0], [0.004, 0.0, 0.0]], _cube(0.02)])
+    from geo6d.data.instances import ObjectModel
+
+    om = ObjectModel(1, "dots", model, 0.07, False, np.eye(4)[None], path="dots.ply")
+    mask = np.zeros((480, 640), bool)
+    mask[240, 320:323] = True
+    depth = np.zeros((480, 640))
+    depth[240, 320:323] = (1.0, 1.0, 1.5)
+    _check(om, depth, mask, np.eye(3), np.array([0.0, 0.0, 1.0]), K)
+    depth[240, 321] = 1.5  # the majority far: the depth check fails
+    with pytest.raises(UnitSlipError, match="median masked depth"):
+        _check(om, depth, mask, np.eye(3), np.array([0.0, 0.0, 1.0]), K)
