@@ -82,6 +82,12 @@ EQUIVALENT = {
     ("geo6d/data/instances.py", "K_half[:2] *= 0.5", "2", "3"):
         "the checks read only fx, fy, cx, cy of K (rows 0 and 1): halving its last row [0, 0, 1] as well "
         "changes nothing they compute",
+    ("geo6d/data/render.py", "label = np.full(gid.shape, -1, dtype=np.int64)", "1", "2"):
+        "the fill is always overwritten: a ray that hits has one of the scene's geometry ids (the scene "
+        "holds only the meshes), and a miss (t_hit = inf) is set to -1 by the next line",
+    ("geo6d/data/render.py", "if min_incidence > 0:", ">", ">="):
+        "with min_incidence = 0 the extra filter keeps cos >= 0, true of every pixel (cos = |n·ω|, 0 on "
+        "background): the same pixels are kept",
 }
 
 _CMP = {ast.Lt: "<=", ast.LtE: "<", ast.Gt: ">=", ast.GtE: ">", ast.Eq: "!=", ast.NotEq: "=="}

@@ -89,3 +89,16 @@ def test_a_crop_of_a_tilted_plane_is_the_closed_form_of_its_shifted_principal_po
     w = _rays(48, 40, Kc)
     depth = c / (w @ n)
     np.testing.assert_allclose(r.depth, depth, rtol=1e-12, atol=0)
+
+
+def test_one_mesh_and_one_bare_pose_pair_is_a_scene_of_one():
+    # render(mesh, (R, t), ...) is render([mesh], [(R, t)], ...): the same pixels, bit for bit
+    R, t, n, c = _plane(30.0, 2)
+    a = render(SQUARE, (R, t), K, 32, 24, float64_hits=True)
+    b = render([SQUARE], [(R, t)], K, 32, 24, float64_hits=True)
+    assert a.n_objects == b.n_objects == 1
+    np.testing.assert_array_equal(a.depth, b.depth)
+    np.testing.assert_array_equal(a.object_points, b.object_points)
+    # with two meshes a bare pair is not a pose per mesh
+    with pytest.raises(TypeError, match=r"expected 'poses\[0\]' as an \(R, t\) pair"):
+        render([SQUARE, SQUARE], (R, t), K, 32, 24)
