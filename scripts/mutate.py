@@ -14,7 +14,7 @@ cover its module (``TARGETS``) and is *killed* when they fail (or time out), *su
 pass.  Survivors are listed with the line and the change; one that no test can tell apart from
 the original (an equivalent mutant) is to be named so, with the reason, in docs/mutation.md.
 
-    python scripts/mutate.py [--per-module 6] [--only geo6d/robust.py] [--out docs/mutation.json]
+    python scripts/mutate.py [--per-module 12] [--only geo6d/robust.py] [--retest] [--out docs/mutation.json]
     python scripts/mutate.py --render docs/mutation.md    # the report, from the JSON
 
 Resumable: mutants already in ``--out`` are skipped (written atomically after each one).
@@ -205,7 +205,7 @@ def run_tests(where: Path, tests: list[str], timeout: int) -> tuple[str, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--per-module", type=int, default=6)
+    ap.add_argument("--per-module", type=int, default=12, help="mutants drawn per module (the committed run: 12)")
     ap.add_argument("--only", action="append", default=None, help="a module of TARGETS (repeatable)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "mutation.json"))
     ap.add_argument("--timeout", type=int, default=600)
