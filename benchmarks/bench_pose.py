@@ -61,11 +61,11 @@ def run(quick: bool = False) -> dict:
     from verification.umeyama import _umeyama_batch
 
     src, dst = _problems(1, 500)
-    wn = np.broadcast_to(1.0 / 500, (1, 500))
+    wn = np.empty((0, 0))  # uniform weights (not read)
     out = (np.empty((1, 3, 3)), np.empty((1, 3)), np.empty(1), np.empty(1), np.empty((1, 3)), np.empty(1, bool))
     one = timeit_many({
         "umeyama, one problem": lambda: umeyama(src[0], dst[0]),
-        "its kernel alone": lambda: _umeyama_batch.serial(src, dst, wn, False, *out),
+        "its kernel alone": lambda: _umeyama_batch.serial(src, dst, wn, True, False, *out),
     }, repeat=9)
     solve = []
     for n in (1_024, 16_384) if quick else (1_024, 4_096, 16_384, 65_536):

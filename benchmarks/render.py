@@ -151,6 +151,10 @@ def _pose(r: dict, lines: list[str], targets: list[str]) -> None:
     ours = last[impls[0]]
     for other in impls[1:]:
         targets.append(f"| Umeyama B={rows[-1]['b']} vs {other} | > 1× | {last[other] / ours:.1f}× | {_verdict(last[other] > ours)} |")
+    one = next((row["seconds"] for row in rows if row["b"] == 1), None)
+    if one is not None:
+        ratio = one["open3d loop"] / one[impls[0]]
+        targets.append(f"| Umeyama B=1 vs Open3D (issue 20) | ≥ 1× | {ratio:.2f}× | {_verdict(ratio >= 1)} |")
     lines += ["", "## solve_pose for one crop vs Umeyama on the same N", "",
               "| N | solve_pose | umeyama | ratio |", "|---:|---:|---:|---:|"]
     worst = 0.0
@@ -293,8 +297,8 @@ def _why_missed(results: dict) -> list[str]:
                 "and result building in Python.")
             notes.append(
                 f"* **Umeyama vs a loop of Open3D is slower for small batches ({cells}).** Open3D's C++ "
-                "(Eigen) estimate of one problem costs about as much as our kernel's float64 moments, "
-                f"LAPACK 3×3 SVD and residual pass.{split} From B = {min(r['b'] for r in rows if r['b'] not in dict(slower))} "
+                "(Eigen, vectorised) estimate of one problem costs about as much as our kernel's float64 moments, "
+                f"3×3 Jacobi SVD and residual pass, which LLVM does not vectorise (no fastmath, by policy).{split} From B = {min(r['b'] for r in rows if r['b'] not in dict(slower))} "
                 "on the batch is one call, over both cores, and wins.")
     if notes:
         notes = ["## Where a target is missed, and why", ""] + notes + [""]

@@ -182,3 +182,35 @@ def test_degenerate_problem_named_in_batch():
 def test_validation(kwargs, exc, match):
     with pytest.raises(exc, match=match):
         umeyama(**kwargs)
+
+
+@pytest.mark.parametrize("kind", ["general", "rank2", "rank1", "zero", "diagonal", "orthogonal", "scaled"])
+def test_svd3_is_a_backward_stable_svd(kind):
+    """The 3×3 Jacobi SVD behind umeyama, against numpy's LAPACK SVD.  Error model of a backward
+    stable SVD: A = U Σ Vᵀ + ΔA with ‖ΔA‖ ≤ c·ε·‖A‖, U and V orthogonal to c·ε, and (Weyl) each σ
+    within ‖ΔA‖ of LAPACK's; c = 16 (a few ulps per rotation over a handful of sweeps; 7 seen)."""
+    from verification.umeyama import _svd3
+
+    eps, c = np.finfo(np.float64).eps, 16
+    rng = np.random.default_rng(["general", "rank2", "rank1", "zero", "diagonal", "orthogonal", "scaled"].index(kind))
+    for _ in range(300):
+        A = rng.normal(size=(3, 3))
+        if kind == "rank2":
+            A[:, 2] = rng.normal() * A[:, 0] + rng.normal() * A[:, 1]
+        elif kind == "rank1":
+            A = np.outer(rng.normal(size=3), rng.normal(size=3))
+        elif kind == "zero":
+            A = np.zeros((3, 3))
+        elif kind == "diagonal":
+            A = np.diag(rng.normal(size=3) * 10.0 ** rng.uniform(-8, 8, 3))
+        elif kind == "orthogonal":  # three equal singular values
+            A = Rotation.random(random_state=rng.integers(2 ** 31)).as_matrix() * rng.choice([-1.0, 1.0])
+        elif kind == "scaled":
+            A = A * 10.0 ** rng.uniform(-150, 150)
+        U, s, V = _svd3(A)
+        norm = max(np.linalg.norm(A, 2), np.finfo(np.float64).tiny)
+        assert s[0] >= s[1] >= s[2] >= 0
+        np.testing.assert_allclose(U.T @ U, np.eye(3), rtol=0, atol=c * eps)
+        np.testing.assert_allclose(V.T @ V, np.eye(3), rtol=0, atol=c * eps)
+        np.testing.assert_allclose((U * s) @ V.T, A, rtol=0, atol=c * eps * norm)
+        np.testing.assert_allclose(s, np.linalg.svd(A, compute_uv=False), rtol=0, atol=c * eps * norm)

@@ -32,7 +32,7 @@ problem in ``UmeyamaResult.degenerate``.  Neither path ever returns a
 reflection or NaN.
 
 The batch path ((B, N, 3) inputs) is one compiled call: each problem's
-moments, 3×3 SVD (LAPACK ``gesdd``, as ``np.linalg.svd``), rotation, scale,
+moments, 3×3 SVD (one-sided Jacobi, backward stable like LAPACK's ``gesdd``), rotation, scale,
 translation and residual, with no Python loop and no (B, 3, 3) temporaries;
 large batches run over numba's threads.  Arithmetic is float64 internally;
 outputs keep the input float dtype.
@@ -90,6 +90,88 @@ class UmeyamaResult:
         return T
 
 
+#: Most sweeps of the 3×3 Jacobi SVD (it converges quadratically: 4–6 sweeps to rounding).
+_JACOBI_SWEEPS = 30
+
+
+@jit(inline="always")
+def _dot_col(A, i, B, j):
+    return A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+
+
+@jit
+def _svd3(A):
+    # One-sided (Hestenes) Jacobi SVD of a 3×3 float64 matrix: plane rotations V make the
+    # columns of W = A V orthogonal; σ_j = ‖w_j‖ and U_j = w_j / σ_j.  Returns (U, σ, V),
+    # A = U diag(σ) Vᵀ, σ0 ≥ σ1 ≥ σ2 ≥ 0, U and V orthogonal to rounding.  Jacobi is backward
+    # stable like LAPACK's gesdd, and saves its ~4 µs of call, copies and workspace on a 3×3.
+    # U1 is Gram–Schmidt-ed against U0 (twice) and U2 = ±U0 × U1, signed by w2: U stays
+    # orthogonal where σ1 or σ2 is noise or zero, and rank ≤ 1 gets a completing basis.
+    W = A.copy()
+    V = np.eye(3)
+    eps = 2.220446049250313e-16
+    for _ in range(_JACOBI_SWEEPS):
+        rotated = False
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            alpha, beta, gamma = _dot_col(W, p, W, p), _dot_col(W, q, W, q), _dot_col(W, p, W, q)
+            if abs(gamma) <= eps * np.sqrt(alpha) * np.sqrt(beta):  # orthogonal to rounding, or a zero column
+                continue
+            rotated = True
+            zeta = (beta - alpha) / (2.0 * gamma)
+            tn = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+            c = 1.0 / np.sqrt(1.0 + tn * tn)
+            sn = c * tn
+            for k in range(3):
+                wp, wq = W[k, p], W[k, q]
+                W[k, p], W[k, q] = c * wp - sn * wq, sn * wp + c * wq
+                vp, vq = V[k, p], V[k, q]
+                V[k, p], V[k, q] = c * vp - sn * vq, sn * vp + c * vq
+        if not rotated:
+            break
+    n0, n1, n2 = np.sqrt(_dot_col(W, 0, W, 0)), np.sqrt(_dot_col(W, 1, W, 1)), np.sqrt(_dot_col(W, 2, W, 2))
+    # descending order, ties kept in column order
+    i0 = 0 if n0 >= n1 and n0 >= n2 else (1 if n1 >= n2 else 2)
+    i1, i2 = (1, 2) if i0 == 0 else ((0, 2) if i0 == 1 else (0, 1))
+    nn = (n0, n1, n2)
+    if nn[i2] > nn[i1]:
+        i1, i2 = i2, i1
+    order = (i0, i1, i2)
+    sig = np.empty(3)
+    Ws, Vs, U = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    for j in range(3):
+        sig[j] = nn[order[j]]
+        for k in range(3):
+            Ws[k, j] = W[k, order[j]]
+            Vs[k, j] = V[k, order[j]]
+    if sig[0] > 0:
+        for k in range(3):
+            U[k, 0] = Ws[k, 0] / sig[0]
+    else:
+        U[0, 0], U[1, 0], U[2, 0] = 1.0, 0.0, 0.0
+    for k in range(3):
+        U[k, 1] = Ws[k, 1]
+    for _ in range(2):  # Gram–Schmidt, twice ("twice is enough")
+        d = _dot_col(U, 0, U, 1)
+        for k in range(3):
+            U[k, 1] -= d * U[k, 0]
+    m = np.sqrt(_dot_col(U, 1, U, 1))
+    if not m > 0:  # rank ≤ 1: the axis least aligned with U0, made orthogonal to it
+        a0, a1, a2 = abs(U[0, 0]), abs(U[1, 0]), abs(U[2, 0])
+        ax = 0 if a0 <= a1 and a0 <= a2 else (1 if a1 <= a2 else 2)
+        for k in range(3):
+            U[k, 1] = (1.0 if k == ax else 0.0) - U[ax, 0] * U[k, 0]
+        m = np.sqrt(_dot_col(U, 1, U, 1))
+    for k in range(3):
+        U[k, 1] /= m
+    U[0, 2] = U[1, 0] * U[2, 1] - U[2, 0] * U[1, 1]
+    U[1, 2] = U[2, 0] * U[0, 1] - U[0, 0] * U[2, 1]
+    U[2, 2] = U[0, 0] * U[1, 1] - U[1, 0] * U[0, 1]
+    if _dot_col(U, 2, Ws, 2) < 0:
+        for k in range(3):
+            U[k, 2] = -U[k, 2]
+    return U, sig, Vs
+
+
 @jit(inline="always")
 def _det3(A):
     return (A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
@@ -98,7 +180,7 @@ def _det3(A):
 
 
 @jit
-def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
+def _umeyama_problem(S, D, wn, uniform, b, with_scale, R, t, scale, rms, sv, finite):
     # Problem b, whole: moments, SVD, R, c, t and the residual, so that a batch is one
     # compiled call with no (B, 3, 3) temporaries.  Two passes over the points (means,
     # then centred sums) for precision; each sum runs in point order, and the six means
@@ -106,11 +188,14 @@ def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
     # on the way; a non-finite problem (input, or moments that overflow) is left for
     # the caller to report.
     N = S.shape[1]
+    # Uniform weights (no (B, N) array exists): plain sums scaled once by 1/N at the end, so the
+    # point loops drop a multiply per term (they are flop-bound: no fastmath, by policy).
+    scl = 1.0 / N if uniform else 1.0
     m0 = m1 = m2 = 0.0
     e0 = e1 = e2 = 0.0
     ok = True
     for n in range(N):
-        w = wn[b, n]
+        w = 1.0 if uniform else wn[b, n]
         s0, s1, s2 = S[b, n, 0], S[b, n, 1], S[b, n, 2]
         d0, d1, d2 = D[b, n, 0], D[b, n, 1], D[b, n, 2]
         ok &= np.isfinite(s0 + s1 + s2 + d0 + d1 + d2)  # inf − inf and NaN both give NaN
@@ -123,41 +208,55 @@ def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
     finite[b] = ok
     if not ok:
         return
-    mu_d = np.array([e0, e1, e2])
+    m0, m1, m2, e0, e1, e2 = m0 * scl, m1 * scl, m2 * scl, e0 * scl, e1 * scl, e2 * scl
+    # centred sums in scalars (registers: ten independent chains per point)
     v = 0.0
-    c = np.zeros((3, 3))
+    c00 = c01 = c02 = c10 = c11 = c12 = c20 = c21 = c22 = 0.0
     for n in range(N):
         s0 = S[b, n, 0] - m0
         s1 = S[b, n, 1] - m1
         s2 = S[b, n, 2] - m2
-        w = wn[b, n]
+        w = 1.0 if uniform else wn[b, n]
         v += w * (s0 * s0 + s1 * s1 + s2 * s2)
-        for i in range(3):
-            di = w * (D[b, n, i] - mu_d[i])
-            c[i, 0] += di * s0
-            c[i, 1] += di * s1
-            c[i, 2] += di * s2
+        d0 = w * (D[b, n, 0] - e0)
+        d1 = w * (D[b, n, 1] - e1)
+        d2 = w * (D[b, n, 2] - e2)
+        c00 += d0 * s0
+        c01 += d0 * s1
+        c02 += d0 * s2
+        c10 += d1 * s0
+        c11 += d1 * s1
+        c12 += d1 * s2
+        c20 += d2 * s0
+        c21 += d2 * s1
+        c22 += d2 * s2
+    v *= scl
+    c = np.empty((3, 3))
+    c[0, 0], c[0, 1], c[0, 2] = c00 * scl, c01 * scl, c02 * scl
+    c[1, 0], c[1, 1], c[1, 2] = c10 * scl, c11 * scl, c12 * scl
+    c[2, 0], c[2, 1], c[2, 2] = c20 * scl, c21 * scl, c22 * scl
     if not (np.isfinite(v) and np.all(np.isfinite(c))):
         finite[b] = False  # finite input whose moments overflow: the caller reports it
         return
-    # Σ_ds = U diag(σ) Vᵀ (LAPACK gesdd, as numpy's); R = U diag(1, 1, s) Vᵀ, s = sign det(U Vᵀ)
-    U, sig, Vt = np.linalg.svd(c)
-    sign = 1.0 if _det3(U) * _det3(Vt) >= 0 else -1.0
+    # Σ_ds = U diag(σ) Vᵀ (3×3 Jacobi, _svd3); R = U diag(1, 1, s) Vᵀ, s = sign det(U Vᵀ)
+    U, sig, V = _svd3(c)
+    sign = 1.0 if _det3(U) * _det3(V) >= 0 else -1.0
     for i in range(3):
         for j in range(3):
-            R[b, i, j] = U[i, 0] * Vt[0, j] + U[i, 1] * Vt[1, j] + sign * U[i, 2] * Vt[2, j]
+            R[b, i, j] = U[i, 0] * V[j, 0] + U[i, 1] * V[j, 1] + sign * U[i, 2] * V[j, 2]
     sv[b, 0], sv[b, 1], sv[b, 2] = sig[0], sig[1], sig[2]
     k = 1.0
     if with_scale and v > 0:
         # tr(DS) = σ1 + σ2 ± σ3 ≥ 0, so c ≥ 0; c = 0 only when dst is coincident.
         k = (sig[0] + sig[1] + sign * sig[2]) / v
     scale[b] = k
-    for i in range(3):
-        t[b, i] = mu_d[i] - k * (R[b, i, 0] * m0 + R[b, i, 1] * m1 + R[b, i, 2] * m2)
+    t[b, 0] = e0 - k * (R[b, 0, 0] * m0 + R[b, 0, 1] * m1 + R[b, 0, 2] * m2)
+    t[b, 1] = e1 - k * (R[b, 1, 0] * m0 + R[b, 1, 1] * m1 + R[b, 1, 2] * m2)
+    t[b, 2] = e2 - k * (R[b, 2, 0] * m0 + R[b, 2, 1] * m1 + R[b, 2, 2] * m2)
     # One sum per coordinate: three independent chains instead of one.
     r0s = r1s = r2s = 0.0
     for n in range(N):
-        w = wn[b, n]
+        w = 1.0 if uniform else wn[b, n]
         s0, s1, s2 = S[b, n, 0], S[b, n, 1], S[b, n, 2]
         r0 = D[b, n, 0] - t[b, 0] - k * (R[b, 0, 0] * s0 + R[b, 0, 1] * s1 + R[b, 0, 2] * s2)
         r1 = D[b, n, 1] - t[b, 1] - k * (R[b, 1, 0] * s0 + R[b, 1, 1] * s1 + R[b, 1, 2] * s2)
@@ -165,7 +264,7 @@ def _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite):
         r0s += w * r0 * r0
         r1s += w * r1 * r1
         r2s += w * r2 * r2
-    rms[b] = np.sqrt(r0s + r1s + r2s)
+    rms[b] = np.sqrt((r0s + r1s + r2s) * scl)
 
 
 # One loop over the per-problem work, compiled parallel and serial (``_umeyama_batch.serial``,
@@ -177,9 +276,24 @@ _PARALLEL_MIN = 25_000  # B·N
 
 
 @jit_parallel
-def _umeyama_batch(S, D, wn, with_scale, R, t, scale, rms, sv, finite):
+def _umeyama_batch(S, D, wn, uniform, with_scale, R, t, scale, rms, sv, finite):
     for b in prange(S.shape[0]):
-        _umeyama_problem(S, D, wn, b, with_scale, R, t, scale, rms, sv, finite)
+        _umeyama_problem(S, D, wn, uniform, b, with_scale, R, t, scale, rms, sv, finite)
+
+
+@jit
+def _umeyama_single(S, D, wn, uniform, with_scale):
+    # One problem ((1, N, 3) inputs): the same per-problem code, its outputs allocated here and
+    # returned, which costs less than six arrays made and unpacked in Python (~3 µs of ~12).
+    R, t = np.empty((1, 3, 3)), np.empty((1, 3))
+    scale, rms, sv = np.empty(1), np.empty(1), np.empty((1, 3))
+    finite = np.empty(1, dtype=np.bool_)
+    _umeyama_problem(S, D, wn, uniform, 0, with_scale, R, t, scale, rms, sv, finite)
+    return R[0], t[0], scale[0], rms[0], sv[0, 0], sv[0, 1], finite[0]
+
+
+#: The weights argument of the kernel when they are uniform (never read).
+_UNIFORM = np.empty((0, 0))
 
 
 def _as_points(x: Any, name: str) -> np.ndarray:
@@ -245,8 +359,9 @@ def umeyama(
     if N == 0:
         raise ValueError("expected at least 3 points in 'src', got 0")
 
-    if weights is None:
-        w = None
+    uniform = weights is None
+    if uniform:
+        wn, n_pos = _UNIFORM, None
     else:
         w = _validate.float_array(weights, "weights", np.float64)
         expected = (B, N) if batched else (N,)
@@ -256,47 +371,63 @@ def umeyama(
         if np.any(w < 0):
             raise ValueError(f"expected non-negative 'weights', got minimum {w.min():.3g}")
         w = np.broadcast_to(w, (B, N)).astype(np.float64)
-    if w is None:
-        # uniform weights as a stride-0 view: no (B, N) array is allocated
-        wn = np.broadcast_to(np.float64(1.0 / N), (B, N))
-        n_pos = np.full(B, N)
-    else:
         W = w.sum(axis=1)
         if np.any(W <= 0):
             raise ValueError("expected at least one positive weight per problem, got all zero")
         wn = w / W[:, None]
         n_pos = np.count_nonzero(w > 0, axis=1)
 
+    if not batched:
+        return _one(s, d, S, D, wn, uniform, n_pos, bool(with_scale), allow_degenerate, rank_tol, dtype)
     R, t = np.empty((B, 3, 3)), np.empty((B, 3))
     scale, rms, sv = np.empty(B), np.empty(B), np.empty((B, 3))
     finite = np.empty(B, dtype=np.bool_)
     solve = _umeyama_batch if B * N >= _PARALLEL_MIN else _umeyama_batch.serial
-    solve(S, D, wn, bool(with_scale), R, t, scale, rms, sv, finite)
+    solve(S, D, wn, uniform, bool(with_scale), R, t, scale, rms, sv, finite)
     if not finite.all():
-        _validate.require_finite(s, "src")  # raises, counting the bad entries
-        _validate.require_finite(d, "dst")
         b = int(np.argmin(finite))
-        raise ValueError(
-            f"expected coordinates whose squares fit in float64, got |src| up to {np.abs(S[b]).max():.3g} "
-            f"and |dst| up to {np.abs(D[b]).max():.3g}{f' in problem {b}' if batched else ''}: the moments overflow")
-
-    degenerate = (n_pos < 3) | (sv[:, 0] <= 0) | (sv[:, 1] <= rank_tol * sv[:, 0])
+        _overflow(s, d, S[b], D[b], f" in problem {b}")
+    npos = np.full(B, N) if uniform else n_pos
+    degenerate = (npos < 3) | (sv[:, 0] <= 0) | (sv[:, 1] <= rank_tol * sv[:, 0])
     if not allow_degenerate and degenerate.any():
         b = int(np.argmax(degenerate))
-        where = f" (problem {b})" if batched else ""
-        if n_pos[b] < 3:
-            why = f"fewer than 3 points with positive weight ({n_pos[b]})"
-        elif sv[b, 0] <= 0:
-            why = "coincident points (zero cross-covariance)"
-        else:
-            why = f"collinear or coincident points (singular values {sv[b, 0]:.3g}, {sv[b, 1]:.3g})"
-        raise ValueError(
-            f"expected at least 3 non-collinear corresponding points{where}, got {why}; "
-            f"the rotation is not unique (pass allow_degenerate=True to get one of the minimisers)"
-        )
+        _degenerate(int(npos[b]), sv[b, 0], sv[b, 1], f" (problem {b})")
+    if dtype != np.float64:  # float64 input: R, t are fresh and already right
+        R, t = R.astype(dtype), t.astype(dtype)
+    return UmeyamaResult(R, t, scale.astype(dtype), rms.astype(dtype), degenerate)
 
-    R = R.astype(dtype)
-    t = t.astype(dtype)
-    if batched:
-        return UmeyamaResult(R, t, scale.astype(dtype), rms.astype(dtype), degenerate)
-    return UmeyamaResult(R[0], t[0], float(scale[0]), float(rms[0]), bool(degenerate[0]))
+
+def _one(s, d, S, D, wn, uniform, n_pos, with_scale, allow_degenerate, rank_tol, dtype) -> UmeyamaResult:
+    # umeyama() of one problem: Python floats where the batch path uses arrays (numpy's
+    # element-wise calls on 1-element arrays cost more than the solve).
+    R, t, scale, rms, s0, s1, finite = _umeyama_single(S, D, wn, uniform, with_scale)
+    if not finite:
+        _overflow(s, d, S[0], D[0], "")
+    npos = S.shape[1] if uniform else int(n_pos[0])
+    bad = npos < 3 or s0 <= 0 or s1 <= rank_tol * s0
+    if bad and not allow_degenerate:
+        _degenerate(npos, s0, s1, "")
+    if dtype != np.float64:
+        R, t = R.astype(dtype), t.astype(dtype)
+    return UmeyamaResult(R, t, scale, rms, bad)
+
+
+def _overflow(s, d, Sb, Db, where: str) -> None:
+    _validate.require_finite(s, "src")  # raises, counting the bad entries
+    _validate.require_finite(d, "dst")
+    raise ValueError(
+        f"expected coordinates whose squares fit in float64, got |src| up to {np.abs(Sb).max():.3g} "
+        f"and |dst| up to {np.abs(Db).max():.3g}{where}: the moments overflow")
+
+
+def _degenerate(npos: int, s0: float, s1: float, where: str) -> None:
+    if npos < 3:
+        why = f"fewer than 3 points with positive weight ({npos})"
+    elif s0 <= 0:
+        why = "coincident points (zero cross-covariance)"
+    else:
+        why = f"collinear or coincident points (singular values {s0:.3g}, {s1:.3g})"
+    raise ValueError(
+        f"expected at least 3 non-collinear corresponding points{where}, got {why}; "
+        f"the rotation is not unique (pass allow_degenerate=True to get one of the minimisers)"
+    )
