@@ -1,7 +1,6 @@
 """Everything a data loader needs for one object crop, in one call."""
 from __future__ import annotations
 
-import os
 import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -530,8 +529,9 @@ def _stacked(crops: Sequence[Any]) -> np.ndarray | None:
     return np.stack(crops) if first.ndim == 2 else None
 
 
-def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list[Sample] | None:
-    """All crops in one parallel kernel call (default kind and strategy, equal crop shapes)."""
+def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace, split) -> list[Sample] | None:
+    """All crops in one kernel call (default kind and strategy, equal crop shapes), over numba's
+    threads when ``split``, else its serial twin (the same bits)."""
     D = _stacked(depths)
     M = _stacked(masks)
     if D is None or M is None or D.shape != M.shape or M.dtype != np.bool_ or D.dtype.kind not in "fiu":
@@ -554,7 +554,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace) -> list
     pixels, points, inputs, targets = _outputs(total, len(names), dtype, with_pose, workspace)
     counts = np.empty(B, dtype=np.int64)
     t0s = np.empty((B, 3), dtype=dtype)
-    _fused_batch(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
+    (_fused_batch if split else _fused_batch.serial)(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
                  counts, t0s, dtype.type(1), np.array([_mask_box_count(m)[0] for m in M], dtype=np.int64).reshape(B, 4))
     out = []
     for b in range(B):
@@ -579,11 +579,11 @@ def sample_batch(
     Rs: Sequence[Any] | None = None,
     ts: Sequence[Any] | None = None,
     *,
-    workers: int | None = None,
+    workers: int = 1,
     workspace: Workspace | None = None,
     **kwargs: Any,
 ) -> list[Sample]:
-    """:func:`sample` over many crops, on all cores.
+    """:func:`sample` over many crops, serial unless ``workers`` asks for threads.
 
     Equal-shaped crops with the default kind and strategy (``"geo6d"``,
     ``"mean"``) go through one compiled call (crops split over ``workers``
@@ -599,7 +599,10 @@ def sample_batch(
         the same depth image may be repeated with different object masks)
     K : intrinsics shared by all crops
     Rs, ts : optional per-crop ground-truth poses
-    workers : threads (default: the number of CPUs; 1 = serial)
+    workers : threads (default 1: serial).  Opt-in, like ``sample(threads=)``: a batch
+        split over threads finishes with its slowest thread, and on a busy machine that
+        is a scheduler time slice, so more threads are not reliably faster
+        (benchmarks/README.md measures both); the results are the same bits either way.
     workspace : a :class:`Workspace` whose memory the outputs may reuse (see there)
     **kwargs : passed to :func:`sample` (strategy, kind, depth_scale, exact, ...)
 
@@ -615,16 +618,16 @@ def sample_batch(
         raise ValueError("expected both 'Rs' and 'ts' (per-crop poses) or neither")
     if Rs is not None and (len(Rs) != n or len(ts) != n):
         raise ValueError(f"expected {n} poses, got {len(Rs)} rotations and {len(ts)} translations")
-    workers = (os.cpu_count() or 1) if workers is None else V.positive_int(workers, "workers")
+    workers = V.positive_int(workers, "workers")
     _check_workspace(workspace)
     if n == 0:
         return []
     default = kwargs.get("kind", "geo6d") == "geo6d" and kwargs.get("strategy", "mean") == "mean" \
         and set(kwargs) <= {"kind", "strategy", "depth_scale", "exact"}
-    if default and parallel_allowed():
+    if default:
         with numba_threads(workers):
             fast = _batch_fast(depths, K, masks, Rs, ts, kwargs.get("depth_scale", 1.0), kwargs.get("exact", False),
-                               workspace)
+                               workspace, workers > 1 and parallel_allowed())
         if fast is not None:
             return fast
 

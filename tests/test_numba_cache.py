@@ -99,6 +99,8 @@ geo6d.solve_pose(s.points, s.t0, s.targets)
 seen["solve"] = compiled_kernels()
 geo6d.sample(*(a.astype(np.float32) for a in (depth, K)), mask, R.astype(np.float32), t.astype(np.float32))
 seen["float32"] = compiled_kernels()
+geo6d.sample_batch([depth] * 3, K, [mask] * 3)
+seen["batch"] = compiled_kernels()
 big = np.zeros((480, 640)); big[40:440, 40:600] = 0.8   # above PARALLEL_MIN_PIXELS
 geo6d.sample(big, K, big > 0, R, t, threads=2)
 seen["threads"] = compiled_kernels()
@@ -129,6 +131,9 @@ def test_a_call_compiles_only_the_kernels_it_uses():
     # float32 input: a second specialisation of the same kernel, nothing else new
     assert seen["float32"][fused] == 2
     assert not any(k.endswith("[parallel]") for k in seen["float32"])
+    # sample_batch is serial by default: its serial twin only
+    assert "geo6d.sample._fused_batch[serial]" in seen["batch"]
+    assert not any(k.endswith("[parallel]") for k in seen["batch"])
     # only a split call compiles a parallel variant
     par = [k for k in seen["threads"] if k.endswith("[parallel]")]
     assert par and all(k.startswith("geo6d.sample.") for k in par)
