@@ -36,18 +36,38 @@ def fake_results(numpy_s, floor_s, reused=(0.010, 0.006)):
 
 
 @pytest.mark.parametrize("numpy_s, floor_s, reused, verdicts", [
-    (1.5e-3, 5e-5, (0.010, 0.006), ["met", "met", "met (threads=2)", "met"]),
-    (4e-4, 2e-5, (0.010, 0.009), ["**missed**", "met", "**missed** (threads=2)", "**missed**"]),
+    (1.5e-3, 5e-5, (0.010, 0.006), ["met", "met", "met", "met"]),
+    (4e-4, 2e-5, (0.010, 0.009), ["**missed**", "met", "**missed**", "**missed**"]),
 ])
 def test_readme_verdicts_follow_the_numbers(tmp_path, numpy_s, floor_s, reused, verdicts):
     render_readme(fake_results(numpy_s, floor_s, reused), tmp_path)
     text = (tmp_path / "README.md").read_text()
     rows = [line for line in text.splitlines() if line.startswith("| features N=16k") or line.startswith("| batch")]
-    assert [r.rsplit("|", 2)[1].strip() for r in rows] == verdicts
+    assert [r.split("|")[4].strip() for r in rows] == verdicts
     assert f"{numpy_s / 1.6e-4:.1f}× (threads=2: {numpy_s / 1e-4:.1f}×)" in text
     assert ("## Where a target is missed, and why" in text) == (verdicts != ["met"] * 4)
     assert (tmp_path / "scaling.png").stat().st_size > 1000
     json.dumps(fake_results(numpy_s, floor_s))  # results are plain JSON
+
+
+def test_targets_show_the_range_of_every_recorded_run(tmp_path):
+    """history.json: each full run's target values; the table gives this run's value and the range
+    over the full runs (quick ones not counted), with how many runs and CPU models."""
+    from benchmarks.render import history_entry, readme_section
+
+    runs = [fake_results(t, 5e-5) for t in (1.5e-3, 0.8e-3, 2.4e-3)]
+    history = [{**history_entry(r, ["features"]), "cpu": cpu, "quick": False} for r, cpu in zip(runs, ["A", "B", "A"])]
+    history.append({**history_entry(fake_results(9e-3, 5e-5), ["features"]), "quick": True})  # not counted
+    assert history[0]["targets"]["features N=16k vs numpy"] == pytest.approx(1.5e-3 / 1.6e-4)
+    assert history_entry(runs[0], ["pose"])["targets"] == {}  # a module that did not run adds nothing
+    render_readme(runs[0], tmp_path, history)
+    row = next(line for line in (tmp_path / "README.md").read_text().splitlines()
+               if line.startswith("| features N=16k vs numpy"))
+    assert row.split("|")[3].strip().startswith("9.4×") and row.split("|")[5].strip() == "5.00× – 15.00× (3, 2)"
+    section = readme_section(runs[0], history)
+    assert "the 3 full runs recorded" in section and "(2 CPU models)" in section and row in section
+    render_readme(runs[0], tmp_path, [])
+    assert "| one run |" in (tmp_path / "README.md").read_text()
 
 
 def test_readme_names_the_batches_where_open3d_wins(tmp_path):

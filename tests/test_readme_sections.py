@@ -53,3 +53,15 @@ def test_verify_seeds_section_is_rendered_from_the_committed_sweep():
     readme = _section((ROOT / "README.md").read_text(encoding="utf-8"), mod.README_MARKERS)
     assert readme.strip() == mod.render_markdown(doc).strip()
     assert doc["summary"]["seeds"] >= 100 and doc["summary"]["passed"] == doc["summary"]["seeds"]
+
+
+def test_benchmarks_section_is_rendered_from_the_committed_results():
+    import json
+
+    from benchmarks.render import README_MARKERS, readme_section
+
+    results = json.loads((ROOT / "benchmarks" / "results.json").read_text())
+    path = ROOT / "benchmarks" / "history.json"
+    history = json.loads(path.read_text()) if path.is_file() else []
+    readme = _section((ROOT / "README.md").read_text(encoding="utf-8"), README_MARKERS)
+    assert readme.strip() == readme_section(results, history).strip()
