@@ -162,9 +162,16 @@ def test_first_order_bounds_a_nonlinear_registration_fit(seed):
     # r_model adds ‖J⁺‖·r_model = r_model/σ6 to both
     with_model = B.first_order(J, r0, t, r_model=1e-6)
     assert with_model.rotation - fo.rotation == pytest.approx(1e-6 / sv[-1], rel=1e-6, abs=0)
-    # a rank-deficient J (every point the same): nothing is bounded
-    Jd, rd = B.registration_jacobian(np.zeros((5, 3)), x[:5], R, t)
-    assert B.first_order(Jd, rd, t).rotation == math.inf
+
+
+@pytest.mark.filterwarnings("error")  # a rank-deficient J is a case of its own, not a division by zero
+def test_first_order_of_a_rank_deficient_jacobian_bounds_nothing():
+    # every source point at the origin: the rotation columns of J are exactly 0 (σ4…σ6 = 0)
+    R, t = np.eye(3), np.array([0.0, 0.0, 1.0])
+    Jd, rd = B.registration_jacobian(np.zeros((5, 3)), np.random.default_rng(0).normal(size=(5, 3)), R, t)
+    assert np.linalg.svd(Jd, compute_uv=False)[-1] == 0.0
+    fo = B.first_order(Jd, rd, t)
+    assert fo.rotation == fo.translation == fo.condition == fo.predicted_rotation == math.inf
 
 
 def _kabsch_oracle(src, dst, w, t):
