@@ -56,6 +56,51 @@ def run(quick: bool = False) -> dict:
            for name, s in seconds.items()}
     base = seconds["absolute XYD"]
     geo = seconds["Geo6D inputs (no Geo head)"]
-    return {"kinds": out, "overhead": geo / base - 1.0,
+    return {"kinds": out, "overhead": geo / base - 1.0, "dense_step": dense_step(quick),
             "description": f"PointNet width 64, batch {batch_size}, 1 thread, train_step over {n_batches} batches, "
                            "interleaved medians"}
+
+
+def dense_step(quick: bool = False) -> dict:
+    """The study's training step (issue 22): the dense host at the study's width 32, hidden 64,
+    standardised inputs, batch 40 of 32×32 grids, row (1) offset XYD and the full Geo6D row with
+    the Geo head, 1 thread; median seconds per ``train_step`` over a cycle of 4 batches.
+
+    To compare two trees (before/after a change), run this function from each, e.g.
+    ``PYTHONPATH=<tree> python -c "from benchmarks.bench_training import dense_step; print(dense_step())"``
+    alternately (copy this benchmarks/ folder into the older tree)."""
+    import time
+
+    import torch
+
+    from geo6d.nn.head import ModelConfig
+    from geo6d.nn.losses import Geo6DLoss
+    from geo6d.nn.regressor import build_regressor
+    from geo6d.nn.train import train_step
+
+    from .bench_compile import _batches
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out = {}
+    try:
+        for name, over in (("(1) offset XYD", dict(inputs="offset", geo_head=False)),
+                           ("Geo6D + Geo head", dict(inputs="geo6d", geo_head=True))):
+            torch.manual_seed(0)
+            cfg = ModelConfig(host="dense", width=32, hidden=64, input_scaling="standardised", **over)
+            batches = _batches(torch, 4, 40, 32)
+            model = build_regressor(cfg)
+            model.fit_normalizer(batches[0]["points"], batches[0]["mask"], batches[0]["R"], batches[0]["t"])
+            loss_fn, opt = Geo6DLoss.from_config(cfg), torch.optim.Adam(model.parameters(), lr=1e-3)
+            cycle = itertools.cycle(batches)
+            ts = []
+            for k in range(3 + (6 if quick else 15)):
+                t0 = time.perf_counter()
+                train_step(model, model, loss_fn, opt, dict(next(cycle)))
+                if k >= 3:  # after warm-up
+                    ts.append(time.perf_counter() - t0)
+            ts.sort()
+            out[name] = ts[len(ts) // 2]
+    finally:
+        torch.set_num_threads(threads)
+    return {"seconds_per_step": out, "setup": "dense host, width 32, hidden 64, batch 40, 32×32 grid, 1 thread"}

@@ -255,6 +255,10 @@ def _training(r: dict, lines: list[str], targets: list[dict]) -> None:
     over = r["overhead"]
     lines += ["", f"Overhead of Geo6D inputs over absolute inputs: {over * 100:+.1f} % "
               f"({r['description']}).", ""]
+    if "dense_step" in r:
+        d = r["dense_step"]
+        lines += [f"The study's training step ({d['setup']}): "
+                  + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in d["seconds_per_step"].items()) + ".", ""]
     _target(targets, "training step, geo6d vs absolute inputs", "≤ +5 %", over * 100, f"{over * 100:+.1f} %",
             over <= 0.05, " %")
 

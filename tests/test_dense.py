@@ -10,7 +10,7 @@ torch = pytest.importorskip("torch")
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from geo6d.nn import functional as F  # noqa: E402
-from geo6d.nn.dense import DenseBackbone, dense_loss, dense_pose, grid_side, loss_pixels  # noqa: E402
+from geo6d.nn.dense import DenseBackbone, DenseHead, dense_loss, dense_pose, grid_side, loss_pixels  # noqa: E402
 from geo6d.nn.head import ModelConfig  # noqa: E402
 from geo6d.nn.losses import Geo6DLoss, geo_squared_loss  # noqa: E402
 from geo6d.nn.regressor import ablation_config, build_regressor  # noqa: E402
@@ -236,3 +236,35 @@ def test_ray_rotation_twins_agree():
 
     t = np.random.default_rng(11).normal(size=(20, 3)) * [0.4, 0.4, 0.1] + [0, 0, 1.0]
     assert np.allclose(_ray_rotation(t), ray_rotation(torch.as_tensor(t)).numpy(), atol=1e-14)
+
+
+def test_split_features_and_channels_last_compute_the_same_function():
+    """Issue 22's faster step computes what the plain path computes: the heads on the backbone's
+    (local, global) split equal the heads on the concatenated features (W [d; g] = W_d d + W_g g),
+    and the NHWC weights give the NCHW convolution's values; float64, to rounding (1e-12)."""
+    torch.manual_seed(0)
+    bb = DenseBackbone(5, 8).double()
+    plain = DenseBackbone(5, 8).double()
+    plain.load_state_dict(bb.state_dict())
+    plain.to(memory_format=torch.contiguous_format)
+    assert bb.enc1[0][0].weight.is_contiguous(memory_format=torch.channels_last)
+    assert plain.enc1[0][0].weight.is_contiguous()
+    x = torch.randn(3, 64, 5, dtype=torch.float64)
+    mask = torch.rand(3, 64) > 0.3
+    local, g = bb.forward_split(x, mask)
+    feats = plain(x, mask)
+    assert torch.allclose(torch.cat([local, g[:, None].expand(-1, local.shape[1], -1)], -1), feats, atol=1e-12)
+    for geo in (True, False):
+        head = DenseHead(bb.out_dim, 16, "quaternion", geo_head=True).double()
+        a = head((local, g), 8, geo)
+        b = head(feats, 8, geo)
+        for u, v in zip(a, b):
+            assert (u is None) == (v is None) and (u is None or torch.allclose(u, v, atol=1e-12))
+    # and the gradients agree too
+    head = DenseHead(bb.out_dim, 16, "quaternion", geo_head=True).double()
+    (sum(o.sum() for o in head((local, g), 8, True))).backward()
+    ga = [p.grad.clone() for p in head.parameters()]
+    head.zero_grad()
+    (sum(o.sum() for o in head(feats.detach(), 8, True))).backward()
+    for u, p in zip(ga, head.parameters()):
+        assert torch.allclose(u, p.grad, atol=1e-10)

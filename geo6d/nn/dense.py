@@ -66,12 +66,25 @@ class DenseBackbone(nn.Module):
         self.enc2 = nn.Sequential(_block(w, 2 * w, 2), _block(2 * w, 2 * w))            # S/4
         self.dec = _block(3 * w, 2 * w)                                                   # S/2
         self.out_dim = 4 * w  # local (2w) + global (2w)
+        # NHWC convolution weights (and inputs, in forward): 1.1–1.2× the NCHW training step on
+        # one CPU thread, the same function (the state dict's values and keys are unchanged)
+        self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """``(B, (S/2)², 4w)`` features: each pixel's local ``2w`` then the crop's global ``2w``."""
+        local, g = self.forward_split(x, mask)
+        return torch.cat([local, g[:, None, :].expand(-1, local.shape[1], -1)], dim=-1)
+
+    def forward_split(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The features of :meth:`forward` as ``(local (B, (S/2)², 2w), global (B, 2w))``, the global
+        part not repeated at every pixel (what :class:`DenseHead` takes: it applies the global part's
+        weights once per crop)."""
         B, N, C = x.shape
         S = grid_side(N)
         m = mask.to(x.dtype).view(B, 1, S, S)
-        img = torch.cat([x.transpose(1, 2).reshape(B, C, S, S), m], dim=1)
+        # channels-last (NHWC), as the weights: oneDNN's quicker convolutions on the CPU
+        img = torch.cat([x.transpose(1, 2).reshape(B, C, S, S), m], dim=1).contiguous(
+            memory_format=torch.channels_last)
         e1 = self.enc1(img)
         e2 = self.enc2(e1)
         up = nn.functional.interpolate(e2, size=e1.shape[-2:], mode="nearest")
@@ -79,15 +92,19 @@ class DenseBackbone(nn.Module):
         # masked mean of the deepest features: the crop's global context
         m2 = nn.functional.adaptive_max_pool2d(m, e2.shape[-2:])
         g = (e2 * m2).sum((2, 3)) / m2.sum((2, 3)).clamp_min(1.0)
-        h, w = d.shape[-2:]
-        feats = torch.cat([d, g[:, :, None, None].expand(-1, -1, h, w)], dim=1)
-        return feats.flatten(2).transpose(1, 2)  # (B, (S/2)², F)
+        return d.flatten(2).transpose(1, 2), g
 
 
 class DenseHead(nn.Module):
-    """Per-pixel heads: ``forward(features (B,n,F), side, with_geo) -> (rot (B,N,R), trans (B,N,3),
+    """Per-pixel heads: ``forward(features, side, with_geo) -> (rot (B,N,R), trans (B,N,3),
     score_logit (B,N), geo (B,N,3) | None)`` with ``N = side²``: features on a coarser
-    square grid (n = (side/2)²) are upsampled (nearest); outputs in standardised units."""
+    square grid (n = (side/2)²) are upsampled (nearest); outputs in standardised units.
+
+    ``features`` is ``(B, n, F)``, or :meth:`DenseBackbone.forward_split`'s ``(local (B, n, L),
+    global (B, F − L))``: the same function, cheaper.  The heads' first layers then run as one
+    matrix product over the local part, with the global part's contribution ``W_g g + b``
+    computed once per crop instead of at each pixel (half the first layers' flops, and no
+    repeated copy of the global features), as ``W [d; g] = W_d d + W_g g``."""
 
     def __init__(self, feat_dim: int, hidden: int = 64, rotation: str = "quaternion", geo_head: bool = True):
         super().__init__()
@@ -105,10 +122,20 @@ class DenseHead(nn.Module):
             last.weight.mul_(0.1)
             last.bias.copy_(torch.tensor([1.0, 0, 0, 0, 1, 0] if rotation == "6d" else [1.0, 0, 0, 0]))
 
-    def forward(self, features: torch.Tensor, side: int, with_geo: bool = True):
-        outs = [self.rot(features), self.trans(features), self.score(features)]
-        if with_geo and self.geo is not None:
-            outs.append(self.geo(features))
+    def forward(self, features, side: int, with_geo: bool = True):
+        heads = [self.rot, self.trans, self.score] + ([self.geo] if with_geo and self.geo is not None else [])
+        if isinstance(features, tuple):
+            local, glob = features
+            L = local.shape[-1]
+            W = torch.cat([h[0].weight for h in heads])  # (heads·hidden, F): the first layers, stacked
+            b = torch.cat([h[0].bias for h in heads])
+            B, n, _ = local.shape
+            per_crop = (glob @ W[:, L:].T + b)[:, None, :].expand(B, n, -1).reshape(B * n, -1)
+            hid = torch.relu(torch.addmm(per_crop, local.reshape(B * n, L), W[:, :L].T)).view(B, n, -1)
+            outs = [h[2](c) for h, c in zip(heads, hid.split([h[0].out_features for h in heads], dim=-1))]
+            features = local
+        else:
+            outs = [h(features) for h in heads]
         sizes = [o.shape[-1] for o in outs]
         B, n, _ = features.shape
         h = math.isqrt(n)

@@ -397,7 +397,9 @@ class Geo6D(nn.Module):
         P, t0f, Rr = self.to_frame(points, t0)
         x = (self.raw_inputs(P, mask, t0f, rgb) - self.in_mean) / self.in_std
         x = torch.where(mask[..., None], x, torch.zeros_like(x))
-        feats = self.backbone(x.to(self.in_mean.dtype), mask)
+        x = x.to(self.in_mean.dtype)
+        # the dense head takes the backbone's features split (its global part applied once per crop)
+        feats = self.backbone.forward_split(x, mask) if c.host == "dense" else self.backbone(x, mask)
         R_pix = t_pix = score = None
         if c.host == "dense":
             from .dense import dense_pose
