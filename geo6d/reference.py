@@ -18,7 +18,7 @@ a pixel right of and below that.)  The centre back-projects at depth ``d0`` to
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -27,9 +27,35 @@ from ._kernels import _block_sums
 from ._numba import jit
 from .camera import as_intrinsics
 
-__all__ = ["STRATEGIES", "reference_point", "MIN_POINTS"]
+__all__ = ["STRATEGIES", "STRATEGY_SPECS", "StrategySpec", "check_strategy", "reference_point", "MIN_POINTS"]
 
-STRATEGIES = ("mean", "roi_center_mean_depth", "roi_center_nearest_depth", "median", "trimmed_mean")
+class StrategySpec(NamedTuple):
+    """What a reference-point strategy needs and how it sets ``d0``: the one registry that the
+    numpy core (:func:`reference_point`), the torch twin (:func:`geo6d.nn.functional.reference_point`),
+    :func:`geo6d.sample` and the CLI choices all read."""
+
+    needs_roi: bool  #: (x0, y0) from the ROI centre, so ``roi`` and ``K`` are required
+    depth: str  #: ROI strategies: "mean" or "nearest" visible depth; else "" (per coordinate)
+
+
+#: name → :class:`StrategySpec`; a new strategy is one entry here plus its two functions
+#: (``_NUMPY`` below, ``geo6d.nn.functional._TORCH``), which tests check against this table.
+STRATEGY_SPECS: dict[str, StrategySpec] = {
+    "mean": StrategySpec(False, ""),
+    "roi_center_mean_depth": StrategySpec(True, "mean"),
+    "roi_center_nearest_depth": StrategySpec(True, "nearest"),
+    "median": StrategySpec(False, ""),
+    "trimmed_mean": StrategySpec(False, ""),
+}
+STRATEGIES = tuple(STRATEGY_SPECS)
+
+
+def check_strategy(strategy: Any) -> StrategySpec:
+    """The spec of a known strategy; ``ValueError`` naming the choices otherwise."""
+    spec = STRATEGY_SPECS.get(strategy) if isinstance(strategy, str) else None
+    if spec is None:
+        raise ValueError(f"expected 'strategy' in {STRATEGIES}, got {strategy!r}")
+    return spec
 
 #: Fewest valid points any constraint computation accepts: fewer cannot fix a pose.
 MIN_POINTS = 3
@@ -62,6 +88,14 @@ def _trimmed_mean(points: np.ndarray, trim: float) -> np.ndarray:
     k = int(np.floor(trim * n))  # cut k points from each tail, as scipy.stats.trim_mean
     srt = np.sort(points.astype(np.float64), axis=0)
     return srt[k : n - k].mean(axis=0)
+
+
+#: The per-coordinate strategies' numpy functions ((N, 3) points, trim) → float64 (3,).
+_NUMPY = {
+    "mean": lambda pts, trim: np.array(_column_mean(pts), dtype=np.float64),
+    "median": lambda pts, trim: np.median(pts.astype(np.float64), axis=0),
+    "trimmed_mean": lambda pts, trim: _trimmed_mean(pts, trim),
+}
 
 
 def reference_point(
@@ -97,16 +131,11 @@ def reference_point(
         raise ValueError(
             f"expected positive depth in 'points', got {int(np.sum(pts[:, 2] <= 0))} points with d <= 0"
         )
-    if strategy not in STRATEGIES:
-        raise ValueError(f"expected 'strategy' in {STRATEGIES}, got {strategy!r}")
-    if strategy == "mean":
-        t0 = np.array(_column_mean(pts), dtype=np.float64)
-    elif strategy == "median":
-        t0 = np.median(pts.astype(np.float64), axis=0)
-    elif strategy == "trimmed_mean":
-        if not (0.0 <= float(trim) < 0.5):
-            raise ValueError(f"expected 'trim' in [0, 0.5), got {trim}")
-        t0 = _trimmed_mean(pts, float(trim))
+    spec = check_strategy(strategy)
+    if strategy == "trimmed_mean" and not (0.0 <= float(trim) < 0.5):
+        raise ValueError(f"expected 'trim' in [0, 0.5), got {trim}")
+    if not spec.needs_roi:
+        t0 = _NUMPY[strategy](pts, float(trim))
     else:
         if roi is None or K is None:
             missing = " and ".join(n for n, v in (("roi", roi), ("K", K)) if v is None)
@@ -119,7 +148,7 @@ def reference_point(
             raise ValueError(f"expected 'roi' with u1 >= u0 and v1 >= v0, got {box.tolist()}")
         cam = as_intrinsics(K)
         z = pts[:, 2].astype(np.float64)
-        d0 = z.mean() if strategy == "roi_center_mean_depth" else z.min()
+        d0 = z.mean() if spec.depth == "mean" else z.min()
         uc, vc = 0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])
         t0 = np.array([(uc - cam.cx) * d0 / cam.fx, (vc - cam.cy) * d0 / cam.fy, d0])
     return t0.astype(pts.dtype)

@@ -16,7 +16,7 @@ from ._kernels import (_block_sums, _count_valid, _features_row, _put_point, _ra
                        _targets_row, _valid)
 from .camera import backproject, camera_args, check_metres, depth_dtype
 from .constraints import camera_features, feature_names, object_targets, translation_target
-from .reference import MEAN_BLOCK, MIN_POINTS, reference_point
+from .reference import MEAN_BLOCK, MIN_POINTS, check_strategy, reference_point
 
 __all__ = ["Sample", "Workspace", "sample", "sample_batch"]
 
@@ -491,7 +491,7 @@ def sample(
     points, pixels = backproject(depth, K, mask, depth_scale)
     if points.shape[0] < MIN_POINTS:
         _too_few(points.shape[0], mask)
-    if roi is None and strategy.startswith("roi_center"):
+    if roi is None and check_strategy(strategy).needs_roi:
         # both ends inclusive: an end-exclusive (max + 1) box would put the centre half a
         # pixel right of and below the pixels' own box (pixel centres at integers)
         roi = (pixels[:, 0].min(), pixels[:, 1].min(), pixels[:, 0].max(), pixels[:, 1].max())

@@ -93,3 +93,29 @@ def test_roi_center_hand_worked(strategy):
     d0 = 1.0 if strategy == "roi_center_mean_depth" else 0.8
     np.testing.assert_allclose(reference_point(pts, strategy, roi=(100, 50, 300, 250), K=K),
                                [-120 * d0 / 500, -90 * d0 / 400, d0], rtol=1e-15)
+
+
+def test_one_registry_of_strategies():
+    """Issue 21: the strategies are registered once (geo6d.reference.STRATEGY_SPECS); the numpy and
+    torch functions cover exactly its per-coordinate entries, and the ROI ones need roi and K in both."""
+    from geo6d import reference as ref
+
+    assert STRATEGIES == tuple(ref.STRATEGY_SPECS)
+    per_coordinate = {k for k, s in ref.STRATEGY_SPECS.items() if not s.needs_roi}
+    assert set(ref._NUMPY) == per_coordinate
+    assert {s.depth for s in ref.STRATEGY_SPECS.values() if s.needs_roi} == {"mean", "nearest"}
+    with pytest.raises(ValueError, match=r"expected 'strategy' in \("):
+        ref.check_strategy("centroid")
+    with pytest.raises(ValueError, match=r"expected 'strategy' in \("):
+        ref.check_strategy(None)
+    torch = pytest.importorskip("torch")
+    from geo6d.nn import functional as F
+
+    assert set(F._TORCH) == per_coordinate
+    pts = torch.rand(2, 10, 3, dtype=torch.float64) + torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)
+    for name, spec in ref.STRATEGY_SPECS.items():
+        if spec.needs_roi:
+            with pytest.raises(ValueError, match="roi"):
+                F.reference_point(pts, name)
+            with pytest.raises(ValueError, match="roi"):
+                ref.reference_point(pts[0].numpy(), name)

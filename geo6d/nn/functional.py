@@ -35,7 +35,7 @@ import torch
 
 from ..constraints import (ROUNDING_ULPS, KINDS, RANK_RTOL, ROTATION_TOL, TRANSLATION_RTOL, Z_SE,
                            DegenerateConfiguration)
-from ..reference import STRATEGIES
+from ..reference import STRATEGIES, check_strategy
 
 __all__ = [
     "STRATEGIES",
@@ -249,6 +249,15 @@ def _intrinsics(K, like: torch.Tensor) -> torch.Tensor:
 
 
 # ----------------------------------------------------------------------------- reference point
+#: The torch functions of the per-coordinate strategies of :data:`geo6d.reference.STRATEGY_SPECS`
+#: ((B, N, 3) points, mask, trim) → (B, 3); tests check the two tables name the same strategies.
+_TORCH = {
+    "mean": lambda points, mask, trim: _masked_mean(points, mask),
+    "median": lambda points, mask, trim: _masked_median(points, mask),
+    "trimmed_mean": lambda points, mask, trim: _masked_trimmed_mean(points, mask, trim),
+}
+
+
 def reference_point(points, strategy: str = "mean", *, mask=None, roi=None, K=None,
                     trim: float = 0.1) -> torch.Tensor:
     """Reference point ``t0 = (x0, y0, d0)`` of each crop (docs/design.md §4 table).
@@ -272,16 +281,11 @@ def reference_point(points, strategy: str = "mean", *, mask=None, roi=None, K=No
     """
     points = _points(points)
     mask = _mask(mask, points)
-    if strategy not in STRATEGIES:
-        raise ValueError(f"expected 'strategy' in {STRATEGIES}, got {strategy!r}")
-    if strategy == "mean":
-        return _masked_mean(points, mask)
-    if strategy == "median":
-        return _masked_median(points, mask)
-    if strategy == "trimmed_mean":
-        if not 0.0 <= float(trim) < 0.5:
-            raise ValueError(f"expected 'trim' in [0, 0.5), got {trim}")
-        return _masked_trimmed_mean(points, mask, float(trim))
+    spec = check_strategy(strategy)
+    if strategy == "trimmed_mean" and not 0.0 <= float(trim) < 0.5:
+        raise ValueError(f"expected 'trim' in [0, 0.5), got {trim}")
+    if not spec.needs_roi:
+        return _TORCH[strategy](points, mask, float(trim))
     # ROI strategies
     if roi is None or K is None:
         raise ValueError(f"expected 'roi' and 'K' for strategy {strategy!r}, got roi={roi is not None}, K={K is not None}")
@@ -291,7 +295,7 @@ def reference_point(points, strategy: str = "mean", *, mask=None, roi=None, K=No
     roi = roi.to(dtype=points.dtype, device=points.device)
     K = _intrinsics(K, points)
     depth = points[..., 2]
-    if strategy == "roi_center_mean_depth":
+    if spec.depth == "mean":
         d0 = _masked_mean(points[..., 2:], mask)[:, 0]
     else:
         d0 = torch.where(mask, depth, torch.full_like(depth, float("inf"))).min(dim=1).values
