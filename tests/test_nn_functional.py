@@ -269,3 +269,37 @@ def test_twin_withholds_what_numpy_withholds_on_planes_and_answers_curved(seed):
             et = np.linalg.norm(sol.t[j].numpy() - c.t)
             assert er <= float(sol.rotation_bias[j] + geo6d.constraints.Z_SE * sol.rotation_se[j])
             assert et <= float(sol.translation_bias[j] + geo6d.constraints.Z_SE * sol.translation_se[j])
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_solver_tol_and_kappa_variance_match_the_core(dtype):
+    """The torch twin takes the numpy solver's tol and kappa_variance (issue 21) and gives, per item,
+    the numpy answer: the corrected t, the decision (a crop whose stated κ variance eats its depth
+    spread becomes unobservable) and the bias bound with the correction's share."""
+    crops, pts, mask, R, t = _batch(11, [40, 25, 60], dtype)
+    rng = np.random.default_rng(4)
+    t0 = F.reference_point(pts, mask=mask)
+    q = F.object_targets(pts, R, t, t0, mask=mask)
+    q = q + torch.as_tensor(rng.normal(scale=1e-4, size=q.shape), dtype=q.dtype) * mask[..., None]
+    k = F.kappa(pts, t0, mask=mask)
+    S = (k * k).sum(1)
+    kv = torch.as_tensor(rng.uniform(0.5, 1.5, size=mask.shape), dtype=pts.dtype) * mask
+    kv = kv * (torch.tensor([0.02, 0.5, 0.99], dtype=pts.dtype) * S / (kv.sum(1)))[:, None]  # row 2: S' ≈ 0.01 S
+    for tol in (None, 1e-2):
+        sol = F.solve_pose(pts, t0, q, mask=mask, kappa_variance=kv, tol=tol, gate=False)
+        for b, (p, _, _) in enumerate(crops):
+            n = len(p)
+            ref = geo6d.solve_pose(p.astype(dtype), t0[b].numpy(), q[b, :n].numpy(), kappa_variance=kv[b, :n].numpy(),
+                                   tol=tol, gate=False)
+            assert bool(sol.observable[b]) == ref.observable
+            rtol = 1e-3 if dtype == np.float32 else 1e-9
+            if ref.t is not None:
+                np.testing.assert_allclose(sol.t[b].numpy(), ref.t, rtol=rtol, atol=1e-6 if dtype == np.float32 else 1e-12)
+                np.testing.assert_allclose(float(sol.translation_bias[b]), ref.translation_bias, rtol=rtol)
+            else:
+                assert bool(torch.isnan(sol.t[b]).all())
+    assert not bool(F.solve_pose(pts, t0, q, mask=mask, kappa_variance=kv, gate=False).observable[2])
+    with pytest.raises(ValueError, match="expected 'kappa_variance' of shape"):
+        F.solve_pose(pts, t0, q, mask=mask, kappa_variance=kv[:, :3])
+    with pytest.raises(ValueError, match="non-negative 'kappa_variance'"):
+        F.solve_pose(pts, t0, q, mask=mask, kappa_variance=-kv - 1)

@@ -36,9 +36,6 @@ PAIRS = {
 
 #: Keyword-only numpy parameters the torch twin does not take, and why.
 NUMPY_ONLY = {
-    # the numpy solver's rank tolerance and its κ-variance (errors-in-variables) correction
-    # have no batched torch counterpart yet; the twin solves the plain least squares
-    "solve_pose": {"tol", "kappa_variance"},
     # a prebuilt k-d tree of the model (ModelIndex); the torch twin searches with cdist
     "adds": {"index"},
     "add_s": {"index"},

@@ -33,8 +33,8 @@ from typing import NamedTuple
 
 import torch
 
-from ..constraints import (ROUNDING_ULPS, KINDS, RANK_RTOL, ROTATION_TOL, TRANSLATION_RTOL, Z_SE,
-                           DegenerateConfiguration)
+from ..constraints import (ROUNDING_ULPS, KINDS, MIN_RELIABILITY, RANK_RTOL, ROTATION_TOL, TRANSLATION_RTOL,
+                           Z_SE, DegenerateConfiguration)
 from ..reference import STRATEGIES, check_strategy
 
 __all__ = [
@@ -485,7 +485,7 @@ def _skew(p):
 
 
 @torch.no_grad()
-def _uncertainty(Rq, k, r, w, t_fit, has_t, eps):
+def _uncertainty(Rq, k, r, w, t_fit, has_t, eps, var_sum):
     """Batched twin of ``geo6d.constraints._uncertainty`` (same formulas, float64, no gradient):
     the sandwich covariance of (θ, t), its standard errors and the bias bounds.  Rows whose depth
     spread is negligible get the rotation block alone (their t entries NaN)."""
@@ -544,8 +544,9 @@ def _uncertainty(Rq, k, r, w, t_fit, has_t, eps):
     eiv = torch.where(good, sq / lam_min.clamp_min(1e-300), inf)
     rnd = torch.where(good, ROUNDING_ULPS * eps * lam_max / lam_min.clamp_min(1e-300), inf)
     rr_min = lam_rr[:, 0].clamp_min(1e-300)
-    rot_bias = torch.where(has_t, eiv + rnd, torch.where(lam_rr[:, 0] > 0, (sq + e64 * lam_rr[:, -1]) / rr_min, inf))
-    t_bias = torch.where(has_t, (eiv + rnd) * tn, torch.full_like(S, float("nan")))
+    rel = eiv + rnd + torch.where(good, var_sum.detach().double() * tn * tn / lam_min.clamp_min(1e-300), inf)
+    rot_bias = torch.where(has_t, rel, torch.where(lam_rr[:, 0] > 0, (sq + e64 * lam_rr[:, -1]) / rr_min, inf))
+    t_bias = torch.where(has_t, rel * tn, torch.full_like(S, float("nan")))
     t_se = torch.where(has_t, t_se, torch.full_like(S, float("nan")))
     sigma = torch.sqrt(sq / dof_s)
     confident = (has_t & good & (Z_SE * t_se + t_bias <= TRANSLATION_RTOL * tn)
@@ -553,7 +554,8 @@ def _uncertainty(Rq, k, r, w, t_fit, has_t, eps):
     return cov, rot_se, rot_bias, t_se, t_bias, sigma, confident
 
 
-def solve_pose(points, t0, dabc, weights=None, *, mask=None, gate=True) -> TorchPoseSolution:
+def solve_pose(points, t0, dabc, weights=None, *, mask=None, tol=None, kappa_variance=None,
+               gate=True) -> TorchPoseSolution:
     """Closed-form least-squares pose from the identity (docs/design.md §5), batched.
 
     Minimises ``Σ_i w_i ‖R q_i − κ_i t − u_i‖²`` with ``q_i = ΔABC_i``,
@@ -568,6 +570,11 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None, gate=True) -> Torch
     ----------
     points : (B, N, 3); t0 : (B, 3); dabc : (B, N, 3)
     weights : (B, N) non-negative or None (all 1); mask : (B, N) bool or None (keyword-only)
+    tol : observability threshold on the depth spread, as :func:`geo6d.solve_pose` (default
+        ``1e3·eps`` of the points' dtype)
+    kappa_variance : (B, N) non-negative per-point variances of κ, as :func:`geo6d.solve_pose`:
+        ``S' = S − Σ w var κ`` replaces ``S`` in ``M`` and ``t``, a row is unobservable when
+        ``S' ≤ MIN_RELIABILITY · S``, and what the correction moved joins the bias bounds
     gate : as :func:`geo6d.solve_pose`: False keeps ``t`` wherever the depth spread allows it
         (``observable`` that rule alone), e.g. for gradients of the closed form
 
@@ -600,9 +607,21 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None, gate=True) -> Torch
     k = kappa(points, t0, mask=mask)
     wk = w * k
     S = (wk * k).sum(1)  # (B,)
-    # the core's rule: depth spread sqrt(S / Σw)·d0 (weighted RMS of Δd/d) above 1e3·eps
-    spread = torch.sqrt(S / w.sum(1)) * t0[:, 2]
-    observable = spread > 1e3 * torch.finfo(points.dtype).eps
+    var_sum = torch.zeros_like(S)
+    reliable = torch.ones_like(S, dtype=torch.bool)
+    if kappa_variance is not None:  # the errors-in-variables correction of the numpy twin
+        kv = _float_tensor(kappa_variance, "kappa_variance")
+        if tuple(kv.shape) != tuple(mask.shape):
+            raise ValueError(f"expected 'kappa_variance' of shape {tuple(mask.shape)}, got shape {tuple(kv.shape)}")
+        if check and (not bool(torch.isfinite(kv[mask]).all()) or bool((kv[mask] < 0).any())):
+            raise ValueError("expected finite non-negative 'kappa_variance' where mask is True")
+        var_sum = (w * torch.where(mask, kv.to(points.dtype), torch.zeros_like(w))).sum(1)
+        S_raw, S = S, S - var_sum
+        reliable = S > MIN_RELIABILITY * S_raw
+    # the core's rule: depth spread sqrt(S / Σw)·d0 (weighted RMS of Δd/d) above tol (1e3·eps)
+    spread = torch.sqrt(S.clamp_min(0) / w.sum(1)) * t0[:, 2]
+    tol = 1e3 * torch.finfo(points.dtype).eps if tol is None else float(tol)
+    observable = reliable & (spread > tol)
     S_safe = torch.where(observable, S, torch.ones_like(S))
     qbar = (wk[..., None] * q).sum(1)  # (B, 3)
     ubar = (wk[..., None] * u).sum(1)
@@ -628,7 +647,7 @@ def solve_pose(points, t0, dabc, weights=None, *, mask=None, gate=True) -> Torch
     r = Rq - k[..., None] * t_used[:, None, :] - u
     rms = torch.sqrt((w * (r * r).sum(-1)).sum(1) / w.sum(1))
     cov, rot_se, rot_bias, t_se, t_bias, sigma, confident = _uncertainty(
-        Rq, k, r, w, t_used, observable, torch.finfo(points.dtype).eps)
+        Rq, k, r, w, t_used, observable, torch.finfo(points.dtype).eps, var_sum)
     if gate:
         observable = observable & confident.to(observable.device)
     t = torch.where(observable[:, None], t_all, torch.full_like(t_all, float("nan")))
