@@ -17,7 +17,9 @@ the original (an equivalent mutant) is to be named so, with the reason, in docs/
     python scripts/mutate.py [--per-module 12] [--only geo6d/robust.py] [--retest] [--out docs/mutation.json]
     python scripts/mutate.py --render docs/mutation.md    # the report, from the JSON
 
-Resumable: mutants already in ``--out`` are skipped (written atomically after each one).
+Resumable: mutants already in ``--out`` are skipped (written atomically after each one); a result whose
+mutant the current draw no longer holds, or holds on another source line (the module was edited since),
+is dropped and its module's new mutants run.
 """
 from __future__ import annotations
 
@@ -45,7 +47,7 @@ TARGETS = {
                              "tests/test_slips_constraints.py"],
     "geo6d/robust.py": ["tests/test_robust.py", "tests/test_slips_robust.py"],
     "geo6d/nn/data.py": ["tests/test_nn_data.py", "tests/test_slips_nn_data.py"],
-    "geo6d/sample.py": ["tests/test_core_sample.py"],
+    "geo6d/sample.py": ["tests/test_slips_sample.py", "tests/test_core_sample.py"],
     "geo6d/reference.py": ["tests/test_core_reference.py"],
     # the error models of every verification tolerance: only the report's checks use them
     "verification/bounds.py": ["tests/test_slips_bounds.py", "tests/test_verification_report.py"],
@@ -228,7 +230,14 @@ def main(argv=None) -> int:
         for module in a.only or list(TARGETS):
             tests = TARGETS[module]
             original = (ROOT / module).read_text()
-            todo = [c for c in draw(module, a.per_module) if f"{module}:{c['id']}" not in doc["mutants"]]
+            drawn = draw(module, a.per_module)
+            # a result is stale when the module changed under it (or the draw did): its mutant is no longer
+            # drawn, or is drawn with another source line or change; stale results go, their mutants run afresh
+            src_lines = original.splitlines()
+            current = {f"{module}:{c['id']}": (src_lines[c["line"] - 1].strip(), c["old"], c["new"]) for c in drawn}
+            doc["mutants"] = {k: v for k, v in doc["mutants"].items() if v["module"] != module
+                              or current.get(k) == (v["source"], v["old"], v["new"])}
+            todo = [c for c in drawn if f"{module}:{c['id']}" not in doc["mutants"]]
             if not todo:
                 continue
             status, secs = run_tests(scratch, tests, a.timeout)  # the unmutated module must pass first
