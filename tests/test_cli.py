@@ -43,3 +43,23 @@ def test_demo_lives_in_the_app_layer():
 def test_console_entry_point_help():
     out = subprocess.run([sys.executable, "-m", "geo6d", "--help"], capture_output=True, text=True, check=True)
     assert "verify" in out.stdout and "study" in out.stdout
+
+
+def test_each_flag_has_one_meaning_across_commands():
+    """Issue 21: a flag means the same in every sub-command.  BOP split folders are --bop-split,
+    YCB-V frames --ycbv-frame(s); --split is only eval's benchmark splits, --frame only the input frame."""
+    from geo6d.cli import COMMANDS
+
+    sub = next(a for a in build_parser(list(COMMANDS))._actions if a.dest == "command")
+    seen: dict[str, set[str]] = {}
+    for name, parser in sub.choices.items():
+        for action in parser._actions:
+            for opt in action.option_strings:
+                seen.setdefault(opt, set()).add(name)
+                text = (action.help or "").lower()
+                if "bop split folder" in text:
+                    assert opt == "--bop-split", (name, opt, action.help)
+                if "ycb-v frame" in text or "ycb-video frame" in text:
+                    assert opt.startswith("--ycbv-frame"), (name, opt, action.help)
+    assert seen.get("--split", set()) <= {"eval"} and seen.get("--frame", set()) <= {"train", "study"}
+    assert {"train", "eval", "features", "score", "show"} <= seen["--bop-split"] | {"eval"}

@@ -41,7 +41,7 @@ def test_bad_root_and_missing_args_exit_2(tmp_path, capsys):
     assert run(["features", "--bop-root", str(tmp_path), "--scene", "1"]) == 2
     assert "--image" in capsys.readouterr().err
     assert run(["features", "--ycbv-root", str(tmp_path)]) == 2
-    assert "--frame" in capsys.readouterr().err
+    assert "--ycbv-frame" in capsys.readouterr().err
 
 
 def test_write_npz_atomic_replaces_and_leaves_no_tmp(tmp_path):
@@ -98,7 +98,7 @@ def test_features_lmo_rgb_only_image_reports_skips(tmp_path, capsys):
 @needs_ycb
 def test_features_ycbv_float32_exact(tmp_path):
     out = tmp_path / "y.npz"
-    assert run(["features", "--ycbv-root", str(YCB), "--frame", "0000/000001", "--float32", "--exact",
+    assert run(["features", "--ycbv-root", str(YCB), "--ycbv-frame", "0000/000001", "--float32", "--exact",
                 "--out", str(out)]) == 0
     z = np.load(out)
     assert z["obj_id"].tolist() == [8, 14, 21]

@@ -166,7 +166,7 @@ def test_bop_object_subset_and_failures(ckpt):
 
 
 def test_ycbv_eval(ckpt, tmp_path, capsys):
-    frames = ["--ycbv-root", str(YCBV), "--frame", "data/0000/000001", "data_syn/000000", "--threads", "1"]
+    frames = ["--ycbv-root", str(YCBV), "--ycbv-frames", "data/0000/000001", "data_syn/000000", "--threads", "1"]
     out = tmp_path / "ycbv.json"
     # the LM-O checkpoint knows none of these objects (ids 8 and 6 exist but are other objects)
     assert geo6d_main(["eval", str(ckpt), *frames, "--out", str(out)]) == 1
@@ -263,7 +263,7 @@ def test_bop_eval_writes_bop_csv_and_worst_pictures(ckpt, tmp_path, capsys):
 
 
 def test_bop_csv_and_viz_need_bop_root(ckpt, tmp_path, capsys):
-    ycbv = ["--ycbv-root", str(YCBV), "--frame", "data/0000/000001", "--threads", "1"]
+    ycbv = ["--ycbv-root", str(YCBV), "--ycbv-frames", "data/0000/000001", "--threads", "1"]
     assert geo6d_main(["eval", str(ckpt), *ycbv, "--viz", "2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: expected --bop-root with --bop-csv / --viz, got --ycbv-root"]

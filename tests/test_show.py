@@ -181,7 +181,7 @@ def _one_error_line(capsys):
 @pytest.mark.parametrize("extra, match", [
     (["--scene", "99", "--image", "3"], r"000099: expected a scene folder, got no such folder"),
     (["--scene", "2", "--image", "4"], r"scene_gt\.json: expected an annotated image id, got 4"),
-    (["--scene", "2", "--image", "3", "--split", "train"], r"train/000002: expected a scene folder"),
+    (["--scene", "2", "--image", "3", "--bop-split", "train"], r"train/000002: expected a scene folder"),
 ])
 def test_cli_show_bad_frame(lmo, tmp_path, capsys, extra, match):
     rc = geo6d_main(["show", "--bop-root", str(lmo), *extra, "--out", str(tmp_path / "x.png")])

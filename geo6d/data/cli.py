@@ -3,7 +3,7 @@
 Examples::
 
     geo6d features --bop-root lmo --scene 2 --image 3 --mask-dir mask_visib_derived --out f.npz
-    geo6d features --ycbv-root ycbv_original --frame 0000/000001
+    geo6d features --ycbv-root ycbv_original --ycbv-frame 0000/000001
 
 The ``.npz`` (written atomically: temporary file + ``os.replace``) holds, for
 the K kept instances in order, ``points_k`` (N, 3) m, ``pixels_k`` (N, 2)
@@ -34,8 +34,8 @@ def register(subparsers) -> None:
     src.add_argument("--ycbv-root", metavar="DIR", help="YCB-Video native folder (with models/, data/ …)")
     p.add_argument("--scene", type=int, help="BOP scene id (with --bop-root)")
     p.add_argument("--image", type=int, help="BOP image id (with --bop-root)")
-    p.add_argument("--frame", help="YCB-Video frame, e.g. 0048/000001 or data_syn/000000 (with --ycbv-root)")
-    p.add_argument("--split", default="test", help="BOP split folder (default: test)")
+    p.add_argument("--ycbv-frame", help="YCB-Video frame, e.g. 0048/000001 or data_syn/000000 (with --ycbv-root)")
+    p.add_argument("--bop-split", default="test", help="BOP split folder (default: test)")
     p.add_argument("--mask-dir", default="mask_visib", help="BOP visible-mask folder (default: mask_visib)")
     p.add_argument("--models-dir", default="models", help="BOP models folder (default: models)")
     p.add_argument("--min-points", type=int, default=32, help="skip instances with fewer valid depth pixels")
@@ -68,15 +68,15 @@ def _collect(args):
         if args.scene is None or args.image is None:
             raise ValueError("expected --scene and --image with --bop-root, got "
                              f"scene={args.scene}, image={args.image}")
-        ds = BopDataset(args.bop_root, args.split, mask_dir=args.mask_dir, models_dir=args.models_dir, **common)
+        ds = BopDataset(args.bop_root, args.bop_split, mask_dir=args.mask_dir, models_dir=args.models_dir, **common)
         insts = ds.instances(args.scene, args.image)
-        frame = f"{args.split}/{args.scene:06d}/{args.image:06d}"
+        frame = f"{args.bop_split}/{args.scene:06d}/{args.image:06d}"
     else:
-        if args.frame is None:
-            raise ValueError("expected --frame with --ycbv-root, got none")
+        if args.ycbv_frame is None:
+            raise ValueError("expected --ycbv-frame with --ycbv-root, got none")
         ds = YcbvDataset(args.ycbv_root, **common)
-        insts = ds.instances(args.frame)
-        frame = args.frame
+        insts = ds.instances(args.ycbv_frame)
+        frame = args.ycbv_frame
     return ds, insts, frame
 
 

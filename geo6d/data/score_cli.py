@@ -28,7 +28,7 @@ def register(subparsers) -> None:
                     "as the BOP 2019 evaluation does (best-scored estimates per target, missing ones fail).")
     p.add_argument("results", metavar="RESULTS.csv", help="BOP19 results file (scene_id,im_id,obj_id,score,R,t,time)")
     p.add_argument("--bop-root", metavar="DIR", required=True, help="BOP dataset folder")
-    p.add_argument("--split", default="test", help="split folder (default: test)")
+    p.add_argument("--bop-split", default="test", help="BOP split folder (default: test)")
     p.add_argument("--targets", metavar="FILE", help=f"targets JSON (default: ROOT/{TARGETS_FILE} if present, "
                    "else every GT instance with visib_fract >= 0.1)")
     p.add_argument("--models-dir", default=None, help="models folder (default: models_eval if present, else models)")
@@ -94,7 +94,7 @@ def run_score(args) -> int:
     if targets is None and os.path.isfile(os.path.join(root, TARGETS_FILE)):
         targets = os.path.join(root, TARGETS_FILE)
     rows = read_results(args.results)
-    ds = BopDataset(root, args.split, mask_dir=args.mask_dir, models_dir=models_dir, with_rgb=False)
+    ds = BopDataset(root, args.bop_split, mask_dir=args.mask_dir, models_dir=models_dir, with_rgb=False)
     print(f"[score] {args.results}: {len(rows)} estimate(s); models: {models_dir}; targets: "
           f"{targets if targets is not None else 'GT instances with visib_fract >= 0.1'}")
     progress = not args.no_progress

@@ -370,7 +370,7 @@ def register(subparsers) -> None:
         description="A PNG of one BOP frame with the ground-truth (green) and estimated (magenta, dashed) "
                     "model outlines and the object names. Needs no depth.")
     p.add_argument("--bop-root", metavar="DIR", required=True, help="BOP dataset folder")
-    p.add_argument("--split", default="test", help="split folder (default: test)")
+    p.add_argument("--bop-split", default="test", help="BOP split folder (default: test)")
     p.add_argument("--scene", type=int, required=True, help="scene id")
     p.add_argument("--image", type=int, required=True, help="image id")
     p.add_argument("--results", metavar="CSV", help="BOP19 results CSV; its estimates for this frame are drawn "
@@ -390,7 +390,7 @@ def run_show(args) -> int:
     from .bop import BopDataset
     from .bop_results import read_results
 
-    ds = BopDataset(args.bop_root, args.split, models_dir=args.models_dir, with_rgb=True)
+    ds = BopDataset(args.bop_root, args.bop_split, models_dir=args.models_dir, with_rgb=True)
     scene, image = int(args.scene), int(args.image)
     rgb, _ = frame_rgb(ds, scene, image)  # fails early, naming the scene or image
     gts = ds.gt(scene, image)

@@ -76,7 +76,7 @@ def _add_real_flags(p: argparse.ArgumentParser) -> None:
     src = g.add_mutually_exclusive_group()
     src.add_argument("--bop-root", help="a BOP dataset folder (e.g. LM-O); --models-dir is then a folder in it")
     src.add_argument("--ycbv-root", help="a YCB-Video folder (native format)")
-    g.add_argument("--split", help="BOP split folder (default test)")
+    g.add_argument("--bop-split", help="BOP split folder (default test)")
     g.add_argument("--scene", type=int, nargs="+", help="BOP scene ids (default: all of the split)")
     g.add_argument("--image", type=int, nargs="+", help="BOP image ids in each scene (default: all annotated)")
     g.add_argument("--mask-dir", help="BOP mask folder (default mask_visib)")
@@ -91,7 +91,7 @@ def _add_real_flags(p: argparse.ArgumentParser) -> None:
 
 
 #: real-frame flag dest -> RealDataConfig field
-_REAL_FLAGS = {"split": "split", "scene": "scenes", "image": "images", "mask_dir": "mask_dir",
+_REAL_FLAGS = {"bop_split": "split", "scene": "scenes", "image": "images", "mask_dir": "mask_dir",
                "targets": "targets", "visib_fract_min": "visib_fract_min", "image_set": "image_set",
                "ycbv_frames": "frames", "obj_id": "obj_ids", "grid_side": "grid_side", "min_points": "min_points",
                "n_points": "n_points", "models_dir": "models_dir", "data_seed": "seed"}
@@ -101,7 +101,7 @@ def _real_data(args, base: dict) -> tuple[str, dict] | None:
     """``(benchmark, data)`` of ``--bop-root`` / ``--ycbv-root`` (None without them)."""
     root = getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None)
     if not root:
-        for dest in ("split", "scene", "image", "mask_dir", "targets", "visib_fract_min", "image_set", "ycbv_frames",
+        for dest in ("bop_split", "scene", "image", "mask_dir", "targets", "visib_fract_min", "image_set", "ycbv_frames",
                      "obj_id", "grid_side", "min_points"):
             if getattr(args, dest, None) is not None:
                 raise ValueError(f"expected --bop-root or --ycbv-root with --{dest.replace('_', '-')}, got neither")
@@ -307,7 +307,7 @@ def register(subparsers) -> None:
     r.add_argument("--image", type=int, nargs="+", help="BOP image ids in each scene (default: all annotated)")
     r.add_argument("--mask-dir", default="mask_visib", help="BOP mask folder (e.g. mask_visib_derived)")
     r.add_argument("--models-dir", default="models", help="BOP models folder for the metrics (e.g. models_eval)")
-    r.add_argument("--frame", nargs="+", help="YCB-V frames, e.g. data/0048/000001 (default: keyframe.txt)")
+    r.add_argument("--ycbv-frames", nargs="+", help="YCB-V frames, e.g. data/0048/000001 (default: keyframe.txt)")
     r.add_argument("--min-points", type=int, help="fewest valid points an instance needs (default: the "
                    "training crops' min_visible)")
     r.add_argument("--symmetry-table", help="score symmetric objects from this geo6d.metrics.SYMMETRY_TABLES "

@@ -515,7 +515,7 @@ def main_from_args(args) -> int:
             kind = "bop"
         else:
             ds = YcbvDataset(args.ycbv_root, **common)
-            frames = list(args.frame) if args.frame else ds.keyframes()
+            frames = list(args.ycbv_frames) if args.ycbv_frames else ds.keyframes()
             kind = "ycbv"
         rep = evaluate_frames(model, cfg, ds, frames, all_objects=args.all_objects, seed=args.seed,
                               pose_source=args.pose_source, symmetry_table=args.symmetry_table,
