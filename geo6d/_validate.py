@@ -69,7 +69,8 @@ def _all_finite(flat):
 
 
 def require_finite(arr: np.ndarray, name: str) -> np.ndarray:
-    # The compiled scan costs ~0.3 µs at any size; np.isfinite(x).all() ~1.5 µs even for 3 entries.
+    # One compiled pass with no temporary; np.isfinite(x).all() allocates a bool array and costs
+    # more even for 3 entries.
     finite = _all_finite(arr.reshape(-1)) if arr.dtype in FLOAT_DTYPES else bool(np.all(np.isfinite(arr)))
     if not finite:
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))

@@ -255,9 +255,8 @@ def _check_workspace(workspace: Any) -> None:
 
 
 #: Fewest mask pixels for which ``sample(..., threads=n)`` splits a crop: below it
-#: the split cannot pay for the threads' start-up (3–10 µs per parallel region on
-#: these 2-core VMs: 2 threads were no faster than 1 at 4k points, 1.2× faster at
-#: 8k, 1.5× at 16k on one VM; on another, busier one only from 64k–256k points).
+#: the split cannot pay for waking the threads of a parallel region (the crossover
+#: varies between machines and with their load: ``python -m benchmarks --only features``).
 PARALLEL_MIN_PIXELS = 8192
 
 
@@ -306,8 +305,8 @@ _SAMPLE_FIELDS = tuple(Sample.__dataclass_fields__)
 
 
 def _sample_of(*values) -> Sample:
-    # Sample(*values) without the frozen dataclass's per-field object.__setattr__ (half of its
-    # cost, ~1 µs of a small crop's call); the instance is the same (fields, eq, repr, frozen).
+    # Sample(*values) without the frozen dataclass's per-field object.__setattr__ (most of its
+    # cost, a visible share of a small crop's call); the same instance (fields, eq, repr, frozen).
     out = object.__new__(Sample)
     out.__dict__.update(zip(_SAMPLE_FIELDS, values))
     return out
@@ -324,7 +323,7 @@ _SCAN_WORDS = 32
 def _first_nonzero_word(words):
     # The first i with words[i] != 0, else words.size; blocks of _SCAN_WORDS first.  The index
     # starts at 0 and only grows, which lets LLVM drop numba's negative-index wraparound and
-    # vectorise the block (3× quicker than a scan from a lower bound passed in).
+    # vectorise the block (a scan from a lower bound passed in keeps the check, and is scalar).
     n = words.size
     i = 0
     while i + _SCAN_WORDS <= n:

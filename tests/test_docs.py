@@ -81,3 +81,18 @@ def test_the_design_doc_is_in_the_repository():
     assert (ROOT / "docs" / "design.md").is_file()
     stale = sorted(str(p.relative_to(ROOT)) for p in SOURCES if "shared/" + "DESIGN" in p.read_text())
     assert not stale, f"still citing the design doc outside the repository: {stale}"
+
+
+def test_code_quotes_no_timings():
+    """Issue 21: measured figures live in benchmarks/results.json and the generated docs, not in
+    comments or docstrings, where they go stale.  (Format strings that print a measured time are code.)"""
+    import re
+
+    timing = re.compile(r"\b\d[\d.,]*\s?(µs|ms)\b")
+    root = Path(__file__).resolve().parents[1]
+    bad = []
+    for path in sorted([*(root / "geo6d").rglob("*.py"), *(root / "verification").rglob("*.py")]):
+        for k, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if timing.search(line) and not re.search(r"\bf[\"']", line):
+                bad.append(f"{path.relative_to(root)}:{k}: {line.strip()}")
+    assert not bad, "\n".join(bad)

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     from .pipeline import run_all
 
-    if args.data is not None and not Path(args.data).is_dir():  # before the ~10 s of synthetic checks
+    if args.data is not None and not Path(args.data).is_dir():  # before the synthetic checks run
         raise ValueError(f"expected --data as the shared data folder (with lmo/, ycbv_original/), got {args.data}, "
                          "which is not a folder")
     if args.seed < 0:

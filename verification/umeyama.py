@@ -104,7 +104,7 @@ def _svd3(A):
     # One-sided (Hestenes) Jacobi SVD of a 3×3 float64 matrix: plane rotations V make the
     # columns of W = A V orthogonal; σ_j = ‖w_j‖ and U_j = w_j / σ_j.  Returns (U, σ, V),
     # A = U diag(σ) Vᵀ, σ0 ≥ σ1 ≥ σ2 ≥ 0, U and V orthogonal to rounding.  Jacobi is backward
-    # stable like LAPACK's gesdd, and saves its ~4 µs of call, copies and workspace on a 3×3.
+    # stable like LAPACK's gesdd, and saves its call, copies and workspace, most of a 3×3's cost.
     # U1 is Gram–Schmidt-ed against U0 (twice) and U2 = ±U0 × U1, signed by w2: U stays
     # orthogonal where σ1 or σ2 is noise or zero, and rank ≤ 1 gets a completing basis.
     W = A.copy()
@@ -269,9 +269,8 @@ def _umeyama_problem(S, D, wn, uniform, b, with_scale, R, t, scale, rms, sv, fin
 
 # One loop over the per-problem work, compiled parallel and serial (``_umeyama_batch.serial``,
 # see geo6d._numba.ParallelKernel; the serial twin also serves forked children).  A parallel
-# region costs a thread wake-up, up to a time slice on a busy machine, so only batches of
-# ~0.5 ms of serial work or more take it: on 2 idle cores, B·N = 5k took 101 µs serial /
-# 68 µs parallel, 50k 829 / 476.
+# region costs a thread wake-up, up to a time slice on a busy machine, so only batches with
+# enough serial work to hide it take it (the Umeyama rows of ``python -m benchmarks``).
 _PARALLEL_MIN = 25_000  # B·N
 
 
@@ -284,7 +283,7 @@ def _umeyama_batch(S, D, wn, uniform, with_scale, R, t, scale, rms, sv, finite):
 @jit
 def _umeyama_single(S, D, wn, uniform, with_scale):
     # One problem ((1, N, 3) inputs): the same per-problem code, its outputs allocated here and
-    # returned, which costs less than six arrays made and unpacked in Python (~3 µs of ~12).
+    # returned, which costs less than six arrays made and unpacked in Python.
     R, t = np.empty((1, 3, 3)), np.empty((1, 3))
     scale, rms, sv = np.empty(1), np.empty(1), np.empty((1, 3))
     finite = np.empty(1, dtype=np.bool_)

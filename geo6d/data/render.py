@@ -48,8 +48,8 @@ angle (the hit's position along a grazing ray is ill-conditioned).  With
 ``float64_hits=True`` each hit is re-intersected with its triangle in float64
 (Möller–Trumbore on the float64 camera-frame vertices): Open3D then only
 chooses the triangle, and depth, object points and pose agree to float64
-rounding on every machine (docs/design.md §10).  Rendering a 160×160 crop of two procedural
-objects takes ~20 ms on one core (scene build + cast), i.e. thousands per minute.  Open3D is imported lazily, here only.
+rounding on every machine (docs/design.md §10).  A crop is one scene build and one cast, cheap
+enough to render training sets on a CPU.  Open3D is imported lazily, here only.
 """
 from __future__ import annotations
 

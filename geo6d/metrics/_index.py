@@ -51,13 +51,13 @@ class ModelIndex:
     _MAX_COLUMNS = 36   # grid columns scanned before the k-d tree is preferred (measured)
     _CHUNK = 4096       # points per parallel work item (fixed: results do not depend on B)
     _CAND_PAD = 0.25    # candidate grid: box padding, fraction of the model's largest extent
-    _CAND_CELLS = 16    # candidate grid: cells per model point (measured, B = 100: 8 gives a ~20 %
-                        # faster first call on the LM-O driller but a ~35 % slower steady state)
+    _CAND_CELLS = 16    # candidate grid: cells per model point (fewer make the first call quicker
+                        # and every later one slower; benchmarks: adds, real models)
     _CAND_MAX_CELLS = 250_000  # ... at most (bounds its memory: 16 bytes per cell)
     _CAND_CAP = 64      # candidate grid: longest list kept (longer cells use the search)
-    _SERIAL = 100_000   # ADD-S queries (B × m) below which one thread is faster (~4 ms of work;
-                        # waking a second thread measured up to ~5 ms on a loaded 2-core box)
-    _SERIAL_CELLS = 256  # candidate cells built below which one thread is faster (~10 µs each)
+    _SERIAL = 100_000   # ADD-S queries (B × m) below which one thread is faster: less work than
+                        # waking a second thread costs on a loaded machine (benchmarks: adds)
+    _SERIAL_CELLS = 256  # candidate cells built below which one thread is faster (the same reason)
 
     def __init__(self, points: Any, *, leaf_size: int = 16, cells_per_point: float = 2.0):
         pts = _v.points(points, "model_points")
@@ -220,7 +220,7 @@ def _cell_size(ext: np.ndarray, target: float) -> float:
     top = float(ext.max())
     if top == 0.0:
         return 1.0  # every point coincides: one cell of any size
-    ex, ey, ez = (float(e) for e in ext)  # Python floats: 80 steps in ~50 µs, not ~4 ms
+    ex, ey, ez = (float(e) for e in ext)  # Python floats: numpy scalars would make each step far dearer
     lo, hi = top * 1e-9, top * 2.0
     for _ in range(80):
         mid = math.sqrt(lo * hi)

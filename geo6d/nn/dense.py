@@ -66,8 +66,8 @@ class DenseBackbone(nn.Module):
         self.enc2 = nn.Sequential(_block(w, 2 * w, 2), _block(2 * w, 2 * w))            # S/4
         self.dec = _block(3 * w, 2 * w)                                                   # S/2
         self.out_dim = 4 * w  # local (2w) + global (2w)
-        # NHWC convolution weights (and inputs, in forward): 1.1–1.2× the NCHW training step on
-        # one CPU thread, the same function (the state dict's values and keys are unchanged)
+        # NHWC convolution weights (and inputs, in forward): oneDNN's quicker CPU kernels (and
+        # contiguous per-pixel features for the heads); the same function, the same state dict
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
