@@ -26,7 +26,8 @@ def test_position_error_hand_worked():
     # δ_i = ε64·(C_HIT·‖x_i‖/|cos θ_i| + log2(N)·max‖x‖) with C_HIT = 32; N = 1 counts as 2 (log2 = 1)
     x = np.array([[0.0, 0.6, 0.8]])  # ‖x‖ = 1
     assert B.position_error(x, np.array([0.5]))[0] == pytest.approx(E64 * (32 / 0.5 + 1.0), rel=1e-12, abs=0)
-    x = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 2.0], [3.0, 0.0, 4.0], [0.0, 0.0, 0.5]])  # N = 4: log2 = 2, max ‖x‖ = 5
+    # N = 4: log2 = 2, max ‖x‖ = 5
+    x = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 2.0], [3.0, 0.0, 4.0], [0.0, 0.0, 0.5]])
     cos = np.array([1.0, 0.25, 0.5, 1.0])
     np.testing.assert_allclose(B.position_error(x, cos), E64 * (np.array([32.0, 256.0, 320.0, 16.0]) + 10.0),
                                rtol=1e-12)
@@ -150,8 +151,9 @@ def test_first_order_bounds_a_nonlinear_registration_fit(seed):
     assert fo.condition == pytest.approx(sv[0] / sv[-1], rel=1e-12, abs=0)
     full = np.linalg.norm(step)
     floor = 1e3 * E64 * fo.condition * (1 + np.linalg.norm(t))
-    assert fo.rotation == pytest.approx(1.25 * np.linalg.norm(step[:3]) + full**2 * fo.condition + floor, rel=1e-9, abs=0)
-    assert fo.translation == pytest.approx(1.25 * np.linalg.norm(step[3:]) + full**2 * fo.condition + floor, rel=1e-9, abs=0)
+    second = full**2 * fo.condition
+    assert fo.rotation == pytest.approx(1.25 * np.linalg.norm(step[:3]) + second + floor, rel=1e-9, abs=0)
+    assert fo.translation == pytest.approx(1.25 * np.linalg.norm(step[3:]) + second + floor, rel=1e-9, abs=0)
 
     def res(p):
         return (a @ Rotation.from_rotvec(p[:3]).as_matrix().T + p[3:] - x).ravel()

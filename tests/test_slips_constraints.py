@@ -34,7 +34,8 @@ def _terms(x, t0, q):
 
 
 def _hessian(x, t0, q, R, w, t_scale=1.0):
-    """Σ w J_iᵀ J_i with J_i = [−[R q_i]×, −κ_i·t_scale·I] (t_scale = ‖t‖: the relative parameters t/‖t‖)."""
+    """Σ w J_iᵀ J_i with J_i = [−[R q_i]×, −κ_i·t_scale·I] (t_scale = ‖t‖: the relative parameters
+    t/‖t‖)."""
     kappa, _ = _terms(x, t0, q)
     p = q @ R.T
     z = np.zeros(len(p))

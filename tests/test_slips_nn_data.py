@@ -146,7 +146,8 @@ def test_a_draw_takes_distinct_reader_points_with_their_colours(bop):
             it, inst = ds[i], insts[k.gt_index]
             src = {tuple(p) + tuple(c) for p, c in zip(np.asarray(inst.sample.points, np.float32).tolist(),
                                                         np.asarray(inst.rgb, np.float32).tolist())}
-            kept = [tuple(p) + tuple(c) for p, c in zip(it["points"][it["mask"]].tolist(), it["rgb"][it["mask"]].tolist())]
+            m = it["mask"]
+            kept = [tuple(p) + tuple(c) for p, c in zip(it["points"][m].tolist(), it["rgb"][m].tolist())]
             n = min(n_points, len(inst.sample.points))
             assert len(kept) == n == len(set(kept)) and set(kept) <= src
             if n_points >= len(inst.sample.points):

@@ -25,7 +25,8 @@ def _rays(W=128, H=128, Km=K):
 
 
 def _plane(tilt_deg, seed):
-    R = (Rotation.from_euler("x", tilt_deg, degrees=True) * Rotation.from_euler("z", 17 * seed, degrees=True)).as_matrix()
+    R = (Rotation.from_euler("x", tilt_deg, degrees=True)
+         * Rotation.from_euler("z", 17 * seed, degrees=True)).as_matrix()
     t = np.array([0.01 * seed, -0.02, 0.7 + 0.1 * seed])
     n = R[:, 2]  # the object's z axis in the camera frame: the plane n·x = n·t
     return R, t, n, float(n @ t)
