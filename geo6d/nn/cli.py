@@ -240,6 +240,9 @@ def _cmd_study(args) -> int:
         return 0
     over = {k: getattr(args, k) for k in ("steps", "workers", "threads", "cache_dir", "device", "lr", "lambda_geo",
                                           "batch_size") if getattr(args, k, None) is not None}
+    if args.curve is not None and (args.quick or args.steps is not None or args.scenarios):
+        raise ValueError("expected --curve without --quick, --steps or --scenarios (its budgets set the steps; "
+                         "it runs the 10 % data scenario)")
     if args.seeds:
         over["seeds"] = tuple(args.seeds)
     if args.rows:
@@ -250,7 +253,13 @@ def _cmd_study(args) -> int:
         over["out_dir"] = args.out
     if args.host:
         over["model"] = {**StudyConfig().model, "host": args.host}
-    cfg = StudyConfig.quick(**over) if args.quick else StudyConfig(**over)
+    if args.curve is not None:
+        from .curves import BUDGETS, curve_config
+
+        budgets = tuple(args.curve) or BUDGETS
+        cfg = curve_config(budgets, **over)
+    else:
+        cfg = StudyConfig.quick(**over) if args.quick else StudyConfig(**over)
     data = dict(cfg.data)
     if args.n_train is not None:
         data["n_train"] = args.n_train
@@ -259,6 +268,13 @@ def _cmd_study(args) -> int:
     elif "lmo_root" not in data:
         data["lmo_root"] = find_lmo_root()
     cfg.data = data
+    if args.curve is not None:
+        from .curves import render_curves, run_curves
+
+        doc = run_curves(cfg, budgets, progress=not args.no_progress)
+        print(render_curves(doc))
+        print(f"[study] wrote {cfg.out_dir} ({doc['seconds']:.0f} s wall)")
+        return 0
     res = run_study(cfg, progress=not args.no_progress)
     print(res["markdown"])
     print(f"[study] wrote {res['out_dir']} ({res['seconds']:.0f} s wall)")
@@ -329,6 +345,9 @@ def register(subparsers) -> None:
 
     s = subparsers.add_parser("study")
     s.add_argument("--quick", action="store_true", help="the Table 5 ladder, 3 seeds, 10 %% data (≤ 15 min, 2 CPUs)")
+    s.add_argument("--curve", type=int, nargs="*", metavar="STEPS",
+                   help="learning curves instead: the key rows evaluated after each of these step budgets "
+                        "(default 200 400 1000 2000 4000; geo6d.nn.curves), resumable")
     s.add_argument("--out", help="output folder (default runs/study or runs/study-quick)")
     s.add_argument("--seeds", type=int, nargs="+")
     s.add_argument("--rows", nargs="+", help="ablation row names (geo6d.nn.regressor.ABLATIONS)")

@@ -169,7 +169,7 @@ class StudyResult(dict):
 
 
 # ----------------------------------------------------------------------------- runs
-def _slug(name: str) -> str:
+def slug(name: str) -> str:
     s = name.replace("·", "x").replace("Δ", "d").replace("κ", "kappa").replace("+", "plus").replace("−", "minus")
     return re.sub(r"[^A-Za-z0-9]+", "-", s).strip("-").lower()
 
@@ -190,7 +190,7 @@ def _model(cfg: StudyConfig, row: str, lr_lambda: float | None) -> dict:
     return m
 
 
-def _train_config(cfg: StudyConfig, row: str, scenario: str, seed: int, lr: float, lam, run_dir: Path,
+def train_config(cfg: StudyConfig, row: str, scenario: str, seed: int, lr: float, lam, run_dir: Path,
                   n_train: int, eval_splits) -> dict:
     from .train import TrainConfig
 
@@ -273,23 +273,25 @@ def _check_run_dirs(jobs: list[dict]) -> None:
                                  f"that differs in {diff}: choose another --out (or remove that folder)")
 
 
-def _map(jobs: list[dict], cfg: StudyConfig, bar) -> list[dict]:
-    """``run_job`` over ``jobs``: inline for one worker, else a spawn pool (fork-safe, one thread each)."""
+def map_jobs(jobs: list[dict], workers: int, bar, fn=None) -> list[dict]:
+    """``fn`` (default :func:`run_job`) over ``jobs``, in order: inline for one worker, else a spawn
+    pool (fork-safe, one thread each).  Run folders holding another configuration are refused first."""
+    fn = run_job if fn is None else fn
     if not jobs:
         return []
     _check_run_dirs(jobs)
-    if cfg.workers <= 1 or len(jobs) == 1:
+    if workers <= 1 or len(jobs) == 1:
         out = []
         for j in jobs:
-            out.append(run_job(j))
+            out.append(fn(j))
             if bar is not None:
                 bar.update(1)
         return out
     import multiprocessing as mp
 
     results: list = [None] * len(jobs)
-    with mp.get_context("spawn").Pool(min(cfg.workers, len(jobs))) as pool:
-        for i, r in pool.imap_unordered(_indexed, list(enumerate(jobs))):
+    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+        for i, r in pool.imap_unordered(_indexed, [(i, fn, j) for i, j in enumerate(jobs)]):
             results[i] = r
             if bar is not None:
                 bar.update(1)
@@ -297,12 +299,12 @@ def _map(jobs: list[dict], cfg: StudyConfig, bar) -> list[dict]:
 
 
 def _indexed(item):
-    i, job = item
-    return i, run_job(job)
+    i, fn, job = item
+    return i, fn(job)
 
 
 # ----------------------------------------------------------------------------- the study
-def _resolved_data(cfg: StudyConfig) -> dict:
+def resolved_data(cfg: StudyConfig) -> dict:
     data = dict(cfg.data)
     if cfg.benchmark == "lmo_like" and "lmo_root" not in data:  # an explicit None means: no LM-O data
         data["lmo_root"] = find_lmo_root()
@@ -322,11 +324,11 @@ def _tune(cfg: StudyConfig, n_train: int, out: Path, bar) -> dict:
         geo = _model(cfg, row, None).get("geo_head", True)
         for lr in lrs:
             for lam in (lams if geo else (None,)):
-                d = out / "tune" / _slug(row) / f"lr{lr:g}_lambda{lam if lam is not None else 'none'}"
-                jobs.append({"train": _train_config(cfg, row, scenario, seed, lr, lam, d, n_train, ("val",)),
+                d = out / "tune" / slug(row) / f"lr{lr:g}_lambda{lam if lam is not None else 'none'}"
+                jobs.append({"train": train_config(cfg, row, scenario, seed, lr, lam, d, n_train, ("val",)),
                              "splits": ("val",), "pose_sources": ("head",)})
                 keys.append((row, lr, lam))
-    res = _map(jobs, cfg, bar)
+    res = map_jobs(jobs, cfg.workers, bar)
     grid = [{"row": r, "lr": lr, "lambda_geo": lam, "val_acc": x["head"]["val"]["acc"]}
             for (r, lr, lam), x in zip(keys, res)]
 
@@ -345,11 +347,11 @@ def _tune(cfg: StudyConfig, n_train: int, out: Path, bar) -> dict:
                     "maximises the val accuracy of the Geo-head tuning rows at that lr; ties go to the smaller value"}
 
 
-def _trained_row(row: str) -> str:
+def trained_row(row: str) -> str:
     return SAME_AS.get(row) or INFERENCE_ONLY.get(row) or row
 
 
-def _pose_source(row: str) -> str:
+def pose_source(row: str) -> str:
     return ABLATIONS[row].get("pose_source", "head")
 
 
@@ -362,7 +364,7 @@ def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose:
     t_start = time.perf_counter()
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = StudyConfig(**{**asdict(cfg), "data": _resolved_data(cfg)})
+    cfg = StudyConfig(**{**asdict(cfg), "data": resolved_data(cfg)})
     splits = load_benchmark(cfg.benchmark, cfg.data, cfg.cache_dir, progress=progress, verbose=verbose,
                             workers=cfg.workers if cfg.benchmark == "lmo_like" else 1)
     t_data = time.perf_counter() - t_start
@@ -370,8 +372,8 @@ def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose:
     report_splits = [s for s in cfg.splits if s in splits and len(splits[s])]
     for sc in cfg.scenarios:
         _epochs(cfg, n_train, SCENARIOS[sc])  # fail early on a step budget that does not fit
-    trained = sorted({_trained_row(r) for r in cfg.rows}, key=list(ABLATIONS).index)
-    sources = {r: sorted({_pose_source(x) for x in cfg.rows if _trained_row(x) == r} | {"head"}) for r in trained}
+    trained = sorted({trained_row(r) for r in cfg.rows}, key=list(ABLATIONS).index)
+    sources = {r: sorted({pose_source(x) for x in cfg.rows if trained_row(x) == r} | {"head"}) for r in trained}
     bar = progress_bar(None, total=0, desc="study runs", unit="run", progress=progress)
 
     def grow(n):
@@ -391,14 +393,14 @@ def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose:
     for sc in cfg.scenarios:
         for row in trained:
             for seed in cfg.seeds:
-                d = out / "runs" / sc / _slug(row) / f"seed{seed}"
-                jobs.append({"train": _train_config(cfg, row, sc, seed, tuning["lr"], tuning["lambda_geo"], d,
+                d = out / "runs" / sc / slug(row) / f"seed{seed}"
+                jobs.append({"train": train_config(cfg, row, sc, seed, tuning["lr"], tuning["lambda_geo"], d,
                                                     n_train, ("val",)),
                              "splits": tuple(report_splits), "pose_sources": tuple(sources[row])})
                 keys.append((row, sc, seed))
     grow(len(jobs))
     t2 = time.perf_counter()
-    runs = dict(zip(keys, _map(jobs, cfg, bar)))
+    runs = dict(zip(keys, map_jobs(jobs, cfg.workers, bar)))
     t_runs = time.perf_counter() - t2
     if bar is not None:
         bar.close()
@@ -440,7 +442,7 @@ def _collect(cfg: StudyConfig, runs: dict, report_splits) -> dict:
     """``results[row][scenario][split] = {"acc": [per seed], "correct": [per seed], "curve": mean curve}``."""
     results: dict = {}
     for row in cfg.rows:
-        src_row, source = _trained_row(row), _pose_source(row)
+        src_row, source = trained_row(row), pose_source(row)
         for sc in cfg.scenarios:
             per = {}
             for split in report_splits:
@@ -452,14 +454,14 @@ def _collect(cfg: StudyConfig, runs: dict, report_splits) -> dict:
     return results
 
 
-def _bits(strings) -> np.ndarray:
+def correct_bits(strings) -> np.ndarray:
     return np.array([[c == "1" for c in s] for s in strings], dtype=np.float64)
 
 
 def _paired(cfg: StudyConfig, results: dict, a: str, b: str, sc: str, split: str):
     from .stats import paired_bootstrap
 
-    return paired_bootstrap(_bits(results[a][sc][split]["correct"]), _bits(results[b][sc][split]["correct"]),
+    return paired_bootstrap(correct_bits(results[a][sc][split]["correct"]), correct_bits(results[b][sc][split]["correct"]),
                             n_boot=cfg.n_boot, seed=0)
 
 
@@ -492,7 +494,7 @@ def _pct(values) -> str:
     return f"{v[0]:.1f}" if v.size == 1 else f"{v.mean():.1f} ± {v.std(ddof=1):.1f}"
 
 
-def _interval(d: dict | None) -> str:
+def interval_text(d: dict | None) -> str:
     if d is None:
         return "(baseline)"
     s = f"{d['mean'] * 100:+.1f} [{d['lo'] * 100:+.1f}, {d['hi'] * 100:+.1f}]"
@@ -500,6 +502,11 @@ def _interval(d: dict | None) -> str:
 
 
 _VERDICT = {"better": "supported", "worse": "contradicted", "unresolved": "not resolved"}
+
+
+def verdict_text(d: dict | None) -> str:
+    """The words of a paired comparison's verdict ("supported" only where its interval excludes 0)."""
+    return "(baseline)" if d is None else _VERDICT[d["verdict"]]
 
 
 def render_markdown(doc: dict) -> str:
@@ -547,7 +554,7 @@ def render_markdown(doc: dict) -> str:
                 continue
             for sc in cfg["scenarios"]:
                 lines.append(f"| {r} | {data[sc]} | "
-                             + " | ".join(_interval(results[r][sc][s].get("vs_baseline")) for s in splits) + " |")
+                             + " | ".join(interval_text(results[r][sc][s].get("vs_baseline")) for s in splits) + " |")
     lines.append("")
     if doc["claims"]:
         lines += ["The paper's claims, each as a paired comparison of two rows (points, 95 % interval; "
@@ -555,7 +562,7 @@ def render_markdown(doc: dict) -> str:
                   "| claim | data | " + " | ".join(SPLIT_LABELS[s] for s in splits) + " |",
                   "|" + "---|" * (len(splits) + 2)]
         for c in doc["claims"]:
-            cells = [f"{_VERDICT[c['splits'][s]['verdict']]} {_interval(c['splits'][s])}" for s in splits]
+            cells = [f"{_VERDICT[c['splits'][s]['verdict']]} {interval_text(c['splits'][s])}" for s in splits]
             lines.append(f"| {c['claim']} | {data[c['scenario']]} | "
                          + " | ".join(cells) + " |")
         lines.append("")

@@ -1,0 +1,243 @@
+"""Learning curves: the study's key rows against the step budget (``geo6d study --curve``; issue 22).
+
+Does a verdict of the study change once the host has learnt?  One run per (row, seed) trains with
+the schedule of the largest budget (cosine over ``max(budgets)`` steps, the same for every row:
+the same data, batch, lr and λ), and is checkpointed at every budget; the point at ``b`` steps is
+that run after ``b`` steps, evaluated on every split and written to ``<run>/curve_<b>.json``
+(atomically).  A killed run goes on from its last checkpoint and budgets already evaluated are read
+back, so the whole curve is resumable and can run in the background.  (A point at ``b`` steps is a
+run of ``max(budgets)`` steps stopped early, not a run annealed over ``b`` steps: what a longer
+budget buys under one schedule.)
+
+At each budget every row is compared with ``(1) offset XYD`` by the study's paired bootstrap over
+test items and seeds (:func:`geo6d.nn.stats.paired_bootstrap`); ``results.json`` holds the
+accuracies, ``results.md`` the tables (mean accuracy per budget, the paired difference with its
+95 % interval, and the verdict by budget), ``curves.png`` the curves (mean, band: min–max over seeds).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+from .study import (BASELINE, SCENARIOS, SPLIT_LABELS, StudyConfig, correct_bits, interval_text, map_jobs,
+                    resolved_data, slug, train_config, verdict_text)
+
+__all__ = ["CURVE_ROWS", "BUDGETS", "curve_config", "run_curves", "curve_job", "render_curves"]
+
+#: The rows issue 22 follows: the baseline, the Geo head, the full method, and both allocentric rows.
+CURVE_ROWS = ("(1) offset XYD", "(2) + Geo head ΔABC", "(4) + t0/(D·d0)", "allocentric offset XYD + Geo ΔABC",
+              "allocentric (4)")
+#: Step budgets at which every run is evaluated.
+BUDGETS = (200, 400, 1000, 2000, 4000)
+
+
+def curve_config(budgets=BUDGETS, **over) -> StudyConfig:
+    """The study configuration of a curve: :data:`CURVE_ROWS`, 3 seeds, 10 % data, ``steps =
+    max(budgets)``, lr and λ fixed to the quick study's tuned values (3e-3, 0.1): one schedule for
+    every row."""
+    budgets = _budgets(budgets)
+    base = dict(rows=CURVE_ROWS, seeds=(0, 1, 2), scenarios=("low_data",), steps=budgets[-1], lr=3e-3,
+                lambda_geo=0.1, out_dir="runs/curves")
+    cfg = StudyConfig(**{**base, **over})
+    if cfg.steps != budgets[-1]:
+        raise ValueError(f"expected 'steps' = the largest budget ({budgets[-1]}), got {cfg.steps}")
+    if cfg.lr is None or cfg.lambda_geo is None:
+        raise ValueError("expected a fixed 'lr' and 'lambda_geo' for a curve (one schedule for every row), got None")
+    return cfg
+
+
+def _budgets(budgets) -> tuple:
+    try:
+        b = tuple(sorted({int(x) for x in budgets}))
+    except (TypeError, ValueError):
+        raise ValueError(f"expected step budgets as positive integers, got {budgets!r}") from None
+    if not b or b[0] < 1:
+        raise ValueError(f"expected positive step budgets, got {list(budgets)}")
+    return b
+
+
+def curve_job(spec: dict) -> dict:
+    """One (row, seed) run of a curve: train to each budget in turn (resuming), evaluate, record.
+
+    ``spec``: ``train`` (TrainConfig dict of the largest budget), ``budgets`` ``[(steps, epochs)]``,
+    ``splits``, ``source`` (pose source).  Returns ``{steps: {split: {"acc", "correct", "n"}}}``.
+    """
+    import torch
+
+    from geo6d._io import atomic_write_text
+    from geo6d.data.synthetic import load_benchmark
+
+    from .batches import make_source
+    from .train import CHECKPOINT, TrainConfig, evaluate, load_checkpoint, train
+
+    tc = TrainConfig.from_dict(spec["train"])
+    run_dir = Path(tc.out_dir)
+    torch.set_num_threads(int(tc.threads or 1))
+    data = None
+    out = {}
+    for steps, epochs in spec["budgets"]:
+        path = run_dir / f"curve_{steps}.json"
+        key = json.dumps({"train": tc.to_dict(), "steps": steps, "splits": list(spec["splits"]),
+                          "source": spec["source"]}, sort_keys=True, default=list)
+        if path.is_file():
+            try:
+                saved = json.loads(path.read_text())
+                if saved.get("key") == key:
+                    out[steps] = saved["splits"]
+                    continue
+            except (OSError, ValueError):
+                pass  # a damaged record: evaluate again
+        if data is None:
+            data = load_benchmark(tc.benchmark, tc.data, tc.cache_dir)
+        ck = run_dir / CHECKPOINT
+        done = int(load_checkpoint(ck, map_location="cpu")["epoch"]) if ck.is_file() else 0
+        if done > epochs:
+            raise ValueError(f"expected {run_dir} to be at most at epoch {epochs} before the {steps}-step point, "
+                             f"got epoch {done} with that point not recorded: remove the folder to start afresh")
+        t0 = time.perf_counter()
+        res = train(tc, resume=ck.is_file(), stop_after=epochs - done, data=data, verbose=False)
+        per = {}
+        for split in spec["splits"]:
+            if split not in data or not len(data[split]):
+                continue
+            r = evaluate(res["model"], make_source(data[split], tc.device), pose_source=spec["source"])
+            correct = r["errors"] < 0.1 * r["diameters"]
+            per[split] = {"acc": float(correct.mean()), "correct": "".join("1" if c else "0" for c in correct),
+                          "n": int(correct.size), "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
+        atomic_write_text(path, json.dumps({"key": key, "splits": per, "seconds": time.perf_counter() - t0}))
+        out[steps] = per
+    return out
+
+
+def run_curves(cfg: StudyConfig, budgets=BUDGETS, *, progress: bool = True, verbose: bool = True) -> dict:
+    """Train and evaluate every (row, seed) of ``cfg`` at each budget; write results.json/.md and
+    curves.png to ``cfg.out_dir``; return the results document."""
+    from geo6d._io import atomic_write_text
+    from geo6d._progress import progress_bar
+    from geo6d.data.synthetic import load_benchmark
+
+    from .study import pose_source, trained_row
+
+    budgets = _budgets(budgets)
+    if cfg.steps != budgets[-1]:
+        raise ValueError(f"expected 'steps' = the largest budget ({budgets[-1]}), got {cfg.steps}")
+    if len(cfg.scenarios) != 1:
+        raise ValueError(f"expected one scenario for a curve, got {list(cfg.scenarios)}")
+    t_start = time.perf_counter()
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = replace(cfg, data=resolved_data(cfg))
+    splits = load_benchmark(cfg.benchmark, cfg.data, cfg.cache_dir, progress=progress, verbose=verbose,
+                            workers=cfg.workers if cfg.benchmark == "lmo_like" else 1)
+    n_train = len(splits["train"])
+    report = [s for s in cfg.splits if s in splits and len(splits[s])]
+    sc = cfg.scenarios[0]
+    per_epoch = max(1, int(round(SCENARIOS[sc] * n_train))) // cfg.batch_size
+    bad = [b for b in budgets if b % per_epoch]
+    if bad:
+        raise ValueError(f"expected budgets that are whole epochs of {per_epoch} steps, got {bad}")
+    jobs, keys = [], []
+    for row in cfg.rows:
+        src = trained_row(row)
+        for seed in cfg.seeds:
+            d = out / "runs" / slug(src) / f"seed{seed}"
+            jobs.append({"train": train_config(cfg, src, sc, seed, cfg.lr, cfg.lambda_geo, d, n_train, ("val",)),
+                         "budgets": [(b, b // per_epoch) for b in budgets], "splits": tuple(report),
+                         "source": pose_source(row)})
+            keys.append((row, seed))
+    bar = progress_bar(None, total=len(jobs), desc="curve runs", unit="run", progress=progress)
+    runs = dict(zip(keys, map_jobs(jobs, cfg.workers, bar, curve_job)))
+    if bar is not None:
+        bar.close()
+    doc = {"config": asdict(cfg), "budgets": list(budgets), "splits": report, "n": {s: len(splits[s]) for s in splits},
+           "results": _collect(cfg, runs, budgets, report), "seconds": time.perf_counter() - t_start}
+    atomic_write_text(out / "results.json", json.dumps(doc, indent=1, default=list))
+    atomic_write_text(out / "results.md", render_curves(doc) + "\n")
+    _plot(doc, out / "curves.png")
+    return doc
+
+
+def _collect(cfg: StudyConfig, runs: dict, budgets, report) -> dict:
+    """``results[steps][row][split] = {"acc": [per seed], "correct": [...], "vs_baseline": paired}``."""
+    from .stats import paired_bootstrap
+
+    res: dict = {}
+    for b in budgets:
+        for row in cfg.rows:
+            for split in report:
+                recs = [runs[(row, s)][b][split] for s in cfg.seeds]
+                res.setdefault(str(b), {}).setdefault(row, {})[split] = {
+                    "acc": [r["acc"] for r in recs], "correct": [r["correct"] for r in recs],
+                    "rot_part": [r["rot_part"] for r in recs], "trans_part": [r["trans_part"] for r in recs]}
+        if BASELINE in cfg.rows:
+            for row in cfg.rows:
+                for split in report:
+                    cell = res[str(b)][row][split]
+                    cell["vs_baseline"] = None if row == BASELINE else paired_bootstrap(
+                        correct_bits(cell["correct"]), correct_bits(res[str(b)][BASELINE][split]["correct"]),
+                        n_boot=cfg.n_boot, seed=0).to_dict()
+    return res
+
+
+def render_curves(doc: dict) -> str:
+    """The curve's tables: mean accuracy by budget, the paired difference to the baseline, and the
+    verdict by budget (supported / contradicted only where the 95 % interval excludes 0)."""
+    cfg, budgets, res, splits = doc["config"], doc["budgets"], doc["results"], doc["splits"]
+    rows = list(cfg["rows"])
+    lines = [f"Learning curves: ADD(S)-0.1d accuracy (%) after each step budget, {cfg['model']['host']} host, "
+             f"{SCENARIOS[cfg['scenarios'][0]]:.0%} data, seeds {list(cfg['seeds'])}, batch {cfg['batch_size']}, "
+             f"lr {cfg['lr']:g} (cosine over {budgets[-1]} steps), λ_geo {cfg['lambda_geo']:g}; each point is "
+             f"the run of {budgets[-1]} steps stopped there.", ""]
+    for split in splits:
+        lines += [f"**{SPLIT_LABELS[split]}** (N={doc['n'][split]}): mean accuracy (%) ± sd over seeds; "
+                  f"Δ to {BASELINE}, paired 95 % interval", "",
+                  "| row | " + " | ".join(f"{b} steps" for b in budgets) + " |", "|---|" + "---|" * len(budgets)]
+        for row in rows:
+            cells = []
+            for b in budgets:
+                c = res[str(b)][row][split]
+                acc = np.asarray(c["acc"]) * 100
+                sd = f" ± {acc.std(ddof=1):.1f}" if acc.size > 1 else ""
+                cells.append(f"{acc.mean():.1f}{sd}" + ("" if c.get("vs_baseline") is None
+                                                        else f"<br>{interval_text(c['vs_baseline'])}"))
+            lines.append(f"| {row} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["**Verdict by budget** (vs " + BASELINE + "; a verdict needs its interval to exclude 0)", "",
+              "| row | split | " + " | ".join(f"{b}" for b in budgets) + " | changes |",
+              "|---|---|" + "---|" * len(budgets) + "---|"]
+    for row in rows:
+        if row == BASELINE:
+            continue
+        for split in splits:
+            v = [verdict_text(res[str(b)][row][split]["vs_baseline"]) for b in budgets]
+            flips = sum(1 for a, b in zip(v, v[1:]) if a != b)
+            lines.append(f"| {row} | {SPLIT_LABELS[split]} | " + " | ".join(v) + f" | {flips} |")
+    return "\n".join(lines)
+
+
+def _plot(doc: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    budgets, res, splits = doc["budgets"], doc["results"], doc["splits"]
+    fig, axes = plt.subplots(1, len(splits), figsize=(4.2 * len(splits), 3.6), squeeze=False)
+    for ax, split in zip(axes[0], splits):
+        for i, row in enumerate(doc["config"]["rows"]):
+            acc = np.array([res[str(b)][row][split]["acc"] for b in budgets]) * 100  # (budgets, seeds)
+            ax.plot(budgets, acc.mean(1), "o-", color=f"C{i}", label=row, lw=1.5, ms=3)
+            ax.fill_between(budgets, acc.min(1), acc.max(1), color=f"C{i}", alpha=0.15)
+        ax.set(xscale="log", xlabel="optimisation steps", ylabel="ADD(S)-0.1d accuracy (%)",
+               title=SPLIT_LABELS[split])
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)

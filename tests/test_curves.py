@@ -1,0 +1,76 @@
+"""geo6d study --curve (issue 22): one run per (row, seed) checkpointed at each budget, evaluated
+there, resumable, and compared with the baseline at every budget."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from geo6d.nn.curves import curve_config, render_curves, run_curves  # noqa: E402
+from geo6d.nn.stats import paired_bootstrap  # noqa: E402
+from geo6d.nn.study import BASELINE, SPLIT_LABELS  # noqa: E402
+
+DATA = dict(n_train=40, n_val=8, n_test=8, n_gap=8, size=16, n_model_points=64, lmo_root=None, seed=3)
+ROWS = (BASELINE, "(4) + t0/(D·d0)")
+
+
+def _cfg(tmp, budgets, **over):
+    kw = dict(rows=ROWS, seeds=(0, 1), data=DATA, model=dict(host="dense", width=8, hidden=8), batch_size=4,
+              workers=1, cache_dir=str(tmp / "cache"), out_dir=str(tmp / "out"), n_boot=300)
+    return curve_config(budgets, **{**kw, **over})
+
+
+def test_curve_end_to_end_and_resumable(tmp_path):
+    # 10 % of 40 crops = 4 = one batch per epoch: budgets 2, 5 steps = epochs 2, 5
+    cfg = _cfg(tmp_path, (2, 5))
+    doc = run_curves(cfg, (2, 5), progress=False, verbose=False)
+    assert doc["budgets"] == [2, 5] and doc["splits"] == ["test", "gap_lateral", "gap_depth"]
+    run = tmp_path / "out" / "runs" / "4-plus-t0-dxd0" / "seed1"
+    hist = json.loads((run / "metrics.json").read_text())
+    assert len(hist) == 5 and json.loads((run / "config.json").read_text())["epochs"] == 5  # one schedule: 5 steps
+    assert [h["lr"] for h in hist] == sorted([h["lr"] for h in hist], reverse=True)  # cosine over all 5
+    for b in (2, 5):
+        rec = json.loads((run / f"curve_{b}.json").read_text())["splits"]["test"]
+        cell = doc["results"][str(b)]["(4) + t0/(D·d0)"]["test"]
+        assert cell["correct"][1] == rec["correct"] and cell["acc"][1] == pytest.approx(rec["acc"])
+        base = doc["results"][str(b)][BASELINE]["test"]
+        bits = lambda c: np.array([[x == "1" for x in s] for s in c], float)  # noqa: E731
+        assert cell["vs_baseline"] == paired_bootstrap(bits(cell["correct"]), bits(base["correct"]), n_boot=300,
+                                                       seed=0).to_dict()
+    md = (tmp_path / "out" / "results.md").read_text()
+    assert "Verdict by budget" in md and f"| (4) + t0/(D·d0) | {SPLIT_LABELS['test']} |" in md and md.strip() == render_curves(doc).strip()
+    assert (tmp_path / "out" / "curves.png").stat().st_size > 10_000
+    # resumable: a record is read back, not retrained (the checkpoint does not move)
+    ck = run / "checkpoint.pt"
+    before = ck.stat().st_mtime_ns
+    again = run_curves(cfg, (2, 5), progress=False, verbose=False)
+    assert ck.stat().st_mtime_ns == before and again["results"] == doc["results"]
+
+
+def test_a_killed_curve_goes_on_and_the_point_is_the_run_stopped_there(tmp_path):
+    """A run killed after its first point continues from the checkpoint; its 2-step point equals the
+    first 2 epochs of the uninterrupted run (same bits of the evaluated correctness)."""
+    full = run_curves(_cfg(tmp_path / "a", (2, 5)), (2, 5), progress=False, verbose=False)
+    cfg = _cfg(tmp_path / "b", (2, 5))
+    first = run_curves(cfg, (2, 5), progress=False, verbose=False)  # warm: builds the cache and the runs
+    run = tmp_path / "b" / "out" / "runs" / "1-offset-xyd" / "seed0"
+    (run / "curve_5.json").unlink()  # as if killed after the 5-step checkpoint, before its record
+    again = run_curves(cfg, (2, 5), progress=False, verbose=False)
+    assert again["results"] == first["results"]
+    for b in ("2", "5"):
+        assert full["results"][b][BASELINE]["test"]["correct"] == first["results"][b][BASELINE]["test"]["correct"]
+
+
+def test_curve_configuration_errors(tmp_path):
+    with pytest.raises(ValueError, match="positive step budgets"):
+        curve_config((0, 5))
+    with pytest.raises(ValueError, match="expected 'steps' = the largest budget"):
+        curve_config((2, 5), steps=3)
+    with pytest.raises(ValueError, match=r"whole epochs of 2 steps, got \[5\]"):  # 10 % of 80 = 8 crops, batch 4
+        run_curves(_cfg(tmp_path, (2, 5), data={**DATA, "n_train": 80}), (2, 5), progress=False, verbose=False)
+    from geo6d.cli import main
+
+    assert main(["study", "--curve", "2", "--quick"]) == 2
