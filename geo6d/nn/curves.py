@@ -65,6 +65,7 @@ def curve_job(spec: dict) -> dict:
 
     ``spec``: ``train`` (TrainConfig dict of the largest budget), ``budgets`` ``[(steps, epochs)]``,
     ``splits``, ``source`` (pose source).  Returns ``{steps: {split: {"acc", "correct", "n"}}}``.
+    Budgets go in increasing order, across calls too (:func:`run_curves` passes one at a time).
     """
     import torch
 
@@ -141,23 +142,32 @@ def run_curves(cfg: StudyConfig, budgets=BUDGETS, *, progress: bool = True, verb
     if bad:
         raise ValueError(f"expected budgets that are whole epochs of {per_epoch} steps, got {bad}")
     jobs, keys = [], []
-    for row in cfg.rows:
-        src = trained_row(row)
+    for row in dict.fromkeys(trained_row(r) for r in cfg.rows):
         for seed in cfg.seeds:
-            d = out / "runs" / slug(src) / f"seed{seed}"
-            jobs.append({"train": train_config(cfg, src, sc, seed, cfg.lr, cfg.lambda_geo, d, n_train, ("val",)),
-                         "budgets": [(b, b // per_epoch) for b in budgets], "splits": tuple(report),
-                         "source": pose_source(row)})
+            d = out / "runs" / slug(row) / f"seed{seed}"
+            jobs.append({"train": train_config(cfg, row, sc, seed, cfg.lr, cfg.lambda_geo, d, n_train, ("val",)),
+                         "splits": tuple(report), "source": pose_source(row)})
             keys.append((row, seed))
-    bar = progress_bar(None, total=len(jobs), desc="curve runs", unit="run", progress=progress)
-    runs = dict(zip(keys, map_jobs(jobs, cfg.workers, bar, curve_job)))
+    # every run advances budget by budget, so the comparisons at the small budgets are complete
+    # first; the documents are rewritten after each budget (an interrupted curve leaves them)
+    bar = progress_bar(None, total=len(jobs) * len(budgets), desc="curve points", unit="run", progress=progress)
+    runs: dict = {k: {} for k in keys}
+    doc: dict = {}
+    for i, b in enumerate(budgets):
+        stage = [{**j, "budgets": [(b, b // per_epoch)]} for j in jobs]
+        for k, r in zip(keys, map_jobs(stage, cfg.workers, bar, curve_job)):
+            runs[k].update(r)
+        done = budgets[: i + 1]
+        doc = {"config": asdict(cfg), "budgets": list(budgets), "evaluated": list(done), "splits": report,
+               "n": {s: len(splits[s]) for s in splits},
+               "results": _collect(cfg, {(row, s): runs[(trained_row(row), s)] for row in cfg.rows for s in cfg.seeds},
+                                   done, report),
+               "seconds": time.perf_counter() - t_start}
+        atomic_write_text(out / "results.json", json.dumps(doc, indent=1, default=list))
+        atomic_write_text(out / "results.md", render_curves(doc) + "\n")
+        _plot(doc, out / "curves.png")
     if bar is not None:
         bar.close()
-    doc = {"config": asdict(cfg), "budgets": list(budgets), "splits": report, "n": {s: len(splits[s]) for s in splits},
-           "results": _collect(cfg, runs, budgets, report), "seconds": time.perf_counter() - t_start}
-    atomic_write_text(out / "results.json", json.dumps(doc, indent=1, default=list))
-    atomic_write_text(out / "results.md", render_curves(doc) + "\n")
-    _plot(doc, out / "curves.png")
     return doc
 
 
@@ -186,12 +196,14 @@ def _collect(cfg: StudyConfig, runs: dict, budgets, report) -> dict:
 def render_curves(doc: dict) -> str:
     """The curve's tables: mean accuracy by budget, the paired difference to the baseline, and the
     verdict by budget (supported / contradicted only where the 95 % interval excludes 0)."""
-    cfg, budgets, res, splits = doc["config"], doc["budgets"], doc["results"], doc["splits"]
+    cfg, res, splits = doc["config"], doc["results"], doc["splits"]
+    budgets = doc.get("evaluated", doc["budgets"])
     rows = list(cfg["rows"])
     lines = [f"Learning curves: ADD(S)-0.1d accuracy (%) after each step budget, {cfg['model']['host']} host, "
              f"{SCENARIOS[cfg['scenarios'][0]]:.0%} data, seeds {list(cfg['seeds'])}, batch {cfg['batch_size']}, "
-             f"lr {cfg['lr']:g} (cosine over {budgets[-1]} steps), λ_geo {cfg['lambda_geo']:g}; each point is "
-             f"the run of {budgets[-1]} steps stopped there.", ""]
+             f"lr {cfg['lr']:g} (cosine over {doc['budgets'][-1]} steps), λ_geo {cfg['lambda_geo']:g}; each point is "
+             f"the run of {doc['budgets'][-1]} steps stopped there"
+             + ("." if budgets == doc["budgets"] else f" (evaluated so far: {budgets} of {doc['budgets']})."), ""]
     for split in splits:
         lines += [f"**{SPLIT_LABELS[split]}** (N={doc['n'][split]}): mean accuracy (%) ± sd over seeds; "
                   f"Δ to {BASELINE}, paired 95 % interval", "",
@@ -225,7 +237,7 @@ def _plot(doc: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    budgets, res, splits = doc["budgets"], doc["results"], doc["splits"]
+    budgets, res, splits = doc.get("evaluated", doc["budgets"]), doc["results"], doc["splits"]
     fig, axes = plt.subplots(1, len(splits), figsize=(4.2 * len(splits), 3.6), squeeze=False)
     for ax, split in zip(axes[0], splits):
         for i, row in enumerate(doc["config"]["rows"]):
@@ -233,7 +245,9 @@ def _plot(doc: dict, path: Path) -> None:
             ax.plot(budgets, acc.mean(1), "o-", color=f"C{i}", label=row, lw=1.5, ms=3)
             ax.fill_between(budgets, acc.min(1), acc.max(1), color=f"C{i}", alpha=0.15)
         ax.set(xscale="log", xlabel="optimisation steps", ylabel="ADD(S)-0.1d accuracy (%)",
-               title=SPLIT_LABELS[split])
+               title=SPLIT_LABELS[split], ylim=(0, None))
+        ax.set_xticks(budgets, [str(b) for b in budgets])
+        ax.minorticks_off()
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
