@@ -48,7 +48,7 @@ TARGETS = {
     "geo6d/robust.py": ["tests/test_robust.py", "tests/test_slips_robust.py"],
     "geo6d/nn/data.py": ["tests/test_nn_data.py", "tests/test_slips_nn_data.py"],
     "geo6d/sample.py": ["tests/test_slips_sample.py", "tests/test_core_sample.py"],
-    "geo6d/reference.py": ["tests/test_core_reference.py"],
+    "geo6d/reference.py": ["tests/test_core_reference.py", "tests/test_slips_reference.py"],
     # the error models of every verification tolerance: only the report's checks use them
     "verification/bounds.py": ["tests/test_slips_bounds.py", "tests/test_verification_report.py"],
     # the readers' mask-box scan (mask_roi) and unit checks
