@@ -199,6 +199,9 @@ class Workspace:
     caller keeps are therefore never overwritten, and results are identical
     with or without a workspace.  Safe to share between threads.
 
+    When it must allocate, it takes a quarter more than the call needs (``n + n // 4`` bytes), so
+    that a slightly larger crop later still fits.
+
     Attributes
     ----------
     nbytes : size of the memory currently held (0 before the first call).

@@ -416,3 +416,22 @@ def test_the_quick_result_constructor_builds_a_plain_frozen_sample():
     assert [getattr(a, f.name) is v for f, v in zip(dataclasses.fields(geo6d.Sample), vals)] == [True] * len(vals)
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.kind = "offset"
+
+
+def test_workspace_takes_a_quarter_more_than_a_call_needs():
+    """Documented: an allocating Workspace takes n + n // 4 bytes for a call of n bytes, so a crop up to
+    a quarter larger reuses it.  n from the outputs' layout (4 views, each on a 64-byte offset)."""
+    depth = np.full((10, 10), 0.8)
+    mask = np.ones((10, 10), bool)
+    ws = Workspace()
+    s = sample(depth, LINEMOD_K, mask, np.eye(3), np.array([0.0, 0.0, 0.8]), workspace=ws)
+    n = 100
+    up = lambda b: -(-b // 64) * 64  # noqa: E731
+    need = up(16 * n) + up(24 * n) + up(7 * 8 * n) + 24 * n  # pixels, points, inputs, targets (float64)
+    assert ws.nbytes == need + need // 4
+    del s
+    bigger = np.ones((11, 11), bool)  # 121 points: more than fits without the headroom, less than with it
+    big_need = up(16 * 121) + up(24 * 121) + up(56 * 121) + 24 * 121
+    assert need < big_need <= need + need // 4
+    sample(np.full((11, 11), 0.8), LINEMOD_K, bigger, np.eye(3), np.array([0.0, 0.0, 0.8]), workspace=ws)
+    assert ws.nbytes == need + need // 4  # reused, not grown
