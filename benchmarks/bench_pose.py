@@ -63,10 +63,14 @@ def run(quick: bool = False) -> dict:
     src, dst = _problems(1, 500)
     wn = np.empty((0, 0))  # uniform weights (not read)
     out = (np.empty((1, 3, 3)), np.empty((1, 3)), np.empty(1), np.empty(1), np.empty((1, 3)), np.empty(1, bool))
-    one = timeit_many({
+    corr = o3d.utility.Vector2iVector(np.stack([np.arange(500)] * 2, 1))
+    pc = (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src[0])),
+          o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst[0])))
+    one = timeit_many({  # the user's call on (N, 3) arrays, side by side with Open3D's on the same problem
         "umeyama, one problem": lambda: umeyama(src[0], dst[0]),
         "its kernel alone": lambda: _umeyama_batch.serial(src, dst, wn, True, False, *out),
-    }, repeat=9)
+        "open3d, one problem": lambda: est.compute_transformation(pc[0], pc[1], corr),
+    }, repeat=15)
     solve = []
     for n in (1_024, 16_384) if quick else (1_024, 4_096, 16_384, 65_536):
         src, dst = _problems(1, n)

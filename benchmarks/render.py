@@ -230,10 +230,10 @@ def _pose(r: dict, lines: list[str], targets: list[dict]) -> None:
     for other in impls[1:]:
         k = last[other] / ours
         _target(targets, f"Umeyama B={rows[-1]['b']} vs {other}", "> 1×", k, f"{k:.1f}×", k > 1, "×")
-    one = next((row["seconds"] for row in rows if row["b"] == 1), None)
-    if one is not None:
-        ratio = one["open3d loop"] / one[impls[0]]
-        _target(targets, "Umeyama B=1 vs Open3D", "≥ 1×", ratio, f"{ratio:.2f}×", ratio >= 1, "×")
+    one = r.get("umeyama_one", {})
+    if "open3d, one problem" in one:  # the (N, 3) call, timed side by side with Open3D's
+        ratio = one["open3d, one problem"] / one["umeyama, one problem"]
+        _target(targets, "Umeyama, one (N, 3) problem vs Open3D", "≥ 1×", ratio, f"{ratio:.2f}×", ratio >= 1, "×")
     lines += ["", "## solve_pose for one crop vs Umeyama on the same N", "",
               "| N | solve_pose | umeyama | ratio |", "|---:|---:|---:|---:|"]
     worst = 0.0
@@ -387,6 +387,18 @@ def _why_missed(results: dict) -> list[str]:
                 "(Eigen, vectorised) estimate of one problem costs about as much as our kernel's float64 moments, "
                 f"3×3 Jacobi SVD and residual pass, which LLVM does not vectorise (no fastmath, by policy).{split} From B = {min(r['b'] for r in rows if r['b'] not in dict(slower))} "
                 "on the batch is one call, over both cores, and wins.")
+    if "pose" in results and results["pose"].get("solve_pose"):
+        rows = results["pose"]["solve_pose"]
+        worst = max(max(r["seconds"]["solve_pose"] / r["seconds"]["umeyama (same N)"],
+                        r["seconds"]["umeyama (same N)"] / r["seconds"]["solve_pose"]) for r in rows)
+        if worst > 10:
+            small = min(rows, key=lambda r: r["n"])
+            notes.append(
+                f"* **solve_pose vs Umeyama on the same N: up to {worst:.1f}×.** `solve_pose` also states its "
+                "uncertainty (the 6×6 sandwich covariance, its eigenvalues and the bias bounds of issue 18): a "
+                f"fixed cost of small numpy linear algebra that dominates at N = {small['n']:,} "
+                f"({_us(small['seconds']['solve_pose'])} against {_us(small['seconds']['umeyama (same N)'])}), "
+                "and shrinks relative to the per-point work as N grows.")
     if notes:
         notes = ["## Where a target is missed, and why", ""] + notes + [""]
     return notes

@@ -106,7 +106,7 @@ def same_length(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
         )
 
 
-@jit
+@jit(inline="always")  # inlined into _pose_check: one compile on sample()'s first call
 def _rotation_check(R):
     # One compiled pass over a (3, 3) matrix, in float64: (all finite, max |RᵀR − I|, det R).
     finite = True

@@ -318,77 +318,72 @@ def _sample_of(*values) -> Sample:
 #: Frames of at most this many pixels are scanned whole: finding a box costs more than it saves.
 BOX_MIN_PIXELS = 16384
 
-#: Words OR-ed per step of the row scan: a fixed-length inner loop that LLVM vectorises.
-_SCAN_WORDS = 32
-
-
-@jit
+@jit(inline="always")
 def _first_nonzero_word(words):
-    # The first i with words[i] != 0, else words.size; blocks of _SCAN_WORDS first.  The index
-    # starts at 0 and only grows, which lets LLVM drop numba's negative-index wraparound and
-    # vectorise the block (a scan from a lower bound passed in keeps the check, and is scalar).
+    # The first i with words[i] != 0, else words.size: 8 words OR-ed per step (one vector op
+    # written out: a loop of 32 unrolled compiled 4× slower for no speed), then word by word.
+    # The index starts at 0 and only grows, which lets LLVM drop numba's negative-index wraparound.
     n = words.size
     i = 0
-    while i + _SCAN_WORDS <= n:
-        acc = np.uint64(0)
-        for k in range(_SCAN_WORDS):
-            acc |= words[i + k]
-        if acc != 0:
+    while i + 8 <= n:
+        if (words[i] | words[i + 1] | words[i + 2] | words[i + 3] | words[i + 4] | words[i + 5] | words[i + 6]
+                | words[i + 7]) != 0:
             break
-        i += _SCAN_WORDS
+        i += 8
     while i < n and words[i] == 0:
         i += 1
     return i
 
 
-@jit
+@jit(inline="always")
 def _last_nonzero_word(words):
     # One past the last i with words[i] != 0, else 0 (the mirror of _first_nonzero_word).
     i = words.size
-    while i >= _SCAN_WORDS:
-        acc = np.uint64(0)
-        for k in range(_SCAN_WORDS):
-            acc |= words[i - _SCAN_WORDS + k]
-        if acc != 0:
+    while i >= 8:
+        if (words[i - 8] | words[i - 7] | words[i - 6] | words[i - 5] | words[i - 4] | words[i - 3] | words[i - 2]
+                | words[i - 1]) != 0:
             break
-        i -= _SCAN_WORDS
+        i -= 8
     while i > 0 and words[i - 1] == 0:
         i -= 1
     return i
 
 
 @jit
-def _box_and_count(mask):
-    # (v0, v1, u0, u1, count) of the nonzero bytes of a C-contiguous bool mask (H, W), W % 8 == 0,
-    # read as words (little-endian: byte k of word j is pixel 8j + k); zeros when none.  The rows
-    # above and below the object are read once, in vectorised blocks; the count and the column
-    # extent read only the object's rows.
+def _box_and_count(words, mask):
+    # (v0, v1, u0, u1, count) of the nonzero bytes of a C-contiguous (H, W) uint8 mask, W % 8 == 0,
+    # read also as H·W/8 uint64 ``words`` (zeros when none).  The rows above and below the object
+    # are read once, 8 words a step; the columns and the count read only the object's rows.  Both
+    # views come from the caller, and the loops are plain scans: numba's own reshape-and-view and
+    # a vectorised column OR each cost more compile time (first call) than they save.
     H, W = mask.shape
     nw = W // 8
-    words = mask.reshape(-1).view(np.uint64)
-    mask = mask.view(np.uint8)
     first = _first_nonzero_word(words)
     if first == words.size:
         return 0, 0, 0, 0, 0
     last = _last_nonzero_word(words)
     v0, v1 = first // nw, (last - 1) // nw + 1
-    col = np.zeros(nw, np.uint64)
-    for v in range(v0, v1):  # row slices: indices from 0 (see _first_nonzero_word)
-        row = words[v * nw:(v + 1) * nw]
-        for j in range(nw):
-            col[j] |= row[j]
-    j0, j1 = 0, nw
-    while col[j0] == 0:
-        j0 += 1
-    while col[j1 - 1] == 0:
-        j1 -= 1
-    k0 = 0
-    while (col[j0] >> np.uint64(8 * k0)) & np.uint64(255) == 0:
-        k0 += 1
-    k1 = 7
-    while (col[j1 - 1] >> np.uint64(8 * k1)) & np.uint64(255) == 0:
-        k1 -= 1
-    u0, u1 = 8 * j0 + k0, 8 * (j1 - 1) + k1 + 1
+    j0, j1 = nw, 0  # the words' column extent: each row read from either end up to the extent so far
+    for v in range(v0, v1):
+        base = v * nw
+        j = 0
+        while j < j0 and words[base + j] == 0:
+            j += 1
+        j0 = min(j0, j)
+        j = nw
+        while j > j1 and words[base + j - 1] == 0:
+            j -= 1
+        j1 = max(j1, j)
+    u0, u1 = 8 * j0 + 8, 8 * j1 - 8  # the pixels of the edge words, found byte by byte
+    for v in range(v0, v1):
+        for u in range(8 * j0, min(u0, W)):
+            if mask[v, u] != 0:
+                u0 = u
+                break
+        for u in range(8 * j1 - 1, max(u1, 0) - 1, -1):
+            if mask[v, u] != 0:
+                u1 = u + 1
+                break
     n = 0
     for v in range(v0, v1):
         seg = mask[v, u0:u1]
@@ -405,7 +400,7 @@ def _mask_box_count(mask: np.ndarray) -> tuple[tuple[int, int, int, int], int]:
     if H * W <= BOX_MIN_PIXELS:
         return (0, H, 0, W), int(np.count_nonzero(mask))
     if W % 8 == 0 and sys.byteorder == "little" and mask.flags.c_contiguous:
-        v0, v1, u0, u1, n = _box_and_count(mask)
+        v0, v1, u0, u1, n = _box_and_count(mask.reshape(-1).view(np.uint64), mask.view(np.uint8))
         return (v0, v1, u0, u1), n
     v0, v1, u0, u1 = (int(x) for x in _mask_box_naive(mask))
     return (v0, v1, u0, u1), int(np.count_nonzero(mask[v0:v1, u0:u1]))
