@@ -10,6 +10,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import _validate as V
+from ._validate import _rotation_check
 from ._numba import jit, jit_parallel, parallel_allowed, prange
 from ._numba import threads as numba_threads
 from ._kernels import (_block_sums, _count_valid, _features_row, _put_point, _rays, _reference_object_coords,
@@ -137,20 +138,30 @@ def _block_tables(n_max):
 
 
 @jit
-def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one, box):
+def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one, box,
+                      pose_tol):
     # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and two
     # passes: back-projection summing the mean's blocks, then features and targets.
     # ``box`` (v0, v1, u0, u1), end exclusive, holds every mask pixel: the scan stays in it.
+    # ``pose_tol`` > 0: first the checks of geo6d._validate.pose on R and t (finite, max |RᵀR − I|
+    # ≤ pose_tol, det > 0); a failure returns ok False before any work, for the caller to raise
+    # that check's error.  Here rather than in a kernel of its own: one compile less on the first call.
+    t0 = np.zeros(3, dtype=points.dtype)
+    if with_pose and pose_tol > 0:
+        finite, dev, det = _rotation_check(R)
+        for i in range(3):
+            finite = finite and np.isfinite(t[i])
+        if not (finite and dev <= pose_tol and det > 0):
+            return 0, t0, False
     xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points)
     sums, done = _block_tables(points.shape[0])
     n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
                              sums, done)
-    t0 = np.zeros(3, dtype=points.dtype)
     if n < 3:
-        return n, t0
+        return n, t0, True
     _mean_of_blocks(points, n, sums, done, t0)
     _rows(points, 0, n, t0, R, t, _reference_object_coords(R, t, t0), with_pose, inputs, targets, one)
-    return n, t0
+    return n, t0, True
 
 
 @jit_parallel
@@ -283,7 +294,9 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     depth, mask, dtype, cam, scale = _prepare(depth, mask, K, depth_scale)
     with_pose = R is not None
     if with_pose:
-        Rm, tv = V.pose(R, t, dtype)
+        Rm, tv = V.float_array(R, "R", dtype), V.float_array(t, "t", dtype)
+        if Rm.shape != (3, 3) or tv.shape != (3,):
+            V.pose(R, t, dtype)  # raises, naming the shape
     else:
         Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
     box, n_max = _mask_box_count(mask)
@@ -295,7 +308,15 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     chunks = min(threads, depth.shape[0]) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() \
         else 1
     # the split path scans whole rows in bands (its crops are large: ≥ PARALLEL_MIN_PIXELS mask pixels)
-    n, t0 = _fused_geo6d_mean_parallel(*args, chunks) if chunks > 1 else _fused_geo6d_mean(*args, box)
+    if chunks > 1:
+        if with_pose:
+            V.pose(R, t, dtype)  # raises for a bad pose (the serial kernel checks it itself)
+        n, t0 = _fused_geo6d_mean_parallel(*args, chunks)
+    else:
+        n, t0, ok = _fused_geo6d_mean(*args, box, V.ROTATION_TOL[dtype] if with_pose else 0.0)
+        if not ok:
+            V.pose(R, t, dtype)  # raises the check's own error
+            raise RuntimeError("geo6d._validate.pose accepted a pose the kernel refused")  # pragma: no cover
     if n < MIN_POINTS:
         _too_few(n, mask)
     check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here
@@ -509,9 +530,9 @@ def _fused_batch(depths, masks, scale, cam, Rs, ts, with_pose, offsets, points, 
     # Crops in parallel; crop b writes rows offsets[b] .. offsets[b+1] (its mask count).
     for b in prange(depths.shape[0]):
         lo, hi = offsets[b], offsets[b + 1]
-        n, t0 = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
-                                  points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one,
-                                  (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]))
+        n, t0, _ = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
+                                     points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one,
+                                     (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]), 0.0)  # checked by the caller
         counts[b] = n
         t0s[b] = t0
 

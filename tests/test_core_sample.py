@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 from hypothesis import given, strategies as st
@@ -167,13 +169,13 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         inp = np.full((n_max, 7), np.nan)
         tgt = np.full((n_max, 3), np.nan)
         cam = geo6d.camera.camera_args(LINEMOD_K)
-        n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)
+        n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)[:2]
         return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
 
     box = sample_module._mask_box_count(mask)[0]
-    ser = run(sample_module._fused_geo6d_mean, box)
+    ser = run(sample_module._fused_geo6d_mean, box, 0.0)
     par = run(sample_module._fused_geo6d_mean_parallel, chunks)
-    whole = run(sample_module._fused_geo6d_mean, (0, mask.shape[0], 0, mask.shape[1]))
+    whole = run(sample_module._fused_geo6d_mean, (0, mask.shape[0], 0, mask.shape[1]), 0.0)
     for a, b in zip(ser, whole):  # the box is only where to look: scanning the frame gives the same bits
         np.testing.assert_array_equal(a, b)
     pts, _ = backproject(depth, LINEMOD_K, mask)
@@ -435,3 +437,41 @@ def test_workspace_takes_a_quarter_more_than_a_call_needs():
     assert need < big_need <= need + need // 4
     sample(np.full((11, 11), 0.8), LINEMOD_K, bigger, np.eye(3), np.array([0.0, 0.0, 0.8]), workspace=ws)
     assert ws.nbytes == need + need // 4  # reused, not grown
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("case", ["reflection", "scaled", "nan_R", "inf_t", "shape_R", "shape_t", "barely"])
+def test_the_kernels_pose_check_raises_the_validators_errors(dtype, case):
+    """sample()'s serial kernel checks R and t itself (one compile less); a bad pose must raise the very
+    error of geo6d._validate.pose, on the serial and the split path, and an acceptable one pass."""
+    from geo6d import _validate as V
+
+    tol = V.ROTATION_TOL[np.dtype(dtype)]
+    R = Rotation.random(random_state=3).as_matrix()
+    t = np.array([0.01, 0.0, 0.8])
+    if case == "reflection":
+        R = -R
+    elif case == "scaled":
+        R = R * (1 + 3 * tol)
+    elif case == "barely":
+        R = R * (1 + 0.3 * tol)
+    elif case == "nan_R":
+        R[1, 2] = np.nan
+    elif case == "inf_t":
+        t[0] = np.inf
+    elif case == "shape_R":
+        R = R[:2]
+    elif case == "shape_t":
+        t = t[:2]
+    for side, threads in ((20, 1), (100, 2)):  # a small crop (serial kernel), a large one split over threads
+        depth = np.full((side, side), 0.8, dtype)
+        mask = np.ones((side, side), bool)
+        try:
+            V.pose(R, t, np.dtype(dtype))
+        except (ValueError, TypeError) as exc:
+            with pytest.raises(type(exc), match=re.escape(str(exc))):
+                sample(depth, LINEMOD_K, mask, R, t, threads=threads)
+        else:
+            assert case == "barely"
+            s = sample(depth, LINEMOD_K, mask, R, t, threads=threads)
+            assert s.targets.shape == (side * side, 3) and s.R.dtype == dtype
