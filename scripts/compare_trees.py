@@ -1,0 +1,81 @@
+"""Time two versions of geo6d side by side: the cold first ``sample`` or the study's training step.
+
+    git archive <commit> geo6d | tar -x -C /tmp/before        # the older tree (its geo6d/ only)
+    python scripts/compare_trees.py /tmp/before . --what cold --repeat 3
+    python scripts/compare_trees.py /tmp/before . --what step --repeat 3
+
+Each measurement is a fresh process with the tree's ``geo6d`` first on ``sys.path``; the two trees
+alternate, so a slow spell of a shared machine hits both.  ``cold``: ``import geo6d`` and the README
+snippet's first ``sample`` with an empty ``NUMBA_CACHE_DIR``.  ``step``: this checkout's
+``benchmarks.bench_training.dense_step`` (ms per step of the study's dense host) run against the
+tree's ``geo6d``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+COLD = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import geo6d
+t1 = time.perf_counter()
+import numpy as np
+K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+depth = np.zeros((480, 640))
+depth[200:280, 280:360] = np.linspace(0.78, 0.82, 80)[:, None]
+a = time.perf_counter()
+geo6d.sample(depth, K, depth > 0, np.eye(3), np.array([0.0, 0.0, 0.8]))
+print(json.dumps({"geo6d": geo6d.__file__, "import_s": t1 - t0, "first_sample_s": time.perf_counter() - a}))
+"""
+
+STEP = r"""
+import json, sys
+from benchmarks.bench_training import dense_step
+import geo6d
+r = dense_step(quick=True)
+print(json.dumps({"geo6d": geo6d.__file__, **{k + " ms": v * 1e3 for k, v in r["seconds_per_step"].items()}}))
+"""
+
+
+def _child(tree: Path, what: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT)]), "PYTHONWARNINGS": "ignore"}
+    with tempfile.TemporaryDirectory() as cache:
+        env["NUMBA_CACHE_DIR"] = cache
+        # cwd elsewhere: ``python -c`` puts the working folder first on sys.path
+        r = subprocess.run([sys.executable, "-c", COLD if what == "cold" else STEP], env=env, cwd=cache,
+                           capture_output=True, text=True, timeout=900, check=True)
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    if not out.pop("geo6d").startswith(str(tree)):
+        raise SystemExit(f"error: the child did not import geo6d from {tree}")
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("before", type=Path)
+    ap.add_argument("after", type=Path)
+    ap.add_argument("--what", choices=("cold", "step"), default="cold")
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args(argv)
+    trees = [a.before.resolve(), a.after.resolve()]
+    for tree in trees:
+        if not (tree / "geo6d" / "__init__.py").is_file():
+            print(f"error: expected a tree holding geo6d/, got {tree}", file=sys.stderr)
+            return 2
+    for _ in range(a.repeat):
+        for tree in trees:
+            r = _child(tree, a.what)
+            print(f"{tree}: " + "  ".join(f"{k} {v:.3g}" for k, v in r.items()), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
