@@ -1,6 +1,6 @@
 """Time two versions of geo6d side by side: the cold first ``sample`` or the study's training step.
 
-    git archive <commit> geo6d | tar -x -C /tmp/before        # the older tree (its geo6d/ only)
+    mkdir -p /tmp/before && git archive <commit> geo6d | tar -x -C /tmp/before   # the older tree (its geo6d/ only)
     python scripts/compare_trees.py /tmp/before . --what cold --repeat 3
     python scripts/compare_trees.py /tmp/before . --what step --repeat 3
 
