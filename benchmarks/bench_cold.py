@@ -16,7 +16,9 @@ import subprocess
 import sys
 import tempfile
 
-CHILD = r"""
+#: The README core snippet's import and first ``sample``, timed (t0, t1, a, b); also run by
+#: scripts/compare_trees.py against older trees, so it names nothing those lack.
+SNIPPET = r"""
 import json, time
 t0 = time.perf_counter()
 import geo6d
@@ -30,6 +32,9 @@ R, t = np.eye(3), np.array([0.0, 0.0, 0.8])
 a = time.perf_counter()
 s = geo6d.sample(depth, K, mask, R, t)
 b = time.perf_counter()
+"""
+
+CHILD = SNIPPET + r"""
 sol = geo6d.solve_pose(s.points, s.t0, s.targets)
 c = time.perf_counter()
 geo6d.sample(depth, K, mask, R, t)

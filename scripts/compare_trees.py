@@ -21,23 +21,15 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from benchmarks.bench_cold import SNIPPET  # noqa: E402  (the README snippet, timed: one owner)
 
-COLD = r"""
-import json, sys, time
-t0 = time.perf_counter()
-import geo6d
-t1 = time.perf_counter()
-import numpy as np
-K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
-depth = np.zeros((480, 640))
-depth[200:280, 280:360] = np.linspace(0.78, 0.82, 80)[:, None]
-a = time.perf_counter()
-geo6d.sample(depth, K, depth > 0, np.eye(3), np.array([0.0, 0.0, 0.8]))
-print(json.dumps({"geo6d": geo6d.__file__, "import_s": t1 - t0, "first_sample_s": time.perf_counter() - a}))
+COLD = SNIPPET + r"""
+print(json.dumps({"geo6d": geo6d.__file__, "import_s": t1 - t0, "first_sample_s": b - a}))
 """
 
 STEP = r"""
-import json, sys
+import json
 from benchmarks.bench_training import dense_step
 import geo6d
 r = dense_step(quick=True)
