@@ -70,10 +70,10 @@ def _rows(points, lo, hi, t0, R, t, a0, with_pose, inputs, targets, one):
 
 
 @jit(inline="always")
-def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pixels, start, total, sums, done):
+def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pixels, start, total, sums):
     # Back-project rows v0..v1 (columns u0..u1, the mask's box) into rows start.. of points/pixels and, on the way, sum
     # the points of each MEAN_BLOCK block of rows that lies wholly in this range
-    # (sums[b], done[b]), exactly as _column_mean sums it.  A block cut by the range's
+    # (sums[b, :3], and sums[b, 3] = 1 once done), exactly as _column_mean sums it.  A block cut by the range's
     # edges is left to _mean_of_blocks; the range that ends the points (n == total,
     # or total < 0: the range is the whole image) also completes its last block.
     n = start
@@ -94,8 +94,7 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
                 if n == edge:
                     if first % MEAN_BLOCK == 0:
                         b = first // MEAN_BLOCK
-                        sums[b, 0], sums[b, 1], sums[b, 2] = bx, by, bz
-                        done[b] = True
+                        sums[b, 0], sums[b, 1], sums[b, 2], sums[b, 3] = bx, by, bz, 1.0
                     bx = 0.0
                     by = 0.0
                     bz = 0.0
@@ -103,20 +102,19 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
                     edge += MEAN_BLOCK
     if (total < 0 or n == total) and n > first and first % MEAN_BLOCK == 0:
         b = first // MEAN_BLOCK
-        sums[b, 0], sums[b, 1], sums[b, 2] = bx, by, bz
-        done[b] = True
+        sums[b, 0], sums[b, 1], sums[b, 2], sums[b, 3] = bx, by, bz, 1.0
     return n - start
 
 
 @jit(inline="always")
-def _mean_of_blocks(points, n, sums, done, t0):
+def _mean_of_blocks(points, n, sums, t0):
     # t0 = the blockwise mean of points[:n] (_column_mean's order), from the block sums
     # the back-projection left, summing here the blocks it could not.
     sx = 0.0
     sy = 0.0
     sz = 0.0
     for b in range(-(-n // MEAN_BLOCK)):
-        if done[b]:
+        if sums[b, 3] != 0:
             bx, by, bz = sums[b, 0], sums[b, 1], sums[b, 2]
         else:
             bx, by, bz = _block_sums(points, b * MEAN_BLOCK, min(b * MEAN_BLOCK + MEAN_BLOCK, n))
@@ -130,11 +128,13 @@ def _mean_of_blocks(points, n, sums, done, t0):
 
 @jit(inline="always")
 def _block_tables(n_max):
+    # Per MEAN_BLOCK block of rows: its three sums and, in column 3, 1 once they are done (0 before).
+    # One float64 table rather than a table and a bool array: one allocation kernel less to compile.
     blocks = n_max // MEAN_BLOCK + 1
-    done = np.empty(blocks, dtype=np.bool_)
-    for b in range(blocks):  # a loop, not np.zeros: no parallel region for it
-        done[b] = False
-    return np.empty((blocks, 3)), done
+    sums = np.empty((blocks, 4))
+    for b in range(blocks):  # a loop, not np.zeros: no parallel region for it, nothing more to compile
+        sums[b, 3] = 0.0
+    return sums
 
 
 @jit
@@ -146,7 +146,8 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
     # ``pose_tol`` > 0: first the checks of geo6d._validate.pose on R and t (finite, max |RᵀR − I|
     # ≤ pose_tol, det > 0); a failure returns ok False before any work, for the caller to raise
     # that check's error.  Here rather than in a kernel of its own: one compile less on the first call.
-    t0 = np.zeros(3, dtype=points.dtype)
+    t0 = np.empty(3, points.dtype)  # np.empty's signature of _rays: one allocation kernel for both
+    t0[0] = t0[1] = t0[2] = 0
     if with_pose and pose_tol > 0:
         finite, dev, det = _rotation_check(R)
         for i in range(3):
@@ -154,12 +155,12 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
         if not (finite and dev <= pose_tol and det > 0):
             return 0, t0, False
     xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points)
-    sums, done = _block_tables(points.shape[0])
+    sums = _block_tables(points.shape[0])
     n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
-                             sums, done)
+                             sums)
     if n < 3:
         return n, t0, True
-    _mean_of_blocks(points, n, sums, done, t0)
+    _mean_of_blocks(points, n, sums, t0)
     _rows(points, 0, n, t0, R, t, _reference_object_coords(R, t, t0), with_pose, inputs, targets, one)
     return n, t0, True
 
@@ -181,16 +182,16 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
         offsets[c + 1] += offsets[c]
     n = offsets[chunks]
     xs, ys = _rays(cam, h, depth.shape[1], points)
-    sums, done = _block_tables(points.shape[0])
+    sums = _block_tables(points.shape[0])
     for c in prange(chunks):
         _backproject_summing(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), 0,
                              depth.shape[1], points, pixels,
-                             offsets[c], n, sums, done)
-    t0 = np.empty(3, dtype=points.dtype)
+                             offsets[c], n, sums)
+    t0 = np.empty(3, points.dtype)
     t0[0] = t0[1] = t0[2] = 0
     if n < 3:
         return n, t0
-    _mean_of_blocks(points, n, sums, done, t0)
+    _mean_of_blocks(points, n, sums, t0)
     a0 = _reference_object_coords(R, t, t0)
     for c in prange(chunks):
         _rows(points, c * n // chunks, (c + 1) * n // chunks, t0, R, t, a0, with_pose, inputs, targets, one)
