@@ -81,8 +81,8 @@ def torch_cdist(Re, te, Rg, tg, pts, chunk: int = 8):
 
 def real_models() -> dict[str, dict[str, np.ndarray]]:
     """The model sets of the shared data (metres), by set name; empty when the data is absent."""
-    from geo6d.data.bop import read_ply_vertices
-    from geo6d.data.ycbv import read_xyz
+    from geo6d.readers.bop import read_ply_vertices
+    from geo6d.readers.ycbv import read_xyz
 
     sets: dict[str, dict[str, np.ndarray]] = {}
     lmo = sorted(LMO_MODELS.glob("obj_*.ply")) if LMO_MODELS.is_dir() else []

@@ -42,8 +42,8 @@ def run(quick: bool = False) -> dict:
         return {"skipped": "shared LM-O data absent"}
     import torch
 
-    from geo6d.data import BopDataset
-    from geo6d.data.images import read_depth, read_rgb
+    from geo6d.readers import BopDataset
+    from geo6d.readers.images import read_depth, read_rgb
     from geo6d.nn.data import PoseDataset
 
     epochs = 3 if quick else 7
@@ -102,7 +102,7 @@ def run(quick: bool = False) -> dict:
 def _full_frame_vs_crop(bop, K, scale, repeat) -> dict:
     """``geo6d.sample`` of each instance on its 640×480 mask against the same call on the mask's
     bounding-box crop (principal point moved), interleaved; the median per instance and their sum."""
-    from geo6d.data.images import read_depth, read_mask
+    from geo6d.readers.images import read_depth, read_mask
 
     import geo6d
 

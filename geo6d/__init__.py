@@ -2,7 +2,7 @@
 
 The numpy core (this package) needs only numpy, scipy and numba; the torch
 plug-in lives in :mod:`geo6d.nn`, data readers and the renderer in
-:mod:`geo6d.data`.  Conventions: metres, ``x_cam = R a_obj + t``, points
+:mod:`geo6d.readers`.  Conventions: metres, ``x_cam = R a_obj + t``, points
 ``(N, 3)`` with columns ``x, y, d``; float32 and float64 kept.
 
 The library implements the *corrected* identity of the paper's Eq. (3)

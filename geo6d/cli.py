@@ -6,9 +6,9 @@ names, for every subcommand, that module, its one-line help and the extra it nee
 
 * ``demo``                       — :mod:`geo6d.app.demo` (the README's main job), ``[all]``
 * ``verify``                     — :mod:`verification.cli`, ``[verify]``
-* ``features``, ``show``, ``score`` — :mod:`geo6d.data.cli`, :mod:`geo6d.data.show`,
-  :mod:`geo6d.data.score_cli`, ``[data]``
-* ``train``, ``eval``, ``study`` — :mod:`geo6d.nn.cli`, ``[torch]``
+* ``features``, ``show``, ``score`` — :mod:`geo6d.app.data_cli`, :mod:`geo6d.app.show`,
+  :mod:`geo6d.app.score_cli`, ``[data]``
+* ``train``, ``eval``, ``study`` — :mod:`geo6d.app.train_cli`, ``[torch]``
 
 The parser is built lazily: ``geo6d --help`` imports none of those modules (so it works on
 a core install, without torch, open3d or matplotlib, and a ``verification.py`` of the user's
@@ -41,16 +41,16 @@ class Command(NamedTuple):
 COMMANDS: dict[str, Command] = {
     "demo": Command("geo6d.app.demo", "the main job on embedded data (no arguments needed)", "all"),
     "verify": Command("verification.cli", "check the geometry against closed forms, Open3D and sympy", "verify"),
-    "features": Command("geo6d.data.cli", "write one frame's Geo6D samples (BOP or YCB-Video)", "data"),
-    "show": Command("geo6d.data.show", "draw GT and estimated poses of one BOP frame over its RGB image (PNG)",
+    "features": Command("geo6d.app.data_cli", "write one frame's Geo6D samples (BOP or YCB-Video)", "data"),
+    "show": Command("geo6d.app.show", "draw GT and estimated poses of one BOP frame over its RGB image (PNG)",
                     "data"),
-    "score": Command("geo6d.data.score_cli",
+    "score": Command("geo6d.app.score_cli",
                      "score a BOP19 results CSV: ADD(S)-0.1d, ADD-S AUC, MSSD, MSPD, VSD recalls and AR", "data"),
-    "train": Command("geo6d.nn.cli", "train a Geo6D regressor (synthetic benchmark or real BOP / YCB-V frames)",
+    "train": Command("geo6d.app.train_cli", "train a Geo6D regressor (synthetic benchmark or real BOP / YCB-V frames)",
                      "torch"),
-    "eval": Command("geo6d.nn.cli", "evaluate a checkpoint (ADD(S) accuracy, accuracy-threshold curve)", "torch"),
-    "study": Command("geo6d.nn.cli", "the paper's ablation study: tune, train the rows over seeds, paired "
-                     "intervals, the tables (geo6d.nn.study)", "torch"),
+    "eval": Command("geo6d.app.train_cli", "evaluate a checkpoint (ADD(S) accuracy, accuracy-threshold curve)", "torch"),
+    "study": Command("geo6d.app.train_cli", "the paper's ablation study: tune, train the rows over seeds, paired "
+                     "intervals, the tables (geo6d.app.study)", "torch"),
 }
 
 #: The optional dependencies (top-level module -> distribution); each is in the extras of

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from geo6d.data.synthetic import load_benchmark
+from geo6d.sim.synthetic import load_benchmark
 from geo6d.nn import functional as F
 from geo6d.nn.batches import make_source
 from geo6d.nn.train import model_from_checkpoint

@@ -41,8 +41,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: mutant at its first failure, so only survivors pay for the slow files).
 TARGETS = {
     "geo6d/metrics/bop19.py": ["tests/test_metrics_bop19.py", "tests/test_score.py", "tests/test_slips_bop19.py"],
-    "geo6d/data/scoring.py": ["tests/test_score.py", "tests/test_slips_scoring.py"],
-    "geo6d/data/bop_results.py": ["tests/test_bop_results.py"],
+    "geo6d/app/scoring.py": ["tests/test_score.py", "tests/test_slips_scoring.py"],
+    "geo6d/readers/bop_results.py": ["tests/test_bop_results.py"],
     "geo6d/constraints.py": ["tests/test_core_constraints.py", "tests/test_robust.py",
                              "tests/test_slips_constraints.py"],
     "geo6d/robust.py": ["tests/test_robust.py", "tests/test_slips_robust.py"],
@@ -52,9 +52,9 @@ TARGETS = {
     # the error models of every verification tolerance: only the report's checks use them
     "verification/bounds.py": ["tests/test_slips_bounds.py", "tests/test_verification_report.py"],
     # the readers' mask-box scan (mask_roi) and unit checks
-    "geo6d/data/instances.py": ["tests/test_slips_instances.py", "tests/test_bop.py", "tests/test_ycbv.py"],
+    "geo6d/readers/instances.py": ["tests/test_slips_instances.py", "tests/test_bop.py", "tests/test_ycbv.py"],
     # the ray caster and its float64 hits
-    "geo6d/data/render.py": ["tests/test_slips_render.py", "tests/test_render.py"],
+    "geo6d/sim/render.py": ["tests/test_slips_render.py", "tests/test_render.py"],
 }
 
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.
@@ -74,20 +74,20 @@ EQUIVALENT = {
         "(never worse than its own, the least): only an exact tie of two medians could end elsewhere",
     ("geo6d/metrics/bop19.py", "Km = np.zeros((1, 3, 3))  # unused without projection", "1", "2"):
         "the placeholder camera of MSSD is never read (MSSD does not project); any shape works",
-    ("geo6d/data/bop_results.py", 'return "-0.0" if math.copysign(1.0, x) < 0 else "0.0"', "<", "<="):
+    ("geo6d/readers/bop_results.py", 'return "-0.0" if math.copysign(1.0, x) < 0 else "0.0"', "<", "<="):
         "copysign(1.0, x) is ±1, never 0",
-    ("geo6d/data/bop_results.py", "if -12 <= d.adjusted() <= 20:", "20", "21"):
+    ("geo6d/readers/bop_results.py", "if -12 <= d.adjusted() <= 20:", "20", "21"):
         "only the notation of ‖t‖ ≥ 1e21 mm changes (fixed vs exponent); both read back to the same float",
-    ("geo6d/data/instances.py", "proj = x[front, :2] / x[front, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]",
+    ("geo6d/readers/instances.py", "proj = x[front, :2] / x[front, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]",
      "3", "4"):
         "x has 3 columns: numpy clips a slice at the end, so x[:, 2:4] is x[:, 2:3]",
-    ("geo6d/data/instances.py", "K_half[:2] *= 0.5", "2", "3"):
+    ("geo6d/readers/instances.py", "K_half[:2] *= 0.5", "2", "3"):
         "the checks read only fx, fy, cx, cy of K (rows 0 and 1): halving its last row [0, 0, 1] as well "
         "changes nothing they compute",
-    ("geo6d/data/render.py", "label = np.full(gid.shape, -1, dtype=np.int64)", "1", "2"):
+    ("geo6d/sim/render.py", "label = np.full(gid.shape, -1, dtype=np.int64)", "1", "2"):
         "the fill is always overwritten: a ray that hits has one of the scene's geometry ids (the scene "
         "holds only the meshes), and a miss (t_hit = inf) is set to -1 by the next line",
-    ("geo6d/data/render.py", "if min_incidence > 0:", ">", ">="):
+    ("geo6d/sim/render.py", "if min_incidence > 0:", ">", ">="):
         "with min_incidence = 0 the extra filter keeps cos >= 0, true of every pixel (cos = abs(n·ω), 0 on "
         "background): the same pixels are kept",
 }

@@ -66,7 +66,7 @@ def data_dir() -> Path:
 @pytest.fixture(scope="module")
 def synthetic_cache(request, tmp_path_factory) -> Path:
     """The synthetic point benchmark of the test module's ``DATA`` config, rendered once per module."""
-    from geo6d.data import synthetic
+    from geo6d.sim import synthetic
 
     d = tmp_path_factory.mktemp("cache")
     synthetic.load_or_generate(synthetic.SyntheticConfig(**request.module.DATA), d)

@@ -21,9 +21,9 @@ from scipy.spatial.distance import pdist
 from scipy.spatial.transform import Rotation
 
 import geo6d
-from geo6d.data.bop import BopDataset, read_json, read_ply_vertices
+from geo6d.readers.bop import BopDataset, read_json, read_ply_vertices
 from geo6d.metrics import diameter
-from geo6d.data.images import DataFileError, UnitSlipError
+from geo6d.readers.images import DataFileError, UnitSlipError
 
 LMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo"
 needs_lmo = pytest.mark.skipif(not (LMO / "test" / "000002" / "depth" / "000003.png").is_file(),

@@ -7,8 +7,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from conftest import random_rotation
-from geo6d.data import DataFileError
-from geo6d.data.bop import Result, read_results, write_results
+from geo6d.readers import DataFileError
+from geo6d.readers.bop import Result, read_results, write_results
 
 
 def _row(seed=0, **kw):
@@ -134,16 +134,16 @@ def test_result_validation():
 
 
 def test_write_rejects_non_results(tmp_path):
-    with pytest.raises(TypeError, match=r"expected 'rows' of geo6d.data.bop.Result, got dict at index 1"):
+    with pytest.raises(TypeError, match=r"expected 'rows' of geo6d.readers.bop.Result, got dict at index 1"):
         write_results(tmp_path / "r.csv", [_row(), {"scene_id": 1}])
     assert not (tmp_path / "r.csv").exists()  # nothing half-written
 
 
 def test_reexports():
-    import geo6d.data
-    import geo6d.data.bop as bop
-    import geo6d.data.bop_results as br
+    import geo6d.readers
+    import geo6d.readers.bop as bop
+    import geo6d.readers.bop_results as br
 
     for name in ("Result", "write_results", "read_results"):
-        assert getattr(geo6d.data, name) is getattr(br, name) is getattr(bop, name)
-        assert name in bop.__all__ and name in geo6d.data.__all__
+        assert getattr(geo6d.readers, name) is getattr(br, name) is getattr(bop, name)
+        assert name in bop.__all__ and name in geo6d.readers.__all__

@@ -184,7 +184,7 @@ _CORE = _BLOCKER + """
 from geo6d.cli import main
 argv = sys.argv[1:]
 if argv[0] == "read_png":
-    from geo6d.data.images import read_png
+    from geo6d.readers.images import read_png
     try:
         read_png("frame.png")
     except ModuleNotFoundError as exc:
@@ -195,7 +195,7 @@ try:
 except SystemExit as exc:
     rc = exc.code
 loaded = sorted(m for m in sys.modules if m.split(".")[0] in ("verification", "torch") or m.startswith("geo6d.nn")
-                or m in ("geo6d.app.demo", "geo6d.data.cli", "geo6d.data.show", "geo6d.data.score_cli"))
+                or m in ("geo6d.app.demo", "geo6d.app.data_cli", "geo6d.app.show", "geo6d.app.score_cli"))
 print("loaded:", loaded)
 sys.exit(rc)
 """

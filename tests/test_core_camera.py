@@ -29,7 +29,7 @@ def test_linemod_camera_is_bops():
 def test_cameras_derived_from_linemod():
     # the data modules derive their cameras from geo6d.camera.LINEMOD_K, to the bit
     from geo6d.camera import LINEMOD_K as K
-    from geo6d.data import lmo_like, synthetic
+    from geo6d.sim import lmo_like, synthetic
 
     assert lmo_like.LINEMOD_K is K
     base = np.array([[572.4114 / 4, 0.0, 325.2611 / 4], [0.0, 573.57043 / 4, 242.04899 / 4], [0.0, 0.0, 1.0]])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import geo6d
-from geo6d.data.cli import register, write_npz_atomic
+from geo6d.app.data_cli import register, write_npz_atomic
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 LMO, YCB = DATA / "lmo", DATA / "ycbv_original"

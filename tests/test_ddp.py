@@ -13,7 +13,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from geo6d.data import synthetic  # noqa: E402
+from geo6d.sim import synthetic  # noqa: E402
 from geo6d.nn.train import TrainConfig, load_checkpoint, train  # noqa: E402
 
 torch.set_num_threads(1)
@@ -32,7 +32,7 @@ def test_two_gloo_ranks_end_with_equal_weights(tmp_path):
               "--no-plots"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "geo6d.nn.cli", "train", "--out", str(out), "--save-rank-weights", *common]
+           "-m", "geo6d.app.train_cli", "train", "--out", str(out), "--save-rank-weights", *common]
     res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-3000:]
     w0 = load_checkpoint(out / "weights_rank0.pt")

@@ -14,10 +14,10 @@ torch = pytest.importorskip("torch")
 
 from geo6d import metrics  # noqa: E402
 from geo6d.cli import main as geo6d_main  # noqa: E402
-from geo6d.data import BopDataset  # noqa: E402
-from geo6d.data.bop import read_ply_vertices  # noqa: E402
-from geo6d.data.ycbv import read_xyz  # noqa: E402
-from geo6d.nn import evaluate_real as er  # noqa: E402
+from geo6d.readers import BopDataset  # noqa: E402
+from geo6d.readers.bop import read_ply_vertices  # noqa: E402
+from geo6d.readers.ycbv import read_xyz  # noqa: E402
+from geo6d.app import evaluate_real as er  # noqa: E402
 from geo6d.nn.train import TrainConfig, model_from_checkpoint, train  # noqa: E402
 
 torch.set_num_threads(1)
@@ -65,7 +65,7 @@ def test_build_crop_matches_the_training_crops():
     pts = rng.normal(size=(10, 3))
     c = er.build_crop(pts, 16, np.random.default_rng(1), rgb=np.full((10, 3), 0.5), mask_box=(4, 7, 3, 2))
     assert c["mask"].sum() == 10 and not c["mask"][10:].any()
-    # every point once, padding (1, 1, 1) / rgb 0 as geo6d.data.synthetic pads its crops
+    # every point once, padding (1, 1, 1) / rgb 0 as geo6d.sim.synthetic pads its crops
     np.testing.assert_array_equal(np.sort(c["index"]), np.arange(10))
     np.testing.assert_allclose(c["points"][:10], pts[c["index"]].astype(np.float32))
     assert np.all(c["points"][10:] == 1.0) and np.all(c["rgb"][10:] == 0) and np.all(c["rgb"][:10] == 0.5)
@@ -214,8 +214,8 @@ def test_bop_eval_writes_bop_csv_and_worst_pictures(ckpt, tmp_path, capsys):
     feeds geo6d show."""
     from scipy import ndimage
 
-    from geo6d.data.bop import read_results
-    from geo6d.data.show import silhouette
+    from geo6d.readers.bop import read_results
+    from geo6d.app.show import silhouette
 
     out, csv = tmp_path / "rep" / "lmo.json", tmp_path / "est.csv"
     rc = geo6d_main(["eval", str(ckpt), *BOP_ARGS, "--image", "3", "8", "--out", str(out), "--bop-csv", str(csv),
@@ -278,7 +278,7 @@ def test_bop_csv_and_viz_need_bop_root(ckpt, tmp_path, capsys):
 def test_worst_caption_says_where_the_error_is():
     from scipy.spatial.transform import Rotation
 
-    from geo6d.nn.evaluate_real import worst_caption
+    from geo6d.app.evaluate_real import worst_caption
 
     R = Rotation.from_rotvec([0.3, -0.2, 0.1]).as_matrix()
     r = {"add_s": 0.032, "diameter": 0.05, "finite_pose": True, "frame": "test/000002/000003", "gt_index": 4,

@@ -6,8 +6,8 @@ from scipy.spatial.transform import Rotation
 pytest.importorskip("open3d")
 
 import geo6d  # noqa: E402
-from geo6d.data.objects import procedural_object  # noqa: E402
-from geo6d.data.render import render  # noqa: E402
+from geo6d.sim.objects import procedural_object  # noqa: E402
+from geo6d.sim.render import render  # noqa: E402
 from verification.icp import (  # noqa: E402
     estimate_normals, icp, nearest_model_points, o3d_point_to_point, pose_error)
 

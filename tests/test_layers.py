@@ -3,16 +3,21 @@
 Layers, bottom to top (CONTRIBUTING.md, "Where things live"):
 
 * core — ``geo6d/*.py`` and ``geo6d/metrics``: the numpy maths, kernels and metrics;
-* data — ``geo6d/data``: readers, renderer, synthetic benchmarks (uses core);
-* verification — ``verification/``: the independent checks (uses core and data);
-* nn — ``geo6d/nn``: the torch plug-in, training and the study (uses core, data, verification);
-* app — ``geo6d/app`` and the entry points ``geo6d/cli.py``, ``geo6d/__main__.py``:
-  commands that combine them all.
+* readers — ``geo6d/readers``: the file readers (BOP, YCB-V, the results CSV, targets, images,
+  symmetries) (uses core);
+* sim — ``geo6d/sim``: simulation: the renderer, procedural objects, the synthetic and
+  LM-O-like benchmarks (uses core and readers);
+* verification — ``verification/``: the independent checks (uses core, readers, sim);
+* nn — ``geo6d/nn``: the torch plug-in: functional twins, rotations, heads, the dense host,
+  losses, PoseDataset, batches, the train loop, ddp (uses core, readers, sim);
+* app — ``geo6d/app`` and the entry points ``geo6d/cli.py``, ``geo6d/__main__.py``: the
+  application: the study and its statistics and curves, eval on frames, scoring, pictures,
+  plots and every command line (uses them all).
 
 Rules checked:
 
-1. Directions: core imports nothing from data / nn / app / verification; data nothing from
-   nn / app / verification; verification nothing from nn / app; nn nothing from app.
+1. Directions: each layer imports only from the layers below it (:data:`FORBIDDEN`); nn and
+   verification stand side by side and import nothing of each other.
    Function-level (lazy) imports count too, except in the dispatcher ``geo6d/cli.py``.
 2. Private names: a module imports an underscore name (``from m import _x``) only from a
    private module (``_m.py``) of its own package or of a package above it; and a private
@@ -41,11 +46,13 @@ ALLOWED = {
 #: imports every command's module when (and only when) that command runs.
 DISPATCHERS = {"geo6d.cli"}
 
+#: What each layer may not import (its own floor and the floors above it).
 FORBIDDEN = {
-    "core": {"data", "nn", "app", "verification"},
-    "data": {"nn", "app", "verification"},
+    "core": {"readers", "sim", "verification", "nn", "app"},
+    "readers": {"sim", "verification", "nn", "app"},
+    "sim": {"verification", "nn", "app"},
     "verification": {"nn", "app"},
-    "nn": {"app"},
+    "nn": {"verification", "app"},
     "app": set(),
 }
 
@@ -59,7 +66,7 @@ def layer(module: str) -> str | None:
         return None
     if len(parts) == 1:
         return "core"
-    if parts[1] in ("data", "nn", "app"):
+    if parts[1] in ("readers", "sim", "nn", "app"):
         return parts[1]
     if parts[1] in ("cli", "__main__", "demo"):  # demo: the old name of geo6d.app.demo (a PEP 562 shim)
         return "app"
@@ -154,7 +161,9 @@ def test_layer_map_covers_every_module():
     assert len(MODULES) > 50
     assert all(layer(m) is not None for m in MODULES)
     assert layer("geo6d.metrics.errors") == layer("geo6d.sample") == "core"
-    assert layer("geo6d.cli") == "app" and layer("geo6d.data.bop") == "data"
+    assert layer("geo6d.cli") == "app" and layer("geo6d.readers.bop") == "readers"
+    assert layer("geo6d.sim.render") == "sim" and layer("geo6d.app.study") == layer("geo6d.app.train_cli") == "app"
+    assert layer("geo6d.nn.train") == "nn"
 
 
 def test_imports_go_down_the_layers():
@@ -170,7 +179,8 @@ def test_no_private_name_crosses_a_module_boundary():
 @pytest.mark.parametrize("source, expected", [
     ("from geo6d.camera import _valid\n", "private name _valid of the public module geo6d.camera"),
     ("from .camera import _valid\n", "private name _valid of the public module geo6d.camera"),
-    ("def f():\n    from geo6d.nn import study\n", "imports geo6d.nn.study (nn)"),
+    ("def f():\n    from geo6d.app import study\n", "imports geo6d.app.study (app)"),
+    ("def f():\n    from geo6d.sim import render\n", "imports geo6d.sim.render (sim)"),
 ])
 def test_the_checker_catches(source, expected, tmp_path, monkeypatch):
     # a fake core module with each bad import

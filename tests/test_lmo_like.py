@@ -1,4 +1,4 @@
-"""Tests of the LM-O-like grid benchmark (:mod:`geo6d.data.lmo_like`).
+"""Tests of the LM-O-like grid benchmark (:mod:`geo6d.sim.lmo_like`).
 
 Configs are tiny (a few samples, 16 × 16 grids) and each is rendered once per
 module (fixtures), so the file runs in well under a minute on one core.  The LM-O
@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from geo6d import orthonormalize
-from geo6d.data import lmo_like as L
+from geo6d.sim import lmo_like as L
 
 LMO = Path(os.environ.get("GEO6D_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")) / "lmo"
 SCENE = LMO / "test" / "000002"
@@ -261,7 +261,7 @@ def _check_grids(cfg, splits, meshes, names):
 
 def test_procedural_grids_match_gt(proc):
     cfg, splits = proc
-    from geo6d.data.objects import procedural_object
+    from geo6d.sim.objects import procedural_object
 
     assert tuple(splits) == L.SPLITS[:5]  # no lmo_poses / real without lmo_root
     assert [len(splits[s]) for s in splits] == [12, 3, 3, 5, 5]
@@ -388,7 +388,7 @@ def test_lmo_poses_follow_gt(lmo):
                 if np.allclose(np.array(g["cam_t_m2c"]) * 1e-3, d.t[i], atol=1e-12):
                     t_key = im
         if t_key not in images:
-            from geo6d.data.images import read_rgb
+            from geo6d.readers.images import read_rgb
 
             images[t_key] = read_rgb(SCENE / "rgb" / f"{int(t_key):06d}.png")
         img = images[t_key]
@@ -404,8 +404,8 @@ def test_lmo_poses_follow_gt(lmo):
 
 def test_lmo_amodal_render_matches_derived_masks():
     _need_lmo()
-    from geo6d.data.images import read_mask
-    from geo6d.data.render import render
+    from geo6d.readers.images import read_mask
+    from geo6d.sim.render import render
 
     insts, K = L._lmo_scene(LMO, 3)
     res = render([m for _, m, _, _ in insts], [(R, t) for _, _, R, t in insts], K, 640, 480, amodal=True)
@@ -417,7 +417,7 @@ def test_lmo_amodal_render_matches_derived_masks():
 
 def test_lmo_real_split(lmo):
     cfg, splits, _ = lmo
-    from geo6d.data.images import read_depth, read_mask, read_rgb
+    from geo6d.readers.images import read_depth, read_mask, read_rgb
 
     d = splits["real"]
     S = cfg.size

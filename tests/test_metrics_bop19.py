@@ -205,7 +205,7 @@ def test_mspd_point_behind_the_camera():
 
 @needs_lmo
 def test_lmo_eggbox_symmetry_and_gt_poses():
-    from geo6d.data import BopDataset
+    from geo6d.readers import BopDataset
 
     ds = BopDataset(LMO, models_dir="models_eval", mask_dir="mask_visib_derived")
     gts = {g.obj_id: g for g in ds.gt(2, 3)}

@@ -3,7 +3,7 @@ fork and spawn, and ``geo6d train --bop-root / --ycbv-root``.
 
 Checked independently of the module: the index against the annotation JSON read here, the
 global crop's points against the reader's sample, the dense crop against
-:func:`geo6d.data.lmo_like.crop_to_grid` run on the full frame images decoded here."""
+:func:`geo6d.sim.lmo_like.crop_to_grid` run on the full frame images decoded here."""
 from __future__ import annotations
 
 import json
@@ -16,7 +16,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from geo6d.cli import main as geo6d_main  # noqa: E402
-from geo6d.data import BopDataset, YcbvDataset  # noqa: E402
+from geo6d.readers import BopDataset, YcbvDataset  # noqa: E402
 from geo6d.nn.data import PoseDataset, RealDataConfig, collate  # noqa: E402
 
 torch.set_num_threads(1)
@@ -126,8 +126,8 @@ def test_global_item_is_a_seeded_subset_of_the_reader_sample(bop):
 
 
 def test_dense_item_equals_the_crop_of_the_full_frame(bop):
-    from geo6d.data.images import read_depth, read_mask, read_rgb
-    from geo6d.data.lmo_like import crop_to_grid
+    from geo6d.readers.images import read_depth, read_mask, read_rgb
+    from geo6d.sim.lmo_like import crop_to_grid
 
     ds = PoseDataset(bop, "dense", grid_side=24)
     depth = read_depth(SCENE / "depth" / "000003.png", 1e-3, "depth_scale")
@@ -255,8 +255,8 @@ def test_train_cli_real_flag_without_root(tmp_path, capsys):
 def test_eval_of_a_dense_checkpoint_trained_on_bop_frames(tmp_path, bop):
     """geo6d eval cuts the frames by the training crop rule (score and show of its CSV: the README's
     worked example, tests/test_readme_example.py)."""
-    from geo6d.data.bop import read_results
-    from geo6d.nn.evaluate_real import crop_rule
+    from geo6d.readers.bop import read_results
+    from geo6d.app.evaluate_real import crop_rule
     from geo6d.nn.train import TrainConfig
 
     out = tmp_path / "dense"
@@ -283,9 +283,9 @@ def test_eval_of_a_dense_checkpoint_trained_on_bop_frames(tmp_path, bop):
 
 
 def test_crop_rule_of_every_benchmark():
-    from geo6d.data.lmo_like import LmoLikeConfig
-    from geo6d.data.synthetic import SyntheticConfig
-    from geo6d.nn.evaluate_real import crop_rule
+    from geo6d.sim.lmo_like import LmoLikeConfig
+    from geo6d.sim.synthetic import SyntheticConfig
+    from geo6d.app.evaluate_real import crop_rule
     from geo6d.nn.train import TrainConfig
 
     s, g = SyntheticConfig(), LmoLikeConfig()
@@ -307,7 +307,7 @@ def test_ddp_two_ranks_stream_the_frames(tmp_path):
 
     out = tmp_path / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m",
-           "geo6d.nn.cli", *_train_args(out, "--workers", "1", "--save-rank-weights")]
+           "geo6d.app.train_cli", *_train_args(out, "--workers", "1", "--save-rank-weights")]
     res = subprocess.run(cmd, cwd=Path(__file__).resolve().parents[1], env={**os.environ, "OMP_NUM_THREADS": "1"},
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -363,7 +363,7 @@ def _count_depth_reads(monkeypatch, module) -> dict:
 def test_a_frame_is_decoded_once_for_its_instances(bop, host, monkeypatch):
     """The items of one frame cost one decode of its depth (and one build of each instance) while
     the frame stays in the LRU; the items are the same bits as without the cache, in any order."""
-    import geo6d.data.bop as bop_mod
+    import geo6d.readers.bop as bop_mod
 
     calls = _count_depth_reads(monkeypatch, bop_mod)
     plain = PoseDataset(bop, host, frame_cache=0)
@@ -394,7 +394,7 @@ def test_frame_cache_holds_at_most_its_size(monkeypatch, size, decodes):
     frame, one of two frames decodes each frame once."""
     if not (YCBV / "data" / "0000" / "000001-depth.png").is_file():
         pytest.skip("YCB-Video frames absent")
-    import geo6d.data.ycbv as ycbv_mod
+    import geo6d.readers.ycbv as ycbv_mod
 
     calls = _count_depth_reads(monkeypatch, ycbv_mod)
     ds = PoseDataset(YcbvDataset(YCBV), frames=["data/0000/000001", "data_syn/000000"], n_points=32,

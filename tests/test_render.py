@@ -8,8 +8,8 @@ from scipy.spatial.transform import Rotation
 pytest.importorskip("open3d")
 
 import geo6d  # noqa: E402
-from geo6d.data.objects import PROCEDURAL_OBJECTS, Mesh, load_mesh, procedural_object  # noqa: E402
-from geo6d.data.render import crop_intrinsics, render  # noqa: E402
+from geo6d.sim.objects import PROCEDURAL_OBJECTS, Mesh, load_mesh, procedural_object  # noqa: E402
+from geo6d.sim.render import crop_intrinsics, render  # noqa: E402
 
 K = np.array([[500.0, 0, 63.5], [0, 510.0, 64.0], [0, 0, 1]])
 DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data")

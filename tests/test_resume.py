@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from geo6d._io import atomic_write_bytes, remove_stale_temporaries, temporary_name
-from geo6d.data import lmo_like, synthetic
+from geo6d.sim import lmo_like, synthetic
 
 DATA = dict(n_train=32, n_test=8, n_gap=8, n_points=32, n_model_points=64, seed=5)
 
@@ -52,7 +52,7 @@ def test_damaged_synthetic_cache_warns_and_renders_again(tmp_path):
     path = tmp_path / f"synthetic-{cfg.key()}.npz"
     for damage in (path.read_bytes()[: path.stat().st_size // 2], b"not a zip at all", b""):
         path.write_bytes(damage)
-        with pytest.raises(ValueError, match="expected an .npz written by geo6d.data.synthetic.save"):
+        with pytest.raises(ValueError, match="expected an .npz written by geo6d.sim.synthetic.save"):
             synthetic.load(path)
         with pytest.warns(RuntimeWarning, match="damaged render cache"):
             again = synthetic.load_or_generate(cfg, tmp_path)

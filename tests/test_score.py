@@ -1,4 +1,4 @@
-"""Pose-level scoring (geo6d.data.scoring) and ``geo6d score``, on hand-worked cases and the real LM-O frame.
+"""Pose-level scoring (geo6d.app.scoring) and ``geo6d score``, on hand-worked cases and the real LM-O frame.
 
 The LM-O checks read ``/work/shared/data/lmo`` (scene 2, image 3: the one frame with depth;
 skipped when absent) and use three objects (ape, duck, eggbox — the last symmetric) to stay
@@ -18,8 +18,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from geo6d.cli import main
-from geo6d.data.images import DataFileError
-from geo6d.data.scoring import Target, _assign, _matches, read_targets, score_results
+from geo6d.readers.images import DataFileError
+from geo6d.app.scoring import _assign, _matches, score_results
+from geo6d.readers.targets import Target, read_targets
 from geo6d.metrics import bop19
 
 LMO = Path("/work/shared/data/lmo")
@@ -77,7 +78,7 @@ def test_greedy_matching_hand_worked():
 
 @pytest.fixture(scope="module")
 def lmo():
-    from geo6d.data import BopDataset
+    from geo6d.readers import BopDataset
 
     ds = BopDataset(LMO, models_dir="models_eval", mask_dir="mask_visib_derived")
     gts = {g.obj_id: g for g in ds.gt(2, 3)}
@@ -85,7 +86,7 @@ def lmo():
 
 
 def _rows(gts, shift=None, objs=OBJS, score=1.0):
-    from geo6d.data.bop import Result
+    from geo6d.readers.bop import Result
 
     out = []
     for o in objs:
@@ -140,16 +141,16 @@ def test_perturbed_estimate_scores_lower_and_matches_the_metrics(lmo):
 
 @needs_lmo
 def test_vsd_against_a_full_frame_recomputation(lmo):
-    from geo6d.data.images import read_depth
-    from geo6d.data.objects import load_mesh
-    from geo6d.data.render import render
+    from geo6d.readers.images import read_depth
+    from geo6d.sim.objects import load_mesh
+    from geo6d.sim.render import render
 
     ds, gts = lmo
     oid = 9
     g, m = gts[oid], ds.model(oid)
     R = Rotation.from_rotvec([0.0, 0.08, 0.0]).as_matrix() @ g.R_stored
     t = g.t + [0.004, 0.0, 0.0]
-    from geo6d.data.bop import Result
+    from geo6d.readers.bop import Result
 
     res = score_results([Result(2, 3, oid, 1.0, R, t)], ds, targets=[Target(2, 3, oid, 1)])
     K, scale = ds.camera(2, 3)
@@ -175,7 +176,7 @@ def test_vsd_against_a_full_frame_recomputation(lmo):
 @needs_lmo
 def test_symmetric_pose_missing_estimate_and_score_order(lmo):
     ds, gts = lmo
-    from geo6d.data.bop import Result
+    from geo6d.readers.bop import Result
 
     g = gts[10]
     S = ds.model(10).symmetries[1]
@@ -203,7 +204,7 @@ def test_symmetric_pose_missing_estimate_and_score_order(lmo):
 @needs_lmo
 def test_score_results_validation(lmo):
     ds, gts = lmo
-    from geo6d.data.bop import Result
+    from geo6d.readers.bop import Result
 
     with pytest.raises(ValueError, match=r"expected results\[0\].R a rotation matrix"):
         score_results([Result(2, 3, 1, 1.0, 2 * np.eye(3), gts[1].t)], ds, targets=TARGETS)
@@ -253,8 +254,8 @@ def test_gt_is_scored_as_stored_by_default(lmo):
     stored GT therefore has a small non-zero MSSD: max_i ‖(R_o − R_s) p_i‖ over the model points,
     computed here by hand from the file.  With orthonormalize=True it is exactly 0."""
     from geo6d import orthonormalize
-    from geo6d.data import BopDataset
-    from geo6d.data.bop import Result
+    from geo6d.readers import BopDataset
+    from geo6d.readers.bop import Result
 
     ds = BopDataset(LMO, models_dir="models_eval", mask_dir="mask_visib_derived")
     objs = (1, 8, 9)  # ape, driller (stored R off SO(3) by ~2e-3), duck: asymmetric
@@ -281,7 +282,7 @@ def test_tied_scores_keep_the_file_order(lmo):
     """bop_toolkit keeps the inst_count best-scored estimates with Python's stable sort: among equal
     scores the row that comes first in the file is used.  One ape target, two rows of score 0.7."""
     ds, gts = lmo
-    from geo6d.data.bop import Result
+    from geo6d.readers.bop import Result
 
     g = gts[1]
     exact = Result(2, 3, 1, 0.7, g.R_stored, g.t)
@@ -299,7 +300,7 @@ def test_tied_scores_keep_the_file_order(lmo):
 
 @needs_lmo
 def test_cli_end_to_end(lmo, tmp_path, capsys):
-    from geo6d.data.bop import write_results
+    from geo6d.readers.bop import write_results
 
     ds, gts = lmo
     csv = tmp_path / "gt.csv"
@@ -318,7 +319,7 @@ def test_cli_end_to_end(lmo, tmp_path, capsys):
 
 @needs_lmo
 def test_cli_names_estimates_of_a_scene_the_dataset_lacks(lmo, tmp_path, capsys):
-    from geo6d.data.bop import Result, write_results
+    from geo6d.readers.bop import Result, write_results
 
     ds, gts = lmo
     csv = tmp_path / "r.csv"
@@ -352,7 +353,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(bad, tmp_path, capsys):
 def test_vsd_window_of_a_pose_beside_the_image_is_empty():
     """_window's boxes are end-exclusive: projections left of the image, u ∈ [-10, -2.5] px, give
     x0 = max(0, ⌊-10⌋ - 1) = 0 and x1 = ⌈-2.5⌉ + 2 = 0: no pixel, so no window (VSD error 1)."""
-    from geo6d.data.scoring import _window
+    from geo6d.app.scoring import _window
 
     K = np.array([[100.0, 0.0, 0.0], [0.0, 100.0, 0.0], [0.0, 0.0, 1.0]])
     z = 1.0

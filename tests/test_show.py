@@ -1,4 +1,4 @@
-"""geo6d show / geo6d.data.show: projection, silhouettes on the real LM-O frame, the PNG, the CLI."""
+"""geo6d show / geo6d.app.show: projection, silhouettes on the real LM-O frame, the PNG, the CLI."""
 from __future__ import annotations
 
 import json
@@ -11,9 +11,9 @@ pytest.importorskip("matplotlib")
 
 from conftest import LINEMOD_K  # noqa: E402
 from geo6d.cli import main as geo6d_main  # noqa: E402
-from geo6d.data import BopDataset, read_mask, read_rgb  # noqa: E402
-from geo6d.data.bop import Result, write_results  # noqa: E402
-from geo6d.data.show import (EST_COLOR, GT_COLOR, PoseDrawing, draw_poses, object_names,  # noqa: E402
+from geo6d.readers import BopDataset, read_mask, read_rgb  # noqa: E402
+from geo6d.readers.bop import Result, write_results  # noqa: E402
+from geo6d.app.show import (EST_COLOR, GT_COLOR, PoseDrawing, draw_poses, object_names,  # noqa: E402
                              project_points, silhouette)
 
 
@@ -215,7 +215,7 @@ def test_cli_show_bad_results_and_missing_rgb(lmo, tmp_path, capsys):
 
 
 def test_labels_never_cover_each_other():
-    from geo6d.data.show import _overlaps, _place_label
+    from geo6d.app.show import _overlaps, _place_label
 
     # twelve labels that all want the same spot (two objects whose outlines start at one pixel),
     # some near the image's edges

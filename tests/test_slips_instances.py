@@ -1,4 +1,4 @@
-"""geo6d.data.instances (issue 23): the mask-box scan and the unit checks at their documented
+"""geo6d.readers.instances (issue 23): the mask-box scan and the unit checks at their documented
 thresholds, hand-worked on a cube whose projection and distances are written here."""
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from geo6d.data.images import UnitSlipError
-from geo6d.data.instances import _unit_findings, check_diameter, check_tz, mask_roi
+from geo6d.readers.images import UnitSlipError
+from geo6d.readers.instances import _unit_findings, check_diameter, check_tz, mask_roi
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
 
@@ -138,7 +138,7 @@ class _Reader:
 def _square_frame(t=(0.01, -0.005, 0.6), W=640, H=480):
     """A 4 cm square (object plane z = 0, 0.5 mm grid of model points) facing the camera at ``t``:
     its depth image (every pixel whose ray hits the square, at depth t_z) and mask, written here."""
-    from geo6d.data.instances import ObjectModel
+    from geo6d.readers.instances import ObjectModel
 
     g = np.arange(-0.02, 0.02 + 1e-9, 0.0005)
     pts = np.array([(x, y, 0.0) for x in g for y in g])
@@ -152,7 +152,7 @@ def _square_frame(t=(0.01, -0.005, 0.6), W=640, H=480):
 
 
 def _check(model, depth, mask, R, t, Km, valid=None):
-    from geo6d.data.instances import check_instance_units
+    from geo6d.readers.instances import check_instance_units
 
     check_instance_units(_Reader(), depth_m=depth, K=Km, mask=mask, valid=mask if valid is None else valid,
                          R=R, t=t, model=model, where=("scene_gt.json", "3[0]"),
@@ -184,7 +184,7 @@ def test_every_pixel_of_a_small_mask_is_looked_at():
     mask of three pixels, one of them far behind (1.5 m for 1 m), passes on the medians of all three;
     every other pixel would leave the far one in half of the medians' votes."""
     model = np.vstack([[[0.0, 0.0, 0.0], [0.002, 0.0, 0.0], [0.004, 0.0, 0.0]], _cube(0.02)])
-    from geo6d.data.instances import ObjectModel
+    from geo6d.readers.instances import ObjectModel
 
     om = ObjectModel(1, "dots", model, 0.07, False, np.eye(4)[None], path="dots.ply")
     mask = np.zeros((480, 640), bool)

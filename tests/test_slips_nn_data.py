@@ -88,7 +88,7 @@ def test_identity_padding_leaves_the_min_over_symmetries_unchanged():
 
 @pytest.fixture(scope="module")
 def bop():
-    from geo6d.data import BopDataset
+    from geo6d.readers import BopDataset
 
     return BopDataset(LMO, mask_dir="mask_visib_derived", models_dir="models_eval")
 

@@ -1,4 +1,4 @@
-"""geo6d.data.render's float64 hits and per-pixel rules (issue 23), against a tilted plane whose
+"""geo6d.sim.render's float64 hits and per-pixel rules (issue 23), against a tilted plane whose
 ray intersections are written here in closed form: depth = c / (n·ω̃) for the plane n·x = c and the
 pixel ray ω̃ = ((u − cx)/fx, (v − cy)/fy, 1)."""
 from __future__ import annotations
@@ -9,8 +9,8 @@ from scipy.spatial.transform import Rotation
 
 pytest.importorskip("open3d")
 
-from geo6d.data.objects import Mesh  # noqa: E402
-from geo6d.data.render import crop_intrinsics, render  # noqa: E402
+from geo6d.sim.objects import Mesh  # noqa: E402
+from geo6d.sim.render import crop_intrinsics, render  # noqa: E402
 
 K = np.array([[500.0, 0.0, 63.5], [0.0, 510.0, 64.0], [0.0, 0.0, 1.0]])
 EPS64, EPS32 = np.finfo(np.float64).eps, np.finfo(np.float32).eps

@@ -10,9 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from geo6d.data import BopDataset
-from geo6d.data.bop import Result
-from geo6d.data.scoring import Target, score_results
+from geo6d.readers import BopDataset
+from geo6d.readers.bop import Result
+from geo6d.app.scoring import Target, score_results
 
 A = 100.0 / (2.0 * math.sqrt(3.0))  # half side (mm) of the cube whose diagonal, the diameter, is 100 mm
 # GT of scene 1, image 5 (mm): three instances of object 1 (one barely visible) and one of object 2

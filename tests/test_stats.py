@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from geo6d.nn.stats import paired_bootstrap
+from geo6d.app.stats import paired_bootstrap
 
 
 def test_seed_only_case_by_hand():

@@ -10,10 +10,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from geo6d.nn import cli  # noqa: E402
+from geo6d.app import train_cli as cli  # noqa: E402
 from geo6d.nn.regressor import TABLE5  # noqa: E402
-from geo6d.nn.stats import paired_bootstrap  # noqa: E402
-from geo6d.nn.study import (BASELINE, PAPER_LMO, README_MARKERS, StudyConfig, render_markdown,  # noqa: E402
+from geo6d.app.stats import paired_bootstrap  # noqa: E402
+from geo6d.app.study import (BASELINE, PAPER_LMO, README_MARKERS, StudyConfig, render_markdown,  # noqa: E402
                             render_readme, run_study)
 from geo6d.nn.train import TrainConfig, _train_indices  # noqa: E402
 
@@ -96,7 +96,7 @@ def test_config_errors_and_quick_definition():
     with pytest.raises(ValueError, match="unknown"):
         StudyConfig(rows=("nope",))
     with pytest.raises(ValueError, match="whole number of epochs"):
-        from geo6d.nn.study import _epochs
+        from geo6d.app.study import _epochs
 
         _epochs(StudyConfig(steps=7, batch_size=4), 40, 1.0)
     q = StudyConfig.quick()

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from geo6d.data.images import DataFileError
-from geo6d.data.symmetry import continuous_steps, is_symmetric, symmetric_poses, symmetry_transforms
+from geo6d.readers.images import DataFileError
+from geo6d.readers.symmetry import continuous_steps, is_symmetric, symmetric_poses, symmetry_transforms
 
 LMO = Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo"
 
@@ -129,7 +129,7 @@ def test_malformed_symmetries_named(info, match):
 
 @pytest.mark.skipif(not (LMO / "models_eval" / "models_info.json").is_file(), reason="real LM-O data absent")
 def test_lmo_symmetries_map_the_models_onto_themselves():
-    from geo6d.data.bop import BopDataset
+    from geo6d.readers.bop import BopDataset
 
     ds = BopDataset(LMO, models_dir="models_eval", mask_dir="mask_visib_derived")
     for oid in (10, 11):  # eggbox, glue: one discrete 180° symmetry each

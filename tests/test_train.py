@@ -16,8 +16,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from geo6d.data import synthetic  # noqa: E402
-from geo6d.nn import cli  # noqa: E402
+from geo6d.sim import synthetic  # noqa: E402
+from geo6d.app import train_cli as cli  # noqa: E402
 from geo6d.nn.train import TrainConfig, load_checkpoint, model_from_checkpoint, train  # noqa: E402
 
 torch.set_num_threads(1)
@@ -76,8 +76,14 @@ def test_resume_after_stop_equals_straight_run(tmp_path, cache):
     assert [h["epoch"] for h in hist] == [1, 2, 3, 4]
     assert {"train_loss", "train_rot_part", "train_trans_part", "train_geo", "test_acc", "gap_acc"} <= set(hist[0])
     assert (out / "metrics.csv").read_text().splitlines()[0].startswith("epoch,")
-    for f in ("loss_balance.png", "accuracy_threshold.png", "eval.json", "config.json"):
+    for f in ("eval.json", "config.json"):
         assert (out / f).stat().st_size > 0
+    assert not list(out.glob("*.png"))  # the plug-in's loop draws nothing: the application does
+    from geo6d.app.plots import draw_run
+    assert sorted(p.name for p in draw_run(straight)) == ["accuracy_threshold.png", "loss_balance.png"]
+    for f in ("loss_balance.png", "accuracy_threshold.png"):
+        assert (out / f).stat().st_size > 0
+    assert draw_run(part) == []  # an unfinished run: nothing to draw
     assert not list(out.glob(".*tmp*"))  # no stray temporaries
     ck = load_checkpoint(out / "checkpoint.pt")  # weights_only=True
     assert ck["epoch"] == 4
@@ -90,7 +96,7 @@ def test_kill_mid_run_then_resume(tmp_path, cache):
     """SIGKILL a CLI run after its first checkpoint, resume: same weights as straight."""
     ref = train(_cfg(tmp_path / "ref", cache, epochs=6), verbose=False)
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "geo6d.nn.cli", "train", "--out", str(out), "--epochs", "6", "--batch-size", "16",
+    cmd = [sys.executable, "-m", "geo6d.app.train_cli", "train", "--out", str(out), "--epochs", "6", "--batch-size", "16",
            "--lr", "3e-3", "--seed", "1", "--threads", "1", "--width", "16", "--hidden", "16", "--no-progress",
            "--cache-dir", str(cache)]
     cfg_file = tmp_path / "cfg.json"

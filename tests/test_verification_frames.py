@@ -36,7 +36,7 @@ def _bop(root, scenes):
 
 
 def test_lmo_frames_are_the_images_with_a_depth_file(tmp_path):
-    from geo6d.data import BopDataset
+    from geo6d.readers import BopDataset
 
     _bop(tmp_path / "lmo", {2: ([3, 8, 62], [3])})
     ds = BopDataset(tmp_path / "lmo", mask_dir="mask_visib_derived", models_dir="models_eval")
@@ -44,7 +44,7 @@ def test_lmo_frames_are_the_images_with_a_depth_file(tmp_path):
 
 
 def test_lmo_frames_name_the_scene_when_there_are_several(tmp_path):
-    from geo6d.data import BopDataset
+    from geo6d.readers import BopDataset
 
     _bop(tmp_path / "lmo", {2: ([3, 8], [8]), 5: ([1, 4], [1, 4])})
     ds = BopDataset(tmp_path / "lmo", models_dir="models_eval")
@@ -52,7 +52,7 @@ def test_lmo_frames_name_the_scene_when_there_are_several(tmp_path):
 
 
 def test_ycbv_frames_are_those_present_with_depth(tmp_path):
-    from geo6d.data import YcbvDataset
+    from geo6d.readers import YcbvDataset
 
     root = tmp_path / "ycbv_original"
     for frame, depth in (("data/0000/000001", True), ("data/0000/000002", False), ("data/0007/000010", True),
@@ -100,7 +100,7 @@ def test_dabc_from_object_points_is_the_pose_free_form():
 
 
 def test_icp_start_is_perturbed_by_10_deg_and_2_cm():
-    from geo6d.data.objects import procedural_object
+    from geo6d.sim.objects import procedural_object
     from verification.checks.icp import MAX_ICP_POINTS, MODEL_SAMPLES, PERTURB_DEG, PERTURB_M, icp_start
 
     R = Rotation.random(random_state=3).as_matrix()

@@ -57,7 +57,7 @@ def test_a_group_alone_draws_the_cases_of_the_full_run():
 
 def _ulp_noise(monkeypatch, ulps: int, seed: int):
     """Emulate another CPU's float32 rounding: the ray caster's float32 outputs moved by up to ±ulps."""
-    import geo6d.data.render as render_mod
+    import geo6d.sim.render as render_mod
 
     cast = render_mod._cast
     rng = np.random.default_rng(seed)

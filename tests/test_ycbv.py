@@ -15,8 +15,8 @@ from scipy.spatial.distance import pdist
 from scipy.spatial.transform import Rotation
 
 import geo6d
-from geo6d.data.images import DataFileError, UnitSlipError
-from geo6d.data.ycbv import YCBV_CLASSES, YCBV_SYMMETRIC_BOP, YCBV_SYMMETRIC_CLASSIC, YcbvDataset, read_xyz
+from geo6d.readers.images import DataFileError, UnitSlipError
+from geo6d.readers.ycbv import YCBV_CLASSES, YCBV_SYMMETRIC_BOP, YCBV_SYMMETRIC_CLASSIC, YcbvDataset, read_xyz
 
 YCB = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycbv_original"
 needs_ycb = pytest.mark.skipif(not (YCB / "data" / "0000" / "000001-meta.mat").is_file(),

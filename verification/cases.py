@@ -73,8 +73,8 @@ def synthetic_cases(
     from scipy.spatial.transform import Rotation
 
     import geo6d
-    from geo6d.data.objects import PROCEDURAL_OBJECTS, procedural_object
-    from geo6d.data.render import render
+    from geo6d.sim.objects import PROCEDURAL_OBJECTS, procedural_object
+    from geo6d.sim.render import render
 
     if fault is not None and fault not in FAULTS:
         raise ValueError(f"expected 'fault' in {FAULTS} or None, got {fault!r}")

@@ -13,7 +13,7 @@
 * :func:`nearest_model_points` -- for observed points and a pose, the closest
   model points in object coordinates: the exact closest point on the mesh
   surface (Open3D ``RaycastingScene.compute_closest_points``) for a
-  :class:`~geo6d.data.objects.Mesh`, the nearest point (scipy ``cKDTree``)
+  :class:`~geo6d.sim.objects.Mesh`, the nearest point (scipy ``cKDTree``)
   for a point set.
 * :func:`pose_error` -- rotation angle (degrees) and translation distance
   (metres) between two poses, minimised over an object's symmetries.
@@ -212,14 +212,14 @@ def icp(
 def nearest_model_points(observed: Any, R: Any, t: Any, model: Any) -> np.ndarray:
     """Closest model points, in object coordinates, to ``Rᵀ(x_i − t)``.
 
-    ``model`` is a :class:`~geo6d.data.objects.Mesh` (closest point on its
+    ``model`` is a :class:`~geo6d.sim.objects.Mesh` (closest point on its
     triangles, float32 inside Open3D) or an (M, 3) point set (nearest point).
     Returns (N, 3) float64.
     """
     x = _pts(observed, "observed")
     Rm = np.asarray(R, dtype=np.float64)
     q = (x - np.asarray(t, dtype=np.float64).reshape(3)) @ Rm  # Rᵀ(x − t), row-wise
-    from geo6d.data.objects import Mesh
+    from geo6d.sim.objects import Mesh
 
     if isinstance(model, Mesh):
         import open3d as o3d

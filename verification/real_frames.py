@@ -1,10 +1,10 @@
-"""The real frames of the ``real`` checks: which ones (from geo6d.data's readers) and their instances.
+"""The real frames of the ``real`` checks: which ones (from geo6d.readers's readers) and their instances.
 
-* LM-O (``DATA/lmo``, BOP format, read with :class:`geo6d.data.BopDataset`):
+* LM-O (``DATA/lmo``, BOP format, read with :class:`geo6d.readers.BopDataset`):
   every image of every test scene (``scene_ids()``, ``image_ids(scene)``)
   that has a depth file.
 * YCB-Video (``DATA/ycbv_original``, native format, read with
-  :class:`geo6d.data.YcbvDataset`): every frame present, i.e. every
+  :class:`geo6d.readers.YcbvDataset`): every frame present, i.e. every
   ``data/<video>/<frame>-meta.mat`` (real) and ``data_syn/<frame>-meta.mat``
   (synthetic) that has its ``-depth.png``.
 
@@ -84,8 +84,8 @@ class FrameList(NamedTuple):
 # --------------------------------------------------------------------------- LM-O (BOP)
 def _lmo_items(ds, scene_id: int, im_id: int) -> FrameItems:
     import geo6d
-    from geo6d.data.images import read_mask, read_png
-    from geo6d.data.objects import load_mesh
+    from geo6d.readers.images import read_mask, read_png
+    from geo6d.sim.objects import load_mesh
 
     K, depth_scale = ds.camera(scene_id, im_id)
     scale = depth_scale * 1e-3  # BOP depth × depth_scale = mm
@@ -107,7 +107,7 @@ def _lmo_items(ds, scene_id: int, im_id: int) -> FrameItems:
 
 def lmo_frames(ds) -> list[RealFrame]:
     """Every image with a depth file (``<depth_dir>/IIIIII.png``) of every scene of a
-    :class:`geo6d.data.BopDataset`, in (scene, image) order, named "LM-O im I" (with the
+    :class:`geo6d.readers.BopDataset`, in (scene, image) order, named "LM-O im I" (with the
     scene, "LM-O scene S im I", when the split has several)."""
     scenes = ds.scene_ids()
     frames = []
@@ -122,7 +122,7 @@ def lmo_frames(ds) -> list[RealFrame]:
 # --------------------------------------------------------------------------- YCB-Video (native)
 def _ycb_items(ds, frame: str) -> FrameItems:
     import geo6d
-    from geo6d.data.images import read_png
+    from geo6d.readers.images import read_png
 
     meta = ds.meta(frame)
     base = os.path.join(ds.root, frame)
@@ -141,7 +141,7 @@ def _ycb_items(ds, frame: str) -> FrameItems:
 
 
 def ycbv_frames(ds) -> tuple[list[RealFrame], list[RealFrame]]:
-    """(real, synthetic) frames present in a :class:`geo6d.data.YcbvDataset`'s folder, with a depth file:
+    """(real, synthetic) frames present in a :class:`geo6d.readers.YcbvDataset`'s folder, with a depth file:
     ``data/<video>/<frame>`` named "YCB-V real <video>/<frame>", ``data_syn/<frame>`` named "YCB-V syn <frame>"."""
     real, syn = ds.frames(synthetic=False), ds.frames(synthetic=True)
 
@@ -155,7 +155,7 @@ def ycbv_frames(ds) -> tuple[list[RealFrame], list[RealFrame]]:
 # --------------------------------------------------------------------------- both
 def real_frames(data_dir: str) -> list[FrameList]:
     """The frames of ``data_dir/lmo`` and ``data_dir/ycbv_original``: three parts, LM-O, YCB-V real, YCB-V syn."""
-    from geo6d.data import BopDataset, DataFileError, YcbvDataset
+    from geo6d.readers import BopDataset, DataFileError, YcbvDataset
 
     lmo = os.path.join(data_dir, "lmo")
     if not os.path.isdir(lmo):

@@ -11,8 +11,8 @@
 
 Exit status is non-zero when any check fails.
 
-It combines the core, the renderer (:mod:`geo6d.data`), :mod:`verification` and the torch
-study (:mod:`geo6d.nn.study`), hence its place in the application layer :mod:`geo6d.app`;
+It combines the core, the renderer (:mod:`geo6d.readers`), :mod:`verification` and the torch
+study (:mod:`geo6d.app.study`), hence its place in the application layer :mod:`geo6d.app`;
 the last two are imported only when their section runs.  ``geo6d.demo`` is its old name,
 kept importable.
 """
@@ -42,8 +42,8 @@ def run_core_demo(seed: int = 0, out=print) -> bool:
     from scipy.spatial.transform import Rotation
 
     import geo6d
-    from geo6d.data.objects import procedural_object
-    from geo6d.data.render import render
+    from geo6d.sim.objects import procedural_object
+    from geo6d.sim.render import render
 
     mesh = procedural_object("lblock")
     R = Rotation.from_euler("xyz", [35.0, -20.0, 60.0], degrees=True).as_matrix()
@@ -124,7 +124,7 @@ def _run(args: argparse.Namespace) -> int:
     ok &= report.ok
     if not args.no_study:
         print("\n== quick study: does Geo6D help a small direct regressor? ==")
-        from geo6d.nn.study import quick_study
+        from geo6d.app.study import quick_study
 
         table = quick_study(seed=args.seed)
         print(table)

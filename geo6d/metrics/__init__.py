@@ -45,7 +45,7 @@ BOP19 (:mod:`geo6d.metrics.bop19`)
 ----------------------------------
 * :func:`mssd`, :func:`mspd` — maximum symmetry-aware surface / projection distance (over
   the object's discretised symmetries); :func:`vsd` — visible surface discrepancy on
-  rendered depth maps (the rendering is :mod:`geo6d.data.scoring`'s, so this package never
+  rendered depth maps (the rendering is :mod:`geo6d.app.scoring`'s, so this package never
   imports Open3D); :func:`bop_recall`, :func:`average_recall` — BOP's recalls and AR with
   the BOP19 threshold sets (:func:`mssd_thresholds`, :func:`mspd_thresholds`, :data:`VSD_TAUS`,
   :data:`VSD_THRESHOLDS`).

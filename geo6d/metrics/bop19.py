@@ -4,7 +4,7 @@ Definitions (Hodaň et al., "BOP Challenge 2020 on 6D Object Localization", ECCV
 §2.2; bop_toolkit ``pose_error.py``, ``visibility.py``, ``bop_toolkit/scripts/eval_calc_scores.py``),
 written for geo6d's conventions: **metres** everywhere, poses ``x = R p + t`` batched as
 ``R`` (B, 3, 3), ``t`` (B, 3), symmetries as (S, 4, 4) transforms ``[[S_R, S_t], [0, 1]]``
-in metres (what :attr:`geo6d.data.BopDataset.model` gives, identity first).
+in metres (what :attr:`geo6d.readers.BopDataset.model` gives, identity first).
 
 * **MSSD** ``= min_S max_x ‖(R̂ x + t̂) − (R̄ (S_R x + S_t) + t̄)‖`` (metres): the symmetry
   is applied to the model in the *ground-truth* pose, ``R̄_S = R̄ S_R``,
@@ -21,7 +21,7 @@ in metres (what :attr:`geo6d.data.BopDataset.model` gives, identity first).
 
 A missing estimate is a failure: give it the error ``+inf``.  Pose-level scoring of a
 results file against a dataset (estimate selection, rendering) is
-:func:`geo6d.data.scoring.score_results`; this module never imports open3d.
+:func:`geo6d.app.scoring.score_results`; this module never imports open3d.
 """
 from __future__ import annotations
 
@@ -191,7 +191,7 @@ def mssd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmet
         the largest max |RᵀR − I| accepted of ``R_est`` and ``R_gt`` (default: the library's
         rotation tolerance, 1e-6 in float64).  The metric applies the matrices as given, so
         annotations can be scored as stored, as BOP's evaluation does (LM-O's are off SO(3) by
-        up to 2e-3): :func:`geo6d.data.scoring.score_results` passes 0.1.
+        up to 2e-3): :func:`geo6d.app.scoring.score_results` passes 0.1.
 
     Returns
     -------
@@ -222,7 +222,7 @@ def mspd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, model_points: Any, symmet
         the largest max |RᵀR − I| accepted of ``R_est`` and ``R_gt`` (default: the library's
         rotation tolerance, 1e-6 in float64).  The metric applies the matrices as given, so
         annotations can be scored as stored, as BOP's evaluation does (LM-O's are off SO(3) by
-        up to 2e-3): :func:`geo6d.data.scoring.score_results` passes 0.1.
+        up to 2e-3): :func:`geo6d.app.scoring.score_results` passes 0.1.
 
     Returns
     -------
@@ -468,7 +468,7 @@ def bop_recall(errors: Any, thresholds: Any) -> float:
       :func:`mssd_thresholds` of each target's object, :func:`mspd_thresholds` of its image).
 
     This is the BOP recall when each target's error is that of its matched estimate
-    (one instance per object and image; :func:`geo6d.data.scoring.score_results` does the
+    (one instance per object and image; :func:`geo6d.app.scoring.score_results` does the
     greedy matching of several instances).  No target scores 0.0, as bop_toolkit's
     ``calc_recall``.
 

@@ -1,6 +1,6 @@
 """Which objects each benchmark scores with ADD-S: :class:`SymmetryTable` and the tables.
 
-The one owner of these id lists: ``geo6d.data`` and ``verification`` import them.
+The one owner of these id lists: ``geo6d.readers`` and ``verification`` import them.
 """
 from __future__ import annotations
 

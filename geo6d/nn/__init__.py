@@ -10,9 +10,12 @@
 * :mod:`geo6d.nn.regressor` — a PointNet-style reference regressor and the
   paper's ablation rows (:data:`ABLATIONS`).
 * :mod:`geo6d.nn.losses` — ADD / ADD-S + λ·Geo L2, the ADD-loss decomposition.
-* :mod:`geo6d.nn.train` — ``geo6d train`` / ``geo6d eval`` (seeded, resumable,
-  DDP under torchrun); :mod:`geo6d.nn.study` — ``geo6d study`` and
-  :func:`quick_study`; :mod:`geo6d.nn.cli` — their command lines.
+* :mod:`geo6d.nn.data` — :class:`PoseDataset` (any reader's instances → Geo6D samples),
+  :mod:`geo6d.nn.batches` — batch sources;
+* :mod:`geo6d.nn.train` — the train loop (seeded, resumable, DDP under torchrun,
+  :mod:`geo6d.nn.ddp`) and evaluation.
+
+The study, the command lines and the plots built on these live in :mod:`geo6d.app`.
 
 Minimal use with your own network::
 
@@ -29,7 +32,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-# Names resolved on first use (PEP 562): ``import geo6d.nn.cli`` (the command line's parser,
+# Names resolved on first use (PEP 562): ``import geo6d.app.train_cli`` (the command line's parser,
 # ``geo6d train --help``) must not import torch; ``from geo6d.nn import Geo6D`` does.
 _LAZY = {
     "functional": (".functional", None),
@@ -82,12 +85,5 @@ __all__ = [
     "matrix_to_rotation_6d",
     "quaternion_to_matrix",
     "project_to_so3",
-    "quick_study",
 ]
 
-
-def quick_study(*args, **kwargs):
-    """:func:`geo6d.nn.study.quick_study` (the ~1-minute study for ``geo6d demo``)."""
-    from .study import quick_study as _q
-
-    return _q(*args, **kwargs)

@@ -2,9 +2,9 @@
 
 :func:`make_source` wraps a split of either benchmark:
 
-* :class:`geo6d.data.synthetic.PoseData` (point subsets, small): held as tensors
+* :class:`geo6d.sim.synthetic.PoseData` (point subsets, small): held as tensors
   on the device (:class:`PointSource`);
-* :class:`geo6d.data.lmo_like.GridData` (S × S image grids, possibly
+* :class:`geo6d.sim.lmo_like.GridData` (S × S image grids, possibly
   memory-mapped): gathered batch by batch from the (memory-mapped) arrays, so
   memory is bounded by the batch, not the split (:class:`GridSource`).  A grid
   is handed to the model as ``N = S²`` points in row-major order with the valid
@@ -59,7 +59,7 @@ class _Source:
 
 
 class PointSource(_Source):
-    """A :class:`~geo6d.data.synthetic.PoseData` split held as device tensors."""
+    """A :class:`~geo6d.sim.synthetic.PoseData` split held as device tensors."""
 
     def __init__(self, d, device="cpu", dtype=torch.float32):
         super().__init__(d, device, dtype)
@@ -75,7 +75,7 @@ class PointSource(_Source):
 
 
 class GridSource(_Source):
-    """A :class:`~geo6d.data.lmo_like.GridData` split, gathered per batch from its arrays."""
+    """A :class:`~geo6d.sim.lmo_like.GridData` split, gathered per batch from its arrays."""
 
     def __init__(self, d, device="cpu", dtype=torch.float32):
         super().__init__(d, device, dtype)

@@ -1,5 +1,5 @@
 """Torch datasets over real frames: a map-style :class:`PoseDataset` over the instances of a
-:class:`geo6d.data.BopDataset` or :class:`geo6d.data.YcbvDataset`, and its :func:`collate`.
+:class:`geo6d.readers.BopDataset` or :class:`geo6d.readers.YcbvDataset`, and its :func:`collate`.
 
 The index — one ``(scene, image, gt_index, obj_id)`` key per instance — is built once from the
 annotation files alone (``scene_gt.json`` / ``scene_gt_info.json``, or YCB-V's ``-meta.mat``);
@@ -8,7 +8,7 @@ DataLoader's prefetch), never by the split.  Filters at index time (BOP's own co
 
 * ``visib_fract_min`` (BOP's 0.1 by default): instances less visible are not indexed (BOP
   frames only: YCB-V's native files carry no visible fraction);
-* ``targets``: a ``test_targets_bop19.json`` (read by :func:`geo6d.data.scoring.read_targets`); only
+* ``targets``: a ``test_targets_bop19.json`` (read by :func:`geo6d.readers.targets.read_targets`); only
   its ``(scene, image, obj)`` are kept;
 * a frame without its depth file, an instance without its mask file, and (when
   ``scene_gt_info.json`` gives it) one with fewer than ``min_points`` visible pixels are not indexed.
@@ -19,9 +19,9 @@ pixels with *valid* depth) comes back with ``valid = False``; :func:`collate` dr
 One item is the network input of the model's host, cut by the rule the synthetic benchmarks use:
 
 * ``host="global"``: ``n_points`` of the instance's back-projected points, drawn without
-  replacement (:func:`geo6d.data.synthetic.build_crop`), padded with ``mask = False``;
+  replacement (:func:`geo6d.sim.synthetic.build_crop`), padded with ``mask = False``;
 * ``host="dense"``: the ``grid_side × grid_side`` resized crop around the visible mask's box
-  (:func:`geo6d.data.lmo_like.crop_to_grid`, the LM-O-like benchmark's rule), as ``S²`` points in
+  (:func:`geo6d.sim.lmo_like.crop_to_grid`, the LM-O-like benchmark's rule), as ``S²`` points in
   row-major order.  Only the mask's pixels are rebuilt (the model zeroes every input outside
   the mask), so the crop equals the one cut from the full image on every valid pixel.
 
@@ -130,8 +130,8 @@ def read_image_set(path) -> list[str]:
 
 
 def open_reader(cfg: RealDataConfig, *, strategy: str = "mean", with_rgb: bool = True):
-    """The :class:`~geo6d.data.BopDataset` / :class:`~geo6d.data.YcbvDataset` of ``cfg``."""
-    from geo6d.data import BopDataset, YcbvDataset
+    """The :class:`~geo6d.readers.BopDataset` / :class:`~geo6d.readers.YcbvDataset` of ``cfg``."""
+    from geo6d.readers import BopDataset, YcbvDataset
 
     common = dict(min_points=int(cfg.min_points), strategy=strategy, with_rgb=with_rgb)
     if cfg.kind == "bop":
@@ -156,14 +156,14 @@ def _check_host(host: str) -> None:
 
 def instance_input(inst, host: str, rng, *, n_points: int = 256, grid_side: int = 32, margin: float = 1.25,
                    with_rgb: bool = True) -> dict:
-    """The network input of one :class:`geo6d.data.Instance` for ``host`` (see the module docstring).
+    """The network input of one :class:`geo6d.readers.Instance` for ``host`` (see the module docstring).
 
     Returns ``points`` (N, 3) float32, ``mask`` (N,) bool, ``rgb`` (N, 3) float32 in [0, 1],
     ``roi`` (4,) float64 ``(u_min, v_min, u_max, v_max)`` end-inclusive box of the visible mask
     (pixels of ``inst.K``); N = ``n_points`` (global) or ``grid_side²`` (dense).
     """
-    from geo6d.data.lmo_like import crop_to_grid
-    from geo6d.data.synthetic import build_crop
+    from geo6d.sim.lmo_like import crop_to_grid
+    from geo6d.sim.synthetic import build_crop
 
     _check_host(host)
     rgb = inst.rgb if with_rgb else None
@@ -221,8 +221,8 @@ class PoseDataset(torch.utils.data.Dataset):
                  obj_ids: Iterable[int] | None = None, visib_fract_min: float = 0.1, targets=None,
                  n_points: int = 256, grid_side: int = 32, margin: float = 1.25, model_points: int = 512,
                  seed: int = 0, with_rgb: bool = True, frame_cache: int = 8):
-        from geo6d.data import BopDataset, YcbvDataset
-        from geo6d.data.scoring import read_targets
+        from geo6d.readers import BopDataset, YcbvDataset
+        from geo6d.readers.targets import read_targets
 
         if isinstance(reader, RealDataConfig):
             given = [k for k, v in (("scenes", scenes), ("images", images), ("frames", frames), ("obj_ids", obj_ids),

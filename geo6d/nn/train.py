@@ -37,11 +37,11 @@ from .losses import Geo6DLoss
 from .batches import make_source
 from .regressor import build_regressor
 from .._config import DictConfig
-from .._io import atomic_write_bytes, atomic_write_text, input_file_problem, remove_stale_temporaries, save_figure
+from .._io import atomic_write_bytes, atomic_write_text, input_file_problem, remove_stale_temporaries
 from .._progress import progress_bar
 
 __all__ = ["TrainConfig", "train", "evaluate", "load_checkpoint", "load_data", "accuracy_curve",
-           "CHECKPOINT", "plot_loss_balance", "plot_accuracy_curves"]
+           "CHECKPOINT"]
 
 CHECKPOINT = "checkpoint.pt"
 THRESHOLDS = np.linspace(0.005, 0.2, 40)  # fractions of the object diameter
@@ -51,14 +51,16 @@ THRESHOLDS = np.linspace(0.005, 0.2, 40)  # fractions of the object diameter
 class TrainConfig(DictConfig):
     """Everything a run depends on (saved as ``config.json``).
 
-    ``benchmark`` names the data (:data:`geo6d.data.synthetic.BENCHMARKS`): ``"points"``
-    (the point-subset benchmark of :mod:`geo6d.data.synthetic`) or ``"lmo_like"`` (the
-    image-grid benchmark of :mod:`geo6d.data.lmo_like`, which the dense host needs);
+    ``benchmark`` names the data (:data:`geo6d.sim.synthetic.BENCHMARKS`): ``"points"``
+    (the point-subset benchmark of :mod:`geo6d.sim.synthetic`) or ``"lmo_like"`` (the
+    image-grid benchmark of :mod:`geo6d.sim.lmo_like`, which the dense host needs);
     ``data`` is its config as a dict (rendered once and cached in ``cache_dir``), or
-    ``data_path`` an ``.npz`` written by :func:`geo6d.data.synthetic.save`.
+    ``data_path`` an ``.npz`` written by :func:`geo6d.sim.synthetic.save`.
     ``train_fraction`` < 1 trains on a fixed random subset (the paper's 10 % setting)
     drawn from ``subset_seed`` (default: the data's seed), so every row and every
     training seed sees the same subset.  ``eval_splits`` None = every split but train.
+    ``plots``: whether ``geo6d train`` draws the run's plots after it (:func:`geo6d.app.plots.draw_run`);
+    the loop itself draws nothing.
     """
 
     model: dict = field(default_factory=dict)
@@ -85,7 +87,7 @@ class TrainConfig(DictConfig):
 
     def __post_init__(self):
         mc = ModelConfig.from_dict(self.model)  # validates
-        from geo6d.data.synthetic import BENCHMARKS
+        from geo6d.sim.synthetic import BENCHMARKS
 
         from .data import REAL_BENCHMARKS, RealDataConfig
 
@@ -164,9 +166,9 @@ def _write_metrics(out: Path, history: list[dict]) -> None:
 
 # ----------------------------------------------------------------------------- data
 def load_data(cfg: TrainConfig):
-    """The splits of ``cfg`` (:class:`~geo6d.data.synthetic.PoseData` or
-    :class:`~geo6d.data.lmo_like.GridData`, memory-mapped)."""
-    from geo6d.data import synthetic
+    """The splits of ``cfg`` (:class:`~geo6d.sim.synthetic.PoseData` or
+    :class:`~geo6d.sim.lmo_like.GridData`, memory-mapped)."""
+    from geo6d.sim import synthetic
 
     from .data import REAL_BENCHMARKS, PoseDataset, RealDataConfig
 
@@ -253,58 +255,6 @@ def evaluate(model: Geo6D, source, *, pose_source: str | None = None, batch_size
         "errors": errors,
         "diameters": diam,
     }
-
-
-# ----------------------------------------------------------------------------- plots
-def plot_loss_balance(history: list[dict], path) -> None:
-    """The ADD loss's rotation and translation parts (Eq. 7) and the Geo loss per epoch."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ep = [h["epoch"] for h in history]
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
-    for key, label in (("train_rot_part", "rotation part mean‖(R̂−R)p‖²"),
-                       ("train_trans_part", "translation part ‖t̂−t‖²"), ("train_geo", "Geo loss (L2)")):
-        if key in history[0]:
-            ax[0].plot(ep, [h[key] for h in history], label=label)
-    ax[0].set_yscale("log")
-    ax[0].set_xlabel("epoch")
-    ax[0].set_title("loss balance (training)")
-    ax[0].legend(fontsize=8)
-    if "train_rot_part" in history[0]:
-        share = [h["train_rot_part"] / max(h["train_rot_part"] + h["train_trans_part"], 1e-30) for h in history]
-        ax[1].plot(ep, share, label="rotation share of the ADD² loss")
-    for key in history[0]:
-        if key.endswith("_acc"):
-            ax[1].plot(ep, [h.get(key, float("nan")) for h in history], label=key.replace("_acc", " ADD(S)-0.1d"))
-    ax[1].set_ylim(0, 1)
-    ax[1].set_xlabel("epoch")
-    ax[1].legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
-
-
-def plot_accuracy_curves(curves: dict[str, np.ndarray], path, thresholds=THRESHOLDS) -> None:
-    """Accuracy vs ADD(S) threshold (fraction of the diameter), one line per split/run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.8))
-    for name, c in curves.items():
-        ax.plot(thresholds, c, label=name)
-    ax.axvline(0.1, color="grey", lw=0.8, ls=":")
-    ax.set_xlabel("ADD(S) threshold / object diameter")
-    ax.set_ylabel("accuracy")
-    ax.set_ylim(0, 1)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
 
 
 # ----------------------------------------------------------------------------- training
@@ -486,10 +436,6 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
         final["thresholds"] = THRESHOLDS.tolist()
         result["eval"] = final
         atomic_write_text(out / "eval.json", json.dumps(final))
-        if cfg.plots and history:
-            plot_loss_balance(history, out / "loss_balance.png")
-            if curves:
-                plot_accuracy_curves(curves, out / "accuracy_threshold.png")
     if save_rank_weights:
         _save_checkpoint(out / f"weights_rank{info.rank}.pt", model.state_dict())
     ddp.shutdown(info)

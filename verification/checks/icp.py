@@ -78,7 +78,7 @@ def icp_start(model: Any, points: np.ndarray, R: np.ndarray, t: np.ndarray, rng)
     """The model sample (a Mesh: MODEL_SAMPLES surface points with normals; points: themselves with
     estimated normals), at most MAX_ICP_POINTS observed points and the perturbed GT, drawn from ``rng``
     in that order."""
-    from geo6d.data.objects import Mesh
+    from geo6d.sim.objects import Mesh
 
     if isinstance(model, Mesh):
         mpts, mnrm = model.sample_points(MODEL_SAMPLES, rng=int(rng.integers(2**31)), return_normals=True)

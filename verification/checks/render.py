@@ -18,7 +18,7 @@ def check_render(cases: list[Case]) -> list[Row]:
     import open3d as o3d
 
     import geo6d
-    from geo6d.data.render import render
+    from geo6d.sim.render import render
 
     dist, proj, mism, n_px = [], [], 0, 0
     for c in cases:

@@ -28,7 +28,7 @@ the visible points against the posed model) raise a :class:`UnitSlipError` (a
 × 0.1 or × 10, cam_t × 0.1 or × 10, cam_R_m2c transposed, cam_K × 2).
 
 Skip policy (never raised): an instance is skipped, and recorded in
-:attr:`BopDataset.skipped` (and logged at INFO level on ``geo6d.data``), when
+:attr:`BopDataset.skipped` (and logged at INFO level on ``geo6d.readers``), when
 
 * its image has no depth file  → reason ``"no depth"``,
 * its mask file is absent       → ``"no mask"``,
@@ -77,7 +77,7 @@ __all__ = [
     "read_results",
 ]
 
-log = logging.getLogger("geo6d.data")
+log = logging.getLogger("geo6d.readers")
 
 MM = 1e-3
 _BOP_NAMES = dict(depth="depth_scale (scene_camera.json)", t="cam_t_m2c", R="cam_R_m2c", K="cam_K (scene_camera.json)")

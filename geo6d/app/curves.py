@@ -10,7 +10,7 @@ run of ``max(budgets)`` steps stopped early, not a run annealed over ``b`` steps
 budget buys under one schedule.)
 
 At each budget every row is compared with ``(1) offset XYD`` by the study's paired bootstrap over
-test items and seeds (:func:`geo6d.nn.stats.paired_bootstrap`); ``results.json`` holds the
+test items and seeds (:func:`geo6d.app.stats.paired_bootstrap`); ``results.json`` holds the
 accuracies, ``results.md`` the tables (mean accuracy per budget, the paired difference with its
 95 % interval, and the verdict by budget), ``curves.png`` the curves (mean, band: min–max over seeds).
 """
@@ -70,10 +70,10 @@ def curve_job(spec: dict) -> dict:
     import torch
 
     from geo6d._io import atomic_write_text
-    from geo6d.data.synthetic import load_benchmark
+    from geo6d.sim.synthetic import load_benchmark
 
-    from .batches import make_source
-    from .train import CHECKPOINT, TrainConfig, evaluate, load_checkpoint, train
+    from ..nn.batches import make_source
+    from ..nn.train import CHECKPOINT, TrainConfig, evaluate, load_checkpoint, train
 
     tc = TrainConfig.from_dict(spec["train"])
     run_dir = Path(tc.out_dir)
@@ -119,7 +119,7 @@ def run_curves(cfg: StudyConfig, budgets=BUDGETS, *, progress: bool = True, verb
     curves.png to ``cfg.out_dir``; return the results document."""
     from geo6d._io import atomic_write_text
     from geo6d._progress import progress_bar
-    from geo6d.data.synthetic import load_benchmark
+    from geo6d.sim.synthetic import load_benchmark
 
     from .study import pose_source, trained_row
 

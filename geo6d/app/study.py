@@ -9,7 +9,7 @@ What it runs, and why each choice (one factor at a time):
   rule, so they reuse row (4)'s runs instead of retraining.
 * **Host** — the dense ES6D-style CNN (:mod:`geo6d.nn.dense`) by default, the kind of
   host the official code plugs into, with its raw (unstandardised) inputs.
-* **Data** — the LM-O-like image-grid benchmark (:mod:`geo6d.data.lmo_like`): the
+* **Data** — the LM-O-like image-grid benchmark (:mod:`geo6d.sim.lmo_like`): the
   real LM-O meshes, LineMOD-like training poses; test splits ``test`` (the training
   distribution), ``lmo_poses`` (the real LM-O scene-2 GT poses rendered with their
   mutual occlusion and the real RGB: semi-real), ``real`` (the one real LM-O RGB-D
@@ -23,7 +23,7 @@ What it runs, and why each choice (one factor at a time):
   ``(4)``; the chosen values apply to every row (λ only where a row has a Geo head).
 * **Statistics** — per row mean ± std over seeds, and the paired difference to
   ``(1) offset XYD`` with a 95 % bootstrap interval over seeds *and* test instances
-  (:func:`geo6d.nn.stats.paired_bootstrap`); a difference is called real only when
+  (:func:`geo6d.app.stats.paired_bootstrap`); a difference is called real only when
   its interval excludes 0.  The paper's claims are checked the same way (:data:`CLAIMS`).
 
 Runs are resumable (a finished run is read back, not retrained) and run in
@@ -47,7 +47,7 @@ import numpy as np
 
 from .._io import save_figure
 from .._progress import progress_bar
-from .regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
+from ..nn.regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
 
 __all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "render_markdown", "render_readme",
            "find_lmo_root", "PAPER_LMO", "BASELINE", "CLAIMS", "SPLIT_LABELS", "README_MARKERS"]
@@ -192,7 +192,7 @@ def _model(cfg: StudyConfig, row: str, lr_lambda: float | None) -> dict:
 
 def train_config(cfg: StudyConfig, row: str, scenario: str, seed: int, lr: float, lam, run_dir: Path,
                   n_train: int, eval_splits) -> dict:
-    from .train import TrainConfig
+    from ..nn.train import TrainConfig
 
     frac = SCENARIOS[scenario]
     tc = TrainConfig(model=_model(cfg, row, lam), benchmark=cfg.benchmark, data=cfg.data, cache_dir=cfg.cache_dir,
@@ -204,7 +204,7 @@ def train_config(cfg: StudyConfig, row: str, scenario: str, seed: int, lr: float
 
 
 def _curve(errors, diameters) -> list:
-    from .train import accuracy_curve
+    from ..nn.train import accuracy_curve
 
     return accuracy_curve(np.asarray(errors), np.asarray(diameters)).tolist()
 
@@ -219,10 +219,10 @@ def run_job(spec: dict) -> dict:
     import torch
 
     from geo6d._io import atomic_write_text
-    from geo6d.data.synthetic import load_benchmark
+    from geo6d.sim.synthetic import load_benchmark
 
-    from .batches import make_source
-    from .train import CHECKPOINT, TrainConfig, evaluate, train
+    from ..nn.batches import make_source
+    from ..nn.train import CHECKPOINT, TrainConfig, evaluate, train
 
     tc = TrainConfig.from_dict(spec["train"])
     run_dir = Path(tc.out_dir)
@@ -261,7 +261,7 @@ def run_job(spec: dict) -> dict:
 def _check_run_dirs(jobs: list[dict]) -> None:
     """Refuse, before anything trains, a run folder that holds a run of another configuration
     (it would neither be reused nor overwritten: nothing saved is lost)."""
-    from .train import TrainConfig, config_differences
+    from ..nn.train import TrainConfig, config_differences
 
     for j in jobs:
         tc = TrainConfig.from_dict(j["train"])
@@ -358,7 +358,7 @@ def pose_source(row: str) -> str:
 def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose: bool = True) -> StudyResult:
     """Tune, train every (row, scenario, seed), evaluate, compare; write the outputs (module docstring)."""
     from geo6d._io import atomic_write_text
-    from geo6d.data.synthetic import load_benchmark
+    from geo6d.sim.synthetic import load_benchmark
 
     cfg = cfg or StudyConfig()
     t_start = time.perf_counter()
@@ -517,7 +517,7 @@ def render_markdown(doc: dict) -> str:
     t = doc["timing"]
     tune = doc["tuning"]
     lam = "–" if tune["lambda_geo"] is None else f"{tune['lambda_geo']:g}"
-    from .head import ModelConfig
+    from ..nn.head import ModelConfig
 
     mc = ModelConfig.from_dict({k: v for k, v in cfg["model"].items()})
     tuned = (f"lr {tune['lr']:g} and λ_geo {lam} tuned on the val split (grid: lr {list(cfg['tune_lr'])}, "
@@ -614,7 +614,7 @@ def _plot_accuracy(results: dict, cfg: StudyConfig, splits, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .train import THRESHOLDS
+    from ..nn.train import THRESHOLDS
 
     sc = cfg.scenarios[0]
     fig, axes = plt.subplots(1, len(splits), figsize=(3.6 * len(splits), 3.6), squeeze=False)

@@ -3,7 +3,7 @@
 :func:`score_results` follows the BOP 2019 evaluation (bop_toolkit ``eval_calc_errors.py``,
 ``eval_calc_scores.py``, ``pose_matching.py``, ``score.py``), in metres:
 
-* **Targets**: the entries of ``test_targets_bop19.json`` (:func:`read_targets`), each
+* **Targets**: the entries of ``test_targets_bop19.json`` (:func:`geo6d.readers.targets.read_targets`), each
   ``(scene_id, im_id, obj_id, inst_count)``; the valid GT instances of a target are the
   ``inst_count`` most visible ones of the object in the image (``visib_fract``,
   bop_toolkit's ``visib_gt_min = -1``).  Without a targets file: every GT instance with
@@ -15,7 +15,7 @@
   ADD(S) (:func:`geo6d.metrics.add_s` with the dataset's symmetric flag), ADD-S
   (:func:`geo6d.metrics.adds`), MSSD, MSPD (:mod:`geo6d.metrics.bop19`, over the
   dataset's discretised symmetries) and VSD (the model rendered alone in both poses by
-  the Open3D ray caster, :func:`geo6d.data.render.render`, against the test depth).
+  the Open3D ray caster, :func:`geo6d.sim.render.render`, against the test depth).
 * **Recalls** (BOP's): for every threshold, the estimates of an (image, object) are
   matched greedily in order of decreasing score, each to the unmatched valid GT instance
   with the smallest error below the threshold; recall = matches / targets over all targets
@@ -50,10 +50,11 @@ from .._progress import progress_bar
 
 from .. import metrics
 from ..metrics import bop19
-from .bop import MM, read_json
-from .images import DataFileError, read_depth
+from ..readers.bop import MM, read_json
+from ..readers.images import DataFileError, read_depth
+from ..readers.targets import Target, read_targets
 
-__all__ = ["Target", "read_targets", "TargetScore", "ScoreResult", "score_results", "VISIB_GT_MIN",
+__all__ = ["TargetScore", "ScoreResult", "score_results", "VISIB_GT_MIN",
            "STORED_ROTATION_TOL"]
 
 #: Below this many targets an object's ADD-S AUC is marked in the table (VOCap's right-end rule).
@@ -66,52 +67,6 @@ _METRICS = ("add_s", "adds", "mssd", "mspd", "vsd")
 
 
 # --------------------------------------------------------------------------- targets
-
-
-@dataclass(frozen=True)
-class Target:
-    """One entry of ``test_targets_bop19.json``: find ``inst_count`` instances of ``obj_id``."""
-
-    scene_id: int
-    im_id: int
-    obj_id: int
-    inst_count: int
-
-
-def _nonneg_int(value: Any, what: str, path: str, key: str, least: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < least:
-        raise DataFileError(path, f"expected an integer ≥ {least} for '{what}', got {value!r}", key=key)
-    return value
-
-
-def read_targets(path: str | os.PathLike) -> list[Target]:
-    """Read a BOP targets file (``test_targets_bop19.json``): a JSON list of
-    ``{"scene_id", "im_id", "obj_id", "inst_count"}``.
-
-    A malformed file raises :class:`geo6d.data.images.DataFileError` naming the entry.
-    """
-    path = os.fspath(path)
-    raw = read_json(path)
-    if not isinstance(raw, list):
-        raise DataFileError(path, f"expected a JSON list of targets, got {type(raw).__name__}")
-    out, seen = [], set()
-    for i, item in enumerate(raw):
-        key = f"[{i}]"
-        if not isinstance(item, dict):
-            raise DataFileError(path, f"expected an object with scene_id, im_id, obj_id, inst_count, "
-                                f"got {type(item).__name__}", key=key)
-        vals = []
-        for name in ("scene_id", "im_id", "obj_id", "inst_count"):
-            if name not in item:
-                raise DataFileError(path, f"expected a key '{name}', got keys {sorted(item)}", key=key)
-            vals.append(_nonneg_int(item[name], name, path, key, 1 if name == "inst_count" else 0))
-        ident = tuple(vals[:3])
-        if ident in seen:
-            raise DataFileError(path, f"expected one entry per (scene_id, im_id, obj_id), got {ident} twice",
-                                key=key)
-        seen.add(ident)
-        out.append(Target(*vals))
-    return out
 
 
 def _targets_from_gt(dataset) -> list[Target]:
@@ -325,7 +280,7 @@ def _window(points: np.ndarray, poses, K: np.ndarray, W: int, H: int):
 
 def _vsd_pair(mesh, Re, te, Rg, tg, depth, K, diameter, delta, taus) -> np.ndarray:
     """VSD of one (estimate, GT) pair, rendered in the box that holds both projections."""
-    from .render import crop_intrinsics, render
+    from ..sim.render import crop_intrinsics, render
 
     H, W = depth.shape
     box = _window(mesh.vertices, [(Re, te), (Rg, tg)], K, W, H)
@@ -376,7 +331,7 @@ def _rows(results: Sequence) -> list[tuple]:
             t = np.asarray(r.t, dtype=np.float64).reshape(-1)
         except (AttributeError, TypeError, ValueError) as exc:
             raise TypeError(f"expected results[{i}] with scene_id, im_id, obj_id, score, R, t "
-                            f"(a geo6d.data.bop.Result), got {type(r).__name__}") from exc
+                            f"(a geo6d.readers.bop.Result), got {type(r).__name__}") from exc
         if t.shape != (3,) or not np.all(np.isfinite(t)) or not math.isfinite(score):
             raise ValueError(f"expected results[{i}] with a finite score and t (3,) in metres, got score {score}, "
                              f"t {t.tolist()}")
@@ -416,9 +371,9 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
 
     Parameters
     ----------
-    results : sequence of :class:`geo6d.data.bop.Result` (or rows with scene_id, im_id,
+    results : sequence of :class:`geo6d.readers.bop.Result` (or rows with scene_id, im_id,
         obj_id, score, R (3, 3), t (3,) **metres**)
-    dataset : :class:`geo6d.data.BopDataset` — its split, models folder (BOP evaluates with
+    dataset : :class:`geo6d.readers.BopDataset` — its split, models folder (BOP evaluates with
         ``models_eval``), depth folder
     targets : path of ``test_targets_bop19.json``, or a list of :class:`Target` / dicts;
         None: every GT instance with ``visib_fract ≥ 0.1``
@@ -501,7 +456,7 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
                 err["mspd"] = bop19.mspd(Re, te, Rg, tg, pts, model.symmetries, K, **tol).reshape(E, G)
                 if vsd:
                     if oid not in meshes:
-                        from .objects import load_mesh
+                        from ..sim.objects import load_mesh
 
                         meshes[oid] = load_mesh(model.path, "mm")
                     for a in range(E):

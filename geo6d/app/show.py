@@ -273,7 +273,7 @@ def draw_poses(rgb, K, items: Sequence[PoseDrawing], path: str | os.PathLike, *,
 
 
 def object_names(ds) -> dict[int, str]:
-    """``{obj_id: "id name"}`` for a :class:`geo6d.data.BopDataset`.
+    """``{obj_id: "id name"}`` for a :class:`geo6d.readers.BopDataset`.
 
     Names come from a ``name`` entry of ``models_info.json`` when present, else from the
     LineMOD table (:data:`LINEMOD_NAMES`) when ``dataset_info.md`` or the folder's name says
@@ -299,10 +299,10 @@ def object_names(ds) -> dict[int, str]:
 def frame_rgb(ds, scene_id: int, im_id: int) -> tuple[np.ndarray, np.ndarray]:
     """``(rgb (H, W, 3) uint8, K (3, 3))`` of one BOP frame (depth is not needed).
 
-    Raises :class:`geo6d.data.DataFileError` naming the scene / image when it is not annotated
+    Raises :class:`geo6d.readers.DataFileError` naming the scene / image when it is not annotated
     or has no RGB file.
     """
-    from .images import DataFileError, read_rgb
+    from ..readers.images import DataFileError, read_rgb
 
     if int(im_id) not in ds.image_ids(scene_id):
         raise DataFileError(os.path.join(ds.scene_dir(scene_id), "scene_gt.json"),
@@ -322,9 +322,9 @@ def draw_frame(ds, scene_id: int, im_id: int, estimates: Iterable, path: str | o
 
     Parameters
     ----------
-    ds : :class:`geo6d.data.BopDataset`
+    ds : :class:`geo6d.readers.BopDataset`
     scene_id, im_id : the frame
-    estimates : iterable of :class:`geo6d.data.bop.Result` (or any object with ``obj_id``, ``R``,
+    estimates : iterable of :class:`geo6d.readers.bop.Result` (or any object with ``obj_id``, ``R``,
         ``t`` in metres) for this frame
     path : the PNG
     gt_indices : which GT instances to draw (indices in ``scene_gt.json``); default all
@@ -387,8 +387,8 @@ def run_show(args) -> int:
 
     if args.out:
         check_output_file(args.out, "--out")
-    from .bop import BopDataset
-    from .bop_results import read_results
+    from ..readers.bop import BopDataset
+    from ..readers.bop_results import read_results
 
     ds = BopDataset(args.bop_root, args.bop_split, models_dir=args.models_dir, with_rgb=True)
     scene, image = int(args.scene), int(args.image)

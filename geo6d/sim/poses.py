@@ -1,4 +1,4 @@
-"""Pose samplers shared by the synthetic benchmarks (:mod:`geo6d.data.synthetic`, :mod:`geo6d.data.lmo_like`)."""
+"""Pose samplers shared by the synthetic benchmarks (:mod:`geo6d.sim.synthetic`, :mod:`geo6d.sim.lmo_like`)."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,6 +1,6 @@
 """What the dataset readers share: the records they yield and the checks they apply.
 
-:class:`geo6d.data.bop.BopDataset` and :class:`geo6d.data.ycbv.YcbvDataset` read different
+:class:`geo6d.readers.bop.BopDataset` and :class:`geo6d.readers.ycbv.YcbvDataset` read different
 files into the same records, through the same rules:
 
 * the records: :class:`ObjectModel` (points in metres, symmetries), :class:`Instance` (one
@@ -8,11 +8,11 @@ files into the same records, through the same rules:
   returned, ``reason`` in :data:`SKIP_REASONS`);
 * the unit checks: :func:`check_diameter` (:data:`DIAMETER_RANGE_M`), :func:`check_tz`
   (:data:`TZ_RANGE_M`) and the per-instance :func:`check_instance_units`
-  (:data:`UNIT_CHECK_TOLERANCES`), which raise :class:`geo6d.data.images.UnitSlipError`;
+  (:data:`UNIT_CHECK_TOLERANCES`), which raise :class:`geo6d.readers.images.UnitSlipError`;
 * :func:`make_instance` (one mask → an Instance or a Skip) and :func:`validate_options`
   (the reader options both take: min_points, strategy, kind, dtype, on_bad_file).
 
-Everything is in metres.  :mod:`geo6d.data.bop` re-exports the records and constants.
+Everything is in metres.  :mod:`geo6d.readers.bop` re-exports the records and constants.
 """
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ SKIP_REASONS = ("no depth", "no mask", "too few points", "bad file")
 
 @dataclass(frozen=True)
 class ObjectModel:
-    """One object: points in metres and its symmetries (see :mod:`geo6d.data.symmetry`).
+    """One object: points in metres and its symmetries (see :mod:`geo6d.readers.symmetry`).
 
     ``symmetries`` is (S, 4, 4), metres, identity first; ``symmetric`` is the
     source's own flag (BOP: any symmetry in models_info; YCB-V: the classic list).

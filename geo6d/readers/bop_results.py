@@ -165,7 +165,7 @@ def write_results(path: str | os.PathLike, rows: Iterable[Result]) -> str:
     lines = [RESULTS_HEADER]
     for i, r in enumerate(rows):
         if not isinstance(r, Result):
-            raise TypeError(f"expected 'rows' of geo6d.data.bop.Result, got {type(r).__name__} at index {i}")
+            raise TypeError(f"expected 'rows' of geo6d.readers.bop.Result, got {type(r).__name__} at index {i}")
         lines.append(",".join((
             str(r.scene_id), str(r.im_id), str(r.obj_id), _fmt(r.score),
             " ".join(_fmt(v) for v in r.R.reshape(-1)),

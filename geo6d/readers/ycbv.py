@@ -16,8 +16,8 @@ Layout read::
 ``keyframe.txt`` form ``"0048/000001"`` means ``"data/0048/000001"``.
 
 Units are metres already; rotations are re-orthonormalised; the same sanity
-checks and skip policy as :mod:`geo6d.data.bop` apply (both readers take them from
-:mod:`geo6d.data.instances`; a class present in ``cls_indexes`` with fewer than ``min_points`` labelled pixels with depth is
+checks and skip policy as :mod:`geo6d.readers.bop` apply (both readers take them from
+:mod:`geo6d.readers.instances`; a class present in ``cls_indexes`` with fewer than ``min_points`` labelled pixels with depth is
 skipped with reason ``"too few points"``; no depth file → ``"no depth"``).
 
 Symmetric classes: the *classic* YCB-Video list used by PoseCNN and
@@ -44,7 +44,7 @@ from .instances import Instance, ObjectModel, Skip, check_diameter, check_tz, ma
 
 __all__ = ["YcbvDataset", "YCBV_CLASSES", "YCBV_SYMMETRIC_CLASSIC", "YCBV_SYMMETRIC_BOP", "read_xyz"]
 
-log = logging.getLogger("geo6d.data")
+log = logging.getLogger("geo6d.readers")
 _YCB_NAMES = dict(depth="factor_depth (-meta.mat)", depth_x10="; e.g. 1000 for YCB-V's 10000",
                   t="the translation poses[:, 3]", R="the rotation poses[:, :3]", K="intrinsic_matrix (-meta.mat)")
 
@@ -92,7 +92,7 @@ class YcbvDataset:
     root : path
         The YCB-Video folder holding ``models/``, ``image_sets/`` and the frames.
     min_points, strategy, kind, exact, dtype, with_rgb, on_bad_file, check_units
-        As in :class:`geo6d.data.BopDataset` (the per-instance unit check names
+        As in :class:`geo6d.readers.BopDataset` (the per-instance unit check names
         ``factor_depth``, ``poses`` and ``intrinsic_matrix`` of the -meta.mat file).
     symmetric : "classic" or "bop"
         Which list decides ``Instance.symmetric`` (see the module notes).

@@ -1,4 +1,4 @@
-"""A synthetic RGB-D pose benchmark rendered with :mod:`geo6d.data.render`.
+"""A synthetic RGB-D pose benchmark rendered with :mod:`geo6d.sim.render`.
 
 Each sample is one object crop of a scene with the target object and (most of
 the time) an occluder in front of it, rendered with depth noise and missing
@@ -15,7 +15,7 @@ Splits (all from one :class:`SyntheticConfig`, one seed):
 The paper's second stress, "10 % of the training data", is a training option
 (``train_fraction`` of :class:`geo6d.nn.train.TrainConfig`) on the same data.
 
-Objects are the procedural ones by default (:data:`geo6d.data.objects.PROCEDURAL_OBJECTS`:
+Objects are the procedural ones by default (:data:`geo6d.sim.objects.PROCEDURAL_OBJECTS`:
 three asymmetric, ``box`` and ``cylinder`` symmetric); with ``models_dir`` the
 real BOP models of that folder (e.g. LM-O's, millimetres, with
 ``models_info.json`` and its ``symmetries_discrete``) are used instead.
@@ -332,7 +332,7 @@ def load(path: str | os.PathLike) -> dict[str, PoseData]:
     except FileNotFoundError:
         raise
     except (zipfile.BadZipFile, KeyError, ValueError, EOFError, OSError) as exc:
-        raise ValueError(f"expected an .npz written by geo6d.data.synthetic.save, got {path}, which is damaged "
+        raise ValueError(f"expected an .npz written by geo6d.sim.synthetic.save, got {path}, which is damaged "
                          f"or another file ({type(exc).__name__}: {exc})") from exc
 
 
@@ -362,7 +362,7 @@ def load_or_generate(cfg: SyntheticConfig | None = None, cache_dir: str | os.Pat
 
 
 #: The benchmarks by name: the point-subset one of this module and the image-grid,
-#: LM-O-like one of :mod:`geo6d.data.lmo_like` (the dense host needs grids).
+#: LM-O-like one of :mod:`geo6d.sim.lmo_like` (the dense host needs grids).
 BENCHMARKS = ("points", "lmo_like")
 
 

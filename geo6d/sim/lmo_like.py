@@ -5,7 +5,7 @@ the target, resampled (nearest neighbour) to an ``S × S`` grid of camera-frame
 points ``xyz``, the target's visible ``mask`` and the (unmasked) colour
 ``rgb``, together with the ground-truth pose and everything needed to map a
 grid pixel back to the full image (``K``, ``crop``).  Crops are rendered with
-the CPU ray-caster :mod:`geo6d.data.render` at full LineMOD resolution
+the CPU ray-caster :mod:`geo6d.sim.render` at full LineMOD resolution
 (640 × 480, :data:`geo6d.camera.LINEMOD_K`) and cut out
 by :func:`crop_to_grid` — the one crop rule, used for rendered and real frames.
 
@@ -499,7 +499,7 @@ def pose_stats(R, t) -> dict[str, np.ndarray]:
 @functools.lru_cache(maxsize=4)
 def _bop_meshes(models_dir: str) -> dict:
     """All meshes of a BOP models folder by id (metres); cached: the PLYs take seconds."""
-    from .bop import read_json
+    from ..readers.bop import read_json
     from .objects import load_bop_models
 
     ids = sorted(int(k) for k in read_json(Path(models_dir) / "models_info.json"))
@@ -526,7 +526,7 @@ def _objects(cfg: LmoLikeConfig):
 def _camera(cfg: LmoLikeConfig) -> tuple[np.ndarray, int, int]:
     if cfg.lmo_root is None:
         return (LINEMOD_K.copy(), *LINEMOD_IMAGE_SIZE)
-    from .bop import read_json
+    from ..readers.bop import read_json
 
     cam = read_json(Path(cfg.lmo_root) / "camera.json")
     K = np.array([[cam["fx"], 0.0, cam["cx"]], [0.0, cam["fy"], cam["cy"]], [0.0, 0.0, 1.0]], dtype=np.float64)
@@ -661,7 +661,7 @@ def _render_split(cfg, split, n, meshes, K, W, H, rng, bar=None, stats=None):
 
 def _scene_frames(root: Path):
     """Image ids (sorted) and the JSON of LM-O scene 2."""
-    from .bop import read_json
+    from ..readers.bop import read_json
 
     scene = root / _SCENE
     gt = read_json(scene / "scene_gt.json")
@@ -695,7 +695,7 @@ def _image_path(folder: Path, image_id: int) -> Path:
 
 
 def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
-    from .images import read_rgb
+    from ..readers.images import read_rgb
 
     root = Path(cfg.lmo_root)
     scene, images, _, _ = _scene_frames(root)
@@ -725,8 +725,8 @@ def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
 
 
 def _read_real(cfg, ids, stats=None):
-    from .bop import read_json
-    from .images import read_depth, read_mask, read_rgb
+    from ..readers.bop import read_json
+    from ..readers.images import read_depth, read_mask, read_rgb
 
     root = Path(cfg.lmo_root)
     scene, images, gt, cam = _scene_frames(root)

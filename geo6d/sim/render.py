@@ -5,7 +5,7 @@ Stable API (used by the synthetic benchmark and by ``verification``):
 ``render(meshes, poses, K, width, height, *, depth_noise=0.0, missing_fraction=0.0,
 min_incidence=0.0, amodal=False, rng=None) -> RenderResult``
 
-* ``meshes``: a sequence of :class:`geo6d.data.objects.Mesh` (metres).
+* ``meshes``: a sequence of :class:`geo6d.sim.objects.Mesh` (metres).
 * ``poses``: one ``(R, t)`` per mesh, object → camera: ``x_cam = R a + t``
   (metres).
 * ``K``: (3, 3) pinhole matrix (or anything with a ``.matrix``), image
@@ -58,7 +58,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from geo6d.data.objects import Mesh
+from geo6d.sim.objects import Mesh
 
 __all__ = ["render", "RenderResult", "crop_intrinsics"]
 
@@ -235,7 +235,7 @@ def render(
     """
     meshes = list(meshes) if not isinstance(meshes, Mesh) else [meshes]
     if not meshes or not all(isinstance(m, Mesh) for m in meshes):
-        raise TypeError("expected 'meshes' as a non-empty sequence of geo6d.data.objects.Mesh")
+        raise TypeError("expected 'meshes' as a non-empty sequence of geo6d.sim.objects.Mesh")
     if isinstance(poses, tuple) and len(poses) == 2 and np.shape(poses[0]) == (3, 3) and len(meshes) == 1:
         poses = [poses]
     poses = _check_poses(list(poses), len(meshes), rotation_tol)

@@ -59,8 +59,8 @@ def write_npz_atomic(path: str, arrays: dict) -> None:
 
 
 def _collect(args):
-    from .bop import BopDataset
-    from .ycbv import YcbvDataset
+    from ..readers.bop import BopDataset
+    from ..readers.ycbv import YcbvDataset
 
     common = dict(min_points=args.min_points, strategy=args.strategy, kind=args.kind, exact=args.exact,
                   dtype=np.float32 if args.float32 else np.float64)
@@ -82,7 +82,7 @@ def _collect(args):
 
 def run_features(args) -> int:
     """Entry point of ``geo6d features``; returns the exit code (0 ok, 2 bad input or data)."""
-    from .images import DataFileError
+    from ..readers.images import DataFileError
 
     from geo6d._io import check_output_file
 
@@ -130,7 +130,7 @@ def run_features(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:  # for ``python -m geo6d.data.cli`` while geo6d.cli is not there
+def main(argv=None) -> int:  # for ``python -m geo6d.app.data_cli`` while geo6d.cli is not there
     parser = argparse.ArgumentParser(prog="geo6d")
     register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)

@@ -1,7 +1,7 @@
 """``geo6d eval CKPT --bop-root DIR`` / ``--ycbv-root DIR``: a trained checkpoint on real frames.
 
 Each annotated instance of the chosen frames is read by
-:class:`geo6d.data.BopDataset` / :class:`geo6d.data.YcbvDataset` (metres,
+:class:`geo6d.readers.BopDataset` / :class:`geo6d.readers.YcbvDataset` (metres,
 re-orthonormalised ground truth) and turned into the network input **exactly
 as the checkpoint's training crops were built** (:func:`crop_rule` reads the rule from the
 saved config, for every benchmark: synthetic points, LM-O-like grids, real BOP / YCB-V
@@ -10,7 +10,7 @@ frames), by :func:`geo6d.nn.data.instance_input`:
 * global host — points: the back-projected mask pixels with valid depth, subsampled without
   replacement to the training ``n_points`` (all of them when fewer), padded
   with ``(1, 1, 1)`` and ``mask = False`` (:func:`build_crop`); dense host — the
-  ``grid_side²`` resized crop around the visible mask's box (:func:`geo6d.data.lmo_like.crop_to_grid`);
+  ``grid_side²`` resized crop around the visible mask's box (:func:`geo6d.sim.lmo_like.crop_to_grid`);
 * rgb: the colour of each kept point in [0, 1] (read only when the model uses it);
 * roi: ``(u_min, v_min, u_max, v_max)`` of the visible mask, max inclusive, in
   the pixels of the frame's ``K`` (training: the visible mask's box in the
@@ -43,10 +43,10 @@ protocols count a missing estimate.
 
 Outputs beside the JSON report (BOP only): ``--bop-csv OUT.csv`` writes the
 estimates as a BOP19 results file (:func:`results_rows`,
-:func:`geo6d.data.bop.write_results`; the network gives no confidence, so
+:func:`geo6d.readers.bop.write_results`; the network gives no confidence, so
 score = 1, and no per-image time, so time = -1; a non-finite pose is left out,
 which BOP counts as a missed target), and ``--viz N`` draws the N instances
-with the largest ADD(S) / diameter (:func:`draw_worst`, :mod:`geo6d.data.show`).
+with the largest ADD(S) / diameter (:func:`draw_worst`, :mod:`geo6d.app.show`).
 """
 from __future__ import annotations
 
@@ -61,10 +61,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..data.show import LINEMOD_NAMES  # noqa: F401  (re-exported: LineMOD object names by id)
+from .show import LINEMOD_NAMES  # noqa: F401  (re-exported: LineMOD object names by id)
 from .._progress import progress_bar
-from ..data.synthetic import build_crop
-from .data import instance_input
+from ..sim.synthetic import build_crop
+from ..nn.data import instance_input
 
 __all__ = ["build_crop", "checkpoint_objects", "training_crops", "crop_rule", "CropRule", "evaluate_frames",
            "main_from_args",
@@ -77,9 +77,9 @@ _DIAMETER_TOL = 0.05
 
 # ----------------------------------------------------------------------------- crops
 def training_crops(cfg):
-    """The :class:`geo6d.data.synthetic.SyntheticConfig` the checkpoint's training crops were built with
+    """The :class:`geo6d.sim.synthetic.SyntheticConfig` the checkpoint's training crops were built with
     (point benchmark only; :func:`crop_rule` covers every benchmark)."""
-    from geo6d.data import synthetic
+    from geo6d.sim import synthetic
 
     if cfg.data_path is not None and os.path.isfile(cfg.data_path):
         with np.load(cfg.data_path, allow_pickle=False) as z:
@@ -111,7 +111,7 @@ class CropRule:
 
 def crop_rule(cfg) -> CropRule:
     """The :class:`CropRule` of a checkpoint's :class:`~geo6d.nn.train.TrainConfig`, any benchmark."""
-    from .data import REAL_BENCHMARKS, RealDataConfig
+    from ..nn.data import REAL_BENCHMARKS, RealDataConfig
 
     host = cfg.model_config.host
     ids = lambda v: None if v is None else tuple(int(i) for i in v)  # noqa: E731
@@ -121,7 +121,7 @@ def crop_rule(cfg) -> CropRule:
         return CropRule(host, d.n_points, d.grid_side, d.margin, d.min_points, models, ids(d.obj_ids),
                         d.root if d.kind == "ycbv" else None)
     if cfg.benchmark == "lmo_like" and cfg.data_path is None:
-        from geo6d.data.lmo_like import LmoLikeConfig
+        from geo6d.sim.lmo_like import LmoLikeConfig
 
         d = LmoLikeConfig.from_dict(cfg.data)
         models = None if d.lmo_root is None else os.path.join(d.lmo_root, "models")
@@ -141,7 +141,7 @@ def checkpoint_objects(cfg) -> dict[int, float | None] | None:
     """
     rule = crop_rule(cfg)
     if rule.ycbv_root is not None:
-        from geo6d.data import YcbvDataset
+        from geo6d.readers import YcbvDataset
 
         ds = YcbvDataset(rule.ycbv_root) if os.path.isdir(rule.ycbv_root) else None
         all_ids = range(1, len(ds.classes) + 1) if ds is not None else ()
@@ -226,8 +226,8 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
     ``summary`` (counts, per-object scores), ``table`` (the printed text).
     """
     from geo6d import metrics
-    from geo6d.data import BopDataset
-    from geo6d.data.symmetry import is_symmetric
+    from geo6d.readers import BopDataset
+    from geo6d.readers.symmetry import is_symmetric
 
     if direction not in metrics.DIRECTIONS:
         raise ValueError(f"expected 'direction' in {metrics.DIRECTIONS}, got {direction!r}")
@@ -416,14 +416,14 @@ def _count(xs) -> dict:
 
 # ----------------------------------------------------------------------------- outputs
 def results_rows(report: dict) -> list:
-    """The report's finite estimates as :class:`geo6d.data.bop.Result` rows.
+    """The report's finite estimates as :class:`geo6d.readers.bop.Result` rows.
 
     ``score``: the model's confidence (the dense host's best valid per-pixel score; 1 for the
     global host, which has none); ``time``: the image's wall seconds in :func:`evaluate_frames`
     (reading and cropping it plus its instances' share of the batched forwards; -1 when unknown).
     The rows keep the instances' order; ``t`` stays in metres (the CSV writer prints mm).
     """
-    from geo6d.data.bop import Result
+    from geo6d.readers.bop import Result
 
     return [Result(int(r["scene_id"]), int(r["im_id"]), int(r["obj_id"]), float(r.get("score", 1.0)),
                    np.asarray(r["R_pred"]), np.asarray(r["t_pred"]), float(r.get("image_seconds", -1.0)))
@@ -450,18 +450,18 @@ def draw_worst(dataset, report: dict, n: int, report_path: str | os.PathLike) ->
     """PNGs of the ``n`` instances with the largest ADD(S) / diameter (failed poses first).
 
     Each picture is the instance's frame with its GT outline and the estimate's
-    (:func:`geo6d.data.show.draw_frame`), written next to the report as
+    (:func:`geo6d.app.show.draw_frame`), written next to the report as
     ``<report stem>_worstKK_SSSSSS_IIIIII_gGG.png``.
 
     Parameters
     ----------
-    dataset : the :class:`geo6d.data.BopDataset` the report was made on
+    dataset : the :class:`geo6d.readers.BopDataset` the report was made on
     report : :func:`evaluate_frames`'s dict
     n : int ≥ 0
     report_path : the report JSON's path (names and places the pictures)
     """
-    from geo6d.data.bop import Result
-    from geo6d.data.show import draw_frame, object_names
+    from geo6d.readers.bop import Result
+    from geo6d.app.show import draw_frame, object_names
 
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
         raise ValueError(f"expected --viz N an integer ≥ 0, got {n!r}")
@@ -484,12 +484,12 @@ def draw_worst(dataset, report: dict, n: int, report_path: str | os.PathLike) ->
 
 # ----------------------------------------------------------------------------- CLI
 def main_from_args(args) -> int:
-    """``geo6d eval CKPT --bop-root …`` / ``--ycbv-root …`` (flags in :mod:`geo6d.nn.cli`)."""
-    from geo6d.data import BopDataset, YcbvDataset
-    from geo6d.data.images import DataFileError
+    """``geo6d eval CKPT --bop-root …`` / ``--ycbv-root …`` (flags in :mod:`geo6d.app.train_cli`)."""
+    from geo6d.readers import BopDataset, YcbvDataset
+    from geo6d.readers.images import DataFileError
 
     from .._io import atomic_write_text
-    from .train import model_from_checkpoint
+    from ..nn.train import model_from_checkpoint
 
     bop_csv, viz = getattr(args, "bop_csv", None), getattr(args, "viz", 0) or 0
     if (bop_csv or viz) and not args.bop_root:
@@ -539,7 +539,7 @@ def main_from_args(args) -> int:
         print(rep["table"])
     out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_real_{kind}.json")
     if bop_csv:
-        from geo6d.data.bop import write_results
+        from geo6d.readers.bop import write_results
 
         rows = results_rows(rep)
         write_results(bop_csv, rows)

@@ -4,7 +4,7 @@ Example::
 
     geo6d score results.csv --bop-root lmo --out report.json
 
-The definitions and the estimate selection are those of :mod:`geo6d.data.scoring`.
+The definitions and the estimate selection are those of :mod:`geo6d.app.scoring`.
 Defaults follow the BOP evaluation: the targets of ``ROOT/test_targets_bop19.json`` when
 the file exists (else every GT instance with ``visib_fract ≥ 0.1``) and the models of
 ``ROOT/models_eval`` when the folder exists (else ``ROOT/models``).  The report JSON is
@@ -75,9 +75,9 @@ def run_score(args) -> int:
     """Entry point of ``geo6d score``; bad input raises (the main CLI prints one ``error:`` line, exit 2)."""
     from geo6d._io import atomic_write_text
 
-    from .bop import BopDataset
-    from .bop_results import read_results
-    from .images import DataFileError
+    from ..readers.bop import BopDataset
+    from ..readers.bop_results import read_results
+    from ..readers.images import DataFileError
     from .scoring import score_results
 
     root = args.bop_root

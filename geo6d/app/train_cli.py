@@ -1,9 +1,9 @@
 """``geo6d train``, ``geo6d eval`` and ``geo6d study``.
 
 Registered into the main CLI by :func:`register`; also runnable on its own
-(``python -m geo6d.nn.cli train ...``), which is how ``torchrun`` starts it::
+(``python -m geo6d.app.train_cli train ...``), which is how ``torchrun`` starts it::
 
-    python -m torch.distributed.run --standalone --nproc_per_node 2 -m geo6d.nn.cli train --out runs/ddp
+    python -m torch.distributed.run --standalone --nproc_per_node 2 -m geo6d.app.train_cli train --out runs/ddp
 
 Configuration precedence: defaults < ``--config`` JSON (a
 :class:`~geo6d.nn.train.TrainConfig` dict) < ``--row`` (an ablation row) < flags.
@@ -58,7 +58,7 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
 
 def _add_data_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("data (synthetic benchmark, rendered once and cached)")
-    g.add_argument("--data", dest="data_path", help="an .npz written by geo6d.data.synthetic.save")
+    g.add_argument("--data", dest="data_path", help="an .npz written by geo6d.sim.synthetic.save")
     g.add_argument("--benchmark", choices=("points", "lmo_like"),
                    help="the point-subset benchmark or the LM-O-like image-grid one (dense host)")
     g.add_argument("--cache-dir", help="render cache folder (default $GEO6D_CACHE or ~/.cache/geo6d)")
@@ -120,8 +120,8 @@ def _real_data(args, base: dict) -> tuple[str, dict] | None:
 
 def config_from_args(args):
     """The :class:`TrainConfig` the flags describe (see the precedence in the module docstring)."""
-    from .regressor import ABLATIONS
-    from .train import TrainConfig
+    from ..nn.regressor import ABLATIONS
+    from ..nn.train import TrainConfig
 
     base = json.loads(Path(args.config).read_text()) if getattr(args, "config", None) else {}
     model = dict(base.get("model", {}))
@@ -158,10 +158,14 @@ def config_from_args(args):
 
 
 def _cmd_train(args) -> int:
-    from .train import train
+    from ..nn.train import train
 
     cfg = config_from_args(args)
     res = train(cfg, resume=args.resume, stop_after=args.stop_after, save_rank_weights=args.save_rank_weights)
+    if res["rank"] == 0 and cfg.plots:
+        from .plots import draw_run
+
+        draw_run(res)
     if res["rank"] == 0 and res["eval"]:
         for s, r in res["eval"].items():
             if isinstance(r, dict):
@@ -180,11 +184,11 @@ def _cmd_eval(args) -> int:
 
     from geo6d import metrics
 
-    from .batches import make_source
+    from ..nn.batches import make_source
     from .._io import atomic_write_text
-    from .ddp import check_device
-    from .train import (accuracy_curve, evaluate, load_data,
-                        model_from_checkpoint, plot_accuracy_curves)
+    from ..nn.ddp import check_device
+    from ..nn.train import accuracy_curve, evaluate, load_data, model_from_checkpoint
+    from .plots import plot_accuracy_curves
 
     check_device(args.device)
     if getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None):
@@ -225,7 +229,7 @@ def _cmd_study(args) -> int:
     from .study import StudyConfig, find_lmo_root, render_readme, run_study
 
     if args.device is not None:
-        from .ddp import check_device
+        from ..nn.ddp import check_device
 
         check_device(args.device)
     if args.render_readme:
@@ -314,7 +318,7 @@ def register(subparsers) -> None:
     e.add_argument("--data", dest="data_path")
     e.add_argument("--cache-dir")
     r = e.add_argument_group(
-        "real frames (geo6d.nn.evaluate_real): inputs built as the training crops; the paper's table")
+        "real frames (geo6d.app.evaluate_real): inputs built as the training crops; the paper's table")
     src = r.add_mutually_exclusive_group()
     src.add_argument("--bop-root", help="a BOP dataset folder (e.g. LM-O): per-object ADD(S)-0.1d + Average")
     src.add_argument("--ycbv-root", help="a YCB-Video folder (native format): ADD-S / ADD(S) AUC table")
@@ -347,7 +351,7 @@ def register(subparsers) -> None:
     s.add_argument("--quick", action="store_true", help="the Table 5 ladder, 3 seeds, 10 %% data (≤ 15 min, 2 CPUs)")
     s.add_argument("--curve", type=int, nargs="*", metavar="STEPS",
                    help="learning curves instead: the key rows evaluated after each of these step budgets "
-                        "(default 200 400 1000 2000 4000; geo6d.nn.curves), resumable")
+                        "(default 200 400 1000 2000 4000; geo6d.app.curves), resumable")
     s.add_argument("--out", help="output folder (default runs/study or runs/study-quick)")
     s.add_argument("--seeds", type=int, nargs="+")
     s.add_argument("--rows", nargs="+", help="ablation row names (geo6d.nn.regressor.ABLATIONS)")
