@@ -232,10 +232,10 @@ def test_identity_holds_for_the_allocentric_geo_target():
 def test_ray_rotation_twins_agree():
     """The benchmark's numpy ray rotation (which places the objects) and the model's torch one
     (which builds the allocentric frame) are the same function."""
-    from geo6d.sim.lmo_like import _ray_rotation
+    from geo6d.sim.poses import ray_rotation as ray_rotation_numpy
 
     t = np.random.default_rng(11).normal(size=(20, 3)) * [0.4, 0.4, 0.1] + [0, 0, 1.0]
-    assert np.allclose(_ray_rotation(t), ray_rotation(torch.as_tensor(t)).numpy(), atol=1e-14)
+    assert np.allclose(ray_rotation_numpy(t), ray_rotation(torch.as_tensor(t)).numpy(), atol=1e-14)
 
 
 def test_split_features_and_channels_last_compute_the_same_function():

@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from geo6d import orthonormalize
 from geo6d.sim import lmo_like as L
+from geo6d.sim.grid import FIELDS, TABLE
 
 LMO = Path(os.environ.get("GEO6D_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")) / "lmo"
 SCENE = LMO / "test" / "000002"
@@ -279,7 +280,7 @@ def test_determinism_subset_save_load(proc, tmp_path):
     cfg, splits = proc
     again = L.generate(cfg)
     for name in splits:
-        for k in L._FIELDS:
+        for k in FIELDS:
             np.testing.assert_array_equal(getattr(splits[name], k), getattr(again[name], k), err_msg=f"{name}.{k}")
     folder = L.save(splits, tmp_path / "grids", cfg)
     assert (folder / "config.json").is_file() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
@@ -287,7 +288,7 @@ def test_determinism_subset_save_load(proc, tmp_path):
     assert tuple(back) == tuple(splits)
     for name in splits:
         assert isinstance(back[name].xyz, np.memmap) and not back[name].xyz.flags.writeable
-        for k in L._FIELDS + L._TABLE:
+        for k in FIELDS + TABLE:
             np.testing.assert_array_equal(getattr(back[name], k), getattr(splits[name], k), err_msg=f"{name}.{k}")
     sub = back["train"].subset([3, 0])
     assert len(sub) == 2 and type(sub.xyz) is np.ndarray and sub.xyz.flags.writeable
@@ -322,7 +323,7 @@ def test_load_or_generate_repairs_damaged_cache(tmp_path):
             L.load(folder)
         with pytest.warns(RuntimeWarning, match="damaged render cache"):
             again = L.load_or_generate(cfg, cache_dir=tmp_path)
-        for k in L._FIELDS:
+        for k in FIELDS:
             np.testing.assert_array_equal(getattr(again["train"], k), getattr(first["train"], k))
         L.load(folder)  # repaired on disk too
 
@@ -407,7 +408,7 @@ def test_lmo_amodal_render_matches_derived_masks():
     from geo6d.readers.images import read_mask
     from geo6d.sim.render import render
 
-    insts, K = L._lmo_scene(LMO, 3)
+    insts, K = L._lmo_scene(L._lmo_dataset(L.LmoLikeConfig(lmo_root=str(LMO))), 3)
     res = render([m for _, m, _, _ in insts], [(R, t) for _, _, R, t in insts], K, 640, 480, amodal=True)
     for g in range(len(insts)):
         ref = read_mask(SCENE / "mask_derived" / f"000003_{g:06d}.png", (480, 640))
@@ -442,3 +443,47 @@ def test_lmo_real_split(lmo):
         dists.append(_surface_distance(by_id[int(d.obj_ids[d.obj[i]])], (p - d.t[i]) @ d.R[i]))
     # real depth against the GT model surface: a few mm (see shared/data/README.md)
     assert np.median(np.concatenate(dists)) < 0.006
+
+
+def _lmo_copy(tmp_path, edit_gt=None):
+    """A BOP LM-O folder beside the shared one: its JSON copied (and edited), models and images linked."""
+    root = tmp_path / "lmo"
+    scene = root / "test" / "000002"
+    scene.mkdir(parents=True)
+    os.symlink(LMO / "models", root / "models")
+    (root / "camera.json").write_text((LMO / "camera.json").read_text())
+    for entry in SCENE.iterdir():
+        if entry.is_dir():
+            os.symlink(entry, scene / entry.name)
+        else:
+            (scene / entry.name).write_text(entry.read_text())
+    if edit_gt is not None:
+        gt = json.loads((scene / "scene_gt.json").read_text())
+        edit_gt(gt)
+        (scene / "scene_gt.json").write_text(json.dumps(gt))
+    return root
+
+
+def test_real_split_reads_lmo_through_the_bop_reader(tmp_path):
+    """Issue 21: the LM-O frames come through BopDataset, with its unit checks and skip reasons: a
+    cam_t × 10 slip in the one frame with depth raises its UnitSlipError naming the slip (the
+    benchmark's former private reader cropped such a frame silently), and the intact copy gives the
+    shared folder's crops bit for bit."""
+    _need_lmo()
+    from geo6d.readers import UnitSlipError
+
+    cfg = L.LmoLikeConfig(lmo_root=str(_lmo_copy(tmp_path / "ok")))
+    _, ids, _ = L._objects(cfg)
+    stats: dict = {}
+    same = L._read_real(cfg, ids, stats)
+    want = L._read_real(L.LmoLikeConfig(lmo_root=str(LMO)), ids)
+    assert stats["real"]["accepted"] == len(same["obj"]) == 8
+    for k in FIELDS:
+        np.testing.assert_array_equal(same[k], want[k])
+
+    def slip(gt):
+        gt["3"][0]["cam_t_m2c"] = [10 * v for v in gt["3"][0]["cam_t_m2c"]]
+
+    bad = L.LmoLikeConfig(lmo_root=str(_lmo_copy(tmp_path / "slip", slip)))
+    with pytest.raises(UnitSlipError, match=r"cam_t"):
+        L._read_real(bad, ids)

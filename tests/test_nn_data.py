@@ -127,7 +127,7 @@ def test_global_item_is_a_seeded_subset_of_the_reader_sample(bop):
 
 def test_dense_item_equals_the_crop_of_the_full_frame(bop):
     from geo6d.readers.images import read_depth, read_mask, read_rgb
-    from geo6d.sim.lmo_like import crop_to_grid
+    from geo6d.sim.grid import crop_to_grid
 
     ds = PoseDataset(bop, "dense", grid_side=24)
     depth = read_depth(SCENE / "depth" / "000003.png", 1e-3, "depth_scale")

@@ -162,7 +162,7 @@ def instance_input(inst, host: str, rng, *, n_points: int = 256, grid_side: int 
     ``roi`` (4,) float64 ``(u_min, v_min, u_max, v_max)`` end-inclusive box of the visible mask
     (pixels of ``inst.K``); N = ``n_points`` (global) or ``grid_side²`` (dense).
     """
-    from geo6d.sim.lmo_like import crop_to_grid
+    from geo6d.sim.grid import crop_to_grid
     from geo6d.sim.synthetic import build_crop
 
     _check_host(host)

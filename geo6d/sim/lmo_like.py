@@ -75,7 +75,6 @@ atomically.  This module needs no torch.
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import math
 import os
@@ -83,416 +82,27 @@ import shutil
 import time
 import uuid
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
+
 import numpy as np
 
-from .._config import DictConfig
 from .._progress import progress_bar
 from ..camera import LINEMOD_IMAGE_SIZE, LINEMOD_K
+from .grid import FIELDS, TABLE, GridData, crop_to_grid, crop_window, empty_grids
+from .lmo_config import FORMAT, SPLITS, LmoLikeConfig
+from .poses import pose_stats, ray_rotation, sample_pose
 
 __all__ = ["SPLITS", "LmoLikeConfig", "GridData", "crop_to_grid", "sample_pose", "pose_stats", "generate",
            "save", "load", "load_or_generate", "LINEMOD_K"]
 
-SPLITS = ("train", "val", "test", "gap_lateral", "gap_depth", "lmo_poses", "real")
-_POSE_SPLITS = SPLITS[:5]
+# Re-exported, the benchmark's one entry point: SPLITS, LmoLikeConfig (geo6d.sim.lmo_config), GridData,
+# crop_to_grid (geo6d.sim.grid), sample_pose, pose_stats (geo6d.sim.poses), LINEMOD_K (geo6d.camera, the
+# full-image LineMOD intrinsics, those of lmo/camera.json, with the image size LINEMOD_IMAGE_SIZE).
 
-# LINEMOD_K (re-exported): the full-image LineMOD intrinsics, those of lmo/camera.json; their owner is
-# geo6d.camera, with the image size LINEMOD_IMAGE_SIZE.
-
-_FIELDS = ("xyz", "mask", "rgb", "R", "t", "obj", "roi", "K", "crop", "visib_fract")
-_TABLE = ("model_points", "diameter", "symmetric", "names", "obj_ids")
-#: Bumped whenever the rendering changes, so that old caches are not reused.
-_FORMAT = 1
 #: Consecutive rejected draws after which a split is declared impossible to fill.
 _MAX_REJECTS = 2000
-_SCENE = "test/000002"
 #: Sideways shift of an occluder, in units of the sum of the two objects' radii.
 _OCCLUDER_SHIFT = (0.3, 0.6)
-
-
-# ----------------------------------------------------------------------------- config
-def _pair(cfg, name: str) -> tuple[float, float]:
-    v = getattr(cfg, name)
-    try:
-        lo, hi = (float(x) for x in v)
-    except (TypeError, ValueError):
-        raise ValueError(f"expected '{name}' as a pair of numbers (lo, hi), got {v!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-        raise ValueError(f"expected '{name}' as finite (lo, hi) with lo <= hi, got {v!r}")
-    setattr(cfg, name, (lo, hi))
-    return lo, hi
-
-
-def _int(cfg, name: str, least: int) -> int:
-    v = getattr(cfg, name)
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
-        raise ValueError(f"expected an integer '{name}' >= {least}, got {v!r}")
-    setattr(cfg, name, int(v))
-    return int(v)
-
-
-def _float(cfg, name: str, lo: float, hi: float, hi_open: bool = False) -> float:
-    v = getattr(cfg, name)
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-        raise ValueError(f"expected a number '{name}', got {v!r}")
-    f = float(v)
-    if not (math.isfinite(f) and lo <= f and (f < hi if hi_open else f <= hi)):
-        raise ValueError(f"expected '{name}' in [{lo}, {hi}{')' if hi_open else ']'}, got {v!r}")
-    setattr(cfg, name, f)  # floats, so that the key does not depend on 1 vs 1.0
-    return f
-
-
-@dataclass
-class LmoLikeConfig(DictConfig):
-    """What to render (see the module docstring for the pose model).
-
-    Attributes
-    ----------
-    lmo_root : BOP LM-O folder (``models/``, ``camera.json``, ``test/000002``); None → the
-        procedural ``objects`` and no ``lmo_poses`` / ``real`` splits
-    object_ids : BOP ids of the object table (default all 8 LM-O objects)
-    objects : procedural object names (used without ``lmo_root``)
-    n_train, n_val, n_test, n_gap : samples per split (``n_gap`` for each gap split)
-    size : S, the grid side; margin : crop side = ``ceil(margin · max(w, h))`` of the visible box
-    n_model_points : surface points per object in the table
-    train_z : depth range (m) of train/val/test and gap_lateral
-    train_offaxis_deg : largest off-axis angle of train/val/test and gap_depth
-    gap_lateral_deg : off-axis range of gap_lateral; gap_z : depth range of gap_depth
-    elevation_deg, inplane_deg : ranges of the allocentric viewpoint (degrees)
-    occluder_prob : probability of an occluder in front of the target
-    depth_noise : Gaussian depth std (m); missing_fraction : random missing depth;
-        min_incidence : drop depth where ``|n·ω|`` is below it
-    min_visib_fract : fewest visible / full-silhouette pixels a sample keeps
-    min_pixels : fewest valid (mask and depth) grid pixels a sample keeps
-    seed : the one seed everything is drawn from
-    """
-
-    lmo_root: str | None = None
-    object_ids: tuple | None = None
-    objects: tuple = ("lblock", "wedge", "rock", "box", "cylinder")
-    n_train: int = 4000
-    n_val: int = 400
-    n_test: int = 400
-    n_gap: int = 400
-    size: int = 32
-    margin: float = 1.25
-    n_model_points: int = 512
-    train_z: tuple = (0.65, 1.15)
-    train_offaxis_deg: float = 5.0
-    gap_lateral_deg: tuple = (12.0, 30.0)
-    gap_z: tuple = (1.3, 1.6)
-    elevation_deg: tuple = (10.0, 88.0)
-    inplane_deg: tuple = (-60.0, 60.0)
-    occluder_prob: float = 0.5
-    depth_noise: float = 0.002
-    missing_fraction: float = 0.05
-    min_incidence: float = 0.1
-    min_visib_fract: float = 0.1
-    min_pixels: int = 24
-    seed: int = 0
-
-    def __post_init__(self):
-        if self.lmo_root is not None:
-            if not isinstance(self.lmo_root, (str, os.PathLike)):
-                raise ValueError(f"expected 'lmo_root' as a folder path or None, got {self.lmo_root!r}")
-            self.lmo_root = os.fspath(self.lmo_root)
-        if self.object_ids is not None:
-            ids = self.object_ids if isinstance(self.object_ids, (tuple, list)) else (self.object_ids,)
-            if (not ids or any(isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 1 for i in ids)
-                    or len(set(int(i) for i in ids)) != len(ids)):
-                raise ValueError(f"expected 'object_ids' as distinct positive BOP ids or None, got {self.object_ids!r}")
-            self.object_ids = tuple(int(i) for i in ids)
-        from .objects import PROCEDURAL_OBJECTS
-
-        objs = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
-        if not objs or any(o not in PROCEDURAL_OBJECTS for o in objs) or len(set(objs)) != len(objs):
-            raise ValueError(f"expected 'objects' as distinct names from {PROCEDURAL_OBJECTS}, got {self.objects!r}")
-        self.objects = objs
-        for name in ("n_train", "n_val", "n_test", "n_gap", "seed"):
-            _int(self, name, 0)
-        _int(self, "size", 4)
-        _int(self, "n_model_points", 1)
-        _int(self, "min_pixels", 1)
-        if self.min_pixels > self.size**2:
-            raise ValueError(f"expected 'min_pixels' <= size² = {self.size**2}, got {self.min_pixels}")
-        _float(self, "margin", 1.0, 10.0)
-        z0, z1 = _pair(self, "train_z")
-        g0, g1 = _pair(self, "gap_z")
-        if not (0 < z0 < z1 and 0 < g0 < g1):
-            raise ValueError(f"expected positive, non-empty depth ranges, got train_z {self.train_z}, "
-                             f"gap_z {self.gap_z}")
-        if not (g0 > z1 or g1 < z0):
-            raise ValueError(f"expected 'gap_z' disjoint from 'train_z' {self.train_z}, got {self.gap_z}")
-        off = _float(self, "train_offaxis_deg", 0.0, 90.0, hi_open=True)
-        a0, a1 = _pair(self, "gap_lateral_deg")
-        if not (off < a0 < a1 < 90.0):
-            raise ValueError(f"expected 'gap_lateral_deg' within ({off}, 90) (beyond train_offaxis_deg), "
-                             f"got {self.gap_lateral_deg}")
-        e0, e1 = _pair(self, "elevation_deg")
-        if not (-90.0 < e0 and e1 < 90.0):
-            raise ValueError(f"expected 'elevation_deg' within (-90, 90), got {self.elevation_deg}")
-        i0, i1 = _pair(self, "inplane_deg")
-        if not (-180.0 <= i0 and i1 <= 180.0):
-            raise ValueError(f"expected 'inplane_deg' within [-180, 180], got {self.inplane_deg}")
-        _float(self, "occluder_prob", 0.0, 1.0)
-        _float(self, "depth_noise", 0.0, 1.0)
-        _float(self, "missing_fraction", 0.0, 1.0, hi_open=True)
-        _float(self, "min_incidence", 0.0, 1.0, hi_open=True)
-        _float(self, "min_visib_fract", 0.0, 1.0)
-
-    def key(self) -> str:
-        """A short hash of every field (and of the data format version)."""
-        blob = json.dumps({"format": _FORMAT, **self.to_dict()}, sort_keys=True, default=list).encode()
-        return hashlib.sha256(blob).hexdigest()[:16]
-
-
-# ----------------------------------------------------------------------------- data
-@dataclass
-class GridData:
-    """One split of grid crops plus the object table (numpy; arrays may be read-only memmaps).
-
-    Per sample (n samples, S = grid side): ``xyz`` (n,S,S,3) float32 camera-frame points (m),
-    0 where there is no depth or outside the image; ``mask`` (n,S,S) bool visible silhouette
-    of the target; ``rgb`` (n,S,S,3) uint8 full crop colour; ``R`` (n,3,3), ``t`` (n,3) float64
-    ground truth (``x_cam = R a + t``); ``obj`` (n,) int64 index into the table; ``roi`` (n,4)
-    end-inclusive visible box ``(u_min, v_min, u_max, v_max)`` in full-image pixels; ``K``
-    (n,3,3) full-image intrinsics; ``crop`` (n,4) ``(x0, y0, side, scale)``: grid pixel
-    ``(i, j)`` samples full-image pixel ``(x0 + ⌊(j+½)·side/S⌋, y0 + ⌊(i+½)·side/S⌋)``,
-    ``scale = S/side``; ``visib_fract`` (n,).  Table (O objects): ``model_points`` (O,M,3) m,
-    ``diameter`` (O,) m, ``symmetric`` (O,) bool, ``names`` (O,) str, ``obj_ids`` (O,) int
-    (BOP id, −1 for procedural objects).
-    """
-
-    xyz: np.ndarray
-    mask: np.ndarray
-    rgb: np.ndarray
-    R: np.ndarray
-    t: np.ndarray
-    obj: np.ndarray
-    roi: np.ndarray
-    K: np.ndarray
-    crop: np.ndarray
-    visib_fract: np.ndarray
-    model_points: np.ndarray
-    diameter: np.ndarray
-    symmetric: np.ndarray
-    names: np.ndarray
-    obj_ids: np.ndarray
-
-    def __post_init__(self):
-        n = len(self.xyz)
-        bad = [k for k in _FIELDS if len(getattr(self, k)) != n]
-        if bad:
-            raise ValueError(f"expected {n} samples in every per-sample array, got other lengths for {bad}")
-
-    def __len__(self) -> int:
-        return int(self.xyz.shape[0])
-
-    @property
-    def valid(self) -> np.ndarray:
-        """(n,S,S) bool: target pixels with a depth measurement (``mask & (z > 0)``)."""
-        return np.asarray(self.mask) & (np.asarray(self.xyz[..., 2]) > 0)
-
-    def subset(self, index) -> "GridData":
-        """An in-memory copy of the samples ``index`` (any numpy index), same object table."""
-        index = np.asarray(index)
-        per = {k: np.array(getattr(self, k)[index]) for k in _FIELDS}
-        return GridData(**per, **{k: getattr(self, k) for k in _TABLE})
-
-
-def _empty(n: int, S: int) -> dict[str, np.ndarray]:
-    return {
-        "xyz": np.zeros((n, S, S, 3), np.float32), "mask": np.zeros((n, S, S), bool),
-        "rgb": np.zeros((n, S, S, 3), np.uint8), "R": np.zeros((n, 3, 3)), "t": np.zeros((n, 3)),
-        "obj": np.zeros(n, np.int64), "roi": np.zeros((n, 4)), "K": np.zeros((n, 3, 3)),
-        "crop": np.zeros((n, 4)), "visib_fract": np.zeros(n),
-    }
-
-
-# ----------------------------------------------------------------------------- crop rule
-def _window(roi, margin: float) -> tuple[int, int, int]:
-    """``(x0, y0, side)`` of the square crop window of an end-inclusive box."""
-    u0, v0, u1, v1 = roi
-    side = max(1, math.ceil(margin * max(u1 - u0 + 1, v1 - v0 + 1) - 1e-9))  # 1e-9: 1.1·10 is not 11
-    # the integer window whose centre is nearest the box centre (ties to the top-left)
-    x0 = math.floor((u0 + u1 + 1 - side) / 2)
-    y0 = math.floor((v0 + v1 + 1 - side) / 2)
-    return x0, y0, side
-
-
-def _grid_index(x0: int, side: int, size: int) -> np.ndarray:
-    # exact integer form of x0 + floor((j + 0.5) * side / S)
-    return x0 + ((2 * np.arange(size) + 1) * side) // (2 * size)
-
-
-def crop_to_grid(depth_m, rgb, mask, K, roi, size: int, margin: float = 1.25) -> dict:
-    """Cut the square crop around ``roi`` and resample it (nearest neighbour) to ``size × size``.
-
-    The one crop rule of the benchmark, for rendered and real frames alike: a square window
-    of side ``ceil(margin · max(w, h))`` (``w = u_max − u_min + 1``) centred on the roi centre
-    (top-left ``x0 = ⌊(u_min + u_max + 1 − side)/2⌋``, same for ``y0``); grid pixel
-    ``(i, j)`` (row, column) takes image pixel ``(x0 + ⌊(j+½)·side/S⌋, y0 + ⌊(i+½)·side/S⌋)``.
-
-    Parameters
-    ----------
-    depth_m : (H, W) depth in metres, 0 / non-finite = no measurement
-    rgb : (H, W, 3) uint8 colour image, or None (grid colour 0)
-    mask : (H, W) bool visible mask of the target
-    K : (3, 3) intrinsics of this image (pixel centres at integer coordinates)
-    roi : (u_min, v_min, u_max, v_max) end-inclusive box, pixels of this image
-    size : S, the grid side; margin : float ≥ 1
-
-    Returns
-    -------
-    dict with ``xyz`` (S,S,3) float32 back-projected points ``((u−cx)d/fx, (v−cy)d/fy, d)``
-    (0 where the depth is missing or the pixel is outside the image), ``mask`` (S,S) bool,
-    ``rgb`` (S,S,3) uint8 (0 outside the image) and ``crop`` (4,) float64
-    ``(x0, y0, side, S/side)`` in this image's pixels.
-    """
-    from geo6d.camera import as_intrinsics
-
-    depth = np.asarray(depth_m)
-    if depth.ndim != 2 or depth.dtype.kind not in "fiu" or depth.size == 0:
-        raise ValueError(f"expected 'depth_m' as a non-empty (H, W) numeric image, got shape {depth.shape} "
-                         f"dtype {depth.dtype}")
-    H, W = depth.shape
-    m = np.asarray(mask)
-    if m.shape != (H, W) or m.dtype.kind not in "biu":
-        raise ValueError(f"expected a boolean 'mask' of shape {(H, W)}, got shape {m.shape} dtype {m.dtype}")
-    if rgb is not None:
-        rgb = np.asarray(rgb)
-        if rgb.shape != (H, W, 3) or rgb.dtype != np.uint8:
-            raise ValueError(f"expected 'rgb' as uint8 of shape {(H, W, 3)}, got shape {rgb.shape} dtype {rgb.dtype}")
-    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
-        raise ValueError(f"expected a positive integer 'size', got {size!r}")
-    if isinstance(margin, bool) or not isinstance(margin, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(margin) and margin >= 1.0):
-        raise ValueError(f"expected a finite 'margin' >= 1, got {margin!r}")
-    r = np.asarray(roi, dtype=np.float64).reshape(-1)
-    if r.shape != (4,) or not np.all(np.isfinite(r)) or r[2] < r[0] or r[3] < r[1]:
-        raise ValueError(f"expected 'roi' as finite (u_min, v_min, u_max, v_max) with max >= min, got {roi!r}")
-    cam = as_intrinsics(K)
-    S = int(size)
-    x0, y0, side = _window(r.tolist(), float(margin))
-    cols, rows = _grid_index(x0, side, S), _grid_index(y0, side, S)
-    inside = ((rows >= 0) & (rows < H))[:, None] & ((cols >= 0) & (cols < W))[None, :]
-    rr, cc = np.clip(rows, 0, H - 1)[:, None], np.clip(cols, 0, W - 1)[None, :]
-    d = depth[rr, cc].astype(np.float64)
-    ok = inside & np.isfinite(d) & (d > 0)
-    d = np.where(ok, d, 0.0)
-    xyz = np.stack([(cc - cam.cx) * d / cam.fx, (rr - cam.cy) * d / cam.fy, d], axis=-1)
-    xyz[~ok] = 0.0
-    out_rgb = np.zeros((S, S, 3), np.uint8)
-    if rgb is not None:
-        out_rgb = np.where(inside[..., None], rgb[rr, cc], 0).astype(np.uint8)
-    return {
-        "xyz": xyz.astype(np.float32),
-        "mask": (m[rr, cc] != 0) & inside,
-        "rgb": out_rgb,
-        "crop": np.array([x0, y0, side, S / side], dtype=np.float64),
-    }
-
-
-# ----------------------------------------------------------------------------- poses
-def _ray_rotation(t: np.ndarray) -> np.ndarray:
-    """(…, 3, 3) smallest rotations taking (0, 0, 1) onto ``t/|t|`` (t_z > 0)."""
-    d = t / np.linalg.norm(t, axis=-1, keepdims=True)
-    v = np.stack([-d[..., 1], d[..., 0], np.zeros_like(d[..., 0])], axis=-1)  # e_z × d
-    Kx = np.zeros(d.shape[:-1] + (3, 3))
-    Kx[..., 0, 1], Kx[..., 0, 2] = -v[..., 2], v[..., 1]
-    Kx[..., 1, 0], Kx[..., 1, 2] = v[..., 2], -v[..., 0]
-    Kx[..., 2, 0], Kx[..., 2, 1] = -v[..., 1], v[..., 0]
-    # Rodrigues with |v| = sin θ, e_z·d = cos θ: R = I + K + K²/(1 + cos θ), stable at θ = 0
-    return np.eye(3) + Kx + (Kx @ Kx) / (1.0 + d[..., 2])[..., None, None]
-
-
-def _look_rotation(elev: np.ndarray, azim: np.ndarray) -> np.ndarray:
-    """(…, 3, 3) allocentric rotation (no in-plane turn) of a camera at elevation/azimuth (radians).
-
-    Rows are the camera axes in the object frame: z towards the object centre, y along
-    the object's −z projected onto the image plane (object "up" is image up), x = y × z.
-    """
-    ce, se = np.cos(elev), np.sin(elev)
-    c = np.stack([ce * np.cos(azim), ce * np.sin(azim), se], axis=-1)
-    z = -c
-    up = np.zeros_like(c)
-    up[..., 2] = 1.0
-    y = -(up - se[..., None] * c) / ce[..., None]
-    x = np.cross(y, z)
-    return np.stack([x, y, z], axis=-2)
-
-
-def _rot_z(gamma: np.ndarray) -> np.ndarray:
-    c, s = np.cos(gamma), np.sin(gamma)
-    out = np.zeros(np.shape(gamma) + (3, 3))
-    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1], out[..., 2, 2] = c, -s, s, c, 1.0
-    return out
-
-
-def _offaxis_tan(rng, lo_deg: float, hi_deg: float) -> float:
-    # area-uniform over the disc / annulus of the normalised image plane
-    a, b = math.tan(math.radians(lo_deg)) ** 2, math.tan(math.radians(hi_deg)) ** 2
-    return math.sqrt(rng.uniform(a, b))
-
-
-def sample_pose(cfg: LmoLikeConfig, split: str, rng) -> tuple[np.ndarray, np.ndarray]:
-    """One ground-truth pose ``(R (3, 3), t (3,))`` of a split (see the module docstring).
-
-    Parameters
-    ----------
-    cfg : LmoLikeConfig
-    split : one of ``train``, ``val``, ``test``, ``gap_lateral``, ``gap_depth``
-    rng : numpy Generator (or a seed)
-    """
-    if split not in _POSE_SPLITS:
-        raise ValueError(f"expected 'split' in {_POSE_SPLITS}, got {split!r}")
-    rng = np.random.default_rng(rng)
-    elev = math.radians(rng.uniform(*cfg.elevation_deg))
-    azim = math.radians(rng.uniform(0.0, 360.0))
-    gamma = math.radians(rng.uniform(*cfg.inplane_deg))
-    z = rng.uniform(*(cfg.gap_z if split == "gap_depth" else cfg.train_z))
-    lo, hi = cfg.gap_lateral_deg if split == "gap_lateral" else (0.0, cfg.train_offaxis_deg)
-    tan = _offaxis_tan(rng, lo, hi)
-    phi = rng.uniform(0.0, 2 * math.pi)
-    t = z * np.array([tan * math.cos(phi), tan * math.sin(phi), 1.0])
-    R_allo = _rot_z(np.float64(gamma)) @ _look_rotation(np.float64(elev), np.float64(azim))
-    return _ray_rotation(t) @ R_allo, t
-
-
-def pose_stats(R, t) -> dict[str, np.ndarray]:
-    """Viewpoint factors of poses, the inverse of :func:`sample_pose`.
-
-    Parameters
-    ----------
-    R : (n, 3, 3) or (3, 3) rotations; t : (n, 3) or (3,) translations (m), t_z > 0
-
-    Returns
-    -------
-    dict of arrays of shape (n,) (or () for one pose): ``depth`` (t_z, m), ``offaxis_deg``
-    (angle between the ray through t and the optical axis), ``elevation_deg``
-    (``asin(c_z/|c|)``, ``c = −Rᵀt`` the camera centre in the object frame),
-    ``azimuth_deg`` in [0, 360), ``inplane_deg`` in (−180, 180].
-    """
-    R = np.asarray(R, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)
-    if R.shape[-2:] != (3, 3) or t.shape[-1:] != (3,) or R.shape[:-2] != t.shape[:-1] or R.ndim > 3:
-        raise ValueError(f"expected R (n, 3, 3) and t (n, 3) (or one pose), got shapes {R.shape} and {t.shape}")
-    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)) and np.all(t[..., 2] > 0)):
-        raise ValueError("expected finite poses with t_z > 0, got non-finite values or t_z <= 0")
-    norm = np.linalg.norm(t, axis=-1)
-    c = -np.einsum("...ji,...j->...i", R, t)
-    elev = np.arcsin(np.clip(c[..., 2] / norm, -1.0, 1.0))
-    azim = np.arctan2(c[..., 1], c[..., 0])
-    R_allo = np.swapaxes(_ray_rotation(t), -1, -2) @ R
-    M = R_allo @ np.swapaxes(_look_rotation(elev, azim), -1, -2)  # = Rz(γ)
-    return {
-        "depth": np.array(t[..., 2]),
-        "offaxis_deg": np.degrees(np.arccos(np.clip(t[..., 2] / norm, -1.0, 1.0))),
-        "elevation_deg": np.degrees(elev),
-        "azimuth_deg": np.degrees(azim) % 360.0,
-        "inplane_deg": np.degrees(np.arctan2(M[..., 1, 0], M[..., 0, 0])),
-    }
 
 
 # ----------------------------------------------------------------------------- objects
@@ -590,7 +200,7 @@ def _render_sample(cfg, meshes, poses, K, W, H, rng, *, real_rgb=None, reject_bo
     if reject_border and (roi[0] <= 0 or roi[1] <= 0 or roi[2] >= W - 1 or roi[3] >= H - 1):
         return "border"
     # pass 2: the crop window with the sensor model, then the crop rule on that window
-    x0, y0, side = _window(roi.tolist(), cfg.margin)
+    x0, y0, side = crop_window(roi.tolist(), cfg.margin)
     K2 = crop_intrinsics(K, x0, y0)
     sm, sp = _cull(meshes, poses, boxes, x0, y0, x0 + side - 1, y0 + side - 1)
     res = render(sm, sp, K2, side, side, depth_noise=cfg.depth_noise, missing_fraction=cfg.missing_fraction,
@@ -624,7 +234,7 @@ def _put(out, i, g, R, t, k):
 def _render_split(cfg, split, n, meshes, K, W, H, rng, bar=None, stats=None):
     from .poses import random_rotation
 
-    out = _empty(n, cfg.size)
+    out = empty_grids(n, cfg.size)
     O = len(meshes)
     radius = [0.5 * m.diameter for m in meshes]
     i, rejects = 0, 0
@@ -638,7 +248,7 @@ def _render_split(cfg, split, n, meshes, K, W, H, rng, bar=None, stats=None):
             psi = rng.uniform(0.0, 2 * math.pi)
             s = rng.uniform(*_OCCLUDER_SHIFT) * (radius[k] + radius[j])
             # sideways = perpendicular to the viewing ray (the first two columns of R_ray)
-            shift = _ray_rotation(t) @ np.array([s * math.cos(psi), s * math.sin(psi), 0.0])
+            shift = ray_rotation(t) @ np.array([s * math.cos(psi), s * math.sin(psi), 0.0])
             scene.append(meshes[j])
             poses.append((random_rotation(rng), t * rng.uniform(0.7, 0.8) + shift))
         g = _render_sample(cfg, scene, poses, K, W, H, rng)
@@ -659,51 +269,45 @@ def _render_split(cfg, split, n, meshes, K, W, H, rng, bar=None, stats=None):
     return out
 
 
-def _scene_frames(root: Path):
-    """Image ids (sorted) and the JSON of LM-O scene 2."""
-    from ..readers.bop import read_json
-
-    scene = root / _SCENE
-    gt = read_json(scene / "scene_gt.json")
-    cam = read_json(scene / "scene_camera.json")
-    return scene, sorted(int(k) for k in gt), gt, cam
+#: LM-O's annotated scene: scene 2 of the BOP test split (21 images with GT, one with depth).
+_LMO_SPLIT, _LMO_SCENE = "test", 2
+#: LM-O's visible masks in ../shared/data (derived from the GT renders; BOP's own are ``mask_visib``).
+_LMO_MASKS = "mask_visib_derived"
 
 
-def _gt_pose(inst) -> tuple[np.ndarray, np.ndarray]:
-    from geo6d import orthonormalize
+def _lmo_dataset(cfg: LmoLikeConfig):
+    """LM-O through the one BOP reader, :class:`geo6d.readers.BopDataset`, and so with its checks
+    (K, depth_scale, GT rotations and units, each instance's pose against its depth and mask)."""
+    from ..readers.bop import BopDataset
 
-    # LM-O GT rotations are off SO(3) by up to 1e-2: project them back
-    R = orthonormalize(np.asarray(inst["cam_R_m2c"], dtype=np.float64).reshape(3, 3))
-    return R, np.asarray(inst["cam_t_m2c"], dtype=np.float64) * 1e-3
-
-
-def _lmo_scene(root, image_id: int):
-    """``[(obj_id, mesh, R, t)]`` of every GT instance of LM-O scene-2 image ``image_id`` and its K."""
-    root = Path(root)
-    _, _, gt, cam = _scene_frames(root)
-    by_id = _bop_meshes(os.fspath((root / "models").resolve()))
-    insts = [(int(g["obj_id"]), by_id[int(g["obj_id"])], *_gt_pose(g)) for g in gt[str(image_id)]]
-    return insts, np.asarray(cam[str(image_id)]["cam_K"], dtype=np.float64).reshape(3, 3)
+    return BopDataset(cfg.lmo_root, _LMO_SPLIT, mask_dir=_LMO_MASKS)
 
 
-def _image_path(folder: Path, image_id: int) -> Path:
-    for ext in (".png", ".jpg"):
-        p = folder / f"{image_id:06d}{ext}"
-        if p.is_file():
-            return p
-    return folder / f"{image_id:06d}.png"  # read_rgb then names the missing file
+def _lmo_scene(ds, image_id: int):
+    """``[(obj_id, mesh, R, t)]`` of every GT instance of LM-O scene-2 image ``image_id`` and its K
+    (``R`` the nearest rotation to the stored one: LM-O's are off SO(3) by up to 1e-2)."""
+    by_id = _bop_meshes(os.fspath((Path(ds.root) / ds.models_dir).resolve()))
+    K, _ = ds.camera(_LMO_SCENE, image_id)
+    return [(g.obj_id, by_id[g.obj_id], g.R, g.t) for g in ds.gt(_LMO_SCENE, image_id)], K
+
+
+def _lmo_rgb(ds, image_id: int) -> np.ndarray:
+    from ..readers.images import DataFileError, read_rgb
+
+    path = ds.image_path(_LMO_SCENE, ds.rgb_dir, image_id)
+    if path is None:
+        raise DataFileError(os.path.join(ds.scene_dir(_LMO_SCENE), ds.rgb_dir),
+                            f"expected the RGB image {image_id:06d}.png or .jpg, got none")
+    return read_rgb(path)
 
 
 def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
-    from ..readers.images import read_rgb
-
-    root = Path(cfg.lmo_root)
-    scene, images, _, _ = _scene_frames(root)
+    ds = _lmo_dataset(cfg)
     table = {oid: k for k, oid in enumerate(ids)}
     rows, reasons = [], {}
-    for im in images:
-        insts, K = _lmo_scene(root, im)
-        rgb = read_rgb(_image_path(scene / "rgb", im))
+    for im in ds.image_ids(_LMO_SCENE):
+        insts, K = _lmo_scene(ds, im)
+        rgb = _lmo_rgb(ds, im)
         if rgb.shape[:2] != (H, W):
             raise ValueError(f"expected {W}×{H} images, got {rgb.shape[1]}×{rgb.shape[0]} for image {im}")
         for g, (oid, _, R, t) in enumerate(insts):
@@ -716,7 +320,7 @@ def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
                 reasons[res] = reasons.get(res, 0) + 1
                 continue
             rows.append((res, R, t, table[oid]))
-    out = _empty(len(rows), cfg.size)
+    out = empty_grids(len(rows), cfg.size)
     for i, (res, R, t, k) in enumerate(rows):
         _put(out, i, res, R, t, k)
     if stats is not None:
@@ -725,48 +329,44 @@ def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
 
 
 def _read_real(cfg, ids, stats=None):
-    from ..readers.bop import read_json
-    from ..readers.images import read_depth, read_mask, read_rgb
+    """The real RGB-D crops: every instance the BOP reader keeps (its skip reasons and unit checks),
+    then this benchmark's rules (``min_visib_fract``, ``min_pixels`` on the grid)."""
+    from ..readers.bop import MM
+    from ..readers.images import read_depth, read_mask
 
-    root = Path(cfg.lmo_root)
-    scene, images, gt, cam = _scene_frames(root)
-
-    info = read_json(scene / "scene_gt_info.json")
+    ds = _lmo_dataset(cfg)
     table = {oid: k for k, oid in enumerate(ids)}
     rows, reasons = [], {}
-    for im in images:
-        depth_path = scene / "depth" / f"{im:06d}.png"
-        if not depth_path.is_file():
+    for im in ds.image_ids(_LMO_SCENE):
+        depth_path = ds.image_path(_LMO_SCENE, ds.depth_dir, im)
+        if depth_path is None:
             continue  # RGB-only frame: no real depth to crop
-        c = cam[str(im)]
-        K = np.asarray(c["cam_K"], dtype=np.float64).reshape(3, 3)
-        depth = read_depth(depth_path, float(c.get("depth_scale", 1.0)) * 1e-3)  # mm × depth_scale → m
-        rgb = read_rgb(_image_path(scene / "rgb", im))
-        for g, inst in enumerate(gt[str(im)]):
-            oid = int(inst["obj_id"])
-            mask_path = scene / "mask_visib_derived" / f"{im:06d}_{g:06d}.png"
-            if oid not in table:
+        n_skipped = len(ds.skipped)
+        kept = {inst.gt_index for inst in ds.instances(_LMO_SCENE, im)}  # the reader's checks and skips
+        skipped = {s.gt_index: s.reason for s in ds.skipped[n_skipped:]}
+        K, depth_scale = ds.camera(_LMO_SCENE, im)
+        depth = read_depth(depth_path, depth_scale * MM)
+        rgb = _lmo_rgb(ds, im)
+        for g in ds.gt(_LMO_SCENE, im):
+            if g.obj_id not in table:
                 continue
-            visib = float(info[str(im)][g]["visib_fract"])
-            if visib < cfg.min_visib_fract:
+            if g.visib_fract < cfg.min_visib_fract:
                 reasons["occluded"] = reasons.get("occluded", 0) + 1
                 continue
-            if not mask_path.is_file():
-                reasons["no mask"] = reasons.get("no mask", 0) + 1
+            if g.gt_index not in kept:
+                why = skipped.get(g.gt_index, "not kept by the reader")
+                reasons[why] = reasons.get(why, 0) + 1
                 continue
-            mask = read_mask(mask_path, depth.shape)
-            if not mask.any():
-                reasons["empty mask"] = reasons.get("empty mask", 0) + 1
-                continue
+            mask = read_mask(ds.mask_path(_LMO_SCENE, im, g.gt_index), depth.shape)
             rr, cc = np.nonzero(mask)
             roi = np.array([cc.min(), rr.min(), cc.max(), rr.max()], dtype=np.float64)
             res = crop_to_grid(depth, rgb, mask, K, roi, cfg.size, cfg.margin)
             if int((res["mask"] & (res["xyz"][..., 2] > 0)).sum()) < cfg.min_pixels:
                 reasons["few pixels"] = reasons.get("few pixels", 0) + 1
                 continue
-            res.update(roi=roi, visib_fract=visib, K=K)
-            rows.append((res, *_gt_pose(inst), table[oid]))
-    out = _empty(len(rows), cfg.size)
+            res.update(roi=roi, visib_fract=float(g.visib_fract), K=K)
+            rows.append((res, g.R, g.t, table[g.obj_id]))
+    out = empty_grids(len(rows), cfg.size)
     for i, (res, R, t, k) in enumerate(rows):
         _put(out, i, res, R, t, k)
     if stats is not None:
@@ -884,12 +484,12 @@ def save(splits: dict[str, GridData], folder: str | os.PathLike, cfg: LmoLikeCon
             files[name] = {"shape": list(arr.shape), "dtype": arr.dtype.str, "bytes": path.stat().st_size}
 
         first = next(iter(splits.values()))
-        for k in _TABLE:
+        for k in TABLE:
             put(f"table.{k}", getattr(first, k))
         for name, d in splits.items():
-            for k in _FIELDS:
+            for k in FIELDS:
                 put(f"{name}.{k}", getattr(d, k))
-        meta = {"format": _FORMAT, "config": cfg.to_dict() if cfg is not None else None,
+        meta = {"format": FORMAT, "config": cfg.to_dict() if cfg is not None else None,
                 "splits": {name: len(d) for name, d in splits.items()}, "files": files}
         with open(tmp / "config.json", "w") as fh:  # written last: its presence marks completeness
             json.dump(meta, fh, indent=1, default=list)
@@ -943,12 +543,12 @@ def load(folder: str | os.PathLike, mmap: bool = True) -> dict[str, GridData]:
                              f"got {arr.shape} {arr.dtype.str}")
         return arr
 
-    table = {k: get(f"table.{k}", False) for k in _TABLE}  # small: kept in memory
+    table = {k: get(f"table.{k}", False) for k in TABLE}  # small: kept in memory
     out = {}
     for name in SPLITS:
         if name not in split_n:
             continue
-        per = {k: get(f"{name}.{k}", mmap) for k in _FIELDS}
+        per = {k: get(f"{name}.{k}", mmap) for k in FIELDS}
         if len(per["xyz"]) != split_n[name]:
             raise ValueError(f"expected {split_n[name]} samples in split '{name}', got {len(per['xyz'])}")
         out[name] = GridData(**per, **table)
