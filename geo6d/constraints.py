@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -35,6 +35,8 @@ from .reference import MIN_POINTS
 
 __all__ = [
     "KINDS",
+    "KIND_SPECS",
+    "KindSpec",
     "feature_names",
     "camera_features",
     "object_targets",
@@ -49,26 +51,57 @@ __all__ = [
     "confident",
 ]
 
-KINDS = ("geo6d", "offset", "absolute")
+@dataclass(frozen=True)
+class KindSpec:
+    """One feature kind (the inputs of an ablation row, docs/design.md §4): its channel names, and
+    how its features and its Geo-head targets are computed from validated float arrays
+    (``features(points, t0, exact)`` → (N, C), ``targets(points, R, t, t0)`` → (N, 3)).  ``exact``:
+    whether ``exact=True`` may append the κ channel."""
 
-_NAMES = {
-    "geo6d": ("dx", "dy", "dd", "d*d0", "x0/(d*d0)", "y0/(d*d0)", "d0/(d*d0)"),
-    "offset": ("x-x0", "y-y0", "d-d0"),
-    "absolute": ("x", "y", "d"),
-}
+    name: str
+    channels: tuple
+    features: Callable
+    targets: Callable
+    exact: bool = False
+
+
+def _geo6d_features_np(pts, ref, exact):
+    out = np.empty((pts.shape[0], 8 if exact else 7), dtype=pts.dtype)  # the kernel writes κ into an 8th column
+    _geo6d_features(pts, ref, out, pts.dtype.type(1))
+    return out
+
+
+def _geo6d_targets_np(pts, Rm, tv, ref):
+    out = np.empty_like(pts)
+    _geo6d_targets(pts, Rm, tv, ref, out, pts.dtype.type(1))
+    return out
+
+
+#: Every feature kind, by name; the torch twins are :data:`geo6d.nn.functional` ``_TORCH_KINDS``
+#: (a test checks both cover this registry).  A new kind is one entry here and one there.
+KIND_SPECS: dict[str, KindSpec] = {s.name: s for s in (
+    KindSpec("geo6d", ("dx", "dy", "dd", "d*d0", "x0/(d*d0)", "y0/(d*d0)", "d0/(d*d0)"), _geo6d_features_np,
+             _geo6d_targets_np, exact=True),
+    KindSpec("offset", ("x-x0", "y-y0", "d-d0"), lambda pts, ref, exact: pts - ref,
+             lambda pts, Rm, tv, ref: (pts - ref) @ Rm),
+    KindSpec("absolute", ("x", "y", "d"), lambda pts, ref, exact: pts.copy(), lambda pts, Rm, tv, ref: (pts - tv) @ Rm),
+)}
+#: Feature kinds, in registry order.
+KINDS = tuple(KIND_SPECS)
 
 
 def _check_kind(kind: str) -> None:
-    if kind not in KINDS:
+    if kind not in KIND_SPECS:
         raise ValueError(f"expected 'kind' in {KINDS}, got {kind!r}")
 
 
 def feature_names(kind: str = "geo6d", exact: bool = False) -> tuple[str, ...]:
     """Channel names of :func:`camera_features`, in channel order."""
     _check_kind(kind)
-    if exact and kind != "geo6d":
-        raise ValueError(f"exact=True adds the κ channel of kind 'geo6d' only, got kind {kind!r}")
-    return _NAMES[kind] + (("kappa",) if exact else ())
+    if exact and not KIND_SPECS[kind].exact:
+        exact_kinds = " or ".join(repr(k) for k, spec in KIND_SPECS.items() if spec.exact)
+        raise ValueError(f"exact=True adds the κ channel of kind {exact_kinds} only, got kind {kind!r}")
+    return KIND_SPECS[kind].channels + (("kappa",) if exact else ())
 
 
 # --------------------------------------------------------------------------- validation
@@ -218,15 +251,9 @@ def camera_features(points: Any, t0: Any, kind: str = "geo6d", *, exact: bool = 
     -------
     (N, C) array in the points' dtype; channel names from :func:`feature_names`.
     """
-    names = feature_names(kind, exact)
+    feature_names(kind, exact)  # validates kind and exact
     pts, ref = _crop(points, t0)
-    if kind == "absolute":
-        return pts.copy()
-    if kind == "offset":
-        return pts - ref
-    out = np.empty((pts.shape[0], len(names)), dtype=pts.dtype)
-    _geo6d_features(pts, ref, out, pts.dtype.type(1))
-    return out
+    return KIND_SPECS[kind].features(pts, ref, exact)
 
 
 def object_targets(points: Any, R: Any, t: Any, t0: Any, kind: str = "geo6d") -> np.ndarray:
@@ -251,13 +278,7 @@ def object_targets(points: Any, R: Any, t: Any, t0: Any, kind: str = "geo6d") ->
     _check_kind(kind)
     pts, ref = _crop(points, t0)
     Rm, tv = _pose(R, t, pts.dtype)
-    if kind == "absolute":
-        return (pts - tv) @ Rm
-    if kind == "offset":
-        return (pts - ref) @ Rm
-    out = np.empty_like(pts)
-    _geo6d_targets(pts, Rm, tv, ref, out, pts.dtype.type(1))
-    return out
+    return KIND_SPECS[kind].targets(pts, Rm, tv, ref)
 
 
 def translation_target(t: Any, t0: Any) -> np.ndarray:

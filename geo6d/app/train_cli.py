@@ -15,7 +15,12 @@ import json
 import sys
 from pathlib import Path
 
-from geo6d import STRATEGIES
+from geo6d import KINDS, STRATEGIES
+from geo6d.nn.options import FRAMES, GEO_TARGETS, HOST_SPECS, HOSTS, POSE_SOURCES, REPRESENTATIONS, SCALINGS, TRANSLATIONS
+from geo6d.sim.synthetic import BENCHMARKS
+
+#: The study's scenarios (geo6d.app.study.SCENARIOS, whose module imports torch; a test checks they agree).
+_SCENARIOS = ("low_data", "full")
 
 __all__ = ["register", "main", "config_from_args"]
 
@@ -33,7 +38,7 @@ _TRAIN_FLAGS = ("epochs", "batch_size", "lr", "seed", "device", "threads", "trai
 def _add_model_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model (ablation switches; default: full Geo6D)")
     g.add_argument("--row", help="start from this ablation row of Tables 5-6 (geo6d.nn.regressor.ABLATIONS)")
-    g.add_argument("--inputs", choices=("geo6d", "offset", "absolute"))
+    g.add_argument("--inputs", choices=KINDS, help="feature kind (geo6d.KINDS)")
     g.add_argument("--dd0", dest="dd0", action="store_true", default=None, help="add the d·d0 channel (any inputs)")
     g.add_argument("--no-dd0", dest="dd0", action="store_false", default=None, help="drop the d·d0 channel")
     g.add_argument("--t0-over-dd0", dest="t0_over_dd0", action="store_true", default=None,
@@ -43,23 +48,23 @@ def _add_model_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--exact-kappa", action="store_true", default=None, help="add the exact κ channel")
     g.add_argument("--rgb", action="store_true", default=None, help="add per-point RGB")
     g.add_argument("--strategy", choices=STRATEGIES, help="reference-point strategy (geo6d.STRATEGIES)")
-    g.add_argument("--translation", choices=("offset", "absolute", "auto"))
+    g.add_argument("--translation", choices=TRANSLATIONS)
     g.add_argument("--no-geo-head", dest="geo_head", action="store_false", default=None)
-    g.add_argument("--geo-target", choices=("relative", "offset", "absolute"))
+    g.add_argument("--geo-target", choices=GEO_TARGETS)
     g.add_argument("--lambda-geo", type=float)
-    g.add_argument("--rotation", choices=("6d", "quaternion"))
+    g.add_argument("--rotation", choices=REPRESENTATIONS)
     g.add_argument("--width", type=int)
     g.add_argument("--hidden", type=int)
-    g.add_argument("--pose-source", choices=("head", "solver", "fused"))
-    g.add_argument("--host", choices=("global", "dense"), help="global PointNet or the dense ES6D-style CNN")
-    g.add_argument("--frame", choices=("camera", "allocentric"), help="the crop's input frame")
-    g.add_argument("--input-scaling", choices=("standardised", "raw"))
+    g.add_argument("--pose-source", choices=POSE_SOURCES)
+    g.add_argument("--host", choices=HOSTS, help="; ".join(f"{k}: {v.summary}" for k, v in HOST_SPECS.items()))
+    g.add_argument("--frame", choices=FRAMES, help="the crop's input frame")
+    g.add_argument("--input-scaling", choices=SCALINGS)
 
 
 def _add_data_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("data (synthetic benchmark, rendered once and cached)")
     g.add_argument("--data", dest="data_path", help="an .npz written by geo6d.sim.synthetic.save")
-    g.add_argument("--benchmark", choices=("points", "lmo_like"),
+    g.add_argument("--benchmark", choices=BENCHMARKS,
                    help="the point-subset benchmark or the LM-O-like image-grid one (dense host)")
     g.add_argument("--cache-dir", help="render cache folder (default $GEO6D_CACHE or ~/.cache/geo6d)")
     g.add_argument("--n-train", type=int)
@@ -310,7 +315,7 @@ def register(subparsers) -> None:
     e = subparsers.add_parser("eval")
     e.add_argument("checkpoint")
     e.add_argument("--split", nargs="+", help="splits to evaluate (default: every split but train)")
-    e.add_argument("--pose-source", choices=("head", "solver", "fused"), help="default: the model's config")
+    e.add_argument("--pose-source", choices=POSE_SOURCES, help="default: the model's config")
     e.add_argument("--out", help="report JSON (default next to the checkpoint); a PNG curve beside it")
     e.add_argument("--device", default="cpu")
     e.add_argument("--threads", type=int)
@@ -355,12 +360,12 @@ def register(subparsers) -> None:
     s.add_argument("--out", help="output folder (default runs/study or runs/study-quick)")
     s.add_argument("--seeds", type=int, nargs="+")
     s.add_argument("--rows", nargs="+", help="ablation row names (geo6d.nn.regressor.ABLATIONS)")
-    s.add_argument("--scenarios", nargs="+", choices=("low_data", "full"))
+    s.add_argument("--scenarios", nargs="+", choices=_SCENARIOS)
     s.add_argument("--steps", type=int, help="optimisation steps per run")
     s.add_argument("--batch-size", type=int)
     s.add_argument("--lr", type=float, help="fix the learning rate (default: tuned on val)")
     s.add_argument("--lambda-geo", type=float, help="fix λ_geo (default: tuned on val)")
-    s.add_argument("--host", choices=("dense", "global"), help="default dense")
+    s.add_argument("--host", choices=HOSTS, help="default dense")
     s.add_argument("--n-train", type=int)
     s.add_argument("--lmo-root", help="the LM-O folder (default: $GEO6D_DATA/lmo or ../shared/data/lmo; '' = none)")
     s.add_argument("--workers", type=int, help="training processes (default 2)")

@@ -36,7 +36,8 @@ from typing import Any
 # ``geo6d train --help``) must not import torch; ``from geo6d.nn import Geo6D`` does.
 _LAZY = {
     "functional": (".functional", None),
-    **{n: (".head", n) for n in ("GEO_TARGETS", "POSE_SOURCES", "Geo6D", "Geo6DHead", "Geo6DOutput", "ModelConfig")},
+    **{n: (".head", n) for n in ("Geo6D", "Geo6DHead", "Geo6DOutput", "ModelConfig")},
+    **{n: (".options", n) for n in ("GEO_TARGETS", "POSE_SOURCES", "HOSTS", "HOST_SPECS")},
     **{n: (".losses", n) for n in ("Geo6DLoss", "add", "add_loss_decomposition", "add_or_adds", "add_s", "adds",
                                    "geo_loss")},
     **{n: (".regressor", n) for n in ("ABLATIONS", "TABLE5", "TABLE6", "PointNetBackbone", "ablation_config",
@@ -68,6 +69,8 @@ __all__ = [
     "ModelConfig",
     "GEO_TARGETS",
     "POSE_SOURCES",
+    "HOSTS",
+    "HOST_SPECS",
     "Geo6DLoss",
     "add",
     "adds",

@@ -44,7 +44,7 @@ import torch
 
 from .. import _validate as V
 from .._config import DictConfig
-from .head import HOSTS  # the one definition of the hosts
+from .options import host_spec
 
 __all__ = ["RealDataConfig", "PoseDataset", "InstanceKey", "collate", "instance_input", "REAL_BENCHMARKS",
            "open_reader", "read_image_set"]
@@ -150,8 +150,7 @@ class InstanceKey(NamedTuple):
 
 
 def _check_host(host: str) -> None:
-    if host not in HOSTS:
-        raise ValueError(f"expected 'host' in {HOSTS}, got {host!r}")
+    host_spec(host)  # raises naming the hosts
 
 
 def instance_input(inst, host: str, rng, *, n_points: int = 256, grid_side: int = 32, margin: float = 1.25,
@@ -167,7 +166,7 @@ def instance_input(inst, host: str, rng, *, n_points: int = 256, grid_side: int 
 
     _check_host(host)
     rgb = inst.rgb if with_rgb else None
-    if host == "global":
+    if host_spec(host).layout == "points":
         c = build_crop(inst.sample.points, int(n_points), rng, rgb, inst.roi)
         return {"points": c["points"], "mask": c["mask"], "rgb": c["rgb"], "roi": c["roi"]}
     x, y, w, h = (int(v) for v in inst.roi)

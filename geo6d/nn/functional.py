@@ -34,7 +34,7 @@ from typing import NamedTuple
 import torch
 
 from ..constraints import (ROUNDING_ULPS, KINDS, MIN_RELIABILITY, RANK_RTOL, ROTATION_TOL, TRANSLATION_RTOL,
-                           Z_SE, DegenerateConfiguration)
+                           Z_SE, DegenerateConfiguration, feature_names)
 from ..reference import STRATEGIES, check_strategy
 
 __all__ = [
@@ -308,12 +308,38 @@ def reference_point(points, strategy: str = "mean", *, mask=None, roi=None, K=No
 
 # ----------------------------------------------------------------------------- features
 def feature_count(kind: str = "geo6d", exact: bool = False) -> int:
-    """Number of channels :func:`camera_features` returns (7/8, 3, 3)."""
-    if kind not in KINDS:
-        raise ValueError(f"expected 'kind' in {KINDS}, got {kind!r}")
-    if exact and kind != "geo6d":
-        raise ValueError(f"exact=True adds the κ channel of kind 'geo6d' only, got kind {kind!r}")
-    return (8 if exact else 7) if kind == "geo6d" else 3
+    """Number of channels :func:`camera_features` returns (7/8, 3, 3): the core's
+    :func:`geo6d.constraints.feature_names`, which validates ``kind`` and ``exact``."""
+    return len(feature_names(kind, exact))
+
+
+def _geo6d_channels(points, t0, mask, exact):
+    _positive_reference_depth(t0)
+    d = _safe_depth(points, mask)[..., None]  # (B, N, 1)
+    d0 = t0[:, None, 2:3]  # (B, 1, 1)
+    dx = points[..., 0:1] / d - t0[:, None, 0:1] / d0
+    dy = points[..., 1:2] / d - t0[:, None, 1:2] / d0
+    dd = d - d0
+    dd0 = d * d0
+    chans = [dx, dy, dd, dd0, t0[:, None, :] / dd0]
+    if exact:
+        chans.append(dd / dd0)
+    return torch.cat(chans, dim=-1)
+
+
+def _geo6d_targets(a, a0, points, t0, mask):
+    _positive_reference_depth(t0)
+    d = _safe_depth(points, mask)[..., None]
+    return a / d - a0 / t0[:, None, 2:3]
+
+
+#: The torch twins of :data:`geo6d.constraints.KIND_SPECS`: per kind, (features(points, t0, mask,
+#: exact), targets(a, a0, points, t0, mask)) with ``a = Rᵀ(x − t)``, ``a0 = Rᵀ(t0 − t)``.
+_TORCH_KINDS = {
+    "geo6d": (_geo6d_channels, _geo6d_targets),
+    "offset": (lambda points, t0, mask, exact: points - t0[:, None, :], lambda a, a0, points, t0, mask: a - a0),
+    "absolute": (lambda points, t0, mask, exact: points, lambda a, a0, points, t0, mask: a),
+}
 
 
 def camera_features(points, t0, kind: str = "geo6d", *, mask=None, exact: bool = False) -> torch.Tensor:
@@ -336,21 +362,7 @@ def camera_features(points, t0, kind: str = "geo6d", *, mask=None, exact: bool =
     mask = _mask(mask, points)
     t0 = _batch_vec(t0, "t0", points)
     feature_count(kind, exact)  # validates kind / exact
-    if kind == "absolute":
-        return _zero_invalid(points, mask)
-    if kind == "offset":
-        return _zero_invalid(points - t0[:, None, :], mask)
-    _positive_reference_depth(t0)
-    d = _safe_depth(points, mask)[..., None]  # (B, N, 1)
-    d0 = t0[:, None, 2:3]  # (B, 1, 1)
-    dx = points[..., 0:1] / d - t0[:, None, 0:1] / d0
-    dy = points[..., 1:2] / d - t0[:, None, 1:2] / d0
-    dd = d - d0
-    dd0 = d * d0
-    chans = [dx, dy, dd, dd0, t0[:, None, :] / dd0]
-    if exact:
-        chans.append(dd / dd0)
-    return _zero_invalid(torch.cat(chans, dim=-1), mask)
+    return _zero_invalid(_TORCH_KINDS[kind][0](points, t0, mask, exact), mask)
 
 
 def kappa(points, t0, *, mask=None) -> torch.Tensor:
@@ -387,14 +399,8 @@ def object_targets(points, R, t, t0, kind: str = "geo6d", *, mask=None) -> torch
         raise ValueError(f"expected 'kind' in {TARGET_KINDS}, got {kind!r}")
     # row-vector form: aᵀ = (x − t)ᵀ R
     a = torch.einsum("bnj,bjk->bnk", points - t[:, None, :], R)
-    if kind == "absolute":
-        return _zero_invalid(a, mask)
     a0 = torch.einsum("bj,bjk->bk", t0 - t, R)[:, None, :]
-    if kind == "offset":
-        return _zero_invalid(a - a0, mask)
-    _positive_reference_depth(t0)
-    d = _safe_depth(points, mask)[..., None]
-    return _zero_invalid(a / d - a0 / t0[:, None, 2:3], mask)
+    return _zero_invalid(_TORCH_KINDS[kind][1](a, a0, points, t0, mask), mask)
 
 
 def translation_target(t, t0) -> torch.Tensor:

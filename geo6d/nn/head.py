@@ -28,19 +28,14 @@ import torch
 from torch import nn
 
 from . import functional as F
-from .rotation import REPRESENTATIONS, project_to_so3, ray_rotation, rotation_dim, to_matrix
+from .options import (FRAMES, GEO_TARGET_KINDS, GEO_TARGETS, HOSTS, POSE_SOURCES, REPRESENTATIONS, SCALINGS,
+                      TRANSLATIONS, host_spec)
+from .rotation import project_to_so3, ray_rotation, rotation_dim, to_matrix
 from .._config import DictConfig
 
-__all__ = ["ModelConfig", "Geo6DOutput", "Geo6DHead", "Geo6D", "masked_pool", "GEO_TARGETS", "POSE_SOURCES", "HOSTS",
-           "FRAMES", "SCALINGS"]
+__all__ = ["ModelConfig", "Geo6DOutput", "Geo6DHead", "Geo6D", "masked_pool"]
 
-#: Geo-head targets; "relative" is the paper's name for ΔABC (kind "geo6d").
-GEO_TARGETS = ("relative", "offset", "absolute")
-_GEO_KIND = {"relative": "geo6d", "offset": "offset", "absolute": "absolute"}
-POSE_SOURCES = ("head", "solver", "fused")
-HOSTS = ("global", "dense")
-FRAMES = ("camera", "allocentric")
-SCALINGS = ("standardised", "raw")
+_GEO_KIND = GEO_TARGET_KINDS
 
 
 def _check_pose_source(source: str, geo_head: bool, geo_target: str) -> None:
@@ -140,7 +135,7 @@ class ModelConfig(DictConfig):
         choice("host", HOSTS)
         choice("frame", FRAMES)
         choice("strategy", F.STRATEGIES)
-        choice("translation", ("offset", "absolute", "auto"))
+        choice("translation", TRANSLATIONS)
         choice("geo_target", GEO_TARGETS)
         if self.rotation is not None:
             choice("rotation", REPRESENTATIONS)
@@ -182,11 +177,11 @@ class ModelConfig(DictConfig):
 
     @property
     def rotation_repr(self) -> str:
-        return self.rotation or ("quaternion" if self.host == "dense" else "6d")
+        return self.rotation or host_spec(self.host).rotation
 
     @property
     def scaling(self) -> str:
-        return self.input_scaling or ("raw" if self.host == "dense" else "standardised")
+        return self.input_scaling or host_spec(self.host).scaling
 
     @property
     def geo_weight(self) -> float:
@@ -293,7 +288,7 @@ class Geo6D(nn.Module):
         self.config = config or ModelConfig()
         c = self.config
         self.backbone = backbone
-        if c.host == "dense":
+        if host_spec(c.host).per_pixel:
             from .dense import DenseHead
 
             self.head = DenseHead(feat_dim, c.hidden, c.rotation_repr, c.geo_head)
@@ -353,7 +348,7 @@ class Geo6D(nn.Module):
     def _translation_stats(self, P, mask, t_f, t0f):
         """What the translation output is scaled by: Δt (global, offset), t (absolute) or the
         per-pixel vote residual ``t − x_i`` (dense, offset)."""
-        if self.config.host == "dense" and self.config.translation_mode == "offset":
+        if host_spec(self.config.host).per_pixel and self.config.translation_mode == "offset":
             return (t_f[:, None, :] - P)[mask]
         return self.translation_target(t_f, t0f)
 
@@ -399,9 +394,10 @@ class Geo6D(nn.Module):
         x = torch.where(mask[..., None], x, torch.zeros_like(x))
         x = x.to(self.in_mean.dtype)
         # the dense head takes the backbone's features split (its global part applied once per crop)
-        feats = self.backbone.forward_split(x, mask) if c.host == "dense" else self.backbone(x, mask)
+        per_pixel = host_spec(c.host).per_pixel
+        feats = self.backbone.forward_split(x, mask) if per_pixel else self.backbone(x, mask)
         R_pix = t_pix = score = None
-        if c.host == "dense":
+        if per_pixel:
             from .dense import dense_pose
 
             from .dense import grid_side

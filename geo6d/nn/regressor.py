@@ -55,16 +55,29 @@ class PointNetBackbone(nn.Module):
         return self.fuse(torch.cat([h, g.expand_as(h)], dim=-1))
 
 
-def build_regressor(config: ModelConfig | None = None) -> Geo6D:
-    """The reference regressor inside :class:`Geo6D`: :class:`PointNetBackbone` for
-    ``host="global"``, :class:`geo6d.nn.dense.DenseBackbone` for ``host="dense"``."""
-    config = config or ModelConfig()
-    if config.host == "dense":
-        from .dense import DenseBackbone
+def _global_backbone(config: ModelConfig):
+    return PointNetBackbone(config.in_channels, config.width), config.width
 
-        bb = DenseBackbone(config.in_channels, config.width)
-        return Geo6D(bb, bb.out_dim, config)
-    return Geo6D(PointNetBackbone(config.in_channels, config.width), config.width, config)
+
+def _dense_backbone(config: ModelConfig):
+    from .dense import DenseBackbone
+
+    bb = DenseBackbone(config.in_channels, config.width)
+    return bb, bb.out_dim
+
+
+#: The backbone (and its feature width) of every host of :data:`geo6d.nn.options.HOST_SPECS`:
+#: a new host registers its builder here (tests check both tables name the same hosts).
+BACKBONES = {"global": _global_backbone, "dense": _dense_backbone}
+
+
+def build_regressor(config: ModelConfig | None = None) -> Geo6D:
+    """The reference regressor inside :class:`Geo6D`, on the backbone :data:`BACKBONES` builds for
+    ``config.host``: :class:`PointNetBackbone` for ``"global"``, :class:`geo6d.nn.dense.DenseBackbone`
+    for ``"dense"``."""
+    config = config or ModelConfig()
+    backbone, feat_dim = BACKBONES[config.host](config)
+    return Geo6D(backbone, feat_dim, config)
 
 
 def _row(inputs, *, geo_head, geo_target="relative", dd0=False, t0=False, rgb=True, translation="offset",

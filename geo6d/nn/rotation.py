@@ -32,7 +32,7 @@ __all__ = [
     "ray_rotation",
 ]
 
-REPRESENTATIONS = ("6d", "quaternion")
+from .options import REPRESENTATIONS  # noqa: E402  (the one list, torch-free for the command line)
 _EPS = 1e-12
 
 

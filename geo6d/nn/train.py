@@ -33,6 +33,7 @@ import torch
 
 from . import ddp
 from .head import Geo6D, ModelConfig
+from .options import host_spec
 from .losses import Geo6DLoss
 from .batches import make_source
 from .regressor import build_regressor
@@ -98,7 +99,7 @@ class TrainConfig(DictConfig):
                 raise ValueError(f"expected no 'data_path' with the real benchmark {self.benchmark!r}, got "
                                  f"{self.data_path!r}")
             self.data = RealDataConfig.from_dict({**self.data, "kind": self.benchmark}).to_dict()  # validates
-        elif mc.host == "dense" and self.benchmark != "lmo_like" and self.data_path is None:
+        elif host_spec(mc.host).layout == "grid" and self.benchmark != "lmo_like" and self.data_path is None:
             raise ValueError(f"expected benchmark 'lmo_like' (image grids) for the dense host, got {self.benchmark!r}")
         n_train = self.data.get("n_train", 1) if self.benchmark in BENCHMARKS and self.data_path is None else 1
         if isinstance(n_train, (int, np.integer)) and n_train < 1:
