@@ -30,8 +30,8 @@ def run(quick: bool = False) -> dict:
     torch.set_num_threads(1)
     batch_size, n_batches = 32, 8
     data = dict(n_train=batch_size * n_batches, n_test=32, n_gap=32)
-    rows = {"absolute XYD": dict(inputs="absolute", geo_head=False),
-            "Geo6D inputs (no Geo head)": dict(inputs="geo6d", geo_head=False),
+    rows = {"absolute XYD": dict(kind="absolute", geo_head=False),
+            "Geo6D inputs (no Geo head)": dict(kind="geo6d", geo_head=False),
             "Geo6D inputs + Geo head": {}}
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -84,8 +84,8 @@ def dense_step(quick: bool = False) -> dict:
     torch.set_num_threads(1)
     out = {}
     try:
-        for name, over in (("(1) offset XYD", dict(inputs="offset", geo_head=False)),
-                           ("Geo6D + Geo head", dict(inputs="geo6d", geo_head=True))):
+        for name, over in (("(1) offset XYD", dict(kind="offset", geo_head=False)),
+                           ("Geo6D + Geo head", dict(kind="geo6d", geo_head=True))):
             torch.manual_seed(0)
             cfg = ModelConfig(host="dense", width=32, hidden=64, input_scaling="standardised", **over)
             batches = _batches(torch, 4, 40, 32)

@@ -13,7 +13,7 @@ from geo6d.app.curves import curve_config, render_curves, run_curves  # noqa: E4
 from geo6d.app.stats import paired_bootstrap  # noqa: E402
 from geo6d.app.study import BASELINE, SPLIT_LABELS  # noqa: E402
 
-DATA = dict(n_train=40, n_val=8, n_test=8, n_gap=8, size=16, n_model_points=64, lmo_root=None, seed=3)
+DATA = dict(n_train=40, n_val=8, n_test=8, n_gap=8, grid_side=16, n_model_points=64, lmo_root=None, seed=3)
 ROWS = (BASELINE, "(4) + t0/(D·d0)")
 
 

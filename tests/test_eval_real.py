@@ -149,7 +149,7 @@ def test_bop_object_subset_and_failures(ckpt):
     """A checkpoint trained on obj 1 and 5 only: the others are skipped and reported; with
     skipped_as_failures the no-depth frame's instances count as +inf failures."""
     model, cfg = model_from_checkpoint(ckpt)
-    cfg.data = {**cfg.data, "object_ids": [1, 5]}
+    cfg.data = {**cfg.data, "obj_ids": [1, 5]}
     ds = BopDataset(LMO, mask_dir="mask_visib_derived", models_dir="models_eval", min_points=48,
                     with_rgb=False)
     rep = er.evaluate_frames(model, cfg, ds, [(2, 3), (2, 8)], skipped_as_failures=True)

@@ -22,7 +22,7 @@ from geo6d.sim.grid import FIELDS, TABLE
 
 LMO = Path(os.environ.get("GEO6D_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")) / "lmo"
 SCENE = LMO / "test" / "000002"
-TINY = dict(n_train=12, n_val=3, n_test=3, n_gap=5, size=16, n_model_points=128)
+TINY = dict(n_train=12, n_val=3, n_test=3, n_gap=5, grid_side=16, n_model_points=128)
 
 
 def _need_lmo():
@@ -66,11 +66,11 @@ def _grid_pixels(crop, S):
     (dict(train_offaxis_deg=15.0), "gap_lateral_deg"),
     (dict(gap_z=(1.0, 1.4)), "gap_z"),
     (dict(train_z=(1.2, 0.7)), "train_z"),
-    (dict(size=3), "size"),
-    (dict(size=8, min_pixels=65), "min_pixels"),
+    (dict(grid_side=3), "grid_side"),
+    (dict(grid_side=8, min_points=65), "min_points"),
     (dict(margin=0.9), "margin"),
     (dict(objects=("lblock", "teapot")), "objects"),
-    (dict(object_ids=(1, 1)), "object_ids"),
+    (dict(obj_ids=(1, 1)), "obj_ids"),
     (dict(n_train=-1), "n_train"),
     (dict(n_val=True), "n_val"),
     (dict(missing_fraction=1.0), "missing_fraction"),
@@ -197,23 +197,23 @@ def test_crop_to_grid_hand_worked():
     g = L.crop_to_grid(depth, rgb, mask, K, (6, 4, 9, 7), 4, 1.25)
     np.testing.assert_array_equal(g["crop"], [5, 3, 5, 0.8])
     cols, rows = [5, 6, 8, 9], [3, 4, 6, 7]    # x0 + ⌊(j+½)·5/4⌋ = 5 + [0, 1, 3, 4]
-    assert g["xyz"].dtype == np.float32 and g["mask"].dtype == bool and g["rgb"].dtype == np.uint8
+    assert g["points"].dtype == np.float32 and g["mask"].dtype == bool and g["rgb"].dtype == np.uint8
     for i, r in enumerate(rows):
         for j, c in enumerate(cols):
             d = depth[r, c]
             want = [0, 0, 0] if not (np.isfinite(d) and d > 0) else [(c - 4.5) * d / 100, (r - 3.5) * d / 200, d]
-            np.testing.assert_allclose(g["xyz"][i, j], want, rtol=1e-6, atol=1e-7)
+            np.testing.assert_allclose(g["points"][i, j], want, rtol=1e-6, atol=1e-7)
             assert g["mask"][i, j] == mask[r, c]
             np.testing.assert_array_equal(g["rgb"][i, j], [c, r, 7])
-    assert g["xyz"][1, 1, 2] == 0 and g["xyz"][2, 2, 2] == 0 and g["mask"][1, 1] and g["mask"][2, 2]
+    assert g["points"][1, 1, 2] == 0 and g["points"][2, 2, 2] == 0 and g["mask"][1, 1] and g["mask"][2, 2]
 
     # a window leaving the image: roi 8..9 × 6..7, margin 2 → side 4, x0 = 7, y0 = 5; S = side: identity
     g = L.crop_to_grid(depth, rgb, mask, K, (8, 6, 9, 7), 4, 2.0)
     np.testing.assert_array_equal(g["crop"], [7, 5, 4, 1.0])
     inside = np.zeros((4, 4), bool)
     inside[:3, :3] = True
-    assert np.all(g["xyz"][~inside] == 0) and np.all(g["rgb"][~inside] == 0) and not g["mask"][~inside].any()
-    np.testing.assert_allclose(g["xyz"][0, 0, 2], depth[5, 7], rtol=1e-6)
+    assert np.all(g["points"][~inside] == 0) and np.all(g["rgb"][~inside] == 0) and not g["mask"][~inside].any()
+    np.testing.assert_allclose(g["points"][0, 0, 2], depth[5, 7], rtol=1e-6)
     np.testing.assert_array_equal(g["rgb"][2, 1], [8, 7, 7])
 
     with pytest.raises(ValueError, match="roi"):
@@ -226,14 +226,14 @@ def test_crop_to_grid_hand_worked():
 
 # ----------------------------------------------------------------------------- generated grids
 def _check_grids(cfg, splits, meshes, names):
-    S = cfg.size
+    S = cfg.grid_side
     for name in names:
         d = splits[name]
         n = len(d)
-        assert d.xyz.shape == (n, S, S, 3) and d.xyz.dtype == np.float32
+        assert d.points.shape == (n, S, S, 3) and d.points.dtype == np.float32
         assert d.mask.shape == (n, S, S) and d.rgb.dtype == np.uint8 and d.obj.dtype == np.int64
         valid = d.valid
-        assert valid.sum(axis=(1, 2)).min() >= cfg.min_pixels
+        assert valid.sum(axis=(1, 2)).min() >= cfg.min_points
         assert np.all(d.visib_fract >= cfg.min_visib_fract - 1e-12) and np.all(d.visib_fract <= 1)
         dists = []
         for i in range(n):
@@ -247,7 +247,7 @@ def _check_grids(cfg, splits, meshes, names):
             # every valid point projects back to the pixel the crop rule names
             cols, rows = _grid_pixels(d.crop[i], S)
             ii, jj = np.nonzero(valid[i])
-            p = d.xyz[i][ii, jj].astype(np.float64)
+            p = d.points[i][ii, jj].astype(np.float64)
             K = d.K[i]
             np.testing.assert_allclose(K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2], cols[jj], atol=2e-3)
             np.testing.assert_allclose(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2], rows[ii], atol=2e-3)
@@ -287,29 +287,29 @@ def test_determinism_subset_save_load(proc, tmp_path):
     back = L.load(folder, mmap=True)
     assert tuple(back) == tuple(splits)
     for name in splits:
-        assert isinstance(back[name].xyz, np.memmap) and not back[name].xyz.flags.writeable
+        assert isinstance(back[name].points, np.memmap) and not back[name].points.flags.writeable
         for k in FIELDS + TABLE:
             np.testing.assert_array_equal(getattr(back[name], k), getattr(splits[name], k), err_msg=f"{name}.{k}")
     sub = back["train"].subset([3, 0])
-    assert len(sub) == 2 and type(sub.xyz) is np.ndarray and sub.xyz.flags.writeable
-    np.testing.assert_array_equal(sub.xyz[1], splits["train"].xyz[0])
+    assert len(sub) == 2 and type(sub.points) is np.ndarray and sub.points.flags.writeable
+    np.testing.assert_array_equal(sub.points[1], splits["train"].points[0])
     np.testing.assert_array_equal(sub.valid, splits["train"].valid[[3, 0]])
     assert sub.model_points is back["train"].model_points
-    assert type(L.load(folder, mmap=False)["val"].xyz) is np.ndarray
+    assert type(L.load(folder, mmap=False)["val"].points) is np.ndarray
     # saving again over the folder replaces it atomically
     L.save({"val": splits["val"]}, folder, cfg)
     assert tuple(L.load(folder)) == ("val",)
 
 
 def test_load_or_generate_repairs_damaged_cache(tmp_path):
-    cfg = L.LmoLikeConfig(n_train=3, n_val=1, n_test=1, n_gap=1, size=8, min_pixels=8, n_model_points=16,
+    cfg = L.LmoLikeConfig(n_train=3, n_val=1, n_test=1, n_gap=1, grid_side=8, min_points=8, n_model_points=16,
                           objects=("rock", "box"))
     first = L.load_or_generate(cfg, cache_dir=tmp_path)
     folder = tmp_path / f"lmo_like-{cfg.key()}"
     assert folder.is_dir()
     hit = L.load_or_generate(cfg, cache_dir=tmp_path)
-    assert isinstance(hit["train"].xyz, np.memmap)
-    target = folder / "train.xyz.npy"
+    assert isinstance(hit["train"].points, np.memmap)
+    target = folder / "train.points.npy"
     for damage in ("truncate", "drop config", "garbage config", "drop file"):
         if damage == "truncate":
             target.write_bytes(target.read_bytes()[:200])
@@ -351,7 +351,7 @@ def test_lmo_table_and_synthetic_splits(lmo):
 def test_lmo_poses_follow_gt(lmo):
     cfg, splits, _ = lmo
     d = splits["lmo_poses"]
-    S = cfg.size
+    S = cfg.grid_side
     assert 100 <= len(d) <= 159
     gt = json.loads((SCENE / "scene_gt.json").read_text())
     # order: image id, then GT index (a subsequence of the GT instances)
@@ -421,7 +421,7 @@ def test_lmo_real_split(lmo):
     from geo6d.readers.images import read_depth, read_mask, read_rgb
 
     d = splits["real"]
-    S = cfg.size
+    S = cfg.grid_side
     assert 5 <= len(d) <= 8
     gt = json.loads((SCENE / "scene_gt.json").read_text())["3"]
     rgb = read_rgb(SCENE / "rgb" / "000003.png")
@@ -438,8 +438,8 @@ def test_lmo_real_split(lmo):
         assert inside.all()  # image-3 instances are well inside the frame
         np.testing.assert_array_equal(d.rgb[i], rgb[rows][:, cols])
         np.testing.assert_array_equal(d.mask[i], mask[rows][:, cols])
-        np.testing.assert_allclose(d.xyz[i][..., 2], depth[rows][:, cols], rtol=1e-6)
-        p = d.xyz[i][d.valid[i]].astype(np.float64)
+        np.testing.assert_allclose(d.points[i][..., 2], depth[rows][:, cols], rtol=1e-6)
+        p = d.points[i][d.valid[i]].astype(np.float64)
         dists.append(_surface_distance(by_id[int(d.obj_ids[d.obj[i]])], (p - d.t[i]) @ d.R[i]))
     # real depth against the GT model surface: a few mm (see shared/data/README.md)
     assert np.median(np.concatenate(dists)) < 0.006

@@ -44,7 +44,7 @@ def test_index_from_the_annotations(bop):
     assert [(k.im_id, k.gt_index) for k in ds.keys] == want and len(ds) == len(want) == 8
     n_other = sum(len(v) for k, v in info.items() if k != "3")
     assert ds.not_indexed == {"no depth": n_other}
-    strict = PoseDataset(bop, visib_fract_min=0.6)
+    strict = PoseDataset(bop, min_visib_fract=0.6)
     assert [k.gt_index for k in strict.keys] == [g for g, r in enumerate(info["3"]) if r["visib_fract"] >= 0.6]
     assert strict.not_indexed["visib_fract"] == 8 - len(strict)
     gt = json.loads((SCENE / "scene_gt.json").read_text())["3"]
@@ -73,8 +73,8 @@ def test_targets_and_objects_filter(bop, tmp_path):
 def test_bad_arguments(bop):
     with pytest.raises(ValueError, match="expected 'host' in"):
         PoseDataset(bop, "sparse")
-    with pytest.raises(ValueError, match="expected 'visib_fract_min' in \\[0, 1\\]"):
-        PoseDataset(bop, visib_fract_min=1.5)
+    with pytest.raises(ValueError, match="expected 'min_visib_fract' in \\[0, 1\\]"):
+        PoseDataset(bop, min_visib_fract=1.5)
     with pytest.raises(ValueError, match="expected a finite 'margin' ≥ 1"):
         PoseDataset(bop, margin=0.5)  # validated for the dataset as for the config
     with pytest.raises(ValueError, match="expected 'n_points' >= 1, got 0"):
@@ -84,8 +84,8 @@ def test_bad_arguments(bop):
     # the boundaries themselves: a 4×4 grid and a margin of exactly 1 are the smallest allowed
     with pytest.raises(ValueError, match="expected 'grid_side' ≥ 4, got 3"):
         PoseDataset(bop, "dense", grid_side=3)
-    assert len(PoseDataset(bop, visib_fract_min=1)) == 0 and len(PoseDataset(bop, visib_fract_min=0)) == len(
-        PoseDataset(bop, visib_fract_min=0.0))  # both ends of [0, 1] are allowed
+    assert len(PoseDataset(bop, min_visib_fract=1)) == 0 and len(PoseDataset(bop, min_visib_fract=0)) == len(
+        PoseDataset(bop, min_visib_fract=0.0))  # both ends of [0, 1] are allowed
     small = PoseDataset(bop, "dense", grid_side=4, margin=1)
     assert small[0]["points"].shape == (16, 3)
     with pytest.raises(TypeError, match="expected 'reader' as a BopDataset"):
@@ -95,10 +95,10 @@ def test_bad_arguments(bop):
         ds[len(ds)]
     with pytest.raises(TypeError, match="expected an integer index"):
         ds[1.0]
-    with pytest.raises(ValueError, match="expected 'kind' in"):
-        RealDataConfig(kind="lm", root="x")
+    with pytest.raises(ValueError, match="expected 'reader' in"):
+        RealDataConfig(reader="lm", root="x")
     with pytest.raises(ValueError, match="expected 'root'"):
-        RealDataConfig(kind="bop")
+        RealDataConfig(reader="bop")
 
 
 def test_global_item_is_a_seeded_subset_of_the_reader_sample(bop):
@@ -140,9 +140,9 @@ def test_dense_item_equals_the_crop_of_the_full_frame(bop):
         roi = np.array([cc.min(), rr.min(), cc.max(), rr.max()], float)
         ref = crop_to_grid(depth, rgb, mask, K, roi, 24)
         it = ds[i]
-        valid = (ref["mask"] & (ref["xyz"][..., 2] > 0)).reshape(-1)
+        valid = (ref["mask"] & (ref["points"][..., 2] > 0)).reshape(-1)
         np.testing.assert_array_equal(it["mask"], valid)
-        np.testing.assert_allclose(it["points"][valid], ref["xyz"].reshape(-1, 3)[valid], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(it["points"][valid], ref["points"].reshape(-1, 3)[valid], rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(it["rgb"][valid], ref["rgb"].reshape(-1, 3)[valid] / 255.0, atol=1e-6)
         np.testing.assert_array_equal(it["roi"], roi)
 
@@ -237,7 +237,7 @@ def test_train_cli_dense_host_on_ycbv(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--n-train", "10"], "expected no synthetic-data flag with --bop-root / --ycbv-root, got --n-train"),
     (["--workers", "-1"], "expected 'workers' as an integer ≥ 0"),
-    (["--visib-fract-min", "2"], "expected 'visib_fract_min' in \\[0, 1\\]"),
+    (["--min-visib-fract", "2"], "expected 'min_visib_fract' in \\[0, 1\\]"),
 ])
 def test_train_cli_bad_real_flags(tmp_path, capsys, args, message):
     import re
@@ -290,12 +290,12 @@ def test_crop_rule_of_every_benchmark():
 
     s, g = SyntheticConfig(), LmoLikeConfig()
     r = crop_rule(TrainConfig())
-    assert (r.host, r.n_points, r.min_points, r.models_dir) == ("global", s.n_points, s.min_visible, None)
+    assert (r.host, r.n_points, r.min_points, r.models_dir) == ("global", s.n_points, s.min_points, None)
     r = crop_rule(TrainConfig(benchmark="lmo_like", model={"host": "dense"}))
-    assert (r.host, r.grid_side, r.n_points, r.margin, r.min_points) == ("dense", g.size, g.size ** 2, g.margin,
-                                                                        g.min_pixels)
+    assert (r.host, r.grid_side, r.n_points, r.margin, r.min_points) == ("dense", g.grid_side, g.grid_side ** 2, g.margin,
+                                                                        g.min_points)
     r = crop_rule(TrainConfig(benchmark="ycbv", data={"root": "/nowhere", "n_points": 99, "obj_ids": [2]}))
-    assert (r.host, r.n_points, r.ycbv_root, r.models_dir, r.object_ids) == ("global", 99, "/nowhere", None, (2,))
+    assert (r.host, r.n_points, r.ycbv_root, r.models_dir, r.obj_ids) == ("global", 99, "/nowhere", None, (2,))
 
 
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed unavailable")
@@ -338,7 +338,7 @@ def test_reader_paths(bop):
 
 
 def test_a_config_carries_the_selection():
-    cfg = RealDataConfig(kind="bop", root=str(LMO), mask_dir="mask_visib_derived", models_dir="models_eval",
+    cfg = RealDataConfig(reader="bop", root=str(LMO), mask_dir="mask_visib_derived", models_dir="models_eval",
                          obj_ids=[5, 9], n_points=16)
     ds = PoseDataset(cfg)
     assert sorted(k.obj_id for k in ds.keys) == [5, 9] and ds[0]["points"].shape == (16, 3)

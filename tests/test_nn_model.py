@@ -150,7 +150,7 @@ def _expected_inputs(cfg, pts, mask, t0, rgb):
     x, x0 = pts, t0[:, None, :]
     d, d0 = pts[..., 2:3], t0[:, None, 2:3]
     base = {"absolute": x, "offset": x - x0,
-            "geo6d": torch.cat([x[..., :2] / d - x0[..., :2] / d0, d - d0], -1)}[cfg.inputs]
+            "geo6d": torch.cat([x[..., :2] / d - x0[..., :2] / d0, d - d0], -1)}[cfg.kind]
     chans = [base]
     if cfg.use_dd0:
         chans.append(d * d0)
@@ -197,23 +197,23 @@ def test_table_rows_follow_the_paper():
     assert names("(1) offset XYD") == ["x−x0", "y−y0", "d−d0"] and c["(1) offset XYD"].translation_mode == "offset"
     assert not c["(1) absolute XYD"].geo_head and not c["(1) offset XYD"].geo_head
     for n, target in (("(2) + Geo head a", "absolute"), ("(2) + Geo head a−a0", "offset"),
-                      ("(2) + Geo head ΔABC", "relative")):
+                      ("(2) + Geo head ΔABC", "geo6d")):
         assert names(n) == names("(1) offset XYD") and c[n].geo_head and c[n].geo_target == target
     assert names("(3) vanilla XYD + D·d0") == ["x−x0", "y−y0", "d−d0", "d·d0"]
     assert names("(3) proposed ΔXYD + D·d0") == ["Δx", "Δy", "Δd", "d·d0"]
     assert names("(4) + t0/(D·d0)") == ["Δx", "Δy", "Δd", "d·d0", "x0/(d·d0)", "y0/(d·d0)", "d0/(d·d0)"]
     for n in ("(3) vanilla XYD + D·d0", "(3) proposed ΔXYD + D·d0", "(4) + t0/(D·d0)"):
-        assert c[n].geo_head and c[n].geo_target == "relative"
+        assert c[n].geo_head and c[n].geo_target == "geo6d"
     # RGB on in every row but (5), which is (4) without it
     assert all(c[n].rgb for n in ABLATIONS if n != "(5) − RGB") and not c["(5) − RGB"].rgb
     assert replace(c["(5) − RGB"], rgb=True) == c["(4) + t0/(D·d0)"]
     # consecutive rows of the ladder differ in exactly one thing
     def diff(a, b):
         return {k for k in c[a].to_dict() if c[a].to_dict()[k] != c[b].to_dict()[k]}
-    assert diff("(1) absolute XYD", "(1) offset XYD") == {"inputs", "translation"}  # x vs x − t0 (and its t)
+    assert diff("(1) absolute XYD", "(1) offset XYD") == {"kind", "translation"}  # x vs x − t0 (and its t)
     assert diff("(1) offset XYD", "(2) + Geo head ΔABC") == {"geo_head"}
     assert diff("(2) + Geo head ΔABC", "(3) vanilla XYD + D·d0") == {"dd0"}
-    assert diff("(3) vanilla XYD + D·d0", "(3) proposed ΔXYD + D·d0") == {"inputs"}
+    assert diff("(3) vanilla XYD + D·d0", "(3) proposed ΔXYD + D·d0") == {"kind"}
     assert diff("(3) proposed ΔXYD + D·d0", "(4) + t0/(D·d0)") == {"t0_over_dd0"}
     assert {c[n].strategy for n in TABLE6} == {"mean", "roi_center_mean_depth", "roi_center_nearest_depth"}
     assert all(diff(n, "(4) + t0/(D·d0)") <= {"strategy"} for n in TABLE6)
@@ -225,16 +225,16 @@ def test_table_rows_follow_the_paper():
 
 def test_any_switch_combination_is_honoured_or_refused():
     # dd0 / t0/(d·d0) / κ with offset or absolute inputs are honoured (the paper's row 3 needs it)
-    assert ModelConfig(inputs="offset", dd0=True).channel_names[-1] == "d·d0"
-    assert ModelConfig(inputs="absolute", t0_over_dd0=True, exact_kappa=True).in_channels == 3 + 3 + 1
-    assert ModelConfig(inputs="geo6d", dd0=False).channel_names == ["Δx", "Δy", "Δd", "x0/(d·d0)", "y0/(d·d0)",
+    assert ModelConfig(kind="offset", dd0=True).channel_names[-1] == "d·d0"
+    assert ModelConfig(kind="absolute", t0_over_dd0=True, exact_kappa=True).in_channels == 3 + 3 + 1
+    assert ModelConfig(kind="geo6d", dd0=False).channel_names == ["Δx", "Δy", "Δd", "x0/(d·d0)", "y0/(d·d0)",
                                                                      "d0/(d·d0)"]
     with pytest.raises(ValueError, match="geo_head=True for geo_target"):
         ModelConfig(geo_head=False, geo_target="offset")
     with pytest.raises(ValueError, match="geo_head=True for lambda_geo"):
         ModelConfig(geo_head=False, lambda_geo=0.5)
     with pytest.raises(ValueError, match="translation 'offset' for frame 'allocentric'"):
-        ModelConfig(inputs="absolute", frame="allocentric")
+        ModelConfig(kind="absolute", frame="allocentric")
     with pytest.raises(ValueError, match="'host'"):
         ModelConfig(host="cnn")
     with pytest.raises(ValueError, match="'dd0' as True, False or None"):
@@ -301,9 +301,9 @@ def test_plugin_wraps_any_backbone_and_learns():
 
 
 def test_config_validation():
-    with pytest.raises(ValueError, match="'inputs'"):
-        ModelConfig(inputs="xyz")
-    with pytest.raises(ValueError, match="geo_target='relative'"):
+    with pytest.raises(ValueError, match="'kind'"):
+        ModelConfig(kind="xyz")
+    with pytest.raises(ValueError, match="geo_target='geo6d'"):
         ModelConfig(geo_target="absolute", pose_source="solver")
     with pytest.raises(ValueError, match="unknown"):
         ModelConfig.from_dict({"widht": 3})

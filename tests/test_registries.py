@@ -86,7 +86,7 @@ def test_command_line_choices_come_from_the_registries():
 
     got = _choices(build_parser(["train", "eval", "study"]))
     want = {
-        "train --inputs": geo6d.KINDS, "train --strategy": geo6d.STRATEGIES, "train --host": options.HOSTS,
+        "train --kind": geo6d.KINDS, "train --strategy": geo6d.STRATEGIES, "train --host": options.HOSTS,
         "train --geo-target": options.GEO_TARGETS, "train --rotation": options.REPRESENTATIONS,
         "train --pose-source": options.POSE_SOURCES, "train --frame": options.FRAMES,
         "train --input-scaling": options.SCALINGS, "train --translation": options.TRANSLATIONS,

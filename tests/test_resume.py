@@ -65,7 +65,7 @@ def test_damaged_synthetic_cache_warns_and_renders_again(tmp_path):
 
 
 def test_damaged_lmo_like_cache_warns_without_verbose(tmp_path):
-    cfg = lmo_like.LmoLikeConfig(n_train=2, n_val=1, n_test=1, n_gap=1, size=8, min_pixels=8, n_model_points=16,
+    cfg = lmo_like.LmoLikeConfig(n_train=2, n_val=1, n_test=1, n_gap=1, grid_side=8, min_points=8, n_model_points=16,
                                  objects=("rock",))
     lmo_like.load_or_generate(cfg, cache_dir=tmp_path)
     (tmp_path / f"lmo_like-{cfg.key()}" / "config.json").write_text("{not json")

@@ -18,7 +18,7 @@ from geo6d.app.study import (BASELINE, PAPER_LMO, README_MARKERS, StudyConfig, r
 from geo6d.nn.train import TrainConfig, _train_indices  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = dict(n_train=40, n_val=8, n_test=8, n_gap=8, size=16, n_model_points=64, lmo_root=None, seed=3)
+DATA = dict(n_train=40, n_val=8, n_test=8, n_gap=8, grid_side=16, n_model_points=64, lmo_root=None, seed=3)
 ROWS = ("(1) absolute XYD", BASELINE, "(4) + t0/(D·d0)", "pose from solver", "mean of points")
 
 
@@ -87,7 +87,7 @@ def test_finished_runs_are_reused(tiny):
 
 def test_one_ten_percent_subset_for_every_row_and_seed():
     a = _train_indices(400, TrainConfig(train_fraction=0.1, seed=0, data={"seed": 5}))
-    b = _train_indices(400, TrainConfig(train_fraction=0.1, seed=3, data={"seed": 5}, model={"inputs": "offset"}))
+    b = _train_indices(400, TrainConfig(train_fraction=0.1, seed=3, data={"seed": 5}, model={"kind": "offset"}))
     c = _train_indices(400, TrainConfig(train_fraction=0.1, seed=0, data={"seed": 6}))
     assert len(a) == 40 and torch.equal(a, b) and not torch.equal(a, c)
 

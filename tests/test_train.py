@@ -45,7 +45,7 @@ def test_synthetic_benchmark(cache):
     tr, gap = splits["train"], splits["gap"]
     assert set(splits) == set(synthetic.SPLITS) and len(tr) == 64 and len(gap) == 16
     assert tr.symmetric.any() and not tr.symmetric.all()
-    assert np.all(tr.mask.sum(1) >= min(32, synthetic.SyntheticConfig().min_visible))
+    assert np.all(tr.mask.sum(1) >= min(32, synthetic.SyntheticConfig().min_points))
     cfg = synthetic.SyntheticConfig(**DATA)
     # the gap split is outside the training box in every coordinate
     assert np.all((tr.t[:, 2] >= cfg.train_z[0]) & (tr.t[:, 2] <= cfg.train_z[1]))
@@ -147,7 +147,7 @@ def test_cli_precedence(tmp_path):
     cfg = cli.config_from_args(args)
     assert cfg.epochs == 7 and cfg.train_fraction == 0.1 and cfg.data["n_train"] == 20
     m = cfg.model_config
-    assert m.inputs == "offset" and m.geo_head and m.width == 32 and m.lambda_geo == 2.0
+    assert m.kind == "offset" and m.geo_head and m.width == 32 and m.lambda_geo == 2.0
     # a switch the row cannot honour is refused, never ignored
     args = p.parse_args(["train", "--row", "(1) offset XYD", "--lambda-geo", "2"])
     with pytest.raises(ValueError, match="geo_head=True for lambda_geo"):
@@ -160,7 +160,7 @@ def test_synthetic_on_real_lmo_models(tmp_path):
     models = Path(os.environ.get("GEO6D_DATA", ROOT.parent / "shared" / "data")) / "lmo" / "models_eval"
     if not (models / "models_info.json").is_file():
         pytest.skip(f"LM-O models not found at {models}")
-    cfg = synthetic.SyntheticConfig(models_dir=str(models), object_ids=(1, 10), n_train=6, n_test=2, n_gap=2,
+    cfg = synthetic.SyntheticConfig(models_dir=str(models), obj_ids=(1, 10), n_train=6, n_test=2, n_gap=2,
                                     n_points=32, n_model_points=64)
     splits = synthetic.load_or_generate(cfg, tmp_path)
     tr = splits["train"]

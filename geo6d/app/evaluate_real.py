@@ -95,7 +95,7 @@ class CropRule:
 
     ``host`` "global" (``n_points`` points) or "dense" (``grid_side²`` grid, ``margin``);
     ``min_points`` the fewest valid pixels a training crop had; ``models_dir`` the BOP models
-    folder of the training objects (None: procedural objects), ``object_ids`` their ids (None:
+    folder of the training objects (None: procedural objects), ``obj_ids`` their ids (None:
     all of the folder); ``ycbv_root`` for checkpoints trained on YCB-V frames.
     """
 
@@ -105,7 +105,7 @@ class CropRule:
     margin: float = 1.25
     min_points: int = 32
     models_dir: str | None = None
-    object_ids: tuple | None = None
+    obj_ids: tuple | None = None
     ycbv_root: str | None = None
 
 
@@ -117,25 +117,25 @@ def crop_rule(cfg) -> CropRule:
     ids = lambda v: None if v is None else tuple(int(i) for i in v)  # noqa: E731
     if cfg.benchmark in REAL_BENCHMARKS:
         d = RealDataConfig.from_dict(cfg.data)
-        models = os.path.join(d.root, d.models_dir) if d.kind == "bop" else None
+        models = os.path.join(d.root, d.models_dir) if d.reader == "bop" else None
         return CropRule(host, d.n_points, d.grid_side, d.margin, d.min_points, models, ids(d.obj_ids),
-                        d.root if d.kind == "ycbv" else None)
+                        d.root if d.reader == "ycbv" else None)
     if cfg.benchmark == "lmo_like" and cfg.data_path is None:
         from geo6d.sim.lmo_like import LmoLikeConfig
 
         d = LmoLikeConfig.from_dict(cfg.data)
         models = None if d.lmo_root is None else os.path.join(d.lmo_root, "models")
-        return CropRule(host, d.size ** 2, d.size, d.margin, d.min_pixels, models, ids(d.object_ids))
+        return CropRule(host, d.grid_side ** 2, d.grid_side, d.margin, d.min_points, models, ids(d.obj_ids))
     d = training_crops(cfg)
-    return CropRule(host, d.n_points, min_points=d.min_visible, models_dir=d.models_dir,
-                    object_ids=ids(d.object_ids))
+    return CropRule(host, d.n_points, min_points=d.min_points, models_dir=d.models_dir,
+                    obj_ids=ids(d.obj_ids))
 
 
 # ----------------------------------------------------------------------------- objects
 def checkpoint_objects(cfg) -> dict[int, float | None] | None:
     """``{obj_id: diameter (m) or None}`` the checkpoint was trained on; None for procedural objects.
 
-    Read from the training data config (:func:`crop_rule`): ``object_ids`` (or every id of
+    Read from the training data config (:func:`crop_rule`): ``obj_ids`` (or every id of
     ``models_dir/models_info.json``, or every YCB-V class) and the diameters of that file (or
     of the YCB-V point sets) when they are still there.
     """
@@ -145,7 +145,7 @@ def checkpoint_objects(cfg) -> dict[int, float | None] | None:
 
         ds = YcbvDataset(rule.ycbv_root) if os.path.isdir(rule.ycbv_root) else None
         all_ids = range(1, len(ds.classes) + 1) if ds is not None else ()
-        chosen = rule.object_ids if rule.object_ids is not None else tuple(all_ids)
+        chosen = rule.obj_ids if rule.obj_ids is not None else tuple(all_ids)
         if not chosen:
             raise ValueError(f"expected the checkpoint's YCB-V folder {rule.ycbv_root} (to know its classes), got "
                              "no such folder; pass --all-objects to evaluate every instance")
@@ -154,8 +154,8 @@ def checkpoint_objects(cfg) -> dict[int, float | None] | None:
         return None
     info_path = Path(rule.models_dir) / "models_info.json"
     info = json.loads(info_path.read_text()) if info_path.is_file() else None
-    if rule.object_ids is not None:
-        ids = [int(i) for i in rule.object_ids]
+    if rule.obj_ids is not None:
+        ids = [int(i) for i in rule.obj_ids]
     elif info is not None:
         ids = sorted(int(k) for k in info)
     else:

@@ -114,7 +114,7 @@ class StudyConfig:
     seeds: tuple = (0, 1, 2, 3, 4)
     scenarios: tuple = ("low_data", "full")
     benchmark: str = "lmo_like"
-    data: dict = field(default_factory=lambda: dict(n_train=4000, n_val=400, n_test=400, n_gap=400, size=32))
+    data: dict = field(default_factory=lambda: dict(n_train=4000, n_val=400, n_test=400, n_gap=400, grid_side=32))
     model: dict = field(default_factory=lambda: dict(host="dense", width=32, hidden=64, input_scaling="standardised"))
     steps: int = 400
     batch_size: int = 40
@@ -639,7 +639,7 @@ def quick_study(out_dir: str = "runs/demo-study", *, seed: int = 0, cache_dir: s
     LM-O-like benchmark (procedural objects when the LM-O data is absent), one seed, 10 %
     data, fixed lr and λ (not tuned: too few runs for a verdict; run ``geo6d study --quick``)."""
     cfg = StudyConfig(rows=("(1) absolute XYD", BASELINE, "(4) + t0/(D·d0)"), seeds=(int(seed),),
-                      scenarios=("low_data",), data=dict(n_train=800, n_val=40, n_test=100, n_gap=100, size=32),
+                      scenarios=("low_data",), data=dict(n_train=800, n_val=40, n_test=100, n_gap=100, grid_side=32),
                       steps=100, batch_size=20, lr=3e-3, lambda_geo=1.0, out_dir=out_dir, cache_dir=cache_dir,
                       workers=workers, n_boot=2000)
     return run_study(cfg, progress=progress)

@@ -25,7 +25,7 @@ _SCENARIOS = ("low_data", "full")
 __all__ = ["register", "main", "config_from_args"]
 
 _MODEL_FLAGS = {  # flag dest -> ModelConfig field
-    "inputs": "inputs", "strategy": "strategy", "translation": "translation", "geo_target": "geo_target",
+    "kind": "kind", "strategy": "strategy", "translation": "translation", "geo_target": "geo_target",
     "lambda_geo": "lambda_geo", "rotation": "rotation", "width": "width", "hidden": "hidden",
     "pose_source": "pose_source", "host": "host", "frame": "frame", "input_scaling": "input_scaling",
 }
@@ -38,7 +38,7 @@ _TRAIN_FLAGS = ("epochs", "batch_size", "lr", "seed", "device", "threads", "trai
 def _add_model_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model (ablation switches; default: full Geo6D)")
     g.add_argument("--row", help="start from this ablation row of Tables 5-6 (geo6d.nn.regressor.ABLATIONS)")
-    g.add_argument("--inputs", choices=KINDS, help="feature kind (geo6d.KINDS)")
+    g.add_argument("--kind", choices=KINDS, help="feature kind of the inputs (geo6d.KINDS)")
     g.add_argument("--dd0", dest="dd0", action="store_true", default=None, help="add the d·d0 channel (any inputs)")
     g.add_argument("--no-dd0", dest="dd0", action="store_false", default=None, help="drop the d·d0 channel")
     g.add_argument("--t0-over-dd0", dest="t0_over_dd0", action="store_true", default=None,
@@ -86,7 +86,7 @@ def _add_real_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--image", type=int, nargs="+", help="BOP image ids in each scene (default: all annotated)")
     g.add_argument("--mask-dir", help="BOP mask folder (default mask_visib)")
     g.add_argument("--targets", help="a test_targets_bop19.json: keep only its (scene, image, object)s")
-    g.add_argument("--visib-fract-min", type=float, help="least visible fraction of an instance (default 0.1)")
+    g.add_argument("--min-visib-fract", type=float, help="least visible fraction of an instance (default 0.1)")
     g.add_argument("--image-set", help="YCB-V: a file of frame names, one per line (default keyframe.txt)")
     g.add_argument("--ycbv-frames", nargs="+", help="YCB-V frame names, e.g. data/0048/000001")
     g.add_argument("--obj-id", type=int, nargs="+", help="objects to train on (default: all)")
@@ -97,7 +97,7 @@ def _add_real_flags(p: argparse.ArgumentParser) -> None:
 
 #: real-frame flag dest -> RealDataConfig field
 _REAL_FLAGS = {"bop_split": "split", "scene": "scenes", "image": "images", "mask_dir": "mask_dir",
-               "targets": "targets", "visib_fract_min": "visib_fract_min", "image_set": "image_set",
+               "targets": "targets", "min_visib_fract": "min_visib_fract", "image_set": "image_set",
                "ycbv_frames": "frames", "obj_id": "obj_ids", "grid_side": "grid_side", "min_points": "min_points",
                "n_points": "n_points", "models_dir": "models_dir", "data_seed": "seed"}
 
@@ -106,7 +106,7 @@ def _real_data(args, base: dict) -> tuple[str, dict] | None:
     """``(benchmark, data)`` of ``--bop-root`` / ``--ycbv-root`` (None without them)."""
     root = getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None)
     if not root:
-        for dest in ("bop_split", "scene", "image", "mask_dir", "targets", "visib_fract_min", "image_set", "ycbv_frames",
+        for dest in ("bop_split", "scene", "image", "mask_dir", "targets", "min_visib_fract", "image_set", "ycbv_frames",
                      "obj_id", "grid_side", "min_points"):
             if getattr(args, dest, None) is not None:
                 raise ValueError(f"expected --bop-root or --ycbv-root with --{dest.replace('_', '-')}, got neither")
@@ -334,7 +334,7 @@ def register(subparsers) -> None:
     r.add_argument("--models-dir", default="models", help="BOP models folder for the metrics (e.g. models_eval)")
     r.add_argument("--ycbv-frames", nargs="+", help="YCB-V frames, e.g. data/0048/000001 (default: keyframe.txt)")
     r.add_argument("--min-points", type=int, help="fewest valid points an instance needs (default: the "
-                   "training crops' min_visible)")
+                   "training crops' min_points)")
     r.add_argument("--symmetry-table", help="score symmetric objects from this geo6d.metrics.SYMMETRY_TABLES "
                    "table (default: the dataset's models_info / the YCB-V reader's classic list)")
     r.add_argument("--adds-direction", choices=("gt_to_pred", "pred_to_gt"), default="gt_to_pred")

@@ -80,7 +80,7 @@ class GridSource(_Source):
     def __init__(self, d, device="cpu", dtype=torch.float32):
         super().__init__(d, device, dtype)
         self._d = d
-        self.side = int(d.xyz.shape[1])
+        self.side = int(d.points.shape[1])
 
     def batch(self, idx) -> dict:
         idx = np.asarray(torch.as_tensor(idx).cpu().numpy(), dtype=np.int64)
@@ -93,11 +93,11 @@ class GridSource(_Source):
         def take(a, dt):
             return torch.as_tensor(np.ascontiguousarray(np.asarray(a[s])[inv]), dtype=dt, device=self.device)
 
-        xyz = take(d.xyz, self.dtype).view(B, N, 3)
-        mask = take(d.mask, torch.bool).view(B, N) & (xyz[..., 2] > 0)
+        points = take(d.points, self.dtype).view(B, N, 3)
+        mask = take(d.mask, torch.bool).view(B, N) & (points[..., 2] > 0)
         rgb = take(d.rgb, torch.float32).view(B, N, 3).to(self.dtype) / 255.0
         obj = torch.as_tensor(self.obj[idx], device=self.device)
-        return {"points": xyz, "mask": mask, "rgb": rgb, "R": take(d.R, self.dtype), "t": take(d.t, self.dtype),
+        return {"points": points, "mask": mask, "rgb": rgb, "R": take(d.R, self.dtype), "t": take(d.t, self.dtype),
                 "roi": take(d.roi, self.dtype), "K": take(d.K, self.dtype), **self._table(obj)}
 
 
@@ -144,9 +144,11 @@ class DatasetSource:
 
 def make_source(split, device="cpu", dtype=torch.float32, workers: int = 0):
     """:class:`DatasetSource` for a :class:`~geo6d.nn.data.PoseDataset`, :class:`GridSource` for
-    image-grid splits (``xyz`` arrays), :class:`PointSource` otherwise."""
+    image-grid splits (:class:`geo6d.sim.grid.GridData`), :class:`PointSource` otherwise."""
+    from geo6d.sim.grid import GridData
+
     from .data import PoseDataset
 
     if isinstance(split, PoseDataset):
         return DatasetSource(split, device, dtype, workers)
-    return GridSource(split, device, dtype) if hasattr(split, "xyz") else PointSource(split, device, dtype)
+    return GridSource(split, device, dtype) if isinstance(split, GridData) else PointSource(split, device, dtype)

@@ -6,7 +6,7 @@ annotation files alone (``scene_gt.json`` / ``scene_gt_info.json``, or YCB-V's `
 frames are decoded lazily in ``__getitem__``, so memory is bounded by the batch (and the
 DataLoader's prefetch), never by the split.  Filters at index time (BOP's own conventions):
 
-* ``visib_fract_min`` (BOP's 0.1 by default): instances less visible are not indexed (BOP
+* ``min_visib_fract`` (BOP's 0.1 by default): instances less visible are not indexed (BOP
   frames only: YCB-V's native files carry no visible fraction);
 * ``targets``: a ``test_targets_bop19.json`` (read by :func:`geo6d.readers.targets.read_targets`); only
   its ``(scene, image, obj)`` are kept;
@@ -28,7 +28,7 @@ One item is the network input of the model's host, cut by the rule the synthetic
 The draw of item ``i`` is seeded by ``(seed, epoch, scene, image, gt_index)`` — not by its
 position — so a subset or a worker count never changes a crop; :meth:`PoseDataset.set_epoch`
 gives every epoch new draws.  Per item also the object's ``model_points`` (a fixed, seeded,
-random-order subset of ``model_points`` points of the model, for the ADD loss), ``symmetric``,
+random-order subset of ``n_model_points`` points of the model, for the ADD loss), ``symmetric``,
 ``diameter``, the ground truth ``R``, ``t`` (metres) and the intrinsics ``K``.
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ import collections
 import math
 import os
 from dataclasses import dataclass
-from typing import Iterable, NamedTuple, Sequence
+from typing import ClassVar, Iterable, NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -57,16 +57,16 @@ REAL_BENCHMARKS = ("bop", "ycbv")
 class RealDataConfig(DictConfig):
     """Which real frames to read and how to cut the crops (``TrainConfig.data`` of a real benchmark).
 
-    ``kind`` "bop" (``root`` a BOP dataset folder, ``split``, ``scenes``/``images`` None = all,
+    ``reader`` "bop" (``root`` a BOP dataset folder, ``split``, ``scenes``/``images`` None = all,
     ``models_dir`` / ``mask_dir`` folder names inside it, ``targets`` a
     ``test_targets_bop19.json``) or "ycbv" (``root`` a YCB-Video folder; ``frames`` or
     ``image_set`` — a file with one frame name per line — else ``image_sets/keyframe.txt``).
     ``obj_ids`` None = every object.  ``n_points`` (global host) / ``grid_side`` and ``margin``
-    (dense host), ``model_points`` per object for the loss, ``min_points`` the reader's fewest
+    (dense host), ``n_model_points`` per object for the loss, ``min_points`` the reader's fewest
     valid pixels, ``seed`` of the draws.
     """
 
-    kind: str = "bop"
+    reader: str = "bop"
     root: str = ""
     split: str = "test"
     scenes: list | None = None
@@ -76,25 +76,29 @@ class RealDataConfig(DictConfig):
     models_dir: str = "models"
     mask_dir: str = "mask_visib"
     obj_ids: list | None = None
-    visib_fract_min: float = 0.1
+    min_visib_fract: float = 0.1
     targets: str | None = None
     symmetric: str = "classic"
     n_points: int = 256
     grid_side: int = 32
     margin: float = 1.25
-    model_points: int = 512
+    n_model_points: int = 512
     min_points: int = 32
     seed: int = 0
 
+    #: issue 21's renames, for configs saved before them
+    RENAMED_KEYS: ClassVar[dict[str, str]] = {"kind": "reader", "model_points": "n_model_points",
+                                              "visib_fract_min": "min_visib_fract"}
+
     def __post_init__(self):
-        if self.kind not in REAL_BENCHMARKS:
-            raise ValueError(f"expected 'kind' in {REAL_BENCHMARKS}, got {self.kind!r}")
+        if self.reader not in REAL_BENCHMARKS:
+            raise ValueError(f"expected 'reader' in {REAL_BENCHMARKS}, got {self.reader!r}")
         if not self.root:
             raise ValueError("expected 'root', the dataset folder, got none")
         self.min_points = V.positive_int(self.min_points, "min_points")
-        (self.n_points, self.grid_side, self.margin, self.model_points,
-         self.visib_fract_min) = _crop_options(self.n_points, self.grid_side, self.margin, self.model_points,
-                                               self.visib_fract_min)
+        (self.n_points, self.grid_side, self.margin, self.n_model_points,
+         self.min_visib_fract) = _crop_options(self.n_points, self.grid_side, self.margin, self.n_model_points,
+                                               self.min_visib_fract)
         for name in ("scenes", "images", "obj_ids"):
             v = getattr(self, name)
             if v is not None:
@@ -103,18 +107,18 @@ class RealDataConfig(DictConfig):
             self.frames = [str(f) for f in self.frames]
 
 
-def _crop_options(n_points, grid_side, margin, model_points, visib_fract_min) -> tuple:
+def _crop_options(n_points, grid_side, margin, n_model_points, min_visib_fract) -> tuple:
     """The validated crop and selection numbers (one rule for :class:`RealDataConfig` and :class:`PoseDataset`)."""
-    n_points, model_points = V.positive_int(n_points, "n_points"), V.positive_int(model_points, "model_points")
+    n_points, n_model_points = V.positive_int(n_points, "n_points"), V.positive_int(n_model_points, "n_model_points")
     grid_side = V.positive_int(grid_side, "grid_side")
     if grid_side < 4:
         raise ValueError(f"expected 'grid_side' ≥ 4, got {grid_side}")
     if isinstance(margin, bool) or not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 1):
         raise ValueError(f"expected a finite 'margin' ≥ 1, got {margin!r}")
-    if isinstance(visib_fract_min, bool) or not (isinstance(visib_fract_min, (int, float))
-                                                 and 0 <= visib_fract_min <= 1):
-        raise ValueError(f"expected 'visib_fract_min' in [0, 1], got {visib_fract_min!r}")
-    return n_points, grid_side, float(margin), model_points, float(visib_fract_min)
+    if isinstance(min_visib_fract, bool) or not (isinstance(min_visib_fract, (int, float))
+                                                 and 0 <= min_visib_fract <= 1):
+        raise ValueError(f"expected 'min_visib_fract' in [0, 1], got {min_visib_fract!r}")
+    return n_points, grid_side, float(margin), n_model_points, float(min_visib_fract)
 
 
 def read_image_set(path) -> list[str]:
@@ -134,7 +138,7 @@ def open_reader(cfg: RealDataConfig, *, strategy: str = "mean", with_rgb: bool =
     from geo6d.readers import BopDataset, YcbvDataset
 
     common = dict(min_points=int(cfg.min_points), strategy=strategy, with_rgb=with_rgb)
-    if cfg.kind == "bop":
+    if cfg.reader == "bop":
         return BopDataset(cfg.root, cfg.split, mask_dir=cfg.mask_dir, models_dir=cfg.models_dir, **common)
     return YcbvDataset(cfg.root, symmetric=cfg.symmetric, **common)
 
@@ -186,7 +190,7 @@ def instance_input(inst, host: str, rng, *, n_points: int = 256, grid_side: int 
         img[v, u] = np.round(np.asarray(rgb, np.float64) * 255.0).astype(np.uint8)
     g = crop_to_grid(depth, img, mask, inst.K, roi, int(grid_side), float(margin))
     n = int(grid_side) ** 2
-    pts = g["xyz"].reshape(n, 3)
+    pts = g["points"].reshape(n, 3)
     return {"points": pts, "mask": g["mask"].reshape(n) & (pts[:, 2] > 0),
             "rgb": (g["rgb"].reshape(n, 3).astype(np.float32) / np.float32(255.0)), "roi": roi}
 
@@ -201,7 +205,7 @@ class PoseDataset(torch.utils.data.Dataset):
     host : "global" or "dense", which network input an item holds
     scenes, images : BOP scene / image ids (None = all); frames : YCB-V frame names (None = keyframes)
     obj_ids : objects to keep (None = all)
-    visib_fract_min, targets, n_points, grid_side, margin, model_points, seed : see the module docstring
+    min_visib_fract, targets, n_points, grid_side, margin, n_model_points, seed : see the module docstring
     with_rgb : read colour (False: ``rgb`` is 0)
     frame_cache : frames whose decoded instances are kept (least recently used first out; 0: none).
         A frame is decoded once for all of its indexed instances (images, masks and the per-instance
@@ -209,7 +213,7 @@ class PoseDataset(torch.utils.data.Dataset):
         DataLoader worker holds its own.
 
     Items are dicts of numpy arrays: ``points``, ``mask``, ``rgb``, ``roi``, ``K`` (3, 3),
-    ``R`` (3, 3), ``t`` (3,), ``model_points`` (model_points, 3), ``symmetric``, ``symmetries``
+    ``R`` (3, 3), ``t`` (3,), ``model_points`` (n_model_points, 3), ``symmetric``, ``symmetries``
     (S, 4, 4) metres (identity first; BOP's discretised symmetries, YCB-V: the identity), ``diameter``,
     ``obj_id``, ``scene_id`` (−1 when None), ``im_id``, ``gt_index``, ``index`` and ``valid``
     (False when the reader skipped the instance; then ``skip`` says why).
@@ -217,8 +221,8 @@ class PoseDataset(torch.utils.data.Dataset):
 
     def __init__(self, reader, host: str = "global", *, scenes: Iterable[int] | None = None,
                  images: Iterable[int] | None = None, frames: Sequence[str] | None = None,
-                 obj_ids: Iterable[int] | None = None, visib_fract_min: float = 0.1, targets=None,
-                 n_points: int = 256, grid_side: int = 32, margin: float = 1.25, model_points: int = 512,
+                 obj_ids: Iterable[int] | None = None, min_visib_fract: float = 0.1, targets=None,
+                 n_points: int = 256, grid_side: int = 32, margin: float = 1.25, n_model_points: int = 512,
                  seed: int = 0, with_rgb: bool = True, frame_cache: int = 8):
         from geo6d.readers import BopDataset, YcbvDataset
         from geo6d.readers.targets import read_targets
@@ -233,19 +237,19 @@ class PoseDataset(torch.utils.data.Dataset):
             scenes, images, obj_ids = cfg.scenes, cfg.images, cfg.obj_ids
             frames = cfg.frames if cfg.frames is not None else (read_image_set(cfg.image_set) if cfg.image_set
                                                                  else None)
-            visib_fract_min, targets = cfg.visib_fract_min, cfg.targets
-            n_points, grid_side, margin, model_points, seed = (cfg.n_points, cfg.grid_side, cfg.margin,
-                                                               cfg.model_points, cfg.seed)
+            min_visib_fract, targets = cfg.min_visib_fract, cfg.targets
+            n_points, grid_side, margin, n_model_points, seed = (cfg.n_points, cfg.grid_side, cfg.margin,
+                                                               cfg.n_model_points, cfg.seed)
         if not isinstance(reader, (BopDataset, YcbvDataset)):
             raise TypeError(f"expected 'reader' as a BopDataset, YcbvDataset or RealDataConfig, got "
                             f"{type(reader).__name__}")
         _check_host(host)
-        n_points, grid_side, margin, model_points, visib_fract_min = _crop_options(
-            n_points, grid_side, margin, model_points, visib_fract_min)
+        n_points, grid_side, margin, n_model_points, min_visib_fract = _crop_options(
+            n_points, grid_side, margin, n_model_points, min_visib_fract)
         self.reader, self.host, self.bop = reader, host, isinstance(reader, BopDataset)
         self.n_points, self.grid_side, self.margin = int(n_points), int(grid_side), float(margin)
-        self.n_model_points, self.seed, self.with_rgb = int(model_points), int(seed), bool(with_rgb)
-        self.visib_fract_min = float(visib_fract_min)
+        self.n_model_points, self.seed, self.with_rgb = int(n_model_points), int(seed), bool(with_rgb)
+        self.min_visib_fract = float(min_visib_fract)
         self.epoch = 0
         objs = None if obj_ids is None else {int(o) for o in obj_ids}
         wanted = None if targets is None else {(t.scene_id, t.im_id, t.obj_id) for t in read_targets(targets)}
@@ -288,7 +292,7 @@ class PoseDataset(torch.utils.data.Dataset):
                         self._count("no depth")
                     continue
                 for g in gts:
-                    if g.visib_fract is not None and float(g.visib_fract) < self.visib_fract_min:
+                    if g.visib_fract is not None and float(g.visib_fract) < self.min_visib_fract:
                         self._count("visib_fract")
                     elif g.px_count_visib is not None and int(g.px_count_visib) < ds.min_points:
                         self._count("too few points")
@@ -319,7 +323,7 @@ class PoseDataset(torch.utils.data.Dataset):
         self.epoch = int(epoch)
 
     def model_points(self, obj_id: int) -> np.ndarray:
-        """(model_points, 3) float32: a seeded random-order subset of the model (with replacement when smaller)."""
+        """(n_model_points, 3) float32: a seeded random-order subset of the model (with replacement when smaller)."""
         if obj_id not in self._model_cache:
             pts = np.asarray(self.reader.model(obj_id).points, np.float64)
             rng = np.random.default_rng([self.seed, int(obj_id), 7])

@@ -3,7 +3,7 @@
 :class:`Geo6D` does what the paper adds around a network:
 
 1. reference point ``t0`` of each crop (``config.strategy``),
-2. input channels (``config.inputs`` ∈ absolute / offset / geo6d, with the
+2. input channels (``config.kind`` ∈ absolute / offset / geo6d, with the
    ``d·d0``, ``t0/(d·d0)`` and exact-``κ`` channels switchable with any base, RGB
    optional), optionally in the allocentric frame, raw or standardised per channel,
 3. ``backbone(inputs (B,N,C), mask (B,N)) -> features (B,N,F)`` — *yours*
@@ -22,7 +22,7 @@ rotations, the mean of their translations).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import torch
 from torch import nn
@@ -43,9 +43,9 @@ def _check_pose_source(source: str, geo_head: bool, geo_target: str) -> None:
     the solver and the fusion need the Geo head's ΔABC."""
     if source not in POSE_SOURCES:
         raise ValueError(f"expected 'pose_source' in {POSE_SOURCES}, got {source!r}")
-    if source != "head" and not (geo_head and geo_target == "relative"):
+    if source != "head" and not (geo_head and geo_target == "geo6d"):
         raise ValueError(
-            f"expected geo_head=True and geo_target='relative' for pose_source {source!r} "
+            f"expected geo_head=True and geo_target='geo6d' for pose_source {source!r} "
             f"(the solver needs ΔABC), got geo_head={geo_head}, geo_target={geo_target!r}"
         )
 
@@ -58,13 +58,13 @@ class ModelConfig(DictConfig):
 
     Attributes
     ----------
-    inputs : {"geo6d", "offset", "absolute"}
+    kind : {"geo6d", "offset", "absolute"} (geo6d.KINDS)
         The three base channels: ``Δx, Δy, Δd`` (:func:`geo6d.camera_features` kind
         "geo6d"), the vanilla offset ``x − t0``, or the absolute ``x``.
     dd0, t0_over_dd0 : bool or None
         Append the ``d·d0`` channel / the three ``t0/(d·d0)`` channels.  ``None`` (default):
-        on for ``inputs="geo6d"``, off otherwise; ``True`` adds them to any base (the paper's
-        row (3) "vanilla XYD + D·d0" is ``inputs="offset", dd0=True``).
+        on for ``kind="geo6d"``, off otherwise; ``True`` adds them to any base (the paper's
+        row (3) "vanilla XYD + D·d0" is ``kind="offset", dd0=True``).
     exact_kappa : bool
         Append ``κ = Δd/(d·d0)``, the exact coefficient of ``t`` (any base).
     rgb : bool
@@ -80,10 +80,10 @@ class ModelConfig(DictConfig):
     strategy : str
         Reference-point strategy (:data:`geo6d.STRATEGIES`).
     translation : {"offset", "absolute", "auto"}
-        Regress ``Δt = t − t0`` or ``t``; "auto" = absolute iff ``inputs == "absolute"``.
+        Regress ``Δt = t − t0`` or ``t``; "auto" = absolute iff ``kind == "absolute"``.
     geo_head : bool
         Train with the per-point Geo head.
-    geo_target : {"relative", "offset", "absolute"}
+    geo_target : {"geo6d", "offset", "absolute"} (the Geo head's target: ΔABC, a − a0 or a)
         Its target: ΔABC, ``a_i − a_0`` or ``a_i`` (needs ``geo_head``).
     lambda_geo : float or None
         Weight λ of the Geo loss; ``None`` = 1.0 (the official weight).  Needs ``geo_head``.
@@ -98,13 +98,13 @@ class ModelConfig(DictConfig):
     width, hidden : int
         Backbone feature width and head hidden width.
     pose_source : {"head", "solver", "fused"}
-        Which pose inference returns (solver/fused need ``geo_target == "relative"``).
+        Which pose inference returns (solver/fused need ``geo_target == "geo6d"``).
     score_weight, top_k, loss_pixels, loss_model_points :
         Dense host: ``w`` of the loss ``mean(ADD·s − w log s)``, the k of the inference rule,
         the valid pixels per crop and the model points the loss uses.
     """
 
-    inputs: str = "geo6d"
+    kind: str = "geo6d"
     dd0: bool | None = None
     t0_over_dd0: bool | None = None
     exact_kappa: bool = False
@@ -113,7 +113,7 @@ class ModelConfig(DictConfig):
     strategy: str = "mean"
     translation: str = "auto"
     geo_head: bool = True
-    geo_target: str = "relative"
+    geo_target: str = "geo6d"
     lambda_geo: float | None = None
     rotation: str | None = None
     host: str = "global"
@@ -126,12 +126,15 @@ class ModelConfig(DictConfig):
     loss_pixels: int = 24  # ES6D takes every 20th valid pixel: ~15 of a 300-pixel crop
     loss_model_points: int = 64
 
+    RENAMED_KEYS: ClassVar[dict[str, str]] = {"inputs": "kind"}  # issue 21 (configs saved before)
+    RENAMED_VALUES: ClassVar[dict] = {"geo_target": {"relative": "geo6d"}}
+
     def __post_init__(self):
         def choice(name, options):
             if getattr(self, name) not in options:
                 raise ValueError(f"expected '{name}' in {options}, got {getattr(self, name)!r}")
 
-        choice("inputs", F.KINDS)
+        choice("kind", F.KINDS)
         choice("host", HOSTS)
         choice("frame", FRAMES)
         choice("strategy", F.STRATEGIES)
@@ -145,7 +148,7 @@ class ModelConfig(DictConfig):
             v = getattr(self, name)
             if v is not None and not isinstance(v, bool):
                 raise ValueError(f"expected '{name}' as True, False or None, got {v!r}")
-        if not self.geo_head and self.geo_target != "relative":
+        if not self.geo_head and self.geo_target != "geo6d":
             raise ValueError(f"expected geo_head=True for geo_target {self.geo_target!r} (a Geo-head target), got False")
         if not self.geo_head and self.lambda_geo is not None:
             raise ValueError(f"expected geo_head=True for lambda_geo={self.lambda_geo} (the Geo loss weight), got False")
@@ -165,15 +168,15 @@ class ModelConfig(DictConfig):
     def translation_mode(self) -> str:
         if self.translation != "auto":
             return self.translation
-        return "absolute" if self.inputs == "absolute" else "offset"
+        return "absolute" if self.kind == "absolute" else "offset"
 
     @property
     def use_dd0(self) -> bool:
-        return self.inputs == "geo6d" if self.dd0 is None else self.dd0
+        return self.kind == "geo6d" if self.dd0 is None else self.dd0
 
     @property
     def use_t0_over_dd0(self) -> bool:
-        return self.inputs == "geo6d" if self.t0_over_dd0 is None else self.t0_over_dd0
+        return self.kind == "geo6d" if self.t0_over_dd0 is None else self.t0_over_dd0
 
     @property
     def rotation_repr(self) -> str:
@@ -191,7 +194,7 @@ class ModelConfig(DictConfig):
     def channel_names(self) -> list[str]:
         """The input channels in order (before RGB)."""
         base = {"geo6d": ["Δx", "Δy", "Δd"], "offset": ["x−x0", "y−y0", "d−d0"], "absolute": ["x", "y", "d"]}
-        names = list(base[self.inputs])
+        names = list(base[self.kind])
         if self.use_dd0:
             names.append("d·d0")
         if self.use_t0_over_dd0:
@@ -316,7 +319,7 @@ class Geo6D(nn.Module):
         """(B,N,C) unscaled input channels (``config.channel_names``, then RGB) of points
         already in the input frame; 0 at padded points."""
         c = self.config
-        feats = [F.camera_features(points, t0, c.inputs, mask=mask)[..., :3]]
+        feats = [F.camera_features(points, t0, c.kind, mask=mask)[..., :3]]
         if c.use_dd0 or c.use_t0_over_dd0 or c.exact_kappa:
             g = F.camera_features(points, t0, "geo6d", mask=mask, exact=c.exact_kappa)
             if c.use_dd0:

@@ -47,8 +47,9 @@ def host_spec(host: str) -> HostSpec:
     return spec
 
 
-#: Geo-head targets and the core target kind each one is ("relative" is the paper's name for ΔABC).
-GEO_TARGET_KINDS = {"relative": "geo6d", "offset": "offset", "absolute": "absolute"}
+#: Geo-head targets and the core target kind each one is: the kinds' own names ("geo6d" is ΔABC,
+#: the paper's "relative" target).
+GEO_TARGET_KINDS = {"geo6d": "geo6d", "offset": "offset", "absolute": "absolute"}
 GEO_TARGETS = tuple(GEO_TARGET_KINDS)
 #: Where the pose comes from: the head, the closed-form solver on ΔABC, or their fusion.
 POSE_SOURCES = ("head", "solver", "fused")

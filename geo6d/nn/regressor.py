@@ -80,10 +80,10 @@ def build_regressor(config: ModelConfig | None = None) -> Geo6D:
     return Geo6D(backbone, feat_dim, config)
 
 
-def _row(inputs, *, geo_head, geo_target="relative", dd0=False, t0=False, rgb=True, translation="offset",
+def _row(kind, *, geo_head, geo_target="geo6d", dd0=False, t0=False, rgb=True, translation="offset",
          **extra) -> dict:
     # every switch spelled out: a row is its definition, not "the defaults plus something"
-    return dict(inputs=inputs, geo_head=geo_head, geo_target=geo_target, dd0=dd0, t0_over_dd0=t0, rgb=rgb,
+    return dict(kind=kind, geo_head=geo_head, geo_target=geo_target, dd0=dd0, t0_over_dd0=t0, rgb=rgb,
                 translation=translation, **extra)
 
 
@@ -95,7 +95,7 @@ TABLE5: dict[str, dict] = {
     "(1) offset XYD": _row("offset", geo_head=False),
     "(2) + Geo head a": _row("offset", geo_head=True, geo_target="absolute"),
     "(2) + Geo head a−a0": _row("offset", geo_head=True, geo_target="offset"),
-    "(2) + Geo head ΔABC": _row("offset", geo_head=True, geo_target="relative"),
+    "(2) + Geo head ΔABC": _row("offset", geo_head=True, geo_target="geo6d"),
     "(3) vanilla XYD + D·d0": _row("offset", geo_head=True, dd0=True),
     "(3) proposed ΔXYD + D·d0": _row("geo6d", geo_head=True, dd0=True),
     "(4) + t0/(D·d0)": _FULL,

@@ -86,7 +86,16 @@ class TrainConfig(DictConfig):
     progress: bool = True
     plots: bool = True
 
+    @classmethod
+    def migrate(cls, d: dict) -> dict:
+        """``d`` in today's names, its nested ``model`` and ``data`` configs too (a saved run's config)."""
+        d = super().migrate(d)
+        return {**d, "model": ModelConfig.migrate(d.get("model") or {}),
+                "data": _data_config_class(d.get("benchmark", "points")).migrate(d.get("data") or {})}
+
     def __post_init__(self):
+        self.model = ModelConfig.migrate(self.model)
+        self.data = _data_config_class(self.benchmark).migrate(self.data)
         mc = ModelConfig.from_dict(self.model)  # validates
         from geo6d.sim.synthetic import BENCHMARKS
 
@@ -98,7 +107,7 @@ class TrainConfig(DictConfig):
             if self.data_path is not None:
                 raise ValueError(f"expected no 'data_path' with the real benchmark {self.benchmark!r}, got "
                                  f"{self.data_path!r}")
-            self.data = RealDataConfig.from_dict({**self.data, "kind": self.benchmark}).to_dict()  # validates
+            self.data = RealDataConfig.from_dict({**self.data, "reader": self.benchmark}).to_dict()  # validates
         elif host_spec(mc.host).layout == "grid" and self.benchmark != "lmo_like" and self.data_path is None:
             raise ValueError(f"expected benchmark 'lmo_like' (image grids) for the dense host, got {self.benchmark!r}")
         n_train = self.data.get("n_train", 1) if self.benchmark in BENCHMARKS and self.data_path is None else 1
@@ -124,6 +133,16 @@ class TrainConfig(DictConfig):
     @classmethod
     def from_json(cls, path) -> "TrainConfig":
         return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def _data_config_class(benchmark: str):
+    """The config class of a benchmark's ``data`` dict (unknown benchmarks: TrainConfig says so)."""
+    from geo6d.sim.lmo_config import LmoLikeConfig
+    from geo6d.sim.synthetic import SyntheticConfig
+
+    from .data import RealDataConfig
+
+    return {"points": SyntheticConfig, "lmo_like": LmoLikeConfig}.get(benchmark, RealDataConfig)
 
 
 # ----------------------------------------------------------------------------- io
@@ -270,9 +289,9 @@ def _set_determinism(cfg: TrainConfig) -> None:
 def config_differences(cfg: TrainConfig, saved: dict) -> list[str]:
     """The fields of ``cfg`` that a run saved with config ``saved`` cannot be resumed across
     (everything but ``epochs``, ``progress``, ``threads`` and ``plots``)."""
-    mine, saved = _resolve_paths(cfg.to_dict()), _resolve_paths(saved)
-    return sorted(k for k in mine if k not in ("epochs", "progress", "threads", "plots")
-                  and json.dumps(mine[k], default=list) != json.dumps(saved.get(k), default=list))
+    mine, saved = _resolve_paths(cfg.to_dict()), _resolve_paths(TrainConfig.migrate(saved))
+    same = lambda a, b: json.dumps(a, default=list, sort_keys=True) == json.dumps(b, default=list, sort_keys=True)  # noqa: E731
+    return sorted(k for k in mine if k not in ("epochs", "progress", "threads", "plots") and not same(mine[k], saved.get(k)))
 
 
 def _resolve_paths(d: dict) -> dict:

@@ -14,7 +14,7 @@ import numpy as np
 __all__ = ["GridData", "FIELDS", "TABLE", "empty_grids", "crop_window", "crop_to_grid"]
 
 #: Per-sample arrays of a :class:`GridData`, and its per-object table.
-FIELDS = ("xyz", "mask", "rgb", "R", "t", "obj", "roi", "K", "crop", "visib_fract")
+FIELDS = ("points", "mask", "rgb", "R", "t", "obj", "roi", "K", "crop", "visib_fract")
 TABLE = ("model_points", "diameter", "symmetric", "names", "obj_ids")
 
 
@@ -22,7 +22,7 @@ TABLE = ("model_points", "diameter", "symmetric", "names", "obj_ids")
 class GridData:
     """One split of grid crops plus the object table (numpy; arrays may be read-only memmaps).
 
-    Per sample (n samples, S = grid side): ``xyz`` (n,S,S,3) float32 camera-frame points (m),
+    Per sample (n samples, S = grid side): ``points`` (n,S,S,3) float32 camera-frame points (m),
     0 where there is no depth or outside the image; ``mask`` (n,S,S) bool visible silhouette
     of the target; ``rgb`` (n,S,S,3) uint8 full crop colour; ``R`` (n,3,3), ``t`` (n,3) float64
     ground truth (``x_cam = R a + t``); ``obj`` (n,) int64 index into the table; ``roi`` (n,4)
@@ -34,7 +34,7 @@ class GridData:
     (BOP id, −1 for procedural objects).
     """
 
-    xyz: np.ndarray
+    points: np.ndarray
     mask: np.ndarray
     rgb: np.ndarray
     R: np.ndarray
@@ -51,18 +51,18 @@ class GridData:
     obj_ids: np.ndarray
 
     def __post_init__(self):
-        n = len(self.xyz)
+        n = len(self.points)
         bad = [k for k in FIELDS if len(getattr(self, k)) != n]
         if bad:
             raise ValueError(f"expected {n} samples in every per-sample array, got other lengths for {bad}")
 
     def __len__(self) -> int:
-        return int(self.xyz.shape[0])
+        return int(self.points.shape[0])
 
     @property
     def valid(self) -> np.ndarray:
         """(n,S,S) bool: target pixels with a depth measurement (``mask & (z > 0)``)."""
-        return np.asarray(self.mask) & (np.asarray(self.xyz[..., 2]) > 0)
+        return np.asarray(self.mask) & (np.asarray(self.points[..., 2]) > 0)
 
     def subset(self, index) -> "GridData":
         """An in-memory copy of the samples ``index`` (any numpy index), same object table."""
@@ -74,7 +74,7 @@ class GridData:
 def empty_grids(n: int, S: int) -> dict[str, np.ndarray]:
     """Zeroed per-sample arrays of ``n`` grid crops of side ``S`` (the :data:`FIELDS` of :class:`GridData`)."""
     return {
-        "xyz": np.zeros((n, S, S, 3), np.float32), "mask": np.zeros((n, S, S), bool),
+        "points": np.zeros((n, S, S, 3), np.float32), "mask": np.zeros((n, S, S), bool),
         "rgb": np.zeros((n, S, S, 3), np.uint8), "R": np.zeros((n, 3, 3)), "t": np.zeros((n, 3)),
         "obj": np.zeros(n, np.int64), "roi": np.zeros((n, 4)), "K": np.zeros((n, 3, 3)),
         "crop": np.zeros((n, 4)), "visib_fract": np.zeros(n),
@@ -91,13 +91,13 @@ def crop_window(roi, margin: float) -> tuple[int, int, int]:
     return x0, y0, side
 
 
-def _grid_index(x0: int, side: int, size: int) -> np.ndarray:
+def _grid_index(x0: int, side: int, grid_side: int) -> np.ndarray:
     # exact integer form of x0 + floor((j + 0.5) * side / S)
-    return x0 + ((2 * np.arange(size) + 1) * side) // (2 * size)
+    return x0 + ((2 * np.arange(grid_side) + 1) * side) // (2 * grid_side)
 
 
-def crop_to_grid(depth_m, rgb, mask, K, roi, size: int, margin: float = 1.25) -> dict:
-    """Cut the square crop around ``roi`` and resample it (nearest neighbour) to ``size × size``.
+def crop_to_grid(depth_m, rgb, mask, K, roi, grid_side: int, margin: float = 1.25) -> dict:
+    """Cut the square crop around ``roi`` and resample it (nearest neighbour) to ``grid_side × grid_side``.
 
     The one crop rule of the benchmark, for rendered and real frames alike: a square window
     of side ``ceil(margin · max(w, h))`` (``w = u_max − u_min + 1``) centred on the roi centre
@@ -111,11 +111,11 @@ def crop_to_grid(depth_m, rgb, mask, K, roi, size: int, margin: float = 1.25) ->
     mask : (H, W) bool visible mask of the target
     K : (3, 3) intrinsics of this image (pixel centres at integer coordinates)
     roi : (u_min, v_min, u_max, v_max) end-inclusive box, pixels of this image
-    size : S, the grid side; margin : float ≥ 1
+    grid_side : S, the grid side; margin : float ≥ 1
 
     Returns
     -------
-    dict with ``xyz`` (S,S,3) float32 back-projected points ``((u−cx)d/fx, (v−cy)d/fy, d)``
+    dict with ``points`` (S,S,3) float32 back-projected points ``((u−cx)d/fx, (v−cy)d/fy, d)``
     (0 where the depth is missing or the pixel is outside the image), ``mask`` (S,S) bool,
     ``rgb`` (S,S,3) uint8 (0 outside the image) and ``crop`` (4,) float64
     ``(x0, y0, side, S/side)`` in this image's pixels.
@@ -134,8 +134,8 @@ def crop_to_grid(depth_m, rgb, mask, K, roi, size: int, margin: float = 1.25) ->
         rgb = np.asarray(rgb)
         if rgb.shape != (H, W, 3) or rgb.dtype != np.uint8:
             raise ValueError(f"expected 'rgb' as uint8 of shape {(H, W, 3)}, got shape {rgb.shape} dtype {rgb.dtype}")
-    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
-        raise ValueError(f"expected a positive integer 'size', got {size!r}")
+    if isinstance(grid_side, bool) or not isinstance(grid_side, (int, np.integer)) or grid_side < 1:
+        raise ValueError(f"expected a positive integer 'grid_side', got {grid_side!r}")
     if isinstance(margin, bool) or not isinstance(margin, (int, float, np.integer, np.floating)) \
             or not (math.isfinite(margin) and margin >= 1.0):
         raise ValueError(f"expected a finite 'margin' >= 1, got {margin!r}")
@@ -143,7 +143,7 @@ def crop_to_grid(depth_m, rgb, mask, K, roi, size: int, margin: float = 1.25) ->
     if r.shape != (4,) or not np.all(np.isfinite(r)) or r[2] < r[0] or r[3] < r[1]:
         raise ValueError(f"expected 'roi' as finite (u_min, v_min, u_max, v_max) with max >= min, got {roi!r}")
     cam = as_intrinsics(K)
-    S = int(size)
+    S = int(grid_side)
     x0, y0, side = crop_window(r.tolist(), float(margin))
     cols, rows = _grid_index(x0, side, S), _grid_index(y0, side, S)
     inside = ((rows >= 0) & (rows < H))[:, None] & ((cols >= 0) & (cols < W))[None, :]
@@ -151,13 +151,13 @@ def crop_to_grid(depth_m, rgb, mask, K, roi, size: int, margin: float = 1.25) ->
     d = depth[rr, cc].astype(np.float64)
     ok = inside & np.isfinite(d) & (d > 0)
     d = np.where(ok, d, 0.0)
-    xyz = np.stack([(cc - cam.cx) * d / cam.fx, (rr - cam.cy) * d / cam.fy, d], axis=-1)
-    xyz[~ok] = 0.0
+    pts = np.stack([(cc - cam.cx) * d / cam.fx, (rr - cam.cy) * d / cam.fy, d], axis=-1)
+    pts[~ok] = 0.0
     out_rgb = np.zeros((S, S, 3), np.uint8)
     if rgb is not None:
         out_rgb = np.where(inside[..., None], rgb[rr, cc], 0).astype(np.uint8)
     return {
-        "xyz": xyz.astype(np.float32),
+        "points": pts.astype(np.float32),
         "mask": (m[rr, cc] != 0) & inside,
         "rgb": out_rgb,
         "crop": np.array([x0, y0, side, S / side], dtype=np.float64),

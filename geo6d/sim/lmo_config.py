@@ -12,6 +12,7 @@ import json
 import math
 import os
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -24,7 +25,7 @@ SPLITS = ("train", "val", "test", "gap_lateral", "gap_depth", "lmo_poses", "real
 #: The splits whose poses :func:`geo6d.sim.poses.sample_pose` draws.
 POSE_SPLITS = SPLITS[:5]
 #: Bumped whenever the rendering changes, so that old caches are not reused.
-FORMAT = 1
+FORMAT = 2  # 2: GridData.points (was xyz) and the renamed fields of issue 21
 
 
 def _pair(cfg, name: str) -> tuple[float, float]:
@@ -66,10 +67,10 @@ class LmoLikeConfig(DictConfig):
     ----------
     lmo_root : BOP LM-O folder (``models/``, ``camera.json``, ``test/000002``); None → the
         procedural ``objects`` and no ``lmo_poses`` / ``real`` splits
-    object_ids : BOP ids of the object table (default all 8 LM-O objects)
+    obj_ids : BOP ids of the object table (default all 8 LM-O objects)
     objects : procedural object names (used without ``lmo_root``)
     n_train, n_val, n_test, n_gap : samples per split (``n_gap`` for each gap split)
-    size : S, the grid side; margin : crop side = ``ceil(margin · max(w, h))`` of the visible box
+    grid_side : S, the grid side; margin : crop side = ``ceil(margin · max(w, h))`` of the visible box
     n_model_points : surface points per object in the table
     train_z : depth range (m) of train/val/test and gap_lateral
     train_offaxis_deg : largest off-axis angle of train/val/test and gap_depth
@@ -79,18 +80,18 @@ class LmoLikeConfig(DictConfig):
     depth_noise : Gaussian depth std (m); missing_fraction : random missing depth;
         min_incidence : drop depth where ``|n·ω|`` is below it
     min_visib_fract : fewest visible / full-silhouette pixels a sample keeps
-    min_pixels : fewest valid (mask and depth) grid pixels a sample keeps
+    min_points : fewest valid (mask and depth) grid pixels a sample keeps
     seed : the one seed everything is drawn from
     """
 
     lmo_root: str | None = None
-    object_ids: tuple | None = None
+    obj_ids: tuple | None = None
     objects: tuple = ("lblock", "wedge", "rock", "box", "cylinder")
     n_train: int = 4000
     n_val: int = 400
     n_test: int = 400
     n_gap: int = 400
-    size: int = 32
+    grid_side: int = 32
     margin: float = 1.25
     n_model_points: int = 512
     train_z: tuple = (0.65, 1.15)
@@ -104,20 +105,23 @@ class LmoLikeConfig(DictConfig):
     missing_fraction: float = 0.05
     min_incidence: float = 0.1
     min_visib_fract: float = 0.1
-    min_pixels: int = 24
+    min_points: int = 24
     seed: int = 0
+
+    #: issue 21's renames, for configs saved before them
+    RENAMED_KEYS: ClassVar[dict[str, str]] = {"object_ids": "obj_ids", "size": "grid_side", "min_pixels": "min_points"}
 
     def __post_init__(self):
         if self.lmo_root is not None:
             if not isinstance(self.lmo_root, (str, os.PathLike)):
                 raise ValueError(f"expected 'lmo_root' as a folder path or None, got {self.lmo_root!r}")
             self.lmo_root = os.fspath(self.lmo_root)
-        if self.object_ids is not None:
-            ids = self.object_ids if isinstance(self.object_ids, (tuple, list)) else (self.object_ids,)
+        if self.obj_ids is not None:
+            ids = self.obj_ids if isinstance(self.obj_ids, (tuple, list)) else (self.obj_ids,)
             if (not ids or any(isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 1 for i in ids)
                     or len(set(int(i) for i in ids)) != len(ids)):
-                raise ValueError(f"expected 'object_ids' as distinct positive BOP ids or None, got {self.object_ids!r}")
-            self.object_ids = tuple(int(i) for i in ids)
+                raise ValueError(f"expected 'obj_ids' as distinct positive BOP ids or None, got {self.obj_ids!r}")
+            self.obj_ids = tuple(int(i) for i in ids)
         from .objects import PROCEDURAL_OBJECTS
 
         objs = (self.objects,) if isinstance(self.objects, str) else tuple(self.objects)
@@ -126,11 +130,11 @@ class LmoLikeConfig(DictConfig):
         self.objects = objs
         for name in ("n_train", "n_val", "n_test", "n_gap", "seed"):
             _int(self, name, 0)
-        _int(self, "size", 4)
+        _int(self, "grid_side", 4)
         _int(self, "n_model_points", 1)
-        _int(self, "min_pixels", 1)
-        if self.min_pixels > self.size**2:
-            raise ValueError(f"expected 'min_pixels' <= size² = {self.size**2}, got {self.min_pixels}")
+        _int(self, "min_points", 1)
+        if self.min_points > self.grid_side**2:
+            raise ValueError(f"expected 'min_points' <= grid_side² = {self.grid_side**2}, got {self.min_points}")
         _float(self, "margin", 1.0, 10.0)
         z0, z1 = _pair(self, "train_z")
         g0, g1 = _pair(self, "gap_z")

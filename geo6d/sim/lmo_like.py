@@ -2,7 +2,7 @@
 
 Every sample is one object crop: a square window around the visible mask of
 the target, resampled (nearest neighbour) to an ``S × S`` grid of camera-frame
-points ``xyz``, the target's visible ``mask`` and the (unmasked) colour
+points ``points``, the target's visible ``mask`` and the (unmasked) colour
 ``rgb``, together with the ground-truth pose and everything needed to map a
 grid pixel back to the full image (``K``, ``crop``).  Crops are rendered with
 the CPU ray-caster :mod:`geo6d.sim.render` at full LineMOD resolution
@@ -55,7 +55,7 @@ Occluder (probability ``occluder_prob``): another object of the set at
 objects' radii, uniformly random rotation.  Samples are redrawn when the
 target's visible fraction is below ``min_visib_fract``, its visible box touches
 the image border (``train`` … ``gap_depth`` only) or the grid keeps fewer than
-``min_pixels`` valid pixels.  (Far off-axis ``gap_lateral`` poses leave the
+``min_points`` valid pixels.  (Far off-axis ``gap_lateral`` poses leave the
 480-pixel-high image more often, so that split's accepted off-axis directions
 lean towards the image's horizontal axis.)
 
@@ -126,10 +126,10 @@ def _objects(cfg: LmoLikeConfig):
     if not (root / "models").is_dir():
         raise ValueError(f"expected 'lmo_root' as a BOP LM-O folder with models/, got {cfg.lmo_root!r}")
     by_id = _bop_meshes(os.fspath((root / "models").resolve()))
-    ids = sorted(by_id) if cfg.object_ids is None else list(cfg.object_ids)
+    ids = sorted(by_id) if cfg.obj_ids is None else list(cfg.obj_ids)
     missing = [i for i in ids if i not in by_id]
     if missing:
-        raise ValueError(f"expected 'object_ids' from {sorted(by_id)}, got unknown {missing}")
+        raise ValueError(f"expected 'obj_ids' from {sorted(by_id)}, got unknown {missing}")
     return [by_id[i] for i in ids], ids, by_id
 
 
@@ -215,10 +215,10 @@ def _render_sample(cfg, meshes, poses, K, W, H, rng, *, real_rgb=None, reject_bo
         rgb = real_rgb[vv, uu]
     rgb = np.where(inside[..., None], rgb, 0).astype(np.uint8)
     shift = np.array([x0, y0, x0, y0], dtype=np.float64)
-    g = crop_to_grid(depth, rgb, (res.labels == 0) & inside, K2, roi - shift, cfg.size, cfg.margin)
+    g = crop_to_grid(depth, rgb, (res.labels == 0) & inside, K2, roi - shift, cfg.grid_side, cfg.margin)
     if g["crop"][0] != 0 or g["crop"][1] != 0 or g["crop"][2] != side:
         raise RuntimeError(f"expected the crop window to be reproduced by crop_to_grid, got {g['crop']}")
-    if int((g["mask"] & (g["xyz"][..., 2] > 0)).sum()) < cfg.min_pixels:
+    if int((g["mask"] & (g["points"][..., 2] > 0)).sum()) < cfg.min_points:
         return "few pixels"
     g["crop"][:2] = (x0, y0)
     g.update(roi=roi, visib_fract=visib, K=K)
@@ -226,7 +226,7 @@ def _render_sample(cfg, meshes, poses, K, W, H, rng, *, real_rgb=None, reject_bo
 
 
 def _put(out, i, g, R, t, k):
-    for name in ("xyz", "mask", "rgb", "crop", "roi", "K", "visib_fract"):
+    for name in ("points", "mask", "rgb", "crop", "roi", "K", "visib_fract"):
         out[name][i] = g[name]
     out["R"][i], out["t"][i], out["obj"][i] = R, t, k
 
@@ -234,7 +234,7 @@ def _put(out, i, g, R, t, k):
 def _render_split(cfg, split, n, meshes, K, W, H, rng, bar=None, stats=None):
     from .poses import random_rotation
 
-    out = empty_grids(n, cfg.size)
+    out = empty_grids(n, cfg.grid_side)
     O = len(meshes)
     radius = [0.5 * m.diameter for m in meshes]
     i, rejects = 0, 0
@@ -320,7 +320,7 @@ def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
                 reasons[res] = reasons.get(res, 0) + 1
                 continue
             rows.append((res, R, t, table[oid]))
-    out = empty_grids(len(rows), cfg.size)
+    out = empty_grids(len(rows), cfg.grid_side)
     for i, (res, R, t, k) in enumerate(rows):
         _put(out, i, res, R, t, k)
     if stats is not None:
@@ -330,7 +330,7 @@ def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
 
 def _read_real(cfg, ids, stats=None):
     """The real RGB-D crops: every instance the BOP reader keeps (its skip reasons and unit checks),
-    then this benchmark's rules (``min_visib_fract``, ``min_pixels`` on the grid)."""
+    then this benchmark's rules (``min_visib_fract``, ``min_points`` on the grid)."""
     from ..readers.bop import MM
     from ..readers.images import read_depth, read_mask
 
@@ -360,13 +360,13 @@ def _read_real(cfg, ids, stats=None):
             mask = read_mask(ds.mask_path(_LMO_SCENE, im, g.gt_index), depth.shape)
             rr, cc = np.nonzero(mask)
             roi = np.array([cc.min(), rr.min(), cc.max(), rr.max()], dtype=np.float64)
-            res = crop_to_grid(depth, rgb, mask, K, roi, cfg.size, cfg.margin)
-            if int((res["mask"] & (res["xyz"][..., 2] > 0)).sum()) < cfg.min_pixels:
+            res = crop_to_grid(depth, rgb, mask, K, roi, cfg.grid_side, cfg.margin)
+            if int((res["mask"] & (res["points"][..., 2] > 0)).sum()) < cfg.min_points:
                 reasons["few pixels"] = reasons.get("few pixels", 0) + 1
                 continue
             res.update(roi=roi, visib_fract=float(g.visib_fract), K=K)
             rows.append((res, g.R, g.t, table[g.obj_id]))
-    out = empty_grids(len(rows), cfg.size)
+    out = empty_grids(len(rows), cfg.grid_side)
     for i, (res, R, t, k) in enumerate(rows):
         _put(out, i, res, R, t, k)
     if stats is not None:
@@ -549,8 +549,8 @@ def load(folder: str | os.PathLike, mmap: bool = True) -> dict[str, GridData]:
         if name not in split_n:
             continue
         per = {k: get(f"{name}.{k}", mmap) for k in FIELDS}
-        if len(per["xyz"]) != split_n[name]:
-            raise ValueError(f"expected {split_n[name]} samples in split '{name}', got {len(per['xyz'])}")
+        if len(per["points"]) != split_n[name]:
+            raise ValueError(f"expected {split_n[name]} samples in split '{name}', got {len(per['points'])}")
         out[name] = GridData(**per, **table)
     return out
 

@@ -360,7 +360,7 @@ def load_mesh(
     return Mesh(verts, faces, name, symmetries=sym, vertex_colors=colors, color=color)
 
 
-def load_bop_models(models_dir: str | os.PathLike, object_ids=None):
+def load_bop_models(models_dir: str | os.PathLike, obj_ids=None):
     """Meshes (metres) of a BOP models folder, symmetric iff ``models_info.json`` lists
     ``symmetries_discrete`` or ``symmetries_continuous`` for the object."""
     models_dir = Path(models_dir)
@@ -368,7 +368,7 @@ def load_bop_models(models_dir: str | os.PathLike, object_ids=None):
     if not info_path.is_file():
         raise FileNotFoundError(f"expected {info_path} (a BOP models folder), got no such file")
     info = json.loads(info_path.read_text())
-    ids = sorted(int(k) for k in info) if object_ids is None else list(object_ids)
+    ids = sorted(int(k) for k in info) if obj_ids is None else list(obj_ids)
     meshes = []
     for i in ids:
         if str(i) not in info:

@@ -34,7 +34,7 @@ import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -67,7 +67,7 @@ class SyntheticConfig(DictConfig):
     ----------
     objects : names of procedural objects (ignored with ``models_dir``)
     models_dir : BOP ``models`` folder (``obj_XXXXXX.ply`` + ``models_info.json``), optional
-    object_ids : BOP object ids to use from ``models_dir`` (default: all)
+    obj_ids : BOP object ids to use from ``models_dir`` (default: all)
     n_train, n_test, n_gap : samples per split
     n_points : points per crop; n_model_points : model points per object (for ADD)
     train_xy, train_z : training box, metres: x, y uniform in ``train_xy``, depth in ``train_z``
@@ -78,14 +78,14 @@ class SyntheticConfig(DictConfig):
         CPU-sized network in minutes, so that the benchmark resolves the translation effects.
     occluder_prob : probability of an occluder in front of the target
     depth_noise : Gaussian depth noise std (m); missing_fraction : random missing depth
-    min_visible : fewest visible valid points a crop must keep (else it is redrawn)
+    min_points : fewest visible valid points a crop must keep (else it is redrawn)
     crop : rendered crop size (pixels) around the object centre
     seed : the one seed everything is drawn from
     """
 
     objects: tuple = ("lblock", "wedge", "rock", "box", "cylinder")
     models_dir: str | None = None
-    object_ids: tuple | None = None
+    obj_ids: tuple | None = None
     n_train: int = 2000
     n_test: int = 400
     n_gap: int = 400
@@ -99,18 +99,21 @@ class SyntheticConfig(DictConfig):
     occluder_prob: float = 0.7
     depth_noise: float = 0.002
     missing_fraction: float = 0.1
-    min_visible: int = 48
+    min_points: int = 48
     crop: int = 56
     seed: int = 0
 
+    #: issue 21's renames, for configs saved before them
+    RENAMED_KEYS: ClassVar[dict[str, str]] = {"object_ids": "obj_ids", "min_visible": "min_points"}
+
     def __post_init__(self):
-        for name in ("n_train", "n_test", "n_gap", "n_points", "n_model_points", "min_visible", "crop"):
+        for name in ("n_train", "n_test", "n_gap", "n_points", "n_model_points", "min_points", "crop"):
             v = getattr(self, name)
             least = 0 if name in ("n_train", "n_test", "n_gap") else 1
             if not isinstance(v, (int, np.integer)) or v < least:
                 raise ValueError(f"expected an integer '{name}' ≥ {least}, got {v!r}")
-        if self.min_visible < 3:
-            raise ValueError(f"expected 'min_visible' ≥ 3, got {self.min_visible}")
+        if self.min_points < 3:
+            raise ValueError(f"expected 'min_points' ≥ 3, got {self.min_points}")
         lo, hi = self.train_xy
         g0, g1 = self.gap_xy
         if not (lo < hi and 0 <= g0 < g1 and g0 > max(abs(lo), abs(hi))):
@@ -122,8 +125,8 @@ class SyntheticConfig(DictConfig):
         self.objects = tuple(self.objects)
         self.train_xy, self.train_z = tuple(self.train_xy), tuple(self.train_z)
         self.gap_xy, self.gap_z = tuple(self.gap_xy), tuple(self.gap_z)
-        if self.object_ids is not None:
-            self.object_ids = tuple(int(i) for i in self.object_ids)
+        if self.obj_ids is not None:
+            self.obj_ids = tuple(int(i) for i in self.obj_ids)
 
 
     def key(self) -> str:
@@ -168,7 +171,7 @@ class PoseData:
 # ----------------------------------------------------------------------------- objects
 def _objects(cfg: SyntheticConfig):
     if cfg.models_dir is not None:
-        return load_bop_models(cfg.models_dir, cfg.object_ids)
+        return load_bop_models(cfg.models_dir, cfg.obj_ids)
     from .objects import procedural_object
 
     return [procedural_object(n) for n in cfg.objects]
@@ -259,7 +262,7 @@ def _render_split(cfg: SyntheticConfig, split: str, n: int, meshes, model_points
         res = render(scene, poses, Kc, cfg.crop, cfg.crop, depth_noise=cfg.depth_noise,
                      missing_fraction=cfg.missing_fraction, rng=rng)
         vis = res.mask(0) & res.valid
-        if int(vis.sum()) < cfg.min_visible:
+        if int(vis.sum()) < cfg.min_points:
             continue  # too occluded / missing: redraw
         pts, pix = backproject(res.depth, Kc, vis)
         vv, uu = np.nonzero(res.mask(0))
