@@ -152,7 +152,7 @@ def test_bop_object_subset_and_failures(ckpt):
     cfg.data = {**cfg.data, "obj_ids": [1, 5]}
     ds = BopDataset(LMO, mask_dir="mask_visib_derived", models_dir="models_eval", min_points=48,
                     with_rgb=False)
-    rep = er.evaluate_frames(model, cfg, ds, [(2, 3), (2, 8)], skipped_as_failures=True)
+    rep = er.evaluate_frames(model, cfg, ds, ds.select_frames(scenes=[2], images=[3, 8]), skipped_as_failures=True)
     s = rep["summary"]
     assert sorted(r["obj_id"] for r in rep["instances"]) == [1, 5]
     # the 6 other objects of each image are reported, whether the image has depth or not

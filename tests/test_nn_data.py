@@ -88,7 +88,7 @@ def test_bad_arguments(bop):
         PoseDataset(bop, min_visib_fract=0.0))  # both ends of [0, 1] are allowed
     small = PoseDataset(bop, "dense", grid_side=4, margin=1)
     assert small[0]["points"].shape == (16, 3)
-    with pytest.raises(TypeError, match="expected 'reader' as a BopDataset"):
+    with pytest.raises(TypeError, match="expected 'reader' as a geo6d.readers.protocol.Reader"):
         PoseDataset("lmo")
     ds = PoseDataset(bop)
     with pytest.raises(IndexError, match="expected an index in"):

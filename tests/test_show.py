@@ -13,7 +13,7 @@ from conftest import LINEMOD_K  # noqa: E402
 from geo6d.cli import main as geo6d_main  # noqa: E402
 from geo6d.readers import BopDataset, read_mask, read_rgb  # noqa: E402
 from geo6d.readers.bop import Result, write_results  # noqa: E402
-from geo6d.app.show import (EST_COLOR, GT_COLOR, PoseDrawing, draw_poses, object_names,  # noqa: E402
+from geo6d.app.show import (EST_COLOR, GT_COLOR, PoseDrawing, draw_poses,  # noqa: E402
                              project_points, silhouette)
 
 
@@ -99,12 +99,12 @@ def test_gt_outline_lies_on_the_object_mask(lmo, models_dir):
 
 def test_object_names(lmo, tmp_path):
     ds = BopDataset(lmo)
-    assert object_names(ds) == {1: "1 ape", 5: "5 can", 6: "6 cat", 8: "8 driller", 9: "9 duck", 10: "10 eggbox",
+    assert ds.display_names == {1: "1 ape", 5: "5 can", 6: "6 cat", 8: "8 driller", 9: "9 duck", 10: "10 eggbox",
                                 11: "11 glue", 12: "12 holepuncher"}
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "models_info.json").write_text(json.dumps(
         {"3": {"diameter": 100.0, "name": "mug"}, "4": {"diameter": 100.0}}))
-    assert object_names(BopDataset(tmp_path)) == {3: "3 mug", 4: "obj 4"}
+    assert BopDataset(tmp_path).display_names == {3: "3 mug", 4: "obj 4"}
 
 
 def test_draw_poses_validation(tmp_path):

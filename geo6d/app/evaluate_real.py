@@ -61,14 +61,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .show import LINEMOD_NAMES  # noqa: F401  (re-exported: LineMOD object names by id)
 from .._progress import progress_bar
 from ..sim.synthetic import build_crop
 from ..nn.data import instance_input
 
 __all__ = ["build_crop", "checkpoint_objects", "training_crops", "crop_rule", "CropRule", "evaluate_frames",
            "main_from_args",
-           "results_rows", "draw_worst", "LINEMOD_NAMES", "SKIP_NOT_IN_CHECKPOINT", "SKIP_NO_RGB"]
+           "results_rows", "draw_worst", "SKIP_NOT_IN_CHECKPOINT", "SKIP_NO_RGB"]
 
 SKIP_NOT_IN_CHECKPOINT = "object not in checkpoint"
 SKIP_NO_RGB = "no rgb"
@@ -205,6 +204,65 @@ def _predict(model, crops: list[dict], Ks: list[np.ndarray], device, pose_source
     return R, t, ok, conf
 
 
+def _check_eval_options(direction: str, auc: str, symmetry_table: str | None) -> None:
+    from geo6d import metrics
+
+    if direction not in metrics.DIRECTIONS:
+        raise ValueError(f"expected 'direction' in {metrics.DIRECTIONS}, got {direction!r}")
+    if auc not in ("vocap", "exact"):
+        raise ValueError(f"expected 'auc' 'vocap' or 'exact', got {auc!r}")
+    if symmetry_table is not None and symmetry_table not in metrics.SYMMETRY_TABLES:
+        raise ValueError(f"expected 'symmetry_table' in {sorted(metrics.SYMMETRY_TABLES)}, got {symmetry_table!r}")
+
+
+def _skip_record(scene_id, im_id, gt_index, obj_id, frame, reason, detail) -> dict:
+    return {"scene_id": scene_id, "im_id": im_id, "gt_index": gt_index, "obj_id": obj_id, "frame": frame,
+            "reason": reason, "detail": detail}
+
+
+def _frame_instances(dataset, frame, objs, all_objects: bool, skipped: list) -> list:
+    """The kept instances of ``frame`` of the checkpoint's objects; the others, and the reader's skips,
+    go to ``skipped`` (objects the checkpoint was not trained on: from the annotations, never decoded)."""
+    keep = set()
+    for gt_index, obj_id in dataset.frame_annotations(frame):
+        why = None if all_objects else _match(objs, obj_id, dataset.diameter(obj_id))
+        if why is None:
+            keep.add(obj_id)
+        else:
+            scene_id, im_id = dataset.frame_ids(frame)
+            skipped.append(_skip_record(scene_id, im_id, gt_index, obj_id, frame, SKIP_NOT_IN_CHECKPOINT, why))
+    before = len(dataset.skipped)
+    insts = dataset.frame_instances(frame, keep) if keep else []
+    skipped.extend(_skip_dict(k) for k in dataset.skipped[before:])
+    return insts
+
+
+def _score_batch(model, pending, device, pose_source, symmetric, direction) -> list[dict]:
+    """One batched forward over ``pending`` ``(instance, crop)`` pairs; a record per instance."""
+    from geo6d import metrics
+
+    R, t, ok, conf = _predict(model, [p[1] for p in pending], [p[0].K for p in pending], device, pose_source)
+    records = []
+    for (inst, crop), Ri, ti, oki, ci in zip(pending, R, t, ok, conf):
+        sym = symmetric(inst.obj_id)
+        pts = inst.model_points.astype(np.float64)
+        if oki:
+            e_add = float(metrics.add(Ri, ti, inst.R, inst.t, pts))
+            e_adds = float(metrics.adds(Ri, ti, inst.R, inst.t, pts, direction))
+            e = float(metrics.add_s(Ri, ti, inst.R, inst.t, pts, sym, direction))
+        else:
+            e_add = e_adds = e = float("inf")
+        records.append({
+            "scene_id": inst.scene_id, "im_id": inst.im_id, "gt_index": inst.gt_index, "obj_id": inst.obj_id,
+            "frame": inst.frame, "n_valid": inst.n_valid, "n_used": int(crop["mask"].sum()),
+            "roi": crop["roi"].tolist(), "diameter": float(inst.diameter), "symmetric": sym,
+            "R_pred": Ri.tolist(), "t_pred": ti.tolist(), "R_gt": np.asarray(inst.R, float).tolist(),
+            "t_gt": np.asarray(inst.t, float).tolist(), "add": e_add, "adds": e_adds, "add_s": e,
+            "finite_pose": bool(oki), "correct_0.1d": bool(e < 0.1 * inst.diameter), "score": float(ci),
+        })
+    return records
+
+
 def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, seed: int = 0,
                     pose_source: str | None = None, symmetry_table: str | None = None,
                     direction: str = "gt_to_pred", skipped_as_failures: bool = False, batch_size: int = 64,
@@ -214,8 +272,8 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
     Parameters
     ----------
     model : trained :class:`geo6d.nn.Geo6D` (eval mode); cfg : its TrainConfig
-    dataset : a BopDataset or YcbvDataset (``min_points``, ``with_rgb`` set by the caller)
-    frames : BOP: iterable of ``(scene_id, im_id)``; YCB-V: iterable of frame names
+    dataset : a :class:`geo6d.readers.protocol.Reader` (``min_points``, ``with_rgb`` set by the caller)
+    frames : the reader's frame names (:meth:`~geo6d.readers.protocol.Reader.select_frames`)
     symmetry_table : a name of :data:`geo6d.metrics.SYMMETRY_TABLES`, or None for the dataset's flags
     auc : YCB-V table's AUC, "vocap" (the toolbox's, :func:`geo6d.metrics.auc_vocap`) or "exact"
     progress : a bar over the frames (:func:`geo6d._progress.progress_bar`)
@@ -226,174 +284,95 @@ def evaluate_frames(model, cfg, dataset, frames, *, all_objects: bool = False, s
     ``summary`` (counts, per-object scores), ``table`` (the printed text).
     """
     from geo6d import metrics
-    from geo6d.readers import BopDataset
-    from geo6d.readers.symmetry import is_symmetric
 
-    if direction not in metrics.DIRECTIONS:
-        raise ValueError(f"expected 'direction' in {metrics.DIRECTIONS}, got {direction!r}")
-    if auc not in ("vocap", "exact"):
-        raise ValueError(f"expected 'auc' 'vocap' or 'exact', got {auc!r}")
-    if symmetry_table is not None and symmetry_table not in metrics.SYMMETRY_TABLES:
-        raise ValueError(f"expected 'symmetry_table' in {sorted(metrics.SYMMETRY_TABLES)}, got {symmetry_table!r}")
-    bop = isinstance(dataset, BopDataset)
+    _check_eval_options(direction, auc, symmetry_table)
     objs = None if all_objects else checkpoint_objects(cfg)
     rule = crop_rule(cfg)
-    n_points = rule.n_points
     uses_rgb = bool(model.config.rgb)
     table = metrics.SYMMETRY_TABLES.get(symmetry_table) if symmetry_table else None
-
-    def symmetric(inst_or_model, obj_id) -> bool:
-        return bool(obj_id in table) if table is not None else bool(inst_or_model.symmetric)
-
-    def diameter_of(obj_id: int) -> float:
-        if bop:
-            return float(dataset.models_info[obj_id]["diameter"]) * 1e-3
-        return float(dataset.model(obj_id).diameter)
-
+    symmetric = (lambda o: bool(o in table)) if table is not None else dataset.is_symmetric  # noqa: E731
     records, skipped, pending = [], [], []
     seconds: dict[str, float] = {}  # per frame: reading + cropping + its instances' share of the forwards
 
+    def spent(frame, since):
+        seconds[frame] = seconds.get(frame, 0.0) + time.perf_counter() - since
+
     def flush():
-        if not pending:
-            return
-        crops = [p[1] for p in pending]
-        t_batch = time.perf_counter()
-        R, t, ok, conf = _predict(model, crops, [p[0].K for p in pending], device, pose_source)
-        share = (time.perf_counter() - t_batch) / len(pending)  # each instance's share of the batched forward
-        for inst, _ in pending:
-            seconds[inst.frame] = seconds.get(inst.frame, 0.0) + share
-        for (inst, crop), Ri, ti, oki, ci in zip(pending, R, t, ok, conf):
-            sym = symmetric(inst, inst.obj_id)
-            pts = inst.model_points.astype(np.float64)
-            if oki:
-                e_add = float(metrics.add(Ri, ti, inst.R, inst.t, pts))
-                e_adds = float(metrics.adds(Ri, ti, inst.R, inst.t, pts, direction))
-                e = float(metrics.add_s(Ri, ti, inst.R, inst.t, pts, sym, direction))
-            else:
-                e_add = e_adds = e = float("inf")
-            records.append({
-                "scene_id": inst.scene_id, "im_id": inst.im_id, "gt_index": inst.gt_index, "obj_id": inst.obj_id,
-                "frame": inst.frame, "n_valid": inst.n_valid, "n_used": int(crop["mask"].sum()),
-                "roi": crop["roi"].tolist(), "diameter": float(inst.diameter), "symmetric": sym,
-                "R_pred": Ri.tolist(), "t_pred": ti.tolist(), "R_gt": np.asarray(inst.R, float).tolist(),
-                "t_gt": np.asarray(inst.t, float).tolist(), "add": e_add, "adds": e_adds, "add_s": e,
-                "finite_pose": bool(oki), "correct_0.1d": bool(e < 0.1 * inst.diameter), "score": float(ci),
-            })
-        pending.clear()
+        if pending:
+            t_batch = time.perf_counter()
+            records.extend(_score_batch(model, pending, device, pose_source, symmetric, direction))
+            share = (time.perf_counter() - t_batch) / len(pending)  # each instance's share of the batched forward
+            for inst, _ in pending:
+                seconds[inst.frame] = seconds.get(inst.frame, 0.0) + share
+            pending.clear()
 
     frames = list(frames)
     for fr in progress_bar(frames, total=len(frames), desc="eval", unit="frame", progress=progress):
         t_frame = time.perf_counter()
-        before = len(dataset.skipped)
-        if bop:
-            scene_id, im_id = fr
-            gts = dataset.gt(scene_id, im_id)
-            keep = set()
-            for g in gts:
-                why = None if all_objects else _match(objs, g.obj_id, diameter_of(g.obj_id))
-                if why is None:
-                    keep.add(g.obj_id)
-                else:
-                    skipped.append({"scene_id": scene_id, "im_id": im_id, "gt_index": g.gt_index,
-                                    "obj_id": g.obj_id, "frame": f"{dataset.split}/{scene_id:06d}/{im_id:06d}",
-                                    "reason": SKIP_NOT_IN_CHECKPOINT, "detail": why})
-            insts = list(dataset.iter_instances([scene_id], [im_id], obj_ids=keep)) if keep else []
-        else:
-            insts = []
-            for inst in dataset.instances(fr):
-                why = None if all_objects else _match(objs, inst.obj_id, inst.diameter)
-                if why is None:
-                    insts.append(inst)
-                else:
-                    skipped.append({"scene_id": inst.scene_id, "im_id": inst.im_id, "gt_index": inst.gt_index,
-                                    "obj_id": inst.obj_id, "frame": inst.frame, "reason": SKIP_NOT_IN_CHECKPOINT,
-                                    "detail": why})
-        for s in dataset.skipped[before:]:
-            why = None if all_objects or bop else _match(objs, s.obj_id, diameter_of(s.obj_id))
-            if why is None:
-                skipped.append(_skip_dict(s))
-            else:  # YCB-V reads every class: a skip of a foreign object is reported as such
-                skipped.append(_skip_dict(s, SKIP_NOT_IN_CHECKPOINT, f"{why}; reader: {s.reason}"))
+        insts = _frame_instances(dataset, fr, objs, all_objects, skipped)
         for inst in insts:
             if uses_rgb and inst.rgb is None:
-                skipped.append({"scene_id": inst.scene_id, "im_id": inst.im_id, "gt_index": inst.gt_index,
-                                "obj_id": inst.obj_id, "frame": inst.frame, "reason": SKIP_NO_RGB,
-                                "detail": "the model uses RGB and the frame has no colour image"})
+                skipped.append(_skip_record(inst.scene_id, inst.im_id, inst.gt_index, inst.obj_id, inst.frame,
+                                            SKIP_NO_RGB, "the model uses RGB and the frame has no colour image"))
                 continue
             rng = np.random.default_rng([int(seed), int(inst.scene_id or 0), int(inst.im_id), int(inst.gt_index)])
-            crop = instance_input(inst, rule.host, rng, n_points=rule.n_points, grid_side=rule.grid_side,
-                                  margin=rule.margin, with_rgb=uses_rgb)
-            pending.append((inst, crop))
+            pending.append((inst, instance_input(inst, rule.host, rng, n_points=rule.n_points,
+                                                 grid_side=rule.grid_side, margin=rule.margin, with_rgb=uses_rgb)))
             if len(pending) >= batch_size:
-                tag = inst.frame
-                seconds[tag] = seconds.get(tag, 0.0) + time.perf_counter() - t_frame
+                spent(inst.frame, t_frame)
                 flush()
                 t_frame = time.perf_counter()
         if insts:
-            tag = insts[0].frame
-            seconds[tag] = seconds.get(tag, 0.0) + time.perf_counter() - t_frame
+            spent(insts[0].frame, t_frame)
     flush()
     for r in records:
         r["image_seconds"] = seconds.get(r["frame"], -1.0)
-
-    # the table: evaluated instances (+ the reader's skips as failures when asked)
-    errs, s_errs, diam, names, sym_ids = {}, {}, {}, {}, set()
-    failures = []
-    if skipped_as_failures:
-        for s in skipped:
-            if s["reason"] not in (SKIP_NOT_IN_CHECKPOINT,):
-                failures.append(s)
-    for r in records + [{"obj_id": s["obj_id"], "add_s": float("inf"), "adds": float("inf"), "failure": True}
-                        for s in failures]:
-        o = r["obj_id"]
-        errs.setdefault(o, []).append(r["add_s"])
-        s_errs.setdefault(o, []).append(r["adds"])
-    objects = sorted(errs)
-    for o in objects:
-        diam[o] = diameter_of(o)
-        if bop:
-            info = dataset.models_info[o]
-            sym = (o in table) if table is not None else is_symmetric(info)
-            base = os.path.basename(os.path.normpath(dataset.root)).lower()
-            names[o] = f"{o} {LINEMOD_NAMES[o]}" if base in ("lm", "lmo", "linemod") and o in LINEMOD_NAMES \
-                else f"obj_{o:06d}"
-        else:
-            m = dataset.model(o)
-            sym = symmetric(m, o)
-            names[o] = f"{o} {m.name}"
-        if sym:
-            sym_ids.add(o)
-    text = ""
-    summary = {"evaluated": len(records), "skipped": len(skipped),
-               "skipped_by_reason": _count([s["reason"] for s in skipped]),
-               "failures_counted": len(failures), "objects": objects, "n_points": n_points,
-               "min_points": int(dataset.min_points), "pose_source": pose_source or model.config.pose_source,
-               "adds_direction": direction, "symmetric_objects": sorted(sym_ids),
-               "symmetry_source": symmetry_table or ("models_info" if bop else "reader (classic PoseCNN list)"),
-               "style": "linemod" if bop else "ycbv"}
-    if objects:
-        E = {o: np.asarray(errs[o]) for o in objects}
-        if bop:
-            # errors and diameters are metres by construction: no millimetre checks
-            text = metrics.report(E, style="linemod", diameters=diam, names=names, symmetric=sym_ids,
-                                  check_units=False)
-            acc = metrics.accuracy(np.concatenate([E[o] for o in objects]),
-                                   np.concatenate([np.full(E[o].size, diam[o]) for o in objects]), 0.1,
-                                   labels=np.concatenate([np.full(E[o].size, o) for o in objects]), check_units=False)
-            summary["accuracy_0.1d"] = {str(o): float(v) for o, v in acc.per_object.items()}
-            summary["average_0.1d"] = float(acc.class_mean)
-        else:
-            S = {o: np.asarray(s_errs[o]) for o in objects}
-            text = metrics.report(E, style="ycbv", adds_errors=S, names=names, symmetric=sym_ids, below=0.02,
-                                  auc=auc, check_units=False)
-            area = functools.partial(metrics.auc_vocap, check_units=False) if auc == "vocap" else metrics.auc_exact
-            summary["auc"] = auc
-            summary["auc_adds"] = {str(o): float(area(S[o])) for o in objects}
-            summary["auc_add_s"] = {str(o): float(area(E[o])) for o in objects}
-            summary["auc_adds_all"] = float(area(np.concatenate(list(S.values()))))
-            summary["auc_add_s_all"] = float(area(np.concatenate(list(E.values()))))
+    failures = [k for k in skipped if k["reason"] != SKIP_NOT_IN_CHECKPOINT] if skipped_as_failures else []
+    summary, text, diam = _summarise(dataset, records, skipped, failures, symmetric, auc)
+    summary.update(n_points=rule.n_points, min_points=int(dataset.min_points),
+                   pose_source=pose_source or model.config.pose_source, adds_direction=direction,
+                   symmetry_source=symmetry_table or dataset.symmetry_source)
     return {"summary": summary, "instances": records, "skipped": skipped, "table": text,
             "diameters": {str(o): d for o, d in diam.items()}}
+
+
+def _summarise(dataset, records, skipped, failures, symmetric, auc) -> tuple[dict, str, dict]:
+    """(summary, table text, diameters) of the evaluated instances (+ ``failures`` as failures), in the
+    reader's report style: LineMOD's ADD(S)-0.1d per object, or YCB-V's AUCs."""
+    from geo6d import metrics
+
+    errs, s_errs = {}, {}
+    for r in records + [{"obj_id": k["obj_id"], "add_s": float("inf"), "adds": float("inf")} for k in failures]:
+        errs.setdefault(r["obj_id"], []).append(r["add_s"])
+        s_errs.setdefault(r["obj_id"], []).append(r["adds"])
+    objects = sorted(errs)
+    diam = {o: dataset.diameter(o) for o in objects}
+    names = {o: dataset.display_name(o) for o in objects}
+    sym_ids = {o for o in objects if symmetric(o)}
+    summary = {"evaluated": len(records), "skipped": len(skipped),
+               "skipped_by_reason": _count([k["reason"] for k in skipped]), "failures_counted": len(failures),
+               "objects": objects, "symmetric_objects": sorted(sym_ids), "style": dataset.report_style}
+    if not objects:
+        return summary, "", diam
+    E = {o: np.asarray(errs[o]) for o in objects}
+    if dataset.report_style == "linemod":
+        # errors and diameters are metres by construction: no millimetre checks
+        text = metrics.report(E, style="linemod", diameters=diam, names=names, symmetric=sym_ids, check_units=False)
+        acc = metrics.accuracy(np.concatenate([E[o] for o in objects]),
+                               np.concatenate([np.full(E[o].size, diam[o]) for o in objects]), 0.1,
+                               labels=np.concatenate([np.full(E[o].size, o) for o in objects]), check_units=False)
+        summary["accuracy_0.1d"] = {str(o): float(v) for o, v in acc.per_object.items()}
+        summary["average_0.1d"] = float(acc.class_mean)
+        return summary, text, diam
+    S = {o: np.asarray(s_errs[o]) for o in objects}
+    text = metrics.report(E, style="ycbv", adds_errors=S, names=names, symmetric=sym_ids, below=0.02, auc=auc,
+                          check_units=False)
+    area = functools.partial(metrics.auc_vocap, check_units=False) if auc == "vocap" else metrics.auc_exact
+    summary.update(auc=auc, auc_adds={str(o): float(area(S[o])) for o in objects},
+                   auc_add_s={str(o): float(area(E[o])) for o in objects},
+                   auc_adds_all=float(area(np.concatenate(list(S.values())))),
+                   auc_add_s_all=float(area(np.concatenate(list(E.values())))))
+    return summary, text, diam
 
 
 def _finite_or_null(x):
@@ -461,12 +440,12 @@ def draw_worst(dataset, report: dict, n: int, report_path: str | os.PathLike) ->
     report_path : the report JSON's path (names and places the pictures)
     """
     from geo6d.readers.bop import Result
-    from geo6d.app.show import draw_frame, object_names
+    from geo6d.app.show import draw_frame
 
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
         raise ValueError(f"expected --viz N an integer ≥ 0, got {n!r}")
     report_path = Path(report_path)
-    names = object_names(dataset)
+    names = dataset.display_names
     recs = sorted(report["instances"], key=lambda r: -(r["add_s"] / r["diameter"]))[:int(n)]
     paths = []
     for k, r in enumerate(recs, start=1):
@@ -510,13 +489,11 @@ def main_from_args(args) -> int:
         if args.bop_root:
             ds = BopDataset(args.bop_root, args.bop_split, mask_dir=args.mask_dir, models_dir=args.models_dir,
                             **common)
-            scenes = args.scene if args.scene else ds.scene_ids()
-            frames = [(int(s), int(i)) for s in scenes for i in (args.image if args.image else ds.image_ids(s))]
-            kind = "bop"
+            frames = ds.select_frames(scenes=args.scene or None, images=args.image or None)
         else:
             ds = YcbvDataset(args.ycbv_root, **common)
-            frames = list(args.ycbv_frames) if args.ycbv_frames else ds.keyframes()
-            kind = "ycbv"
+            frames = ds.select_frames(frames=args.ycbv_frames or None)
+        kind = ds.name
         rep = evaluate_frames(model, cfg, ds, frames, all_objects=args.all_objects, seed=args.seed,
                               pose_source=args.pose_source, symmetry_table=args.symmetry_table,
                               direction=args.adds_direction, skipped_as_failures=args.skipped_as_failures,
@@ -527,7 +504,7 @@ def main_from_args(args) -> int:
         return 2
     s = rep["summary"]
     rep["summary"].update(checkpoint=str(args.checkpoint), root=str(args.bop_root or args.ycbv_root), kind=kind,
-                          frames=[list(f) if isinstance(f, tuple) else f for f in frames],
+                          frames=frames,
                           seconds=time.perf_counter() - t_start)
     by = ", ".join(f"{k}: {v}" for k, v in s["skipped_by_reason"].items())
     print(f"[eval] {kind} {rep['summary']['root']}: {len(frames)} frame(s), evaluated {s['evaluated']} instance(s), "

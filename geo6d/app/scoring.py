@@ -501,7 +501,6 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
 
 def _summarise(dataset, scored, skipped, hits, n_tar, vsd, taus, delta, max_threshold, targets, n_rows,
                n_considered, orthonormalize) -> ScoreResult:
-    from .show import object_names
 
     objs = sorted(n_tar)
     diameters = {o: float(dataset.model(o).diameter) for o in objs}
@@ -538,6 +537,6 @@ def _summarise(dataset, scored, skipped, hits, n_tar, vsd, taus, delta, max_thre
         "adds_auc_max_m": max_threshold,
         "rotations": "orthonormalised" if orthonormalize else "as stored (BOP's evaluation)",
     }
-    names = object_names(dataset)
+    names = dataset.display_names
     return ScoreResult(tuple(scored), tuple(skipped), diameters, {o: names.get(o, str(o)) for o in objs},
                        acc, auc, r_mssd, r_mspd, r_vsd, ar, per_object, n_rows, n_considered, settings)

@@ -24,12 +24,10 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["PoseDrawing", "draw_poses", "project_points", "silhouette", "object_names", "frame_rgb",
-           "draw_frame", "register", "run_show", "LINEMOD_NAMES", "GT_COLOR", "EST_COLOR"]
+__all__ = ["PoseDrawing", "draw_poses", "project_points", "silhouette", "frame_rgb",
+           "draw_frame", "register", "run_show", "GT_COLOR", "EST_COLOR"]
 
 #: LineMOD object names by id (LM and LM-O numbering; the shared data README).
-LINEMOD_NAMES = {1: "ape", 2: "benchvise", 3: "bowl", 4: "camera", 5: "can", 6: "cat", 7: "cup", 8: "driller",
-                 9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone"}
 GT_COLOR = "#00ff40"    # ground truth: green
 EST_COLOR = "#ff30ff"   # estimates: magenta
 _KINDS = ("gt", "est")
@@ -272,30 +270,6 @@ def draw_poses(rgb, K, items: Sequence[PoseDrawing], path: str | os.PathLike, *,
 # --------------------------------------------------------------------------- BOP frames
 
 
-def object_names(ds) -> dict[int, str]:
-    """``{obj_id: "id name"}`` for a :class:`geo6d.readers.BopDataset`.
-
-    Names come from a ``name`` entry of ``models_info.json`` when present, else from the
-    LineMOD table (:data:`LINEMOD_NAMES`) when ``dataset_info.md`` or the folder's name says
-    the dataset is LineMOD / LM-O, else the id alone (``"obj 7"``).
-    """
-    info_md = os.path.join(ds.root, "dataset_info.md")
-    linemod = os.path.basename(os.path.normpath(ds.root)).lower() in ("lm", "lmo", "linemod")
-    if not linemod and os.path.isfile(info_md):
-        with open(info_md, encoding="utf-8", errors="replace") as f:
-            linemod = "linemod" in f.readline().lower()
-    out = {}
-    for oid, info in ds.models_info.items():
-        name = info.get("name") if isinstance(info, dict) else None
-        if isinstance(name, str) and name.strip():
-            out[oid] = f"{oid} {name.strip()}"
-        elif linemod and oid in LINEMOD_NAMES:
-            out[oid] = f"{oid} {LINEMOD_NAMES[oid]}"
-        else:
-            out[oid] = f"obj {oid}"
-    return out
-
-
 def frame_rgb(ds, scene_id: int, im_id: int) -> tuple[np.ndarray, np.ndarray]:
     """``(rgb (H, W, 3) uint8, K (3, 3))`` of one BOP frame (depth is not needed).
 
@@ -332,7 +306,7 @@ def draw_frame(ds, scene_id: int, im_id: int, estimates: Iterable, path: str | o
     title : text at the top left (default: ``split/scene/image``)
     """
     rgb, K = frame_rgb(ds, scene_id, im_id)
-    names = object_names(ds)
+    names = ds.display_names
     keep = None if gt_indices is None else {int(g) for g in gt_indices}
     items = [PoseDrawing("gt", names.get(g.obj_id, f"obj {g.obj_id}"), ds.model(g.obj_id).points, g.R, g.t)
              for g in ds.gt(scene_id, im_id) if keep is None or g.gt_index in keep]

@@ -144,7 +144,7 @@ def open_reader(cfg: RealDataConfig, *, strategy: str = "mean", with_rgb: bool =
 
 
 class InstanceKey(NamedTuple):
-    """One indexed instance: ``frame`` is the reader's frame name (YCB-V) or ``"split/scene/image"``."""
+    """One indexed instance: ``frame`` is the reader's frame name (:mod:`geo6d.readers.protocol`)."""
 
     scene_id: int | None
     im_id: int
@@ -224,7 +224,7 @@ class PoseDataset(torch.utils.data.Dataset):
                  obj_ids: Iterable[int] | None = None, min_visib_fract: float = 0.1, targets=None,
                  n_points: int = 256, grid_side: int = 32, margin: float = 1.25, n_model_points: int = 512,
                  seed: int = 0, with_rgb: bool = True, frame_cache: int = 8):
-        from geo6d.readers import BopDataset, YcbvDataset
+        from geo6d.readers.protocol import Reader
         from geo6d.readers.targets import read_targets
 
         if isinstance(reader, RealDataConfig):
@@ -240,30 +240,25 @@ class PoseDataset(torch.utils.data.Dataset):
             min_visib_fract, targets = cfg.min_visib_fract, cfg.targets
             n_points, grid_side, margin, n_model_points, seed = (cfg.n_points, cfg.grid_side, cfg.margin,
                                                                cfg.n_model_points, cfg.seed)
-        if not isinstance(reader, (BopDataset, YcbvDataset)):
-            raise TypeError(f"expected 'reader' as a BopDataset, YcbvDataset or RealDataConfig, got "
-                            f"{type(reader).__name__}")
+        if not isinstance(reader, Reader):
+            raise TypeError(f"expected 'reader' as a geo6d.readers.protocol.Reader (BopDataset, YcbvDataset) or a "
+                            f"RealDataConfig, got {type(reader).__name__}")
         _check_host(host)
         n_points, grid_side, margin, n_model_points, min_visib_fract = _crop_options(
             n_points, grid_side, margin, n_model_points, min_visib_fract)
-        self.reader, self.host, self.bop = reader, host, isinstance(reader, BopDataset)
+        self.reader, self.host = reader, host
         self.n_points, self.grid_side, self.margin = int(n_points), int(grid_side), float(margin)
         self.n_model_points, self.seed, self.with_rgb = int(n_model_points), int(seed), bool(with_rgb)
         self.min_visib_fract = float(min_visib_fract)
         self.epoch = 0
         objs = None if obj_ids is None else {int(o) for o in obj_ids}
         wanted = None if targets is None else {(t.scene_id, t.im_id, t.obj_id) for t in read_targets(targets)}
-        self.keys: list[InstanceKey] = []
-        self.R: list[np.ndarray] = []
-        self.t: list[np.ndarray] = []
-        self.not_indexed: dict[str, int] = {}
-        if self.bop:
-            self._index_bop(scenes, images, objs, wanted)
-        else:
-            if scenes is not None or images is not None or targets is not None:
-                raise ValueError("expected 'frames' (names) for a YCB-V reader, got BOP scenes / images / targets")
-            self._index_ycbv(frames, objs)
-        self.R, self.t = np.asarray(self.R, np.float64).reshape(-1, 3, 3), np.asarray(self.t, np.float64).reshape(-1, 3)
+        entries, self.not_indexed = reader.index_instances(
+            reader.select_frames(scenes=scenes, images=images, frames=frames), obj_ids=objs, targets=wanted,
+            min_visib_fract=self.min_visib_fract)
+        self.keys: list[InstanceKey] = [InstanceKey(*e[:5]) for e in entries]
+        self.R = np.asarray([e.R for e in entries], np.float64).reshape(-1, 3, 3)
+        self.t = np.asarray([e.t for e in entries], np.float64).reshape(-1, 3)
         self.obj_ids = sorted({k.obj_id for k in self.keys})
         self._model_cache: dict[int, np.ndarray] = {}
         if isinstance(frame_cache, bool) or not isinstance(frame_cache, (int, np.integer)) or frame_cache < 0:
@@ -275,45 +270,6 @@ class PoseDataset(torch.utils.data.Dataset):
         self._frames: collections.OrderedDict = collections.OrderedDict()
 
     # ---------------------------------------------------------------- index
-    def _count(self, reason: str) -> None:
-        self.not_indexed[reason] = self.not_indexed.get(reason, 0) + 1
-
-    def _index_bop(self, scenes, images, objs, wanted) -> None:
-        ds = self.reader
-        for s in (ds.scene_ids() if scenes is None else [int(x) for x in scenes]):
-            for im in (ds.image_ids(s) if images is None else [int(x) for x in images]):
-                gts = [g for g in ds.gt(s, im) if objs is None or g.obj_id in objs]
-                if wanted is not None:
-                    gts = [g for g in gts if (s, im, g.obj_id) in wanted]
-                if not gts:
-                    continue
-                if ds.image_path(s, ds.depth_dir, im) is None:
-                    for _ in gts:
-                        self._count("no depth")
-                    continue
-                for g in gts:
-                    if g.visib_fract is not None and float(g.visib_fract) < self.min_visib_fract:
-                        self._count("visib_fract")
-                    elif g.px_count_visib is not None and int(g.px_count_visib) < ds.min_points:
-                        self._count("too few points")
-                    elif not os.path.isfile(ds.mask_path(s, im, g.gt_index)):
-                        self._count("no mask")
-                    else:
-                        self.keys.append(InstanceKey(s, im, g.gt_index, g.obj_id, f"{ds.split}/{s:06d}/{im:06d}"))
-                        self.R.append(g.R)
-                        self.t.append(g.t)
-
-    def _index_ycbv(self, frames, objs) -> None:
-        ds = self.reader
-        for fr in (ds.keyframes() if frames is None else frames):
-            meta = ds.meta(fr)
-            scene_id, im_id = ds.frame_ids(fr)
-            for i, c in enumerate(meta["cls"]):
-                if objs is None or int(c) in objs:
-                    self.keys.append(InstanceKey(scene_id, im_id, i, int(c), str(fr)))
-                    self.R.append(meta["R"][i])
-                    self.t.append(meta["t"][i])
-
     # ---------------------------------------------------------------- items
     def __len__(self) -> int:
         return len(self.keys)
@@ -342,10 +298,7 @@ class PoseDataset(torch.utils.data.Dataset):
         r = self.reader
         objs = self._frame_objs[key.frame]
         before = len(r.skipped)
-        if self.bop:
-            insts = list(r.iter_instances([key.scene_id], [key.im_id], obj_ids=objs))
-        else:
-            insts = [i for i in r.instances(key.frame) if i.obj_id in objs]
+        insts = r.frame_instances(key.frame, objs)
         skips = {s.gt_index: s.reason for s in r.skipped[before:]}
         del r.skipped[before:]  # an epoch's skips are the same every epoch: do not grow the list
         entry = ({i.gt_index: i for i in insts}, skips)

@@ -219,6 +219,13 @@ class GroundTruth:
     R_stored: np.ndarray | None = None
 
 
+#: LineMOD's object names by id (the display names of LM / LM-O, whose models_info has none).
+LINEMOD_NAMES = {1: "ape", 2: "benchvise", 3: "bowl", 4: "camera", 5: "can", 6: "cat", 7: "cup", 8: "driller",
+                 9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone"}
+
+_FRAME = re.compile(r"^(?P<split>.+)/(?P<scene>\d+)/(?P<image>\d+)$")
+
+
 # --------------------------------------------------------------------------- dataset
 
 
@@ -539,4 +546,102 @@ class BopDataset:
                 self._skip(res)
             else:
                 out.append(res)
+        return out
+
+    # ---------------------------------------------------------------- the reader protocol
+    # (geo6d.readers.protocol.Reader: what geo6d eval, PoseDataset and the command line use)
+    name = "bop"
+    report_style = "linemod"
+    symmetry_source = "models_info"
+
+    def frame_name(self, scene_id: int, im_id: int) -> str:
+        """``"split/scene/image"`` (six digits each), the name :class:`Instance` records carry."""
+        return f"{self.split}/{int(scene_id):06d}/{int(im_id):06d}"
+
+    def frame_ids(self, frame: str) -> tuple[int, int]:
+        """``(scene_id, im_id)`` of a frame name of this split."""
+        m = _FRAME.match(frame) if isinstance(frame, str) else None
+        if m is None or m["split"] != self.split:
+            raise ValueError(f"expected a frame name '{self.split}/SCENE/IMAGE' of this dataset's split, got {frame!r}")
+        return int(m["scene"]), int(m["image"])
+
+    def select_frames(self, *, scenes=None, images=None, frames=None) -> list[str]:
+        """Frame names: ``frames`` as given, else every image (or ``images``) of every scene (or ``scenes``)."""
+        if frames is not None:
+            if scenes is not None or images is not None:
+                raise ValueError("expected frame names or scenes / images, got both")
+            return [self.frame_name(*self.frame_ids(f)) for f in frames]
+        return [self.frame_name(s, i) for s in (self.scene_ids() if scenes is None else [int(x) for x in scenes])
+                for i in (self.image_ids(s) if images is None else [int(x) for x in images])]
+
+    def index_instances(self, frames, *, obj_ids=None, targets=None, min_visib_fract: float = 0.0):
+        """The instances of ``frames`` with a depth image, a mask file, ``visib_fract`` ≥
+        ``min_visib_fract`` and ``px_count_visib`` ≥ :attr:`min_points` (where scene_gt_info gives
+        them), of ``obj_ids`` and among ``targets`` (``(scene_id, im_id, obj_id)``s); the others counted by reason."""
+        from .protocol import IndexEntry
+
+        objs = None if obj_ids is None else {int(o) for o in obj_ids}
+        wanted = None if targets is None else {tuple(int(v) for v in x) for x in targets}
+        entries, counts = [], {}
+
+        def count(reason):
+            counts[reason] = counts.get(reason, 0) + 1
+
+        for frame in frames:
+            s, im = self.frame_ids(frame)
+            gts = [g for g in self.gt(s, im) if (objs is None or g.obj_id in objs)
+                   and (wanted is None or (s, im, g.obj_id) in wanted)]
+            if gts and self.image_path(s, self.depth_dir, im) is None:
+                for _ in gts:
+                    count("no depth")
+                continue
+            for g in gts:
+                if g.visib_fract is not None and float(g.visib_fract) < min_visib_fract:
+                    count("visib_fract")
+                elif g.px_count_visib is not None and int(g.px_count_visib) < self.min_points:
+                    count("too few points")
+                elif not os.path.isfile(self.mask_path(s, im, g.gt_index)):
+                    count("no mask")
+                else:
+                    entries.append(IndexEntry(s, im, g.gt_index, g.obj_id, frame, g.R, g.t))
+        return entries, counts
+
+    def frame_annotations(self, frame: str) -> list[tuple[int, int]]:
+        return [(g.gt_index, g.obj_id) for g in self.gt(*self.frame_ids(frame))]
+
+    def frame_instances(self, frame: str, obj_ids=None) -> list[Instance]:
+        return self._frame_instances(*self.frame_ids(frame), None if obj_ids is None else {int(o) for o in obj_ids})
+
+    def diameter(self, obj_id: int) -> float:
+        info = self.models_info.get(int(obj_id))
+        if info is None:
+            raise DataFileError(self.models_info_path, f"expected an entry for obj_id {obj_id}, got none",
+                                key=str(obj_id))
+        return float(info["diameter"]) * MM
+
+    def is_symmetric(self, obj_id: int) -> bool:
+        return bool(is_symmetric(self.models_info[int(obj_id)]))
+
+    def display_name(self, obj_id: int) -> str:
+        return self.display_names.get(int(obj_id), f"obj {int(obj_id)}")
+
+    @functools.cached_property
+    def display_names(self) -> dict[int, str]:
+        """``{obj_id: "id name"}``: the ``name`` of ``models_info.json`` where it has one, else LineMOD's
+        (:data:`LINEMOD_NAMES`) when ``dataset_info.md`` or the folder's name says LineMOD / LM-O,
+        else the id alone (``"obj 7"``)."""
+        info_md = os.path.join(self.root, "dataset_info.md")
+        linemod = os.path.basename(os.path.normpath(self.root)).lower() in ("lm", "lmo", "linemod")
+        if not linemod and os.path.isfile(info_md):
+            with open(info_md, encoding="utf-8", errors="replace") as f:
+                linemod = "linemod" in f.readline().lower()
+        out = {}
+        for oid, info in self.models_info.items():
+            name = info.get("name") if isinstance(info, dict) else None
+            if isinstance(name, str) and name.strip():
+                out[oid] = f"{oid} {name.strip()}"
+            elif linemod and oid in LINEMOD_NAMES:
+                out[oid] = f"{oid} {LINEMOD_NAMES[oid]}"
+            else:
+                out[oid] = f"obj {oid}"
         return out

@@ -114,6 +114,7 @@ class YcbvDataset:
         if symmetric not in ("classic", "bop"):
             raise ValueError(f"expected 'symmetric' 'classic' or 'bop', got {symmetric!r}")
         self.symmetric_ids = frozenset(YCBV_SYMMETRIC_CLASSIC if symmetric == "classic" else YCBV_SYMMETRIC_BOP)
+        self.symmetry_source = f"reader ({'classic PoseCNN' if symmetric == 'classic' else 'BOP'} list)"
         self.exact, self.with_rgb = bool(exact), bool(with_rgb)
         validate_options(self, min_points, strategy, kind, dtype, on_bad_file)
         self.skipped: list[Skip] = []
@@ -299,3 +300,54 @@ class YcbvDataset:
             else:
                 out.append(res)
         return out
+
+    # ---------------------------------------------------------------- the reader protocol
+    # (geo6d.readers.protocol.Reader: what geo6d eval, PoseDataset and the command line use)
+    name = "ycbv"
+    report_style = "ycbv"
+
+    def select_frames(self, *, scenes=None, images=None, frames=None) -> list[str]:
+        """Frame names: ``frames`` as given, else :meth:`keyframes`; BOP's scenes / images do not apply."""
+        if scenes is not None or images is not None:
+            raise ValueError("expected 'frames' (names) for a YCB-V reader, got BOP scenes / images")
+        return [str(f) for f in frames] if frames is not None else self.keyframes()
+
+    def index_instances(self, frames, *, obj_ids=None, targets=None, min_visib_fract: float = 0.0):
+        """Every annotated instance of ``frames`` (of ``obj_ids``): YCB-V's files carry no visible
+        fraction, so ``min_visib_fract`` filters nothing here; BOP ``targets`` do not apply."""
+        from .protocol import IndexEntry
+
+        if targets is not None:
+            raise ValueError("expected 'frames' (names) for a YCB-V reader, got BOP targets")
+        objs = None if obj_ids is None else {int(o) for o in obj_ids}
+        entries = []
+        for fr in frames:
+            meta = self.meta(fr)
+            scene_id, im_id = self.frame_ids(fr)
+            for i, c in enumerate(meta["cls"]):
+                if objs is None or int(c) in objs:
+                    entries.append(IndexEntry(scene_id, im_id, i, int(c), str(fr), meta["R"][i], meta["t"][i]))
+        return entries, {}
+
+    def frame_annotations(self, frame: str) -> list[tuple[int, int]]:
+        return [(i, int(c)) for i, c in enumerate(self.meta(frame)["cls"])]
+
+    def frame_instances(self, frame: str, obj_ids=None) -> list[Instance]:
+        """The kept instances of ``frame`` of ``obj_ids``; the frame is decoded whole (one -meta.mat for
+        every class), and only the skips of ``obj_ids`` are recorded."""
+        before = len(self.skipped)
+        insts = self._frame_instances(frame)
+        if obj_ids is None:
+            return insts
+        objs = {int(o) for o in obj_ids}
+        self.skipped[before:] = [k for k in self.skipped[before:] if k.obj_id in objs]
+        return [i for i in insts if i.obj_id in objs]
+
+    def diameter(self, obj_id: int) -> float:
+        return float(self.model(obj_id).diameter)
+
+    def is_symmetric(self, obj_id: int) -> bool:
+        return int(obj_id) in self.symmetric_ids
+
+    def display_name(self, obj_id: int) -> str:
+        return f"{int(obj_id)} {self.model(obj_id).name}"
