@@ -228,3 +228,20 @@ def cycles() -> list[list[str]]:
 
 def test_no_import_cycles():
     assert not cycles(), cycles()
+
+
+#: Issue 21: no function's code (its docstring left out) runs over this many lines.
+MAX_FUNCTION_LINES = 100
+
+
+def test_no_function_is_longer_than_a_screenful():
+    long = []
+    for mod, (path, _) in MODULES.items():
+        for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                first = fn.body[0]
+                doc = isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant)
+                start = first.end_lineno + 1 if doc and len(fn.body) > 1 else first.lineno
+                if fn.end_lineno - start + 1 > MAX_FUNCTION_LINES:
+                    long.append(f"{_rel(path)}:{fn.lineno} {fn.name}: {fn.end_lineno - start + 1} lines")
+    assert not long, "functions over the limit:\n" + "\n".join(long)

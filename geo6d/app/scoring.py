@@ -364,6 +364,55 @@ def _depth_path(dataset, scene_id: int, im_id: int) -> str | None:
     return None
 
 
+def _pair_errors(ests, valid, model, K, depth, meshes: dict, orthonormalize: bool, delta, taus):
+    """Every metric's error of every kept estimate (rows) against every valid GT instance
+    (columns): ``{metric: (E, G)}`` and the VSD errors ``(E, G, T)`` (1 where not computed: ``depth``
+    None)."""
+    E, G = len(ests), len(valid)
+    err = {m: np.full((E, G), np.inf) for m in _METRICS if m != "vsd"}
+    err_vsd = np.ones((E, G, taus.size))
+    if not E:
+        return err, err_vsd
+    # BOP's metrics: the matrices as stored (unless orthonormalize); ADD(S), ADD-S: rotations
+    Rn = np.stack([r[7] for r in ests for _ in valid])
+    Rgn = np.stack([g.R for _ in ests for g in valid])
+    Re = Rn if orthonormalize else np.stack([r[4] for r in ests for _ in valid])
+    Rg = Rgn if orthonormalize else np.stack([_stored(g) for _ in ests for g in valid])
+    te = np.stack([r[5] for r in ests for _ in valid])
+    tg = np.stack([g.t for _ in ests for g in valid])
+    pts = model.points
+    err["add_s"] = metrics.add_s(Rn, te, Rgn, tg, pts, bool(model.symmetric)).reshape(E, G)
+    err["adds"] = metrics.adds(Rn, te, Rgn, tg, pts).reshape(E, G)
+    tol = dict(rotation_tol=STORED_ROTATION_TOL)
+    err["mssd"] = bop19.mssd(Re, te, Rg, tg, pts, model.symmetries, **tol).reshape(E, G)
+    err["mspd"] = bop19.mspd(Re, te, Rg, tg, pts, model.symmetries, K, **tol).reshape(E, G)
+    if depth is not None:
+        if model.obj_id not in meshes:
+            from ..sim.objects import load_mesh
+
+            meshes[model.obj_id] = load_mesh(model.path, "mm")
+        for a in range(E):
+            for b in range(G):
+                k = a * G + b
+                err_vsd[a, b] = _vsd_pair(meshes[model.obj_id], Re[k], te[k], Rg[k], tg[k], depth, K,
+                                          model.diameter, delta, taus)
+    return err, err_vsd
+
+
+def _count_matches(h: dict, err: dict, err_vsd: np.ndarray, diameter: float, width: int, vsd: bool) -> None:
+    """Add one target's BOP matches (greedy, per threshold) to the object's counts ``h``: the errors
+    normalised and compared with the thresholds as ``eval_calc_scores.py`` does."""
+    mssd_n, mspd_n = err["mssd"] / diameter, err["mspd"] * (640.0 / width)
+    for j, th in enumerate(bop19.MSSD_FRACTIONS):
+        h["mssd"][j] += _matches(mssd_n, th)
+    for j, th in enumerate(bop19.MSPD_PIXELS):
+        h["mspd"][j] += _matches(mspd_n, th)
+    if vsd:
+        for a in range(err_vsd.shape[2]):
+            for j, th in enumerate(bop19.VSD_THRESHOLDS):
+                h["vsd"][a, j] += _matches(err_vsd[:, :, a], th)
+
+
 def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool = True,
                   delta: float = bop19.VSD_DELTA, taus: Any = bop19.VSD_TAUS, max_threshold: float = 0.1,
                   orthonormalize: bool = False, progress: bool | str = False) -> ScoreResult:
@@ -437,47 +486,12 @@ def score_results(results: Sequence, dataset, *, targets: Any = None, vsd: bool 
             model = dataset.model(oid)
             ests = sorted(est_by.get((scene_id, im_id, oid), []), key=lambda r: -r[3])[:tgt.inst_count]
             n_considered += len(ests)
-            E, G = len(ests), len(valid)
-            err = {m: np.full((E, G), np.inf) for m in _METRICS if m != "vsd"}
-            err_vsd = np.ones((E, G, taus.size))
-            if E:
-                # BOP's metrics: the matrices as stored (unless orthonormalize); ADD(S), ADD-S: rotations
-                Rn = np.stack([r[7] for r in ests for _ in valid])
-                Rgn = np.stack([g.R for _ in ests for g in valid])
-                Re = Rn if orthonormalize else np.stack([r[4] for r in ests for _ in valid])
-                Rg = Rgn if orthonormalize else np.stack([_stored(g) for _ in ests for g in valid])
-                te = np.stack([r[5] for r in ests for _ in valid])
-                tg = np.stack([g.t for _ in ests for g in valid])
-                pts = model.points
-                err["add_s"] = metrics.add_s(Rn, te, Rgn, tg, pts, bool(model.symmetric)).reshape(E, G)
-                err["adds"] = metrics.adds(Rn, te, Rgn, tg, pts).reshape(E, G)
-                tol = dict(rotation_tol=STORED_ROTATION_TOL)
-                err["mssd"] = bop19.mssd(Re, te, Rg, tg, pts, model.symmetries, **tol).reshape(E, G)
-                err["mspd"] = bop19.mspd(Re, te, Rg, tg, pts, model.symmetries, K, **tol).reshape(E, G)
-                if vsd:
-                    if oid not in meshes:
-                        from ..sim.objects import load_mesh
-
-                        meshes[oid] = load_mesh(model.path, "mm")
-                    for a in range(E):
-                        for b in range(G):
-                            k = a * G + b
-                            err_vsd[a, b] = _vsd_pair(meshes[oid], Re[k], te[k], Rg[k], tg[k], depth, K,
-                                                      model.diameter, delta, taus)
-            # BOP recalls: greedy matching per threshold
-            h = hits.setdefault(oid, {"mssd": np.zeros(10), "mspd": np.zeros(10),
-                                      "vsd": np.zeros((taus.size, bop19.VSD_THRESHOLDS.size))})
-            n_tar[oid] = n_tar.get(oid, 0) + G
-            # normalised errors against the thresholds, as eval_calc_scores.py compares them
-            mssd_n, mspd_n = err["mssd"] / model.diameter, err["mspd"] * (640.0 / width)
-            for j, th in enumerate(bop19.MSSD_FRACTIONS):
-                h["mssd"][j] += _matches(mssd_n, th)
-            for j, th in enumerate(bop19.MSPD_PIXELS):
-                h["mspd"][j] += _matches(mspd_n, th)
-            if vsd:
-                for a in range(taus.size):
-                    for j, th in enumerate(bop19.VSD_THRESHOLDS):
-                        h["vsd"][a, j] += _matches(err_vsd[:, :, a], th)
+            err, err_vsd = _pair_errors(ests, valid, model, K, depth if vsd else None, meshes, orthonormalize,
+                                        delta, taus)
+            n_tar[oid] = n_tar.get(oid, 0) + len(valid)
+            _count_matches(hits.setdefault(oid, {"mssd": np.zeros(10), "mspd": np.zeros(10),
+                                                 "vsd": np.zeros((taus.size, bop19.VSD_THRESHOLDS.size))}),
+                           err, err_vsd, model.diameter, width, vsd)
             # per-target errors: each metric's assignment, smallest error first
             picks = {m: _assign(err[m]) for m in err}
             pick_vsd = _assign(err_vsd.mean(axis=2))

@@ -324,6 +324,73 @@ def train_step(net, model: Geo6D, loss_fn: Geo6DLoss, opt: torch.optim.Optimizer
     return logs
 
 
+def _fitted_model(cfg: TrainConfig, tr, train_idx, device) -> Geo6D:
+    """The seeded model with its input and target statistics from (at most) 2000 crops of the
+    training subset (bounded memory)."""
+    torch.manual_seed(cfg.seed)
+    model = build_regressor(cfg.model_config).to(device)
+    n_fit = min(len(train_idx), getattr(tr, "fit_items", 2000))
+    fit_idx = train_idx[torch.linspace(0, len(train_idx) - 1, n_fit).round().long()]
+    sub = tr.batch(fit_idx)
+    if sub is None:
+        raise ValueError("expected training instances the reader can decode, got none among the first "
+                         f"{n_fit} (check min_points, the masks and the depth files)")
+    model.fit_normalizer(sub["points"], sub["mask"], sub["R"], sub["t"], sub["rgb"], sub["roi"], sub["K"])
+    return model
+
+
+def _resume(cfg: TrainConfig, ck_path: Path, model, opt, device):
+    """Load the checkpoint into ``model`` and ``opt``; (scheduler, history, epochs done)."""
+    ck = load_checkpoint(ck_path, map_location=device)
+    diff = config_differences(cfg, json.loads(ck["config"]))
+    if diff:
+        raise ValueError(f"expected the checkpoint's config for --resume, got different {diff} in {ck_path}")
+    model.load_state_dict(ck["model"])
+    opt.load_state_dict(ck["optimizer"])
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr_min)
+    sched.load_state_dict(ck["scheduler"])
+    sched.T_max = cfg.epochs  # epochs may have grown
+    return sched, json.loads(ck["history"]), int(ck["epoch"])
+
+
+def _run_epoch(cfg: TrainConfig, net, model, loss_fn, opt, sched, tr, train_idx, epoch: int, info, device) -> dict:
+    """One epoch of steps (this rank's shard of every batch); the epoch's row of the history."""
+    net.train()
+    order = _epoch_order(train_idx, cfg.seed, epoch)
+    nb = max(1, len(order) // cfg.batch_size)  # drop the ragged last batch: equal steps on every rank
+    sums: dict[str, float] = {}
+    t0 = time.perf_counter()
+    bar = tr.batches([ddp.shard(order[i * cfg.batch_size : (i + 1) * cfg.batch_size], info)
+                      for i in range(nb)], epoch)
+    if cfg.progress and info.is_main:
+        bar = progress_bar(bar, total=nb, desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="batch", leave=False)
+    steps = 0
+    for b in bar:
+        logs = train_step(net, model, loss_fn, opt, b)
+        steps += 1
+        for k, v in logs.items():
+            sums[k] = sums.get(k, 0.0) + v
+    sched.step()
+    sums = ddp.all_reduce_sums({**sums, "_n": float(max(steps, 1))}, info, device)
+    n_all = sums.pop("_n")
+    return {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], **{f"train_{k}": v / n_all for k, v in sums.items()},
+            "epoch_seconds": time.perf_counter() - t0,
+            "samples_per_second": nb * cfg.batch_size / max(time.perf_counter() - t0, 1e-9)}
+
+
+def _final_eval(model, evals: dict) -> dict:
+    """Per split: accuracy, mean ADD(S), every error and diameter, the accuracy-threshold curve."""
+    final = {}
+    for s, d in evals.items():
+        r = evaluate(model, d)
+        final[s] = {"acc": r["acc"], "adds_mean": r["adds_mean"], "errors": r["errors"].tolist(),
+                    "diameters": r["diameters"].tolist(),
+                    "curve": accuracy_curve(r["errors"], r["diameters"]).tolist(),
+                    "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
+    final["thresholds"] = THRESHOLDS.tolist()
+    return final
+
+
 def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = None, data=None,
           verbose: bool = True, save_rank_weights: bool = False) -> dict:
     """Train (or resume) a run; returns ``{"history", "eval", "model", "out_dir", "seconds"}``.
@@ -355,16 +422,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
         raise ValueError("expected training samples, got an empty train split (n_train = 0?)")
     train_idx = _train_indices(len(tr), cfg)
 
-    torch.manual_seed(cfg.seed)
-    model = build_regressor(mcfg).to(device)
-    # training statistics from (at most) 2000 crops of the training subset: bounded memory
-    n_fit = min(len(train_idx), getattr(tr, "fit_items", 2000))
-    fit_idx = train_idx[torch.linspace(0, len(train_idx) - 1, n_fit).round().long()]
-    sub = tr.batch(fit_idx)
-    if sub is None:
-        raise ValueError("expected training instances the reader can decode, got none among the first "
-                         f"{n_fit} (check min_points, the masks and the depth files)")
-    model.fit_normalizer(sub["points"], sub["mask"], sub["R"], sub["t"], sub["rgb"], sub["roi"], sub["K"])
+    model = _fitted_model(cfg, tr, train_idx, device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr_min)
     loss_fn = Geo6DLoss.from_config(mcfg)
@@ -376,18 +434,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     if info.is_main:
         remove_stale_temporaries(out)  # the half-written files of an earlier run killed while writing them
     if resume:
-        ck = load_checkpoint(ck_path, map_location=device)
-        saved = json.loads(ck["config"])
-        diff = config_differences(cfg, saved)
-        if diff:
-            raise ValueError(f"expected the checkpoint's config for --resume, got different {diff} in {ck_path}")
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr_min)
-        sched.load_state_dict(ck["scheduler"])
-        sched.T_max = cfg.epochs  # epochs may have grown
-        history = json.loads(ck["history"])
-        start = int(ck["epoch"])
+        sched, history, start = _resume(cfg, ck_path, model, opt, device)
     net = model
     if info.distributed:
         net = torch.nn.parallel.DistributedDataParallel(
@@ -400,28 +447,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     for epoch in range(start, cfg.epochs):
         if stop_after is not None and epochs_run >= stop_after:
             break
-        net.train()
-        order = _epoch_order(train_idx, cfg.seed, epoch)
-        nb = max(1, len(order) // cfg.batch_size)  # drop the ragged last batch: equal steps on every rank
-        sums: dict[str, float] = {}
-        t0 = time.perf_counter()
-        bar = tr.batches([ddp.shard(order[i * cfg.batch_size : (i + 1) * cfg.batch_size], info)
-                          for i in range(nb)], epoch)
-        if cfg.progress and info.is_main:
-            bar = progress_bar(bar, total=nb, desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="batch", leave=False)
-        steps = 0
-        for b in bar:
-            logs = train_step(net, model, loss_fn, opt, b)
-            steps += 1
-            for k, v in logs.items():
-                sums[k] = sums.get(k, 0.0) + v
-        sched.step()
-        sums = ddp.all_reduce_sums({**sums, "_n": float(max(steps, 1))}, info, device)
-        n_all = sums.pop("_n")
-        row = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"],
-               **{f"train_{k}": v / n_all for k, v in sums.items()},
-               "epoch_seconds": time.perf_counter() - t0,
-               "samples_per_second": nb * cfg.batch_size / max(time.perf_counter() - t0, 1e-9)}
+        row = _run_epoch(cfg, net, model, loss_fn, opt, sched, tr, train_idx, epoch, info, device)
         if info.is_main and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
             for s, d in evals.items():
                 r = evaluate(model, d)
@@ -445,17 +471,8 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     result = {"history": history, "model": model, "out_dir": str(out), "eval": {},
               "seconds": time.perf_counter() - t_start, "rank": info.rank, "finished": len(history) >= cfg.epochs}
     if info.is_main and result["finished"]:
-        curves = {}
-        final = {}
-        for s, d in evals.items():
-            r = evaluate(model, d)
-            curves[s] = accuracy_curve(r["errors"], r["diameters"])
-            final[s] = {"acc": r["acc"], "adds_mean": r["adds_mean"], "errors": r["errors"].tolist(),
-                        "diameters": r["diameters"].tolist(), "curve": curves[s].tolist(),
-                        "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
-        final["thresholds"] = THRESHOLDS.tolist()
-        result["eval"] = final
-        atomic_write_text(out / "eval.json", json.dumps(final))
+        result["eval"] = _final_eval(model, evals)
+        atomic_write_text(out / "eval.json", json.dumps(result["eval"]))
     if save_rank_weights:
         _save_checkpoint(out / f"weights_rank{info.rank}.pt", model.state_dict())
     ddp.shutdown(info)
