@@ -16,8 +16,10 @@
 
 The Geo head is a training signal: at inference it is not evaluated unless
 ``pose_source`` is ``"solver"`` (the closed-form pose of docs/design.md §5 from
-its output) or ``"fused"`` (the chordal mean of the head's and the solver's
-rotations, the mean of their translations).
+its output) or ``"fused"``: the head's and the solver's poses weighted by their
+uncertainties (:meth:`Geo6D.fuse`: the solver's stated error per crop against the
+head's error calibrated on validation crops, :meth:`Geo6D.calibrate_fusion`); an
+uncalibrated model weighs them equally.
 """
 from __future__ import annotations
 
@@ -303,6 +305,63 @@ class Geo6D(nn.Module):
         self.register_buffer("t_mean", torch.zeros(3))
         self.register_buffer("t_std", torch.ones(3))
         self.register_buffer("geo_std", torch.ones(3))
+        # the head's mean squared rotation (rad²) and translation (m²) errors on validation crops,
+        # the prior of the fusion (calibrate_fusion); −1: not calibrated (not NaN: states compare equal)
+        self.register_buffer("fusion_var", torch.full((2,), -1.0, dtype=torch.float64))
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        """As :meth:`torch.nn.Module.load_state_dict`; a state saved before the fusion's calibration
+        existed loads uncalibrated (``fusion_var`` −1)."""
+        if "fusion_var" not in state_dict:
+            state_dict = {**state_dict, "fusion_var": torch.full((2,), -1.0, dtype=torch.float64)}
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
+    @torch.no_grad()
+    def calibrate_fusion(self, source, batch_size: int = 256) -> tuple[float, float]:
+        """Set the fusion's prior from the head's own errors on ``source`` (validation crops, a
+        :func:`geo6d.nn.batches.make_source`): the mean squared rotation angle (rad²) and the mean
+        squared translation error (m²); returns them."""
+        was = self.training
+        self.eval()
+        sq_rot, sq_t, n = 0.0, 0.0, 0
+        for s in range(0, len(source), batch_size):
+            b = source.batch(torch.arange(s, min(len(source), s + batch_size)))
+            out = self(b["points"], b["mask"], b["rgb"], b["roi"], b["K"], pose_source="head")
+            R, t = out.R_head.double(), out.t_head.double()
+            Rg, tg = b["R"].double(), b["t"].double()
+            cos = ((R.mT @ Rg).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+            sq_rot += float((torch.arccos(cos.clamp(-1, 1)) ** 2).sum())
+            sq_t += float(((t - tg) ** 2).sum())
+            n += len(R)
+        self.train(was)
+        if n == 0:
+            raise ValueError("expected validation crops to calibrate the fusion on, got none")
+        self.fusion_var.copy_(torch.tensor([sq_rot / n, sq_t / n], dtype=torch.float64))
+        return sq_rot / n, sq_t / n
+
+    def fuse(self, R_head, t_head, solver):
+        """The fused pose and the solver's weights ``(R, t, w_rot, w_t)``, each weight (B,) in [0, 1].
+
+        Inverse-variance weights: the head's variance is its calibrated mean squared error
+        (:attr:`fusion_var`), the solver's its stated one per crop, ``3·se² + bias²`` (``se`` the
+        worst-direction standard error, ``bias`` the bias bound of :func:`geo6d.nn.functional.solve_pose`).
+        Rotation: the projection onto SO(3) of the weighted sum (the weighted chordal mean);
+        translation: the weighted mean, the head's alone where the solver has no t.  Uncalibrated
+        (``fusion_var`` −1): both weights ½."""
+        ok = solver.observable
+        v = self.fusion_var.to(solver.rotation_se)
+        calibrated = (v >= 0).all()  # a tensor, not a Python branch: torch.compile traces one graph
+        s_rot = 3 * solver.rotation_se ** 2 + solver.rotation_bias ** 2
+        s_t = 3 * solver.translation_se ** 2 + solver.translation_bias ** 2
+        half = torch.full_like(s_rot, 0.5)
+        w_rot = torch.where(calibrated, torch.nan_to_num(v[0] / (v[0] + s_rot), nan=0.0), half)
+        w_t = torch.where(ok, torch.where(calibrated, torch.nan_to_num(v[1] / (v[1] + s_t), nan=0.0), half),
+                          torch.zeros_like(half))
+        wr = w_rot.to(R_head.dtype)[:, None, None]
+        R = project_to_so3((1 - wr) * R_head + wr * torch.nan_to_num(solver.R))
+        wt = w_t.to(t_head.dtype)[:, None]
+        t = (1 - wt) * t_head + wt * torch.nan_to_num(solver.t)
+        return R, t, w_rot, w_t
 
     # ------------------------------------------------------------------ preprocessing
     def reference(self, points, mask, roi=None, K=None) -> torch.Tensor:
@@ -426,8 +485,7 @@ class Geo6D(nn.Module):
                 R = solver.R
                 t = torch.where(ok, solver.t, t_head)  # t is not observable from a flat crop: keep the head's
             else:
-                R = project_to_so3(R_head + solver.R)
-                t = torch.where(ok, 0.5 * (t_head + torch.nan_to_num(solver.t)), t_head)
+                R, t, _, _ = self.fuse(R_head, t_head, solver)
         if Rr is not None:  # back from the crop's frame to the camera's
             R, R_head = Rr @ R, Rr @ R_head
             t, t_head = torch.einsum("bij,bj->bi", Rr, t), torch.einsum("bij,bj->bi", Rr, t_head)

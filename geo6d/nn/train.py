@@ -442,12 +442,16 @@ def train(cfg: TrainConfig, *, resume: bool = False, stop_after: int | None = No
     if info.is_main:
         atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=1, default=list))
 
+    # the fusion's prior: the head's errors on the validation split (none: the fusion stays uncalibrated)
+    calibration = evals.get("val") if mcfg.geo_head and mcfg.geo_target == "geo6d" else None
     t_start = time.perf_counter()
     epochs_run = 0
     for epoch in range(start, cfg.epochs):
         if stop_after is not None and epochs_run >= stop_after:
             break
         row = _run_epoch(cfg, net, model, loss_fn, opt, sched, tr, train_idx, epoch, info, device)
+        if info.is_main and epoch + 1 == cfg.epochs and calibration is not None:
+            row["fusion_var"] = list(model.calibrate_fusion(calibration))  # saved with the last checkpoint
         if info.is_main and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
             for s, d in evals.items():
                 r = evaluate(model, d)
