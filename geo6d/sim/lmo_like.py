@@ -320,12 +320,7 @@ def _render_lmo_poses(cfg, ids, W, H, rng, stats=None):
                 reasons[res] = reasons.get(res, 0) + 1
                 continue
             rows.append((res, R, t, table[oid]))
-    out = empty_grids(len(rows), cfg.grid_side)
-    for i, (res, R, t, k) in enumerate(rows):
-        _put(out, i, res, R, t, k)
-    if stats is not None:
-        stats["lmo_poses"] = {"accepted": len(rows), **reasons}
-    return out
+    return _grids(rows, cfg, stats, "lmo_poses", reasons)
 
 
 def _read_real(cfg, ids, stats=None):
@@ -366,11 +361,16 @@ def _read_real(cfg, ids, stats=None):
                 continue
             res.update(roi=roi, visib_fract=float(g.visib_fract), K=K)
             rows.append((res, g.R, g.t, table[g.obj_id]))
+    return _grids(rows, cfg, stats, "real", reasons)
+
+
+def _grids(rows, cfg, stats, split: str, reasons: dict) -> dict:
+    """The split's arrays from its accepted ``(crop, R, t, table index)`` rows; its counts into ``stats``."""
     out = empty_grids(len(rows), cfg.grid_side)
     for i, (res, R, t, k) in enumerate(rows):
         _put(out, i, res, R, t, k)
     if stats is not None:
-        stats["real"] = {"accepted": len(rows), **reasons}
+        stats[split] = {"accepted": len(rows), **reasons}
     return out
 
 
