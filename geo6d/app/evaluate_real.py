@@ -493,7 +493,7 @@ def main_from_args(args) -> int:
         else:
             ds = YcbvDataset(args.ycbv_root, **common)
             frames = ds.select_frames(frames=args.ycbv_frames or None)
-        kind = ds.name
+        reader = ds.name
         rep = evaluate_frames(model, cfg, ds, frames, all_objects=args.all_objects, seed=args.seed,
                               pose_source=args.pose_source, symmetry_table=args.symmetry_table,
                               direction=args.adds_direction, skipped_as_failures=args.skipped_as_failures,
@@ -503,18 +503,18 @@ def main_from_args(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     s = rep["summary"]
-    rep["summary"].update(checkpoint=str(args.checkpoint), root=str(args.bop_root or args.ycbv_root), kind=kind,
+    rep["summary"].update(checkpoint=str(args.checkpoint), root=str(args.bop_root or args.ycbv_root), reader=reader,
                           frames=frames,
                           seconds=time.perf_counter() - t_start)
     by = ", ".join(f"{k}: {v}" for k, v in s["skipped_by_reason"].items())
-    print(f"[eval] {kind} {rep['summary']['root']}: {len(frames)} frame(s), evaluated {s['evaluated']} instance(s), "
+    print(f"[eval] {reader} {rep['summary']['root']}: {len(frames)} frame(s), evaluated {s['evaluated']} instance(s), "
           f"skipped {s['skipped']}{f' ({by})' if by else ''}")
     for sk in rep["skipped"]:
         print(f"[eval]   skipped {sk['frame']} #{sk['gt_index']} obj {sk['obj_id']}: {sk['reason']}"
               f"{' — ' + sk['detail'] if sk['detail'] else ''}")
     if rep["table"]:
         print(rep["table"])
-    out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_real_{kind}.json")
+    out = Path(args.out) if args.out else Path(args.checkpoint).with_name(f"eval_real_{reader}.json")
     if bop_csv:
         from geo6d.readers.bop import write_results
 
