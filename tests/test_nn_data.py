@@ -3,7 +3,7 @@ fork and spawn, and ``geo6d train --bop-root / --ycbv-root``.
 
 Checked independently of the module: the index against the annotation JSON read here, the
 global crop's points against the reader's sample, the dense crop against
-:func:`geo6d.sim.lmo_like.crop_to_grid` run on the full frame images decoded here."""
+:func:`geo6d.sim.grid.crop_to_grid` run on the full frame images decoded here."""
 from __future__ import annotations
 
 import json

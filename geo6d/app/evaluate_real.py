@@ -10,7 +10,7 @@ frames), by :func:`geo6d.nn.data.instance_input`:
 * global host — points: the back-projected mask pixels with valid depth, subsampled without
   replacement to the training ``n_points`` (all of them when fewer), padded
   with ``(1, 1, 1)`` and ``mask = False`` (:func:`build_crop`); dense host — the
-  ``grid_side²`` resized crop around the visible mask's box (:func:`geo6d.sim.lmo_like.crop_to_grid`);
+  ``grid_side²`` resized crop around the visible mask's box (:func:`geo6d.sim.grid.crop_to_grid`);
 * rgb: the colour of each kept point in [0, 1] (read only when the model uses it);
 * roi: ``(u_min, v_min, u_max, v_max)`` of the visible mask, max inclusive, in
   the pixels of the frame's ``K`` (training: the visible mask's box in the

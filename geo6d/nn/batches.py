@@ -4,7 +4,7 @@
 
 * :class:`geo6d.sim.synthetic.PoseData` (point subsets, small): held as tensors
   on the device (:class:`PointSource`);
-* :class:`geo6d.sim.lmo_like.GridData` (S × S image grids, possibly
+* :class:`geo6d.sim.grid.GridData` (S × S image grids, possibly
   memory-mapped): gathered batch by batch from the (memory-mapped) arrays, so
   memory is bounded by the batch, not the split (:class:`GridSource`).  A grid
   is handed to the model as ``N = S²`` points in row-major order with the valid
@@ -75,7 +75,7 @@ class PointSource(_Source):
 
 
 class GridSource(_Source):
-    """A :class:`~geo6d.sim.lmo_like.GridData` split, gathered per batch from its arrays."""
+    """A :class:`~geo6d.sim.grid.GridData` split, gathered per batch from its arrays."""
 
     def __init__(self, d, device="cpu", dtype=torch.float32):
         super().__init__(d, device, dtype)

@@ -21,7 +21,7 @@ One item is the network input of the model's host, cut by the rule the synthetic
 * ``host="global"``: ``n_points`` of the instance's back-projected points, drawn without
   replacement (:func:`geo6d.sim.synthetic.build_crop`), padded with ``mask = False``;
 * ``host="dense"``: the ``grid_side × grid_side`` resized crop around the visible mask's box
-  (:func:`geo6d.sim.lmo_like.crop_to_grid`, the LM-O-like benchmark's rule), as ``S²`` points in
+  (:func:`geo6d.sim.grid.crop_to_grid`, the LM-O-like benchmark's rule), as ``S²`` points in
   row-major order.  Only the mask's pixels are rebuilt (the model zeroes every input outside
   the mask), so the crop equals the one cut from the full image on every valid pixel.
 

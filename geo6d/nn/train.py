@@ -187,7 +187,7 @@ def _write_metrics(out: Path, history: list[dict]) -> None:
 # ----------------------------------------------------------------------------- data
 def load_data(cfg: TrainConfig):
     """The splits of ``cfg`` (:class:`~geo6d.sim.synthetic.PoseData` or
-    :class:`~geo6d.sim.lmo_like.GridData`, memory-mapped)."""
+    :class:`~geo6d.sim.grid.GridData`, memory-mapped)."""
     from geo6d.sim import synthetic
 
     from .data import REAL_BENCHMARKS, PoseDataset, RealDataConfig
