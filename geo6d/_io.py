@@ -8,11 +8,19 @@ import os
 import re
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "save_figure", "remove_stale_temporaries", "temporary_name"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "save_figure", "remove_stale_temporaries", "temporary_name",
+           "cache_folder"]
 
 _TMP_TAG = ".geo6d-tmp"
 #: ``.<name>.geo6d-tmp<pid>``, and ``.<name>.tmp<pid>`` of the releases before the tag
 _TMP_RE = re.compile(r"^\.(?P<name>.+?)(?:\.geo6d-tmp|\.tmp)(?P<pid>\d+)$")
+
+
+def cache_folder(cache_dir: str | os.PathLike | None = None) -> Path:
+    """Where the rendered benchmarks are cached: ``cache_dir``, else ``$GEO6D_CACHE``, else ``~/.cache/geo6d``."""
+    if cache_dir is None:
+        cache_dir = os.environ.get("GEO6D_CACHE", Path.home() / ".cache" / "geo6d")
+    return Path(cache_dir)
 
 
 def temporary_name(path: str | os.PathLike, pid: int | None = None) -> Path:

@@ -154,3 +154,15 @@ def test_check_device():
     else:
         with pytest.raises(ValueError, match="expected 'device' cuda:0"):
             check_device(f"cuda:{torch.cuda.device_count()}")
+
+
+def test_the_cache_folder_rule(tmp_path, monkeypatch):
+    # one owner of where benchmarks are cached: the argument, else $GEO6D_CACHE, else ~/.cache/geo6d
+    from geo6d._io import cache_folder
+
+    monkeypatch.delenv("GEO6D_CACHE", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_folder() == tmp_path / "home" / ".cache" / "geo6d"
+    monkeypatch.setenv("GEO6D_CACHE", str(tmp_path / "env"))
+    assert cache_folder() == tmp_path / "env"
+    assert cache_folder(tmp_path / "given") == tmp_path / "given"

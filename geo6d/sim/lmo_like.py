@@ -86,6 +86,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import cache_folder
 from .._progress import progress_bar
 from ..camera import LINEMOD_IMAGE_SIZE, LINEMOD_K
 from .grid import FIELDS, TABLE, GridData, crop_to_grid, crop_window, empty_grids
@@ -565,9 +566,7 @@ def load_or_generate(cfg: LmoLikeConfig | None = None, cache_dir: str | os.PathL
     cache, in-memory arrays when just rendered.
     """
     cfg = cfg or LmoLikeConfig()
-    if cache_dir is None:
-        cache_dir = os.environ.get("GEO6D_CACHE", Path.home() / ".cache" / "geo6d")
-    folder = Path(cache_dir) / f"lmo_like-{cfg.key()}"
+    folder = cache_folder(cache_dir) / f"lmo_like-{cfg.key()}"
     if folder.exists():
         try:
             saved = json.loads((folder / "config.json").read_text()).get("config")

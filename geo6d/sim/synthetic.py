@@ -42,6 +42,7 @@ from .objects import load_bop_models  # noqa: F401 - re-exported: its old home
 from .poses import random_rotation  # noqa: F401 - re-exported: its old home
 
 from .._config import DictConfig
+from .._io import cache_folder
 from .._progress import progress_bar
 from ..camera import LINEMOD_K
 
@@ -347,9 +348,7 @@ def load_or_generate(cfg: SyntheticConfig | None = None, cache_dir: str | os.Pat
     ``synthetic-<config hash>.npz``.
     """
     cfg = cfg or SyntheticConfig()
-    if cache_dir is None:
-        cache_dir = os.environ.get("GEO6D_CACHE", Path.home() / ".cache" / "geo6d")
-    path = Path(cache_dir) / f"synthetic-{cfg.key()}.npz"
+    path = cache_folder(cache_dir) / f"synthetic-{cfg.key()}.npz"
     if path.is_file():
         try:
             return load(path)
