@@ -37,7 +37,8 @@ def _probe(variant: str, out: Path, steps: int) -> dict:
     import numpy as np
     import torch
 
-    from geo6d.app.study import StudyConfig, _model
+    from geo6d.app.study import BASELINE, StudyConfig
+    from geo6d.nn.regressor import ABLATIONS
     from geo6d.nn.batches import make_source
     from geo6d.nn.train import TrainConfig, evaluate, train
     from geo6d.sim.synthetic import load_benchmark
@@ -47,7 +48,7 @@ def _probe(variant: str, out: Path, steps: int) -> dict:
     model_over, train_over = VARIANTS[variant]
     n_train = int(data["n_train"] * 0.1)
     epochs = max(1, steps * study.batch_size // n_train)
-    cfg = TrainConfig(model={**_model(study, "(1) offset XYD", None), **model_over}, benchmark="lmo_like", data=data,
+    cfg = TrainConfig(model={**study.model, **ABLATIONS[BASELINE], **model_over}, benchmark="lmo_like", data=data,
                       out_dir=str(out / variant), epochs=epochs, batch_size=study.batch_size,
                       lr=train_over.get("lr", 3e-3), seed=0, train_fraction=0.1, eval_splits=("val",),
                       eval_every=epochs, threads=1, progress=False, plots=False)

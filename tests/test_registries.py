@@ -57,6 +57,7 @@ def test_each_kind_agrees_with_its_torch_twin(kind, dtype):
 
 def test_hosts_are_registered_once():
     assert options.HOSTS == tuple(options.HOST_SPECS) and set(regressor.BACKBONES) == set(options.HOST_SPECS)
+    assert options.GEO_TARGETS == geo6d.KINDS  # the Geo head's targets are the core's kinds, by name
     for name, spec in options.HOST_SPECS.items():
         cfg = geo6d.nn.ModelConfig(host=name)
         assert cfg.rotation_repr == spec.rotation and cfg.scaling == spec.scaling

@@ -224,12 +224,12 @@ def _frame_instances(dataset, frame, objs, all_objects: bool, skipped: list) -> 
     """The kept instances of ``frame`` of the checkpoint's objects; the others, and the reader's skips,
     go to ``skipped`` (objects the checkpoint was not trained on: from the annotations, never decoded)."""
     keep = set()
+    scene_id, im_id = dataset.frame_ids(frame)
     for gt_index, obj_id in dataset.frame_annotations(frame):
         why = None if all_objects else _match(objs, obj_id, dataset.diameter(obj_id))
         if why is None:
             keep.add(obj_id)
         else:
-            scene_id, im_id = dataset.frame_ids(frame)
             skipped.append(_skip_record(scene_id, im_id, gt_index, obj_id, frame, SKIP_NOT_IN_CHECKPOINT, why))
     before = len(dataset.skipped)
     insts = dataset.frame_instances(frame, keep) if keep else []

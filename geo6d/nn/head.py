@@ -30,14 +30,13 @@ import torch
 from torch import nn
 
 from . import functional as F
-from .options import (FRAMES, GEO_TARGET_KINDS, GEO_TARGETS, HOSTS, POSE_SOURCES, REPRESENTATIONS, SCALINGS,
+from .options import (FRAMES, GEO_TARGETS, HOSTS, POSE_SOURCES, REPRESENTATIONS, SCALINGS,
                       TRANSLATIONS, host_spec)
 from .rotation import project_to_so3, ray_rotation, rotation_dim, to_matrix
 from .._config import DictConfig
 
 __all__ = ["ModelConfig", "Geo6DOutput", "Geo6DHead", "Geo6D", "masked_pool"]
 
-_GEO_KIND = GEO_TARGET_KINDS
 
 
 def _check_pose_source(source: str, geo_head: bool, geo_target: str) -> None:
@@ -405,7 +404,7 @@ class Geo6D(nn.Module):
         P, t0f, Rr = self.to_frame(points, t0)
         if Rr is not None:
             R, t = Rr.mT @ R, torch.einsum("bji,bj->bi", Rr, t)
-        return F.object_targets(P, R, t, t0f, _GEO_KIND[self.config.geo_target], mask=mask)
+        return F.object_targets(P, R, t, t0f, self.config.geo_target, mask=mask)
 
     def _translation_stats(self, P, mask, t_f, t0f):
         """What the translation output is scaled by: Δt (global, offset), t (absolute) or the

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["HostSpec", "HOST_SPECS", "HOSTS", "host_spec", "GEO_TARGETS", "GEO_TARGET_KINDS", "POSE_SOURCES",
+__all__ = ["HostSpec", "HOST_SPECS", "HOSTS", "host_spec", "GEO_TARGETS", "POSE_SOURCES",
            "FRAMES", "SCALINGS", "TRANSLATIONS", "REPRESENTATIONS"]
 
 
@@ -47,10 +47,9 @@ def host_spec(host: str) -> HostSpec:
     return spec
 
 
-#: Geo-head targets and the core target kind each one is: the kinds' own names ("geo6d" is ΔABC,
-#: the paper's "relative" target).
-GEO_TARGET_KINDS = {"geo6d": "geo6d", "offset": "offset", "absolute": "absolute"}
-GEO_TARGETS = tuple(GEO_TARGET_KINDS)
+#: Geo-head targets: the core's target kinds by their own names ("geo6d" is ΔABC, the paper's "relative"
+#: target); written out, not imported, so that this module stays free of numba (tests check it equals geo6d.KINDS).
+GEO_TARGETS = ("geo6d", "offset", "absolute")
 #: Where the pose comes from: the head, the closed-form solver on ΔABC, or their fusion.
 POSE_SOURCES = ("head", "solver", "fused")
 #: The frame a crop's inputs are expressed in.
