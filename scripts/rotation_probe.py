@@ -5,12 +5,13 @@
 
 Each variant changes one thing of ``(1) offset XYD`` as the learning curves train it (dense host,
 width 32, 10 % data, batch 40, lr 3e-3 with cosine decay over the run, seed 0) and is trained for
-``--steps`` steps (resumable: train's checkpoint), then scored on the ``val`` split: ADD(S)-0.1d,
+``--steps`` steps at each of ``--seeds`` (resumable: train's checkpoint), then scored on the ``val`` split: ADD(S)-0.1d,
 the median rotation error of the head (degrees) and its median translation error (mm), and the
 ADD² loss's rotation and translation parts of the last epoch.  Variants: ``base``; ``6d`` (the
 continuous 6D rotation instead of the quaternion); ``no-score`` (the per-pixel confidence term off,
 ``score_weight=0``); ``lr1e-3``; ``raw`` (the official raw input scaling); ``top1`` (the pose of the
-single best pixel instead of the top-32 vote).
+single best pixel instead of the top-32 vote); ``full-data`` (all 4000 training crops instead of 10 %:
+is rotation short of data rather than of optimisation?).  ``a+b`` combines two variants.
 """
 from __future__ import annotations
 
@@ -30,10 +31,22 @@ VARIANTS = {
     "lr1e-3": ({}, {"lr": 1e-3}),
     "raw": ({"input_scaling": "raw"}, {}),
     "top1": ({"top_k": 1}, {}),
+    "full-data": ({}, {"train_fraction": 1.0}),
 }
 
 
-def _probe(variant: str, out: Path, steps: int) -> dict:
+def _overrides(variant: str) -> tuple[dict, dict]:
+    """The merged (model, train) overrides of ``variant``, whose parts are joined by ``+``."""
+    model, train = {}, {}
+    for part in variant.split("+"):
+        if part not in VARIANTS:
+            raise SystemExit(f"rotation_probe: expected variants among {sorted(VARIANTS)} joined by '+', got {variant!r}")
+        model.update(VARIANTS[part][0])
+        train.update(VARIANTS[part][1])
+    return model, train
+
+
+def _probe(variant: str, out: Path, steps: int, seed: int) -> dict:
     import numpy as np
     import torch
 
@@ -45,15 +58,17 @@ def _probe(variant: str, out: Path, steps: int) -> dict:
 
     study = StudyConfig()
     data = {**study.data, "lmo_root": str(ROOT.parent / "shared" / "data" / "lmo")}
-    model_over, train_over = VARIANTS[variant]
-    n_train = int(data["n_train"] * 0.1)
+    model_over, train_over = _overrides(variant)
+    fraction = train_over.get("train_fraction", 0.1)
+    n_train = int(data["n_train"] * fraction)
+    run = out / variant / f"seed{seed}"
     epochs = max(1, steps * study.batch_size // n_train)
     cfg = TrainConfig(model={**study.model, **ABLATIONS[BASELINE], **model_over}, benchmark="lmo_like", data=data,
-                      out_dir=str(out / variant), epochs=epochs, batch_size=study.batch_size,
-                      lr=train_over.get("lr", 3e-3), seed=0, train_fraction=0.1, eval_splits=("val",),
+                      out_dir=str(run), epochs=epochs, batch_size=study.batch_size,
+                      lr=train_over.get("lr", 3e-3), seed=seed, train_fraction=fraction, eval_splits=("val",),
                       eval_every=epochs, threads=1, progress=False, plots=False)
     splits = load_benchmark("lmo_like", cfg.data, cfg.cache_dir)
-    res = train(cfg, resume=(out / variant / "checkpoint.pt").is_file(), data=splits, verbose=False)
+    res = train(cfg, resume=(run / "checkpoint.pt").is_file(), data=splits, verbose=False)
     model, src = res["model"], make_source(splits["val"])
     r = evaluate(model, src)
     b = src.batch(torch.arange(len(src)))
@@ -61,34 +76,59 @@ def _probe(variant: str, out: Path, steps: int) -> dict:
         o = model(b["points"], b["mask"], b["rgb"], b["roi"], b["K"])
     cos = (((o.R_head.double().mT @ b["R"].double()).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
     last = res["history"][-1]
-    return {"variant": variant, "steps": epochs * n_train // study.batch_size, "acc": r["acc"],
+    return {"variant": variant, "seed": seed, "steps": epochs * n_train // study.batch_size, "acc": r["acc"],
             "median_rotation_deg": float(np.median(np.degrees(np.arccos(cos.numpy())))),
             "median_translation_mm": float(np.median((o.t_head.double() - b["t"].double()).norm(dim=-1).numpy()) * 1e3),
             "train_rot_part": last.get("train_rot_part"), "train_trans_part": last.get("train_trans_part"),
             "seconds": res["seconds"]}
 
 
+def _summary(out: Path) -> str:
+    """Markdown table, one row per (variant, steps): the mean over its seeds, with the seeds' range."""
+    import numpy as np
+
+    rows: dict = {}
+    for f in sorted(out.glob("*/seed*/probe.json")):
+        d = json.loads(f.read_text())
+        rows.setdefault((d["variant"], d["steps"]), []).append(d)
+
+    def cell(ds, key, scale=1.0, fmt="{:.1f}"):
+        v = np.array([scale * d[key] for d in ds])
+        return fmt.format(v.mean()) + ("" if len(v) == 1 else f" [{fmt.format(v.min())}, {fmt.format(v.max())}]")
+
+    lines = ["| variant | steps | seeds | ADD(S)-0.1d val % | median rotation error ° | median translation error mm | "
+             "rotation / translation part of ADD² |", "|---|---|---|---|---|---|---|"]
+    for (variant, steps), ds in sorted(rows.items()):
+        for d in ds:
+            d["ratio"] = d["train_rot_part"] / d["train_trans_part"]
+        lines.append(f"| {variant} | {steps} | {','.join(str(d['seed']) for d in ds)} | {cell(ds, 'acc', 100)} | "
+                     f"{cell(ds, 'median_rotation_deg')} | {cell(ds, 'median_translation_mm')} | {cell(ds, 'ratio')} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--variants", nargs="+", choices=tuple(VARIANTS), default=["base"])
+    ap.add_argument("--variants", nargs="+", default=["base"], help=f"among {sorted(VARIANTS)}, or a+b")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--summary", action="store_true", help="print the table of the variants done")
     a = ap.parse_args(argv)
     from geo6d._io import atomic_write_text
 
     if a.summary:
-        print("| variant | steps | ADD(S)-0.1d val | median rotation error | median translation error | "
-              "rotation / translation part of ADD² |\n|---|---|---|---|---|---|")
-        for f in sorted(a.out.glob("*/probe.json")):
-            d = json.loads(f.read_text())
-            print(f"| {d['variant']} | {d['steps']} | {100 * d['acc']:.1f} % | {d['median_rotation_deg']:.1f}° | "
-                  f"{d['median_translation_mm']:.1f} mm | {d['train_rot_part'] / d['train_trans_part']:.1f} |")
+        print(_summary(a.out))
         return 0
     for v in a.variants:
-        d = _probe(v, a.out, a.steps)
-        atomic_write_text(a.out / v / "probe.json", json.dumps(d, indent=1))
-        print(f"[probe] {v}: {d}", flush=True)
+        _overrides(v)  # a misspelt variant fails before hours of training
+    for seed in a.seeds:
+        for v in a.variants:
+            done = a.out / v / f"seed{seed}" / "probe.json"
+            if done.is_file():
+                continue
+            d = _probe(v, a.out, a.steps, seed)
+            atomic_write_text(done, json.dumps(d, indent=1))
+            print(f"[probe] {v} seed {seed}: {d}", flush=True)
     return 0
 
 

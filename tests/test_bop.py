@@ -350,7 +350,7 @@ def test_lmo_ply_matches_open3d():
 @needs_lmo
 def test_lmo_diameters_match_models_info(lmo):
     ev = BopDataset(LMO, models_dir="models_eval", mask_dir="mask_visib_derived")
-    for oid in lmo.obj_ids:
+    for oid in lmo.obj_ids():
         info_mm = lmo.models_info[oid]["diameter"]
         assert lmo.model(oid).diameter == pytest.approx(info_mm * 1e-3, rel=1e-12)
         assert abs(diameter(lmo.model(oid).points) * 1e3 - info_mm) < 0.01  # full models: ≤ 0.01 mm

@@ -47,7 +47,7 @@ def test_console_entry_point_help():
 
 def test_each_flag_has_one_meaning_across_commands():
     """Issue 21: a flag means the same in every sub-command.  BOP split folders are --bop-split,
-    YCB-V frames --ycbv-frame(s); --split is only eval's benchmark splits, --frame only the input frame."""
+    YCB-V frames --ycbv-frames; --split is only eval's benchmark splits, --frame only the input frame."""
     from geo6d.cli import COMMANDS
 
     sub = next(a for a in build_parser(list(COMMANDS))._actions if a.dest == "command")
@@ -60,6 +60,6 @@ def test_each_flag_has_one_meaning_across_commands():
                 if "bop split folder" in text:
                     assert opt == "--bop-split", (name, opt, action.help)
                 if "ycb-v frame" in text or "ycb-video frame" in text:
-                    assert opt.startswith("--ycbv-frame"), (name, opt, action.help)
+                    assert opt == "--ycbv-frames", (name, opt, action.help)
     assert seen.get("--split", set()) <= {"eval"} and seen.get("--frame", set()) <= {"train", "study"}
     assert {"train", "eval", "features", "score", "show"} <= seen["--bop-split"] | {"eval"}

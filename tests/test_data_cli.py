@@ -30,7 +30,7 @@ def test_register_adds_features_parser():
     parser = argparse.ArgumentParser(prog="geo6d")
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["features", "--bop-root", "x", "--scene", "2", "--image", "3"])
-    assert args.command == "features" and callable(args.func) and args.mask_dir == "mask_visib"
+    assert args.command == "features" and callable(args.func) and args.mask_dir is None  # the reader's default
     with pytest.raises(SystemExit):  # a source is required, and only one
         parser.parse_args(["features", "--bop-root", "x", "--ycbv-root", "y"])
 
@@ -41,7 +41,7 @@ def test_bad_root_and_missing_args_exit_2(tmp_path, capsys):
     assert run(["features", "--bop-root", str(tmp_path), "--scene", "1"]) == 2
     assert "--image" in capsys.readouterr().err
     assert run(["features", "--ycbv-root", str(tmp_path)]) == 2
-    assert "--ycbv-frame" in capsys.readouterr().err
+    assert "expected one frame, chosen by --ycbv-frames" in capsys.readouterr().err
 
 
 def test_write_npz_atomic_replaces_and_leaves_no_tmp(tmp_path):
@@ -98,7 +98,7 @@ def test_features_lmo_rgb_only_image_reports_skips(tmp_path, capsys):
 @needs_ycb
 def test_features_ycbv_float32_exact(tmp_path):
     out = tmp_path / "y.npz"
-    assert run(["features", "--ycbv-root", str(YCB), "--ycbv-frame", "0000/000001", "--float32", "--exact",
+    assert run(["features", "--ycbv-root", str(YCB), "--ycbv-frames", "0000/000001", "--float32", "--exact",
                 "--out", str(out)]) == 0
     z = np.load(out)
     assert z["obj_id"].tolist() == [8, 14, 21]

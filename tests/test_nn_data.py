@@ -209,7 +209,7 @@ def test_train_cli_on_bop_frames_with_workers_and_resume(tmp_path):
     assert geo6d_main(_train_args(out, "--workers", "2", "--stop-after", "1")) == 0
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["benchmark"] == "bop" and cfg["workers"] == 2
-    assert cfg["data"]["root"] == str(LMO) and cfg["data"]["mask_dir"] == "mask_visib_derived"
+    assert cfg["data"]["root"] == str(LMO) and cfg["data"]["options"]["mask_dir"] == "mask_visib_derived"
     assert len(json.loads((out / "metrics.json").read_text())) == 1
     assert geo6d_main(_train_args(out, "--workers", "2", "--resume")) == 0
     resumed = torch.load(out / "checkpoint.pt", weights_only=True)
@@ -231,11 +231,11 @@ def test_train_cli_dense_host_on_ycbv(tmp_path):
             "--threads", "1", "--no-plots", "--no-progress", "--out", str(out)]
     assert geo6d_main(args) == 0
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["benchmark"] == "ycbv" and cfg["data"]["frames"] == ["data/0000/000001", "data_syn/000000"]
+    assert cfg["benchmark"] == "ycbv" and cfg["data"]["options"]["frames"] == ["data/0000/000001", "data_syn/000000"]
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--n-train", "10"], "expected no synthetic-data flag with --bop-root / --ycbv-root, got --n-train"),
+    (["--n-train", "10"], "expected no synthetic-data flag with --bop-root, got --n-train"),
     (["--workers", "-1"], "expected 'workers' as an integer ≥ 0"),
     (["--min-visib-fract", "2"], "expected 'min_visib_fract' in \\[0, 1\\]"),
 ])
@@ -249,7 +249,7 @@ def test_train_cli_bad_real_flags(tmp_path, capsys, args, message):
 
 def test_train_cli_real_flag_without_root(tmp_path, capsys):
     assert geo6d_main(["train", "--scene", "2", "--out", str(tmp_path / "r")]) == 2
-    assert "expected --bop-root or --ycbv-root with --scene" in capsys.readouterr().err
+    assert "expected --bop-root with --scene, got no reader folder" in capsys.readouterr().err
 
 
 def test_eval_of_a_dense_checkpoint_trained_on_bop_frames(tmp_path, bop):
@@ -263,7 +263,9 @@ def test_eval_of_a_dense_checkpoint_trained_on_bop_frames(tmp_path, bop):
     assert geo6d_main(_train_args(out, "--host", "dense", "--grid-side", "16", "--epochs", "1")) == 0
     cfg = TrainConfig.from_json(out / "config.json")
     rule = crop_rule(cfg)
-    assert (rule.host, rule.grid_side, rule.models_dir) == ("dense", 16, os.path.join(str(LMO), "models_eval"))
+    assert (rule.host, rule.grid_side, rule.reader, rule.root) == ("dense", 16, "bop", str(LMO))
+    assert (rule.options["models_dir"], rule.options["mask_dir"], rule.models_dir) == ("models_eval",
+                                                                                      "mask_visib_derived", None)
     csv = tmp_path / "est.csv"
     rep = tmp_path / "eval.json"
     assert geo6d_main(["eval", str(out / "checkpoint.pt"), "--bop-root", str(LMO), "--mask-dir", "mask_visib_derived",
@@ -295,7 +297,9 @@ def test_crop_rule_of_every_benchmark():
     assert (r.host, r.grid_side, r.n_points, r.margin, r.min_points) == ("dense", g.grid_side, g.grid_side ** 2, g.margin,
                                                                         g.min_points)
     r = crop_rule(TrainConfig(benchmark="ycbv", data={"root": "/nowhere", "n_points": 99, "obj_ids": [2]}))
-    assert (r.host, r.n_points, r.ycbv_root, r.models_dir, r.obj_ids) == ("global", 99, "/nowhere", None, (2,))
+    assert (r.host, r.n_points, r.reader, r.root, r.models_dir, r.obj_ids) == ("global", 99, "ycbv", "/nowhere", None,
+                                                                               (2,))
+    assert r.options == {"frames": None, "image_set": None, "symmetric": "classic"}
 
 
 @pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed unavailable")
@@ -325,7 +329,7 @@ def test_train_cli_ycbv_image_set(tmp_path):
     assert geo6d_main(["train", "--ycbv-root", str(YCBV), "--image-set", str(image_set), "--epochs", "1",
                        "--batch-size", "3", "--width", "8", "--hidden", "16", "--n-points", "32", "--threads", "1",
                        "--no-plots", "--no-progress", "--out", str(out)]) == 0
-    assert json.loads((out / "config.json").read_text())["data"]["image_set"] == str(image_set)
+    assert json.loads((out / "config.json").read_text())["data"]["options"]["image_set"] == str(image_set)
     empty = tmp_path / "empty.txt"
     empty.write_text("\n")
     assert geo6d_main(["train", "--ycbv-root", str(YCBV), "--image-set", str(empty), "--out", str(out / "e")]) == 2
@@ -338,8 +342,8 @@ def test_reader_paths(bop):
 
 
 def test_a_config_carries_the_selection():
-    cfg = RealDataConfig(reader="bop", root=str(LMO), mask_dir="mask_visib_derived", models_dir="models_eval",
-                         obj_ids=[5, 9], n_points=16)
+    cfg = RealDataConfig(reader="bop", root=str(LMO), options={"mask_dir": "mask_visib_derived",
+                                                               "models_dir": "models_eval"}, obj_ids=[5, 9], n_points=16)
     ds = PoseDataset(cfg)
     assert sorted(k.obj_id for k in ds.keys) == [5, 9] and ds[0]["points"].shape == (16, 3)
     with pytest.raises(ValueError, match=r"expected the selection in the RealDataConfig, got \['obj_ids'\]"):

@@ -3,7 +3,7 @@
 Examples::
 
     geo6d features --bop-root lmo --scene 2 --image 3 --mask-dir mask_visib_derived --out f.npz
-    geo6d features --ycbv-root ycbv_original --ycbv-frame 0000/000001
+    geo6d features --ycbv-root ycbv_original --ycbv-frames 0000/000001
 
 The ``.npz`` (written atomically: temporary file + ``os.replace``) holds, for
 the K kept instances in order, ``points_k`` (N, 3) m, ``pixels_k`` (N, 2)
@@ -21,6 +21,8 @@ import sys
 
 import numpy as np
 
+from .reader_flags import add_reader_flags, reader_from_args
+
 __all__ = ["register", "run_features", "write_npz_atomic"]
 
 
@@ -29,15 +31,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "features",
         description="Geo6D inputs and targets for every visible instance of one RGB-D frame.")
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--bop-root", metavar="DIR", help="BOP dataset folder (with models/ and the split folders)")
-    src.add_argument("--ycbv-root", metavar="DIR", help="YCB-Video native folder (with models/, data/ …)")
-    p.add_argument("--scene", type=int, help="BOP scene id (with --bop-root)")
-    p.add_argument("--image", type=int, help="BOP image id (with --bop-root)")
-    p.add_argument("--ycbv-frame", help="YCB-Video frame, e.g. 0048/000001 or data_syn/000000 (with --ycbv-root)")
-    p.add_argument("--bop-split", default="test", help="BOP split folder (default: test)")
-    p.add_argument("--mask-dir", default="mask_visib", help="BOP visible-mask folder (default: mask_visib)")
-    p.add_argument("--models-dir", default="models", help="BOP models folder (default: models)")
+    add_reader_flags(p, required=True)
     p.add_argument("--min-points", type=int, default=32, help="skip instances with fewer valid depth pixels")
     p.add_argument("--strategy", default="mean", help="reference-point strategy (default: mean)")
     p.add_argument("--kind", default="geo6d", help="feature kind: geo6d, offset, absolute (default: geo6d)")
@@ -59,25 +53,20 @@ def write_npz_atomic(path: str, arrays: dict) -> None:
 
 
 def _collect(args):
-    from ..readers.bop import BopDataset
-    from ..readers.ycbv import YcbvDataset
+    from ..readers.registry import open_reader, reader_class, selected_frames
 
+    name, root, options = reader_from_args(args)
     common = dict(min_points=args.min_points, strategy=args.strategy, kind=args.kind, exact=args.exact,
                   dtype=np.float32 if args.float32 else np.float64)
-    if args.bop_root is not None:
-        if args.scene is None or args.image is None:
-            raise ValueError("expected --scene and --image with --bop-root, got "
-                             f"scene={args.scene}, image={args.image}")
-        ds = BopDataset(args.bop_root, args.bop_split, mask_dir=args.mask_dir, models_dir=args.models_dir, **common)
-        insts = ds.instances(args.scene, args.image)
-        frame = f"{args.bop_split}/{args.scene:06d}/{args.image:06d}"
-    else:
-        if args.ycbv_frame is None:
-            raise ValueError("expected --ycbv-frame with --ycbv-root, got none")
-        ds = YcbvDataset(args.ycbv_root, **common)
-        insts = ds.instances(args.ycbv_frame)
-        frame = args.ycbv_frame
-    return ds, insts, frame
+    ds = open_reader(name, root, options, **common)
+    choose = ", ".join(o.flag for o in reader_class(name).OPTIONS if o.many)
+    try:
+        frames = selected_frames(ds, options)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"expected one frame, chosen by {choose}, got: {exc}") from exc
+    if len(frames) != 1:
+        raise ValueError(f"expected one frame, chosen by {choose}, got {len(frames)}")
+    return ds, ds.frame_instances(frames[0]), frames[0]
 
 
 def run_features(args) -> int:

@@ -93,9 +93,10 @@ class CropRule:
     """How the checkpoint's training crops were cut, and from which objects.
 
     ``host`` "global" (``n_points`` points) or "dense" (``grid_side²`` grid, ``margin``);
-    ``min_points`` the fewest valid pixels a training crop had; ``models_dir`` the BOP models
-    folder of the training objects (None: procedural objects), ``obj_ids`` their ids (None:
-    all of the folder); ``ycbv_root`` for checkpoints trained on YCB-V frames.
+    ``min_points`` the fewest valid pixels a training crop had; ``obj_ids`` the training objects'
+    ids (None: every object of the data).  Checkpoints of real frames name their ``reader``, its
+    ``root`` and ``options`` (:data:`geo6d.readers.registry.READERS`); the simulated benchmarks
+    name their BOP ``models_dir`` (None: procedural objects).
     """
 
     host: str
@@ -105,20 +106,23 @@ class CropRule:
     min_points: int = 32
     models_dir: str | None = None
     obj_ids: tuple | None = None
-    ycbv_root: str | None = None
+    reader: str | None = None
+    root: str | None = None
+    options: dict | None = None
 
 
 def crop_rule(cfg) -> CropRule:
     """The :class:`CropRule` of a checkpoint's :class:`~geo6d.nn.train.TrainConfig`, any benchmark."""
-    from ..nn.data import REAL_BENCHMARKS, RealDataConfig
+    from geo6d.readers.registry import READERS
+
+    from ..nn.data import RealDataConfig
 
     host = cfg.model_config.host
     ids = lambda v: None if v is None else tuple(int(i) for i in v)  # noqa: E731
-    if cfg.benchmark in REAL_BENCHMARKS:
+    if cfg.benchmark in READERS:
         d = RealDataConfig.from_dict(cfg.data)
-        models = os.path.join(d.root, d.models_dir) if d.reader == "bop" else None
-        return CropRule(host, d.n_points, d.grid_side, d.margin, d.min_points, models, ids(d.obj_ids),
-                        d.root if d.reader == "ycbv" else None)
+        return CropRule(host, d.n_points, d.grid_side, d.margin, d.min_points, obj_ids=ids(d.obj_ids),
+                        reader=d.reader, root=d.root, options=d.options)
     if cfg.benchmark == "lmo_like" and cfg.data_path is None:
         from geo6d.sim.lmo_like import LmoLikeConfig
 
@@ -134,21 +138,13 @@ def crop_rule(cfg) -> CropRule:
 def checkpoint_objects(cfg) -> dict[int, float | None] | None:
     """``{obj_id: diameter (m) or None}`` the checkpoint was trained on; None for procedural objects.
 
-    Read from the training data config (:func:`crop_rule`): ``obj_ids`` (or every id of
-    ``models_dir/models_info.json``, or every YCB-V class) and the diameters of that file (or
-    of the YCB-V point sets) when they are still there.
+    Read from the training data config (:func:`crop_rule`): ``obj_ids`` (or every object of the
+    training reader, or of ``models_dir/models_info.json``) and their diameters where the training
+    data is still there (None otherwise).
     """
     rule = crop_rule(cfg)
-    if rule.ycbv_root is not None:
-        from geo6d.readers import YcbvDataset
-
-        ds = YcbvDataset(rule.ycbv_root) if os.path.isdir(rule.ycbv_root) else None
-        all_ids = range(1, len(ds.classes) + 1) if ds is not None else ()
-        chosen = rule.obj_ids if rule.obj_ids is not None else tuple(all_ids)
-        if not chosen:
-            raise ValueError(f"expected the checkpoint's YCB-V folder {rule.ycbv_root} (to know its classes), got "
-                             "no such folder; pass --all-objects to evaluate every instance")
-        return {i: (float(ds.model(i).diameter) if ds is not None else None) for i in chosen}
+    if rule.reader is not None:
+        return _reader_objects(rule)
     if rule.models_dir is None:
         return None
     info_path = Path(rule.models_dir) / "models_info.json"
@@ -162,6 +158,30 @@ def checkpoint_objects(cfg) -> dict[int, float | None] | None:
                          "such file; pass --all-objects to evaluate every instance")
     return {i: (float(info[str(i)]["diameter"]) * 1e-3 if info is not None and str(i) in info else None)
             for i in ids}
+
+
+def _reader_objects(rule: CropRule) -> dict[int, float | None]:
+    """:func:`checkpoint_objects` of a checkpoint trained on a reader's frames."""
+    from geo6d.readers.images import DataFileError
+    from geo6d.readers.registry import open_reader
+
+    try:
+        ds = open_reader(rule.reader, rule.root, rule.options)
+        all_ids = ds.obj_ids()
+    except (DataFileError, OSError) as exc:
+        ds, all_ids, why = None, None, str(exc)
+    chosen = rule.obj_ids if rule.obj_ids is not None else all_ids
+    if chosen is None:
+        raise ValueError(f"expected the checkpoint's {rule.reader} data at {rule.root} (to know its obj_ids), got "
+                         f"{why}; pass --all-objects to evaluate every instance")
+
+    def diameter(i):
+        try:
+            return float(ds.diameter(i))
+        except (DataFileError, OSError, KeyError, IndexError):
+            return None
+
+    return {int(i): (diameter(i) if ds is not None else None) for i in chosen}
 
 
 def _match(objs, obj_id: int, diameter: float) -> str | None:
@@ -463,16 +483,26 @@ def draw_worst(dataset, report: dict, n: int, report_path: str | os.PathLike) ->
 
 # ----------------------------------------------------------------------------- CLI
 def main_from_args(args) -> int:
-    """``geo6d eval CKPT --bop-root …`` / ``--ycbv-root …`` (flags in :mod:`geo6d.app.train_cli`)."""
-    from geo6d.readers import BopDataset, YcbvDataset
+    """``geo6d eval CKPT --bop-root …`` / ``--ycbv-root …`` (flags in :mod:`geo6d.app.train_cli` and
+    :mod:`geo6d.app.reader_flags`)."""
     from geo6d.readers.images import DataFileError
+    from geo6d.readers.registry import READERS, open_reader, reader_class, selected_frames
+
+    from .reader_flags import reader_from_args
 
     from .._io import atomic_write_text
     from ..nn.train import model_from_checkpoint
 
     bop_csv, viz = getattr(args, "bop_csv", None), getattr(args, "viz", 0) or 0
-    if (bop_csv or viz) and not args.bop_root:
-        print("error: expected --bop-root with --bop-csv / --viz, got --ycbv-root", file=sys.stderr)
+    try:
+        name, root, options = reader_from_args(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if (bop_csv or viz) and not reader_class(name).bop_results:
+        bop_roots = " or ".join(reader_class(n).root_flag for n in READERS if reader_class(n).bop_results)
+        print(f"error: expected {bop_roots} with --bop-csv / --viz, got {reader_class(name).root_flag}",
+              file=sys.stderr)
         return 2
     if viz < 0:
         print(f"error: expected --viz N an integer ≥ 0, got {viz}", file=sys.stderr)
@@ -484,15 +514,9 @@ def main_from_args(args) -> int:
     mc = model.config
     rule = crop_rule(cfg)
     min_points = int(args.min_points) if args.min_points is not None else int(rule.min_points)
-    common = dict(min_points=min_points, strategy=mc.strategy, with_rgb=bool(mc.rgb))
     try:
-        if args.bop_root:
-            ds = BopDataset(args.bop_root, args.bop_split, mask_dir=args.mask_dir, models_dir=args.models_dir,
-                            **common)
-            frames = ds.select_frames(scenes=args.scene or None, images=args.image or None)
-        else:
-            ds = YcbvDataset(args.ycbv_root, **common)
-            frames = ds.select_frames(frames=args.ycbv_frames or None)
+        ds = open_reader(name, root, options, min_points=min_points, strategy=mc.strategy, with_rgb=bool(mc.rgb))
+        frames = selected_frames(ds, options)
         reader = ds.name
         rep = evaluate_frames(model, cfg, ds, frames, all_objects=args.all_objects, seed=args.seed,
                               pose_source=args.pose_source, symmetry_table=args.symmetry_table,
@@ -503,7 +527,7 @@ def main_from_args(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     s = rep["summary"]
-    rep["summary"].update(checkpoint=str(args.checkpoint), root=str(args.bop_root or args.ycbv_root), reader=reader,
+    rep["summary"].update(checkpoint=str(args.checkpoint), root=root, reader=reader,
                           frames=frames,
                           seconds=time.perf_counter() - t_start)
     by = ", ".join(f"{k}: {v}" for k, v in s["skipped_by_reason"].items())

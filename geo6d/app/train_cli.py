@@ -17,7 +17,10 @@ from pathlib import Path
 
 from geo6d import KINDS, STRATEGIES
 from geo6d.nn.options import FRAMES, GEO_TARGETS, HOST_SPECS, HOSTS, POSE_SOURCES, REPRESENTATIONS, SCALINGS, TRANSLATIONS
+from geo6d.readers.registry import READERS, reader_class
 from geo6d.sim.synthetic import BENCHMARKS
+
+from .reader_flags import add_reader_flags, reader_from_args
 
 #: The study's scenarios (geo6d.app.study.SCENARIOS, whose module imports torch; a test checks they agree).
 _SCENARIOS = ("low_data", "full")
@@ -72,55 +75,48 @@ def _add_data_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--n-gap", type=int)
     g.add_argument("--n-points", type=int)
     g.add_argument("--rotation-range", type=float, help="max rotation angle (deg) from the canonical pose")
-    g.add_argument("--models-dir", help="a BOP models folder (e.g. LM-O's) instead of the procedural objects")
     g.add_argument("--data-seed", type=int)
 
 
 def _add_real_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("real frames (streamed from the files, instead of a synthetic benchmark)")
-    src = g.add_mutually_exclusive_group()
-    src.add_argument("--bop-root", help="a BOP dataset folder (e.g. LM-O); --models-dir is then a folder in it")
-    src.add_argument("--ycbv-root", help="a YCB-Video folder (native format)")
-    g.add_argument("--bop-split", help="BOP split folder (default test)")
-    g.add_argument("--scene", type=int, nargs="+", help="BOP scene ids (default: all of the split)")
-    g.add_argument("--image", type=int, nargs="+", help="BOP image ids in each scene (default: all annotated)")
-    g.add_argument("--mask-dir", help="BOP mask folder (default mask_visib)")
+    add_reader_flags(g)
+    models = next(a for a in g._group_actions if a.dest == "models_dir")
+    models.help += "; without a reader folder, a BOP models folder instead of the procedural objects"
     g.add_argument("--targets", help="a test_targets_bop19.json: keep only its (scene, image, object)s")
     g.add_argument("--min-visib-fract", type=float, help="least visible fraction of an instance (default 0.1)")
-    g.add_argument("--image-set", help="YCB-V: a file of frame names, one per line (default keyframe.txt)")
-    g.add_argument("--ycbv-frames", nargs="+", help="YCB-V frame names, e.g. data/0048/000001")
     g.add_argument("--obj-id", type=int, nargs="+", help="objects to train on (default: all)")
     g.add_argument("--grid-side", type=int, help="dense host: side of the resized crop (default 32)")
     g.add_argument("--min-points", type=int, help="fewest valid depth pixels an instance needs (default 32)")
     g.add_argument("--workers", type=int, help="DataLoader worker processes decoding the frames (default 0)")
 
 
-#: real-frame flag dest -> RealDataConfig field
-_REAL_FLAGS = {"bop_split": "split", "scene": "scenes", "image": "images", "mask_dir": "mask_dir",
-               "targets": "targets", "min_visib_fract": "min_visib_fract", "image_set": "image_set",
-               "ycbv_frames": "frames", "obj_id": "obj_ids", "grid_side": "grid_side", "min_points": "min_points",
-               "n_points": "n_points", "models_dir": "models_dir", "data_seed": "seed"}
+#: real-frame flag dest -> RealDataConfig field, besides the reader's own options
+_REAL_FLAGS = {"targets": "targets", "min_visib_fract": "min_visib_fract", "obj_id": "obj_ids",
+               "grid_side": "grid_side", "min_points": "min_points", "n_points": "n_points", "data_seed": "seed"}
 
 
 def _real_data(args, base: dict) -> tuple[str, dict] | None:
-    """``(benchmark, data)`` of ``--bop-root`` / ``--ycbv-root`` (None without them)."""
-    root = getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None)
-    if not root:
-        for dest in ("bop_split", "scene", "image", "mask_dir", "targets", "min_visib_fract", "image_set", "ycbv_frames",
-                     "obj_id", "grid_side", "min_points"):
+    """``(benchmark, data)`` of a reader's root flag (None without one)."""
+    real = reader_from_args(args, free=("--models-dir",))
+    if real is None:
+        for dest in ("targets", "min_visib_fract", "obj_id", "grid_side", "min_points"):
             if getattr(args, dest, None) is not None:
-                raise ValueError(f"expected --bop-root or --ycbv-root with --{dest.replace('_', '-')}, got neither")
+                roots = " or ".join(reader_class(n).root_flag for n in READERS)
+                raise ValueError(f"expected {roots} with --{dest.replace('_', '-')}, got neither")
         return None
+    name, root, options = real
     for dest, flag in (("n_train", "--n-train"), ("n_test", "--n-test"), ("n_gap", "--n-gap"),
                        ("rotation_range", "--rotation-range"), ("data_path", "--data"), ("benchmark", "--benchmark")):
         if getattr(args, dest, None) is not None:
-            raise ValueError(f"expected no synthetic-data flag with --bop-root / --ycbv-root, got {flag}")
-    kind = "bop" if getattr(args, "bop_root", None) else "ycbv"
-    data = {**(base.get("data", {}) if base.get("benchmark") == kind else {}), "root": str(root)}
+            raise ValueError(f"expected no synthetic-data flag with {reader_class(name).root_flag}, got {flag}")
+    data = {**(base.get("data", {}) if base.get("benchmark") == name else {}), "root": root}
+    if options:
+        data["options"] = {**data.get("options", {}), **options}
     for dest, key in _REAL_FLAGS.items():
         if getattr(args, dest, None) is not None:
             data[key] = getattr(args, dest)
-    return kind, data
+    return name, data
 
 
 def config_from_args(args):
@@ -196,7 +192,7 @@ def _cmd_eval(args) -> int:
     from .plots import plot_accuracy_curves
 
     check_device(args.device)
-    if getattr(args, "bop_root", None) or getattr(args, "ycbv_root", None):
+    if reader_from_args(args) is not None:
         from .evaluate_real import main_from_args
 
         return main_from_args(args)
@@ -324,15 +320,7 @@ def register(subparsers) -> None:
     e.add_argument("--cache-dir")
     r = e.add_argument_group(
         "real frames (geo6d.app.evaluate_real): inputs built as the training crops; the paper's table")
-    src = r.add_mutually_exclusive_group()
-    src.add_argument("--bop-root", help="a BOP dataset folder (e.g. LM-O): per-object ADD(S)-0.1d + Average")
-    src.add_argument("--ycbv-root", help="a YCB-Video folder (native format): ADD-S / ADD(S) AUC table")
-    r.add_argument("--bop-split", default="test", help="BOP split folder (default test)")
-    r.add_argument("--scene", type=int, nargs="+", help="BOP scene ids (default: all of the split)")
-    r.add_argument("--image", type=int, nargs="+", help="BOP image ids in each scene (default: all annotated)")
-    r.add_argument("--mask-dir", default="mask_visib", help="BOP mask folder (e.g. mask_visib_derived)")
-    r.add_argument("--models-dir", default="models", help="BOP models folder for the metrics (e.g. models_eval)")
-    r.add_argument("--ycbv-frames", nargs="+", help="YCB-V frames, e.g. data/0048/000001 (default: keyframe.txt)")
+    add_reader_flags(r)
     r.add_argument("--min-points", type=int, help="fewest valid points an instance needs (default: the "
                    "training crops' min_points)")
     r.add_argument("--symmetry-table", help="score symmetric objects from this geo6d.metrics.SYMMETRY_TABLES "

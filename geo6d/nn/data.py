@@ -35,8 +35,7 @@ from __future__ import annotations
 
 import collections
 import math
-import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, Iterable, NamedTuple, Sequence
 
 import numpy as np
@@ -44,41 +43,32 @@ import torch
 
 from .. import _validate as V
 from .._config import DictConfig
+from ..readers.registry import READERS, check_options, reader_class
+from ..readers.registry import open_reader as registry_open
 from .options import host_spec
 
-__all__ = ["RealDataConfig", "PoseDataset", "InstanceKey", "collate", "instance_input", "REAL_BENCHMARKS",
-           "open_reader", "read_image_set"]
-
-#: ``TrainConfig.benchmark`` values that stream real frames through :class:`PoseDataset`.
-REAL_BENCHMARKS = ("bop", "ycbv")
+__all__ = ["RealDataConfig", "PoseDataset", "InstanceKey", "collate", "instance_input", "open_reader"]
 
 
 @dataclass
 class RealDataConfig(DictConfig):
     """Which real frames to read and how to cut the crops (``TrainConfig.data`` of a real benchmark).
 
-    ``reader`` "bop" (``root`` a BOP dataset folder, ``split``, ``scenes``/``images`` None = all,
-    ``models_dir`` / ``mask_dir`` folder names inside it, ``targets`` a
-    ``test_targets_bop19.json``) or "ycbv" (``root`` a YCB-Video folder; ``frames`` or
-    ``image_set`` — a file with one frame name per line — else ``image_sets/keyframe.txt``).
-    ``obj_ids`` None = every object.  ``n_points`` (global host) / ``grid_side`` and ``margin``
-    (dense host), ``n_model_points`` per object for the loss, ``min_points`` the reader's fewest
-    valid pixels, ``seed`` of the draws.
+    ``reader`` a name of :data:`geo6d.readers.registry.READERS` ("bop": ``root`` a BOP dataset
+    folder; "ycbv": a YCB-Video folder) and ``options`` that reader's own
+    (:class:`geo6d.readers.protocol.ReaderOption`: BOP's ``split``, ``scenes``, ``images``,
+    ``mask_dir``, ``models_dir``; YCB-V's ``frames``, ``image_set``, ``symmetric``), completed with
+    their defaults.  ``obj_ids`` None = every object; ``targets`` a ``test_targets_bop19.json``;
+    ``n_points`` (global host) / ``grid_side`` and ``margin`` (dense host), ``n_model_points`` per
+    object for the loss, ``min_points`` the reader's fewest valid pixels, ``seed`` of the draws.
     """
 
     reader: str = "bop"
     root: str = ""
-    split: str = "test"
-    scenes: list | None = None
-    images: list | None = None
-    frames: list | None = None
-    image_set: str | None = None
-    models_dir: str = "models"
-    mask_dir: str = "mask_visib"
+    options: dict = field(default_factory=dict)
     obj_ids: list | None = None
     min_visib_fract: float = 0.1
     targets: str | None = None
-    symmetric: str = "classic"
     n_points: int = 256
     grid_side: int = 32
     margin: float = 1.25
@@ -90,21 +80,45 @@ class RealDataConfig(DictConfig):
     RENAMED_KEYS: ClassVar[dict[str, str]] = {"kind": "reader", "model_points": "n_model_points",
                                               "visib_fract_min": "min_visib_fract"}
 
+    @classmethod
+    def migrate(cls, d: dict) -> dict:
+        """Also moves the reader options of configs saved before the reader registry (top-level
+        ``split``, ``mask_dir``, ``frames`` …) into ``options``; another reader's option is dropped
+        where it holds that reader's default and refused otherwise."""
+        out = super().migrate(d)
+        reader = out.get("reader", cls.reader)
+        if reader not in READERS:
+            return out  # __post_init__ names the readers
+        own = {o.name for o in reader_class(reader).OPTIONS}
+        options = dict(out.get("options") or {})
+        for other in READERS:
+            for o in reader_class(other).OPTIONS:
+                if o.name not in out or o.name in own:
+                    continue
+                if out[o.name] != o.default:
+                    raise ValueError(f"expected no {other!r} option {o.name!r} with reader {reader!r}, got "
+                                     f"{out[o.name]!r}")
+                del out[o.name]
+        for k in own & set(out):
+            if k in options:
+                raise ValueError(f"expected the reader option {k!r} once, got it in 'options' and at the top level")
+            options[k] = out.pop(k)
+        if options or "options" in out:
+            out["options"] = options
+        return out
+
     def __post_init__(self):
-        if self.reader not in REAL_BENCHMARKS:
-            raise ValueError(f"expected 'reader' in {REAL_BENCHMARKS}, got {self.reader!r}")
+        if self.reader not in READERS:
+            raise ValueError(f"expected 'reader' in {tuple(READERS)}, got {self.reader!r}")
         if not self.root:
             raise ValueError("expected 'root', the dataset folder, got none")
+        self.options = check_options(self.reader, self.options)
         self.min_points = V.positive_int(self.min_points, "min_points")
         (self.n_points, self.grid_side, self.margin, self.n_model_points,
          self.min_visib_fract) = _crop_options(self.n_points, self.grid_side, self.margin, self.n_model_points,
                                                self.min_visib_fract)
-        for name in ("scenes", "images", "obj_ids"):
-            v = getattr(self, name)
-            if v is not None:
-                setattr(self, name, [int(x) for x in v])
-        if self.frames is not None:
-            self.frames = [str(f) for f in self.frames]
+        if self.obj_ids is not None:
+            self.obj_ids = [int(x) for x in self.obj_ids]
 
 
 def _crop_options(n_points, grid_side, margin, n_model_points, min_visib_fract) -> tuple:
@@ -121,26 +135,10 @@ def _crop_options(n_points, grid_side, margin, n_model_points, min_visib_fract) 
     return n_points, grid_side, float(margin), n_model_points, float(min_visib_fract)
 
 
-def read_image_set(path) -> list[str]:
-    """Frame names, one per line (YCB-V ``image_sets/*.txt``); blank lines ignored."""
-    p = os.fspath(path)
-    if not os.path.isfile(p):
-        raise FileNotFoundError(f"expected an image-set file (one frame per line), got no such file: {p}")
-    with open(p, encoding="utf-8") as f:
-        frames = [line.strip() for line in f if line.strip()]
-    if not frames:
-        raise ValueError(f"expected at least one frame name in {p}, got an empty file")
-    return frames
-
-
 def open_reader(cfg: RealDataConfig, *, strategy: str = "mean", with_rgb: bool = True):
-    """The :class:`~geo6d.readers.BopDataset` / :class:`~geo6d.readers.YcbvDataset` of ``cfg``."""
-    from geo6d.readers import BopDataset, YcbvDataset
-
-    common = dict(min_points=int(cfg.min_points), strategy=strategy, with_rgb=with_rgb)
-    if cfg.reader == "bop":
-        return BopDataset(cfg.root, cfg.split, mask_dir=cfg.mask_dir, models_dir=cfg.models_dir, **common)
-    return YcbvDataset(cfg.root, symmetric=cfg.symmetric, **common)
+    """The reader of ``cfg`` (:func:`geo6d.readers.registry.open_reader`)."""
+    return registry_open(cfg.reader, cfg.root, cfg.options, min_points=int(cfg.min_points), strategy=strategy,
+                         with_rgb=with_rgb)
 
 
 class InstanceKey(NamedTuple):
@@ -234,12 +232,12 @@ class PoseDataset(torch.utils.data.Dataset):
                 raise ValueError(f"expected the selection in the RealDataConfig, got {given} as keywords too")
             cfg = reader
             reader = open_reader(cfg, with_rgb=with_rgb)
-            scenes, images, obj_ids = cfg.scenes, cfg.images, cfg.obj_ids
-            frames = cfg.frames if cfg.frames is not None else (read_image_set(cfg.image_set) if cfg.image_set
-                                                                 else None)
+            selection, obj_ids = reader.selection(cfg.options), cfg.obj_ids
             min_visib_fract, targets = cfg.min_visib_fract, cfg.targets
             n_points, grid_side, margin, n_model_points, seed = (cfg.n_points, cfg.grid_side, cfg.margin,
                                                                cfg.n_model_points, cfg.seed)
+        else:
+            selection = {"scenes": scenes, "images": images, "frames": frames}
         if not isinstance(reader, Reader):
             raise TypeError(f"expected 'reader' as a geo6d.readers.protocol.Reader (BopDataset, YcbvDataset) or a "
                             f"RealDataConfig, got {type(reader).__name__}")
@@ -254,7 +252,7 @@ class PoseDataset(torch.utils.data.Dataset):
         objs = None if obj_ids is None else {int(o) for o in obj_ids}
         wanted = None if targets is None else {(t.scene_id, t.im_id, t.obj_id) for t in read_targets(targets)}
         entries, self.not_indexed = reader.index_instances(
-            reader.select_frames(scenes=scenes, images=images, frames=frames), obj_ids=objs, targets=wanted,
+            reader.select_frames(**selection), obj_ids=objs, targets=wanted,
             min_visib_fract=self.min_visib_fract)
         self.keys: list[InstanceKey] = [InstanceKey(*e[:5]) for e in entries]
         self.R = np.asarray([e.R for e in entries], np.float64).reshape(-1, 3, 3)

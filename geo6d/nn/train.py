@@ -91,19 +91,21 @@ class TrainConfig(DictConfig):
         """``d`` in today's names, its nested ``model`` and ``data`` configs too (a saved run's config)."""
         d = super().migrate(d)
         return {**d, "model": ModelConfig.migrate(d.get("model") or {}),
-                "data": _data_config_class(d.get("benchmark", "points")).migrate(d.get("data") or {})}
+                "data": _migrate_data(d.get("benchmark", "points"), d.get("data") or {})}
 
     def __post_init__(self):
         self.model = ModelConfig.migrate(self.model)
-        self.data = _data_config_class(self.benchmark).migrate(self.data)
+        self.data = _migrate_data(self.benchmark, self.data)
         mc = ModelConfig.from_dict(self.model)  # validates
         from geo6d.sim.synthetic import BENCHMARKS
 
-        from .data import REAL_BENCHMARKS, RealDataConfig
+        from geo6d.readers.registry import READERS
 
-        if self.benchmark not in (*BENCHMARKS, *REAL_BENCHMARKS):
-            raise ValueError(f"expected 'benchmark' in {(*BENCHMARKS, *REAL_BENCHMARKS)}, got {self.benchmark!r}")
-        if self.benchmark in REAL_BENCHMARKS:
+        from .data import RealDataConfig
+
+        if self.benchmark not in (*BENCHMARKS, *READERS):  # a reader's name: its frames, streamed
+            raise ValueError(f"expected 'benchmark' in {(*BENCHMARKS, *READERS)}, got {self.benchmark!r}")
+        if self.benchmark in READERS:
             if self.data_path is not None:
                 raise ValueError(f"expected no 'data_path' with the real benchmark {self.benchmark!r}, got "
                                  f"{self.data_path!r}")
@@ -133,6 +135,15 @@ class TrainConfig(DictConfig):
     @classmethod
     def from_json(cls, path) -> "TrainConfig":
         return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def _migrate_data(benchmark: str, data: dict) -> dict:
+    """``data`` in today's names; a reader's data migrate knowing the reader (its old top-level
+    options move into ``options``)."""
+    from geo6d.readers.registry import READERS
+
+    cls = _data_config_class(benchmark)
+    return cls.migrate({**data, "reader": benchmark} if benchmark in READERS else data)
 
 
 def _data_config_class(benchmark: str):
@@ -190,9 +201,11 @@ def load_data(cfg: TrainConfig):
     :class:`~geo6d.sim.grid.GridData`, memory-mapped)."""
     from geo6d.sim import synthetic
 
-    from .data import REAL_BENCHMARKS, PoseDataset, RealDataConfig
+    from geo6d.readers.registry import READERS
 
-    if cfg.benchmark in REAL_BENCHMARKS:  # streamed from the frames: the index only, nothing decoded yet
+    from .data import PoseDataset, RealDataConfig
+
+    if cfg.benchmark in READERS:  # streamed from the frames: the index only, nothing decoded yet
         mc = cfg.model_config
         return {"train": PoseDataset(RealDataConfig.from_dict(cfg.data), mc.host, with_rgb=bool(mc.rgb))}
     if cfg.data_path is not None:
@@ -296,14 +309,19 @@ def config_differences(cfg: TrainConfig, saved: dict) -> list[str]:
 
 def _resolve_paths(d: dict) -> dict:
     """``d`` with its folder / file fields as resolved absolute paths (``r/``, ``r`` and
-    ``/abs/r`` name one folder), those of its ``data`` dict too."""
+    ``/abs/r`` name one folder), those of its ``data`` dict and its reader's path options too."""
+    from geo6d.readers.registry import READERS, reader_class
+
     def norm(v):
         return str(Path(v).expanduser().resolve()) if isinstance(v, (str, os.PathLike)) and str(v) else v
 
     out = {k: norm(v) if k in ("out_dir", "cache_dir", "data_path") else v for k, v in d.items()}
     if isinstance(out.get("data"), dict):
-        out["data"] = {k: norm(v) if k in ("root", "models_dir", "targets", "image_set") else v
-                       for k, v in out["data"].items()}
+        out["data"] = {k: norm(v) if k in ("root", "models_dir", "targets") else v for k, v in out["data"].items()}
+        reader, options = out["data"].get("reader"), out["data"].get("options")
+        if isinstance(options, dict) and reader in READERS:
+            paths = {o.name for o in reader_class(reader).OPTIONS if o.path}
+            out["data"]["options"] = {k: norm(v) if k in paths else v for k, v in options.items()}
     return out
 
 

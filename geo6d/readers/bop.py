@@ -61,6 +61,7 @@ from .instances import (DIAMETER_RANGE_M, SKIP_REASONS, TZ_RANGE_M, UNIT_CHECK_T
                         Instance, ObjectModel, Skip, check_diameter, check_instance_units, check_tz,
                         make_instance, mask_roi, validate_options)  # shared with ycbv; re-exported
 from .symmetry import is_symmetric, symmetry_transforms
+from .protocol import ReaderOption
 
 __all__ = [
     "BopDataset",
@@ -315,8 +316,8 @@ class BopDataset:
             self._models_info = info
         return self._models_info
 
-    @property
     def obj_ids(self) -> list[int]:
+        """Every object id of ``models_info.json``."""
         return sorted(self.models_info)
 
     def model(self, obj_id: int) -> ObjectModel:
@@ -553,6 +554,24 @@ class BopDataset:
     name = "bop"
     report_style = "linemod"
     symmetry_source = "models_info"
+    root_flag, root_help = "--bop-root", "a BOP dataset folder (e.g. LM-O)"
+    bop_results = True
+    OPTIONS = (
+        ReaderOption("split", "test", "--bop-split", "BOP split folder"),
+        ReaderOption("scenes", None, "--scene", "BOP scene ids (default: every scene of the split)", int, many=True),
+        ReaderOption("images", None, "--image", "BOP image ids in each scene (default: every annotated one)", int,
+                     many=True),
+        ReaderOption("mask_dir", "mask_visib", "--mask-dir", "BOP visible-mask folder (e.g. mask_visib_derived)"),
+        ReaderOption("models_dir", "models", "--models-dir", "BOP models folder inside the root (e.g. models_eval)"),
+    )
+
+    @classmethod
+    def from_options(cls, root, options: dict, **common) -> "BopDataset":
+        return cls(root, options["split"], mask_dir=options["mask_dir"], models_dir=options["models_dir"], **common)
+
+    @staticmethod
+    def selection(options: dict) -> dict:
+        return {"scenes": options["scenes"], "images": options["images"]}
 
     def frame_name(self, scene_id: int, im_id: int) -> str:
         """``"split/scene/image"`` (six digits each), the name :class:`Instance` records carry."""

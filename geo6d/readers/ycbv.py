@@ -41,8 +41,9 @@ from .. import metrics
 from .._progress import progress_bar
 from .images import DataFileError, UnitSlipError, numeric, read_depth, read_png, read_rgb
 from .instances import Instance, ObjectModel, Skip, check_diameter, check_tz, make_instance, validate_options
+from .protocol import ReaderOption
 
-__all__ = ["YcbvDataset", "YCBV_CLASSES", "YCBV_SYMMETRIC_CLASSIC", "YCBV_SYMMETRIC_BOP", "read_xyz"]
+__all__ = ["YcbvDataset", "YCBV_CLASSES", "YCBV_SYMMETRIC_CLASSIC", "YCBV_SYMMETRIC_BOP", "read_xyz", "read_image_set"]
 
 log = logging.getLogger("geo6d.readers")
 _YCB_NAMES = dict(depth="factor_depth (-meta.mat)", depth_x10="; e.g. 1000 for YCB-V's 10000",
@@ -82,6 +83,18 @@ def read_xyz(path: str | os.PathLike) -> np.ndarray:
     if not np.all(np.isfinite(pts)):
         raise DataFileError(path, "expected finite coordinates, got NaN/inf")
     return pts
+
+
+def read_image_set(path) -> list[str]:
+    """Frame names, one per line (YCB-V ``image_sets/*.txt``); blank lines ignored."""
+    p = os.fspath(path)
+    if not os.path.isfile(p):
+        raise FileNotFoundError(f"expected an image-set file (one frame per line), got no such file: {p}")
+    with open(p, encoding="utf-8") as f:
+        frames = [line.strip() for line in f if line.strip()]
+    if not frames:
+        raise ValueError(f"expected at least one frame name in {p}, got an empty file")
+    return frames
 
 
 class YcbvDataset:
@@ -305,6 +318,33 @@ class YcbvDataset:
     # (geo6d.readers.protocol.Reader: what geo6d eval, PoseDataset and the command line use)
     name = "ycbv"
     report_style = "ycbv"
+    root_flag, root_help = "--ycbv-root", "a YCB-Video folder (native format)"
+    bop_results = False
+    OPTIONS = (
+        ReaderOption("frames", None, "--ycbv-frames", "YCB-V frame names, e.g. 0048/000001 (default: the image set)",
+                     many=True),
+        ReaderOption("image_set", None, "--image-set", "YCB-V: a file of frame names, one per line (default "
+                     "image_sets/keyframe.txt)", path=True),
+        ReaderOption("symmetric", "classic", "--ycbv-symmetric", "which YCB-V list flags the symmetric objects",
+                     choices=("classic", "bop")),
+    )
+
+    @classmethod
+    def from_options(cls, root, options: dict, **common) -> "YcbvDataset":
+        return cls(root, symmetric=options["symmetric"], **common)
+
+    @staticmethod
+    def selection(options: dict) -> dict:
+        """``frames``, else the frames of the ``image_set`` file, else None (the keyframes)."""
+        if options["frames"] is not None and options["image_set"] is not None:
+            raise ValueError("expected YCB-V 'frames' or an 'image_set' file, got both")
+        if options["image_set"] is not None:
+            return {"frames": read_image_set(options["image_set"])}
+        return {"frames": options["frames"]}
+
+    def obj_ids(self) -> list[int]:
+        """Every object id: the 1-based class indices."""
+        return list(range(1, len(self.classes) + 1))
 
     def select_frames(self, *, scenes=None, images=None, frames=None) -> list[str]:
         """Frame names: ``frames`` as given, else :meth:`keyframes`; BOP's scenes / images do not apply."""
