@@ -143,6 +143,10 @@ def test_training_calibrates_on_the_validation_split(tmp_path):
     r = evaluate(res["model"], load_benchmark("lmo_like", cfg.data, cfg.cache_dir)["test"], pose_source="fused")
     assert rec["splits"]["test"]["fused"] == "".join("1" if e < 0.1 * d else "0" for e, d in zip(r["errors"],
                                                                                                  r["diameters"]))
+    # evaluate's per-sample verdicts are those of the accuracy it reports
+    assert r["correct"].dtype == bool and r["correct"].tolist() == [e < 0.1 * d for e, d in zip(r["errors"],
+                                                                                             r["diameters"])]
+    assert r["correct"].mean() == r["acc"]
     assert 0 <= rec["splits"]["test"]["refused"] <= 1
     table = fr.render(doc)
     assert [ln.split(" | ")[1] for ln in table.splitlines() if ln.startswith("| row | ")][1:] == \

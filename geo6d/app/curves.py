@@ -106,7 +106,7 @@ def curve_job(spec: dict) -> dict:
             if split not in data or not len(data[split]):
                 continue
             r = evaluate(res["model"], make_source(data[split], tc.device), pose_source=spec["source"])
-            correct = r["errors"] < 0.1 * r["diameters"]
+            correct = r["correct"]
             per[split] = {"acc": float(correct.mean()), "correct": "".join("1" if c else "0" for c in correct),
                           "n": int(correct.size), "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
         atomic_write_text(path, json.dumps({"key": key, "splits": per, "seconds": time.perf_counter() - t0}))

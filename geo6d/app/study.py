@@ -248,7 +248,7 @@ def run_job(spec: dict) -> dict:
             if split not in data or not len(data[split]):
                 continue
             r = evaluate(model, make_source(data[split], tc.device), pose_source=source)
-            correct = r["errors"] < 0.1 * r["diameters"]
+            correct = r["correct"]
             per[split] = {"acc": float(correct.mean()), "correct": "".join("1" if c else "0" for c in correct),
                           "curve": _curve(r["errors"], r["diameters"]), "n": int(correct.size),
                           "rot_part": r["rot_part"], "trans_part": r["trans_part"]}

@@ -282,6 +282,7 @@ def evaluate(model: Geo6D, source, *, pose_source: str | None = None, batch_size
     diam = source.diameter[obj]
     return {
         "acc": _accuracy(errors, diam, 0.1),
+        "correct": errors < 0.1 * diam,  # the strict rule of geo6d.metrics.accuracy, per sample
         "adds_mean": float(errors.mean()),
         "rot_part": float(rot.mean()),
         "trans_part": float(trans.mean()),
