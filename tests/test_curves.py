@@ -74,3 +74,6 @@ def test_curve_configuration_errors(tmp_path):
     from geo6d.cli import main
 
     assert main(["study", "--curve", "2", "--quick"]) == 2
+    assert main(["study", "--curve", "2", "--scenarios", "low_data", "full"]) == 2  # one scenario per curve
+    # --scenarios full: the same curve on all the training data
+    assert curve_config((2, 5), scenarios=("full",)).scenarios == ("full",)

@@ -98,6 +98,21 @@ def test_batched_equals_loop_and_shapes():
     assert bat.matrix.shape == (7, 4, 4)
 
 
+def test_one_problem_result_is_the_same_frozen_record():
+    # the single-problem path builds its result without the dataclass __init__: same fields, still frozen
+    import dataclasses
+
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(9, 3))
+    one = umeyama(src, src + 1.0)
+    assert type(one) is type(umeyama(src[None], src[None] + 1.0))
+    assert list(vars(one)) == [f.name for f in dataclasses.fields(one)]
+    assert one.degenerate is False and np.allclose(one.t, 1.0) and np.allclose(one.R, np.eye(3))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        one.R = np.eye(3)
+    assert "UmeyamaResult(R=" in repr(one)
+
+
 def test_parallel_batch_equals_problems_one_by_one():
     # A batch large enough for the threaded loop gives each problem's own bits,
     # and a non-finite point in one problem of it is still reported.

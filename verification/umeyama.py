@@ -78,6 +78,14 @@ class UmeyamaResult:
     def __iter__(self) -> Iterator[Any]:
         return iter((self.R, self.t, self.scale))
 
+    @classmethod
+    def _of(cls, R, t, scale, rms, degenerate) -> "UmeyamaResult":
+        # The frozen dataclass's __init__ sets each field through object.__setattr__ (about 1 µs,
+        # a tenth of a 500-point solve); filling __dict__ makes the same, equally frozen object.
+        obj = object.__new__(cls)
+        obj.__dict__.update(R=R, t=t, scale=scale, rms=rms, degenerate=degenerate)
+        return obj
+
     @property
     def matrix(self) -> np.ndarray:
         """(4, 4) or (B, 4, 4) homogeneous transforms ``[[cR, t], [0, 1]]``."""
@@ -408,7 +416,7 @@ def _one(s, d, S, D, wn, uniform, n_pos, with_scale, allow_degenerate, rank_tol,
         _degenerate(npos, s0, s1, "")
     if dtype != np.float64:
         R, t = R.astype(dtype), t.astype(dtype)
-    return UmeyamaResult(R, t, scale, rms, bad)
+    return UmeyamaResult._of(R, t, scale, rms, bad)
 
 
 def _overflow(s, d, Sb, Db, where: str) -> None:

@@ -245,9 +245,9 @@ def _cmd_study(args) -> int:
         return 0
     over = {k: getattr(args, k) for k in ("steps", "workers", "threads", "cache_dir", "device", "lr", "lambda_geo",
                                           "batch_size") if getattr(args, k, None) is not None}
-    if args.curve is not None and (args.quick or args.steps is not None or args.scenarios):
-        raise ValueError("expected --curve without --quick, --steps or --scenarios (its budgets set the steps; "
-                         "it runs the 10 % data scenario)")
+    if args.curve is not None and (args.quick or args.steps is not None or len(args.scenarios or ()) > 1):
+        raise ValueError("expected --curve without --quick or --steps, and with at most one of --scenarios (its "
+                         "budgets set the steps; it runs the 10 % data scenario unless --scenarios full)")
     if args.seeds:
         over["seeds"] = tuple(args.seeds)
     if args.rows:
