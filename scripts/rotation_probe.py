@@ -108,9 +108,14 @@ def _gap(run: Path) -> dict:
     from geo6d.nn.train import _train_indices, evaluate, model_from_checkpoint
     from geo6d.sim.synthetic import load_benchmark
 
+    import csv
+
+    with open(run / "metrics.csv", newline="") as fh:
+        last = list(csv.DictReader(fh))[-1]  # the last epoch as trained (train mode) beside val
+    out = {"last_epoch": {"train_adds_mm": 1e3 * float(last["train_add_s"]),
+                          "val_adds_mm": 1e3 * float(last["val_adds_mean"])}}
     model, cfg = model_from_checkpoint(run / "checkpoint.pt", "cpu")
     splits = load_benchmark("lmo_like", cfg.data, cfg.cache_dir)
-    out = {}
     for name in ("train", "val"):
         src = make_source(splits[name])
         r = evaluate(model, src)
@@ -125,18 +130,14 @@ def _summary(out: Path) -> str:
     """Markdown table, one row per (variant, steps): the mean over its seeds, with the seeds' range."""
     import numpy as np
 
-    import csv
-
     rows: dict = {}
     for f in sorted(out.glob("*/seed*/probe.json")):
         d = json.loads(f.read_text())
-        with open(f.with_name("metrics.csv"), newline="") as fh:
-            last = list(csv.DictReader(fh))[-1]  # the last epoch: the train / val gap of the mean ADD(S)
-        d["train_adds_mm"], d["val_adds_mm"] = 1e3 * float(last["train_add_s"]), 1e3 * float(last["val_adds_mean"])
         gap = f.with_name("gap.json")
         if gap.is_file():
             g = json.loads(gap.read_text())
             d["eval_train_acc"], d["eval_train_rot"] = 100 * g["train"]["acc"], g["train"]["median_rotation_deg"]
+            d["train_adds_mm"], d["val_adds_mm"] = g["last_epoch"]["train_adds_mm"], g["last_epoch"]["val_adds_mm"]
         rows.setdefault((d["variant"], d["steps"]), []).append(d)
 
     def cell(ds, key, scale=1.0, fmt="{:.1f}"):
@@ -151,9 +152,9 @@ def _summary(out: Path) -> str:
             d["ratio"] = d["train_rot_part"] / d["train_trans_part"]
         lines.append(f"| {variant} | {steps} | {','.join(str(d['seed']) for d in ds)} | {cell(ds, 'acc', 100)} | "
                      f"{cell(ds, 'median_rotation_deg')} | {cell(ds, 'median_translation_mm')} | {cell(ds, 'ratio')} | "
-                     f"{cell(ds, 'train_adds_mm')} / {cell(ds, 'val_adds_mm')} | "
-                     + (f"{cell(ds, 'eval_train_acc')} / {cell(ds, 'eval_train_rot')} |"
-                        if all("eval_train_acc" in d for d in ds) else "– |"))
+                     + (f"{cell(ds, 'train_adds_mm')} / {cell(ds, 'val_adds_mm')} | "
+                        f"{cell(ds, 'eval_train_acc')} / {cell(ds, 'eval_train_rot')} |"
+                        if all("eval_train_acc" in d for d in ds) else "– | – |"))
     return "\n".join(lines)
 
 
