@@ -21,10 +21,12 @@ def option_flags(name: str) -> list[str]:
     return [o.flag for o in reader_class(name).OPTIONS]
 
 
-def add_reader_flags(group, *, required: bool = False) -> None:
+def add_reader_flags(group, *, required: bool = False, also: dict[str, str] | None = None) -> None:
     """Add every reader's root flag (mutually exclusive; one ``required``) and option flags to ``group``
     (an argparse parser or argument group).  Option flags default to None, so that what was given
-    is known; the reader's defaults fill the rest (:func:`reader_from_args`)."""
+    is known; the reader's defaults fill the rest (:func:`reader_from_args`).  ``also`` maps a flag
+    to what it means for the command without a reader folder (appended to its help)."""
+    also = also or {}
     roots = group.add_mutually_exclusive_group(required=required)
     for name in READERS:
         cls = reader_class(name)
@@ -32,8 +34,10 @@ def add_reader_flags(group, *, required: bool = False) -> None:
     for name in READERS:
         for o in reader_class(name).OPTIONS:
             default = "" if o.default is None else f" (default {o.default})"
+            extra = f"; {also[o.flag]}" if o.flag in also else ""
             group.add_argument(o.flag, dest=_dest(o.flag), type=o.type, nargs="+" if o.many else None,
-                               choices=o.choices, default=None, help=f"{o.help}{default}; with {reader_class(name).root_flag}")
+                               choices=o.choices, default=None,
+                               help=f"{o.help}{default}; with {reader_class(name).root_flag}{extra}")
 
 
 def reader_from_args(args: argparse.Namespace, *, free: tuple[str, ...] = ()) -> tuple[str, str, dict] | None:

@@ -80,9 +80,8 @@ def _add_data_flags(p: argparse.ArgumentParser) -> None:
 
 def _add_real_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("real frames (streamed from the files, instead of a synthetic benchmark)")
-    add_reader_flags(g)
-    models = next(a for a in g._group_actions if a.dest == "models_dir")
-    models.help += "; without a reader folder, a BOP models folder instead of the procedural objects"
+    add_reader_flags(g, also={"--models-dir": "without a reader folder, a BOP models folder instead of the "
+                                                "procedural objects"})
     g.add_argument("--targets", help="a test_targets_bop19.json: keep only its (scene, image, object)s")
     g.add_argument("--min-visib-fract", type=float, help="least visible fraction of an instance (default 0.1)")
     g.add_argument("--obj-id", type=int, nargs="+", help="objects to train on (default: all)")
