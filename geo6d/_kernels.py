@@ -63,19 +63,16 @@ def _count_valid(depth, mask, scale, v0, v1):
 
 
 @jit(inline="always")
-def _rays(cam, h, w, like, v0=0, v1=-1, u0=0, u1=-1):
+def _rays(cam, h, w, like):
     # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy for cam = (fx, fy, cx, cy), computed
     # in float64 and rounded once to like's dtype (as numpy's astype would), so float32
-    # images are then processed in float32 arithmetic throughout.  Only the box's
-    # columns u0..u1 and rows v0..v1 (end exclusive; −1: to the edge) are filled: a scan
-    # that stays in a mask's box reads no others, and a 640×480 frame's rays cost more
-    # than a small object's box scan.
+    # images are then processed in float32 arithmetic throughout.
     fx, fy, cx, cy = cam
     xs = np.empty(w, like.dtype)
     ys = np.empty(h, like.dtype)
-    for u in range(u0, w if u1 < 0 else u1):
+    for u in range(w):
         xs[u] = (u - cx) / fx
-    for v in range(v0, h if v1 < 0 else v1):
+    for v in range(h):
         ys[v] = (v - cy) / fy
     return xs, ys
 

@@ -154,7 +154,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
             finite = finite and np.isfinite(t[i])
         if not (finite and dev <= pose_tol and det > 0):
             return 0, t0, False
-    xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points, box[0], box[1], box[2], box[3])
+    xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points)
     sums = _block_tables(points.shape[0])
     n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
                              sums)
