@@ -80,8 +80,8 @@ class UmeyamaResult:
 
     @classmethod
     def _of(cls, R, t, scale, rms, degenerate) -> "UmeyamaResult":
-        # The frozen dataclass's __init__ sets each field through object.__setattr__ (about 1 µs,
-        # a tenth of a 500-point solve); filling __dict__ makes the same, equally frozen object.
+        # The frozen dataclass's __init__ sets each field through object.__setattr__, a visible share
+        # of a small solve's call; filling __dict__ makes the same, equally frozen object.
         obj = object.__new__(cls)
         obj.__dict__.update(R=R, t=t, scale=scale, rms=rms, degenerate=degenerate)
         return obj
