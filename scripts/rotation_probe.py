@@ -72,21 +72,18 @@ def _probe(variant: str, out: Path, steps: int, seed: int) -> dict:
     splits = load_benchmark("lmo_like", cfg.data, cfg.cache_dir)
     res = train(cfg, resume=(run / "checkpoint.pt").is_file(), data=splits, verbose=False)
     model, src = res["model"], make_source(splits["val"])
-    r = evaluate(model, src)
-    b = src.batch(torch.arange(len(src)))
-    with torch.no_grad():
-        o = model(b["points"], b["mask"], b["rgb"], b["roi"], b["K"])
-    cos = (((o.R_head.double().mT @ b["R"].double()).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+    rot, trans = _head_errors(model, src, torch.arange(len(src)))
     last = res["history"][-1]
-    return {"variant": variant, "seed": seed, "steps": epochs * n_train // study.batch_size, "acc": r["acc"],
-            "median_rotation_deg": float(np.median(np.degrees(np.arccos(cos.numpy())))),
-            "median_translation_mm": float(np.median((o.t_head.double() - b["t"].double()).norm(dim=-1).numpy()) * 1e3),
+    return {"variant": variant, "seed": seed, "steps": epochs * n_train // study.batch_size,
+            "acc": evaluate(model, src)["acc"], "median_rotation_deg": float(np.median(rot)),
+            "median_translation_mm": float(np.median(trans)),
             "train_rot_part": last.get("train_rot_part"), "train_trans_part": last.get("train_trans_part"),
             "seconds": res["seconds"]}
 
 
-def _rotation_errors_deg(model, src, idx) -> "np.ndarray":
-    """The head's rotation error (degrees) on the crops ``idx`` of ``src``, in eval mode."""
+def _head_errors(model, src, idx) -> tuple:
+    """The head's rotation errors (degrees) and translation errors (mm) on the crops ``idx`` of ``src``,
+    in eval mode (BatchNorm's running statistics, as ``evaluate`` scores)."""
     import numpy as np
     import torch
 
@@ -95,7 +92,26 @@ def _rotation_errors_deg(model, src, idx) -> "np.ndarray":
     with torch.no_grad():
         o = model(b["points"], b["mask"], b["rgb"], b["roi"], b["K"])
     cos = (((o.R_head.double().mT @ b["R"].double()).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
-    return np.degrees(np.arccos(cos.numpy()))
+    return (np.degrees(np.arccos(cos.numpy())),
+            (o.t_head.double() - b["t"].double()).norm(dim=-1).numpy() * 1e3)
+
+
+def _rescore(run: Path) -> dict:
+    """``probe.json`` of a finished run with its head errors measured again from the checkpoint in eval
+    mode (runs probed before that fix measured them in train mode, on the batch's statistics)."""
+    import numpy as np
+    import torch
+
+    from geo6d.nn.batches import make_source
+    from geo6d.nn.train import evaluate, model_from_checkpoint
+    from geo6d.sim.synthetic import load_benchmark
+
+    d = json.loads((run / "probe.json").read_text())
+    model, cfg = model_from_checkpoint(run / "checkpoint.pt", "cpu")
+    src = make_source(load_benchmark("lmo_like", cfg.data, cfg.cache_dir)["val"])
+    rot, trans = _head_errors(model, src, torch.arange(len(src)))
+    return {**d, "acc": evaluate(model, src)["acc"], "median_rotation_deg": float(np.median(rot)),
+            "median_translation_mm": float(np.median(trans))}
 
 
 def _gap(run: Path) -> dict:
@@ -122,7 +138,7 @@ def _gap(run: Path) -> dict:
         idx = _train_indices(len(src), cfg) if name == "train" else torch.arange(len(src))
         out[name] = {"n": int(len(idx)), "acc": float(np.mean(r["correct"][idx.numpy()])),
                      "adds_mean_mm": 1e3 * float(np.mean(r["errors"][idx.numpy()])),
-                     "median_rotation_deg": float(np.median(_rotation_errors_deg(model, src, idx)))}
+                     "median_rotation_deg": float(np.median(_head_errors(model, src, idx)[0]))}
     return out
 
 
@@ -165,6 +181,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="+", default=["base"], help=f"among {sorted(VARIANTS)}, or a+b")
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--summary", action="store_true", help="print the table of the variants done")
+    ap.add_argument("--rescore", action="store_true", help="measure the finished runs' head errors on val "
+                    "again from their checkpoints, in eval mode (probe.json rewritten)")
     ap.add_argument("--gap", action="store_true", help="score the finished runs in eval mode on their own "
                     "training crops (gap.json beside probe.json)")
     a = ap.parse_args(argv)
@@ -172,6 +190,11 @@ def main(argv=None) -> int:
 
     if a.summary:
         print(_summary(a.out))
+        return 0
+    if a.rescore:
+        for f in sorted(a.out.glob("*/seed*/probe.json")):
+            atomic_write_text(f, json.dumps(_rescore(f.parent), indent=1))
+            print(f"[probe] rescored {f}", flush=True)
         return 0
     if a.gap:
         for f in sorted(a.out.glob("*/seed*/probe.json")):

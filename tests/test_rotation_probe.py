@@ -42,3 +42,30 @@ def test_summary_averages_seeds_and_gives_their_range(tmp_path):
              "median_translation_mm": 8.0, "train_rot_part": 4.0, "train_trans_part": 2.0}))
     row = rp._summary(tmp_path).splitlines()[2]
     assert row == "| base | 10 | 0,1 | 35.0 [30.0, 40.0] | 60.5 [60.0, 61.0] | 8.0 [8.0, 8.0] | 2.0 [2.0, 2.0] | – | – |"
+
+
+def test_head_errors_are_measured_in_eval_mode():
+    # the probe's medians are those evaluate() scores with: BatchNorm on its running statistics
+    import types
+
+    import numpy as np
+    import torch
+
+    class Stub(torch.nn.Module):
+        def forward(self, points, mask, rgb, roi, K):
+            angle = 0.5 if self.training else 0.1  # a different answer in train mode
+            c, s = np.cos(angle), np.sin(angle)
+            R = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).expand(len(points), 3, 3)
+            return types.SimpleNamespace(R_head=R, t_head=torch.full((len(points), 3), 0.001))
+
+    class Src:
+        def batch(self, idx):
+            n = len(idx)
+            return {"points": torch.zeros(n, 4, 3), "mask": None, "rgb": None, "roi": None, "K": None,
+                    "R": torch.eye(3).expand(n, 3, 3), "t": torch.zeros(n, 3)}
+
+    model = Stub().train()
+    rot, trans = _probe()._head_errors(model, Src(), torch.arange(2))
+    assert not model.training
+    np.testing.assert_allclose(rot, np.degrees(0.1), rtol=1e-6)
+    np.testing.assert_allclose(trans, 1e3 * np.sqrt(3) * 0.001, rtol=1e-6)

@@ -9,16 +9,11 @@ import argparse
 
 from geo6d.readers.registry import READERS, reader_class
 
-__all__ = ["add_reader_flags", "reader_from_args", "option_flags"]
+__all__ = ["add_reader_flags", "reader_from_args"]
 
 
 def _dest(flag: str) -> str:
     return flag.lstrip("-").replace("-", "_")
-
-
-def option_flags(name: str) -> list[str]:
-    """The option flags of reader ``name``."""
-    return [o.flag for o in reader_class(name).OPTIONS]
 
 
 def add_reader_flags(group, *, required: bool = False, also: dict[str, str] | None = None) -> None:
