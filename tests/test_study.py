@@ -112,6 +112,21 @@ def test_config_errors_and_quick_definition():
     assert args.quick and args.seeds == [0, 1] and args.rows == [BASELINE] and args.steps == 20
 
 
+def test_the_study_host_is_the_6d_dense_host_and_the_committed_curves_keep_their_quaternion():
+    from geo6d.app.curves import curve_config
+    from geo6d.nn.head import ModelConfig
+
+    for cfg in (StudyConfig(), StudyConfig.quick()):
+        mc = ModelConfig(**cfg.model)
+        assert (mc.host, mc.rotation_repr, mc.scaling) == ("dense", "6d", "standardised")
+    assert ModelConfig(host="dense").rotation_repr == "quaternion"  # the library's dense default is the paper's
+    for folder, over in (("curves", {}), ("curves-full", {"scenarios": ("full",)})):
+        cfg = curve_config(**over)
+        assert ModelConfig(**cfg.model).rotation_repr == "quaternion"
+        # a run saved by the committed curve has this model exactly, so the curve resumes where it stopped
+        assert json.loads((ROOT / "docs" / folder / "results.json").read_text())["config"]["model"] == cfg.model
+
+
 def test_render_readme_between_markers(tiny, tmp_path):
     cfg, res, tmp = tiny
     readme = tmp_path / "README.md"
