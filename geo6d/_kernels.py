@@ -13,8 +13,8 @@ kernel                          computes                                        
 ``_rays``                       ``(u − cx)/fx`` per column, ``(v − cy)/fy`` per row   camera, sample
 ``_put_point``                  one back-projected point and its pixel                camera, sample
 ``_block_sums``                 float64 sums of a block of the mean                   reference, sample
-``_features_row``               one point's Geo6D input channels                      constraints, sample
-``_targets_row``                one point's ΔABC target                               constraints, sample
+``_features_rows``              a range of points' Geo6D input channels               constraints, sample
+``_targets_rows``               a range of points' ΔABC targets                       constraints, sample
 ``_reference_object_coords``    ``a_0 / d0 = Rᵀ(t0 − t) / d0``                        constraints, sample
 ==============================  ====================================================  ==========================
 
@@ -97,28 +97,53 @@ def _block_sums(points, lo, hi):
 
 
 @jit(inline="always")
-def _features_row(out, i, x, y, d, inv_d, x0, y0, d0, inv_d0):
-    inv_dd0 = inv_d * inv_d0
-    out[i, 0] = x * inv_d - x0 * inv_d0
-    out[i, 1] = y * inv_d - y0 * inv_d0
-    out[i, 2] = d - d0
-    out[i, 3] = d * d0
-    out[i, 4] = x0 * inv_dd0
-    out[i, 5] = y0 * inv_dd0
-    out[i, 6] = inv_d  # = d0/(d d0), without the rounding of the product
-    if out.shape[1] == 8:
-        out[i, 7] = (d - d0) * inv_dd0
+def _features_rows(points, lo, hi, t0, out, one):
+    # The input channels of points lo..hi, one division per point.  Flat views and the channel count as
+    # a constant: that loop LLVM vectorises (2-D indexing or a run-time row width keep it scalar).
+    # ``one`` is 1 in the points' dtype: a literal 1.0 would promote float32 to float64.
+    p = points.ravel()
+    o = out.ravel()
+    x0, y0, d0 = t0[0], t0[1], t0[2]
+    inv_d0 = one / d0
+    if out.shape[1] == 7:
+        for i in range(lo, hi):
+            _features_at(p, o, i, 7, x0, y0, d0, inv_d0, one)
+    else:
+        for i in range(lo, hi):
+            _features_at(p, o, i, 8, x0, y0, d0, inv_d0, one)
+            d = p[3 * i + 2]
+            o[8 * i + 7] = (d - d0) * ((one / d) * inv_d0)
 
 
 @jit(inline="always")
-def _targets_row(out, i, x, y, d, inv_d, R, t, a0):
-    # ΔABC_i = Rᵀ(x_i − t)/d_i − a_0/d0, with a0 = Rᵀ(t0 − t)/d0 precomputed
-    c0 = x - t[0]
-    c1 = y - t[1]
-    c2 = d - t[2]
-    out[i, 0] = (R[0, 0] * c0 + R[1, 0] * c1 + R[2, 0] * c2) * inv_d - a0[0]
-    out[i, 1] = (R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2) * inv_d - a0[1]
-    out[i, 2] = (R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2) * inv_d - a0[2]
+def _features_at(p, o, i, width, x0, y0, d0, inv_d0, one):
+    x, y, d = p[3 * i], p[3 * i + 1], p[3 * i + 2]
+    inv_d = one / d
+    inv_dd0 = inv_d * inv_d0
+    k = width * i
+    o[k] = x * inv_d - x0 * inv_d0
+    o[k + 1] = y * inv_d - y0 * inv_d0
+    o[k + 2] = d - d0
+    o[k + 3] = d * d0
+    o[k + 4] = x0 * inv_dd0
+    o[k + 5] = y0 * inv_dd0
+    o[k + 6] = inv_d  # = d0/(d d0), without the rounding of the product
+
+
+@jit(inline="always")
+def _targets_rows(points, lo, hi, R, t, a0, out, one):
+    # ΔABC_i = Rᵀ(x_i − t)/d_i − a_0/d0 of points lo..hi, with a0 = Rᵀ(t0 − t)/d0 precomputed;
+    # flat views, as _features_rows, so that the loop vectorises.
+    p = points.ravel()
+    o = out.ravel()
+    for i in range(lo, hi):
+        c0 = p[3 * i] - t[0]
+        c1 = p[3 * i + 1] - t[1]
+        c2 = p[3 * i + 2] - t[2]
+        inv_d = one / p[3 * i + 2]
+        o[3 * i] = (R[0, 0] * c0 + R[1, 0] * c1 + R[2, 0] * c2) * inv_d - a0[0]
+        o[3 * i + 1] = (R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2) * inv_d - a0[1]
+        o[3 * i + 2] = (R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2) * inv_d - a0[2]
 
 
 @jit

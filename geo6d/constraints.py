@@ -29,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import _validate as V
-from ._kernels import _features_row, _reference_object_coords, _targets_row
+from ._kernels import _features_rows, _reference_object_coords, _targets_rows
 from ._numba import jit
 from .reference import MIN_POINTS
 
@@ -143,27 +143,19 @@ def _non_negative(x: Any, name: str, n: int) -> np.ndarray:
 
 # --------------------------------------------------------------------------- kernels
 
-# The per-point rows (_features_row, _targets_row, _reference_object_coords) are in
+# The per-point rows (_features_rows, _targets_rows, _reference_object_coords) are in
 # geo6d._kernels, inlined into the kernels below and into the fused sample path, so
 # each formula is written once.
 
 @jit
 def _geo6d_features(points, t0, out, one):
-    # One division per point: everything else multiplies by 1/d (and 1/(d d0)).
-    # ``one`` is 1 in the points' dtype: a literal 1.0 would promote float32 to float64.
-    x0, y0, d0 = t0[0], t0[1], t0[2]
-    inv_d0 = one / d0
-    for i in range(points.shape[0]):
-        d = points[i, 2]
-        _features_row(out, i, points[i, 0], points[i, 1], d, one / d, x0, y0, d0, inv_d0)
+    # points and out C-contiguous (the wrappers make them so): the rows kernel reads them flat
+    _features_rows(points, 0, points.shape[0], t0, out, one)
 
 
 @jit
 def _geo6d_targets(points, R, t, t0, out, one):
-    a0 = _reference_object_coords(R, t, t0)
-    for i in range(points.shape[0]):
-        d = points[i, 2]
-        _targets_row(out, i, points[i, 0], points[i, 1], d, one / d, R, t, a0)
+    _targets_rows(points, 0, points.shape[0], R, t, _reference_object_coords(R, t, t0), out, one)
 
 
 @jit(inline="always")

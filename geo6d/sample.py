@@ -13,8 +13,8 @@ from . import _validate as V
 from ._validate import _rotation_check
 from ._numba import jit, jit_parallel, parallel_allowed, prange
 from ._numba import threads as numba_threads
-from ._kernels import (_block_sums, _count_valid, _features_row, _put_point, _rays, _reference_object_coords,
-                       _targets_row, _valid)
+from ._kernels import (_block_sums, _count_valid, _features_rows, _put_point, _rays, _reference_object_coords,
+                       _targets_rows, _valid)
 from .camera import backproject, camera_args, check_metres, depth_dtype
 from .constraints import camera_features, feature_names, object_targets, translation_target
 from .reference import MEAN_BLOCK, MIN_POINTS, check_strategy, reference_point
@@ -58,15 +58,10 @@ class Sample:
 
 @jit(inline="always")
 def _rows(points, lo, hi, t0, R, t, a0, with_pose, inputs, targets, one):
-    # Features and targets of points lo..hi (one 1/d per point).
-    x0, y0, d0 = t0[0], t0[1], t0[2]
-    inv_d0 = one / d0
-    for i in range(lo, hi):
-        x, y, d = points[i, 0], points[i, 1], points[i, 2]
-        inv_d = one / d
-        _features_row(inputs, i, x, y, d, inv_d, x0, y0, d0, inv_d0)
-        if with_pose:
-            _targets_row(targets, i, x, y, d, inv_d, R, t, a0)
+    # Features and targets of points lo..hi, in two loops: each vectorises on its own.
+    _features_rows(points, lo, hi, t0, inputs, one)
+    if with_pose:
+        _targets_rows(points, lo, hi, R, t, a0, targets, one)
 
 
 @jit(inline="always")
