@@ -436,14 +436,35 @@ def _skew(p):
 @jit
 def _uncertainty_sums(pts, ref, q, w, R, t):
     """Float64 sums of :func:`_uncertainty` (p = R q, r = p − κ t − u, g = Jᵀr = [p × r, −κ r]):
-    Σ w p pᵀ, Σ w κ p, S = Σ w κ², Σ w² g gᵀ, Σ w‖r‖², Σ w‖p‖²."""
+    Σ w p pᵀ, Σ w κ p, S = Σ w κ², Σ w² g gᵀ, Σ w‖r‖², Σ w‖p‖².  Every per-point quantity and
+    every sum is a local scalar (the symmetric sums once per pair), so that they live in
+    registers: small arrays here would be memory the loop reads and writes for every term."""
     x0, y0, d0 = ref[0], ref[1], ref[2]
-    P = np.zeros((3, 3))
-    pk = np.zeros(3)
-    B = np.zeros((6, 6))
-    g = np.zeros(6)
-    p = np.zeros(3)
-    r = np.zeros(3)
+    u0r, u1r = x0 / d0, y0 / d0
+    t0_, t1_, t2_ = t[0], t[1], t[2]
+    p00 = p01 = p02 = p11 = p12 = p22 = 0.0
+    k0 = k1 = k2 = 0.0
+    b00 = 0.0
+    b01 = 0.0
+    b02 = 0.0
+    b03 = 0.0
+    b04 = 0.0
+    b05 = 0.0
+    b11 = 0.0
+    b12 = 0.0
+    b13 = 0.0
+    b14 = 0.0
+    b15 = 0.0
+    b22 = 0.0
+    b23 = 0.0
+    b24 = 0.0
+    b25 = 0.0
+    b33 = 0.0
+    b34 = 0.0
+    b35 = 0.0
+    b44 = 0.0
+    b45 = 0.0
+    b55 = 0.0
     S = 0.0
     wrr = 0.0
     wpp = 0.0
@@ -453,25 +474,83 @@ def _uncertainty_sums(pts, ref, q, w, R, t):
             continue
         d = pts[i, 2]
         k = (d - d0) / (d * d0)
-        for a in range(3):
-            p[a] = R[a, 0] * q[i, 0] + R[a, 1] * q[i, 1] + R[a, 2] * q[i, 2]
-        r[0] = p[0] - k * t[0] - (pts[i, 0] / d - x0 / d0)
-        r[1] = p[1] - k * t[1] - (pts[i, 1] / d - y0 / d0)
-        r[2] = p[2] - k * t[2]
-        g[0] = p[1] * r[2] - p[2] * r[1]
-        g[1] = p[2] * r[0] - p[0] * r[2]
-        g[2] = p[0] * r[1] - p[1] * r[0]
-        for a in range(3):
-            g[3 + a] = -k * r[a]
-            pk[a] += wi * k * p[a]
-            for b in range(3):
-                P[a, b] += wi * p[a] * p[b]
-        for a in range(6):
-            for b in range(6):
-                B[a, b] += wi * wi * g[a] * g[b]
-        S += wi * k * k
-        wrr += wi * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
-        wpp += wi * (p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+        qa, qb, qc = q[i, 0], q[i, 1], q[i, 2]
+        pa = R[0, 0] * qa + R[0, 1] * qb + R[0, 2] * qc
+        pb = R[1, 0] * qa + R[1, 1] * qb + R[1, 2] * qc
+        pc = R[2, 0] * qa + R[2, 1] * qb + R[2, 2] * qc
+        ra = pa - k * t0_ - (pts[i, 0] / d - u0r)
+        rb = pb - k * t1_ - (pts[i, 1] / d - u1r)
+        rc = pc - k * t2_
+        g0 = pb * rc - pc * rb
+        g1 = pc * ra - pa * rc
+        g2 = pa * rb - pb * ra
+        g3 = -k * ra
+        g4 = -k * rb
+        g5 = -k * rc
+        wk = wi * k
+        k0 += wk * pa
+        k1 += wk * pb
+        k2 += wk * pc
+        p00 += wi * pa * pa
+        p01 += wi * pa * pb
+        p02 += wi * pa * pc
+        p11 += wi * pb * pb
+        p12 += wi * pb * pc
+        p22 += wi * pc * pc
+        w2 = wi * wi
+        b00 += w2 * g0 * g0
+        b01 += w2 * g0 * g1
+        b02 += w2 * g0 * g2
+        b03 += w2 * g0 * g3
+        b04 += w2 * g0 * g4
+        b05 += w2 * g0 * g5
+        b11 += w2 * g1 * g1
+        b12 += w2 * g1 * g2
+        b13 += w2 * g1 * g3
+        b14 += w2 * g1 * g4
+        b15 += w2 * g1 * g5
+        b22 += w2 * g2 * g2
+        b23 += w2 * g2 * g3
+        b24 += w2 * g2 * g4
+        b25 += w2 * g2 * g5
+        b33 += w2 * g3 * g3
+        b34 += w2 * g3 * g4
+        b35 += w2 * g3 * g5
+        b44 += w2 * g4 * g4
+        b45 += w2 * g4 * g5
+        b55 += w2 * g5 * g5
+        S += wk * k
+        wrr += wi * (ra * ra + rb * rb + rc * rc)
+        wpp += wi * (pa * pa + pb * pb + pc * pc)
+    P = np.empty((3, 3))
+    P[0, 0], P[1, 1], P[2, 2] = p00, p11, p22
+    P[0, 1] = P[1, 0] = p01
+    P[0, 2] = P[2, 0] = p02
+    P[1, 2] = P[2, 1] = p12
+    pk = np.empty(3)
+    pk[0], pk[1], pk[2] = k0, k1, k2
+    B = np.empty((6, 6))
+    B[0, 0] = b00
+    B[0, 1] = B[1, 0] = b01
+    B[0, 2] = B[2, 0] = b02
+    B[0, 3] = B[3, 0] = b03
+    B[0, 4] = B[4, 0] = b04
+    B[0, 5] = B[5, 0] = b05
+    B[1, 1] = b11
+    B[1, 2] = B[2, 1] = b12
+    B[1, 3] = B[3, 1] = b13
+    B[1, 4] = B[4, 1] = b14
+    B[1, 5] = B[5, 1] = b15
+    B[2, 2] = b22
+    B[2, 3] = B[3, 2] = b23
+    B[2, 4] = B[4, 2] = b24
+    B[2, 5] = B[5, 2] = b25
+    B[3, 3] = b33
+    B[3, 4] = B[4, 3] = b34
+    B[3, 5] = B[5, 3] = b35
+    B[4, 4] = b44
+    B[4, 5] = B[5, 4] = b45
+    B[5, 5] = b55
     return P, pk, S, B, wrr, wpp
 
 

@@ -69,3 +69,26 @@ def solve_pose_naive(x, t0, q, w=None, kappa_variance=None):
     R = Vt.T @ D @ U.T
     t = sum(w[i] * kappa[i] * (R @ q[i] - u[i]) for i in range(n)) / S
     return R, t
+
+
+def uncertainty_sums_naive(x, t0, q, w, R, t):
+    """The sums of the solver's uncertainty (docs/design.md §5), point by point with explicit
+    Jacobians: p = R q, r = p − κ t − u, J = [−[p]×, −κ I], g = Jᵀ r; returns
+    (Σ w p pᵀ, Σ w κ p, Σ w κ², Σ w² g gᵀ, Σ w ‖r‖², Σ w ‖p‖²)."""
+    P, pk, B = np.zeros((3, 3)), np.zeros(3), np.zeros((6, 6))
+    S = wrr = wpp = 0.0
+    for xi, qi, wi in zip(x.astype(np.float64), q.astype(np.float64), w):
+        kappa = (xi[2] - t0[2]) / (xi[2] * t0[2])
+        u = np.array([xi[0] / xi[2] - t0[0] / t0[2], xi[1] / xi[2] - t0[1] / t0[2], 0.0])
+        p = R @ qi
+        r = p - kappa * t - u
+        px = np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+        J = np.hstack([-px, -kappa * np.eye(3)])
+        g = J.T @ r
+        P += wi * np.outer(p, p)
+        pk += wi * kappa * p
+        S += wi * kappa**2
+        B += wi**2 * np.outer(g, g)
+        wrr += wi * r @ r
+        wpp += wi * p @ p
+    return P, pk, S, B, wrr, wpp

@@ -10,7 +10,7 @@ from geo6d import (camera_features, constraint_residual, feature_names, object_t
                    translation_target)
 from geo6d.constraints import MIN_RELIABILITY
 from conftest import DTYPES, scenes
-from oracles import features_naive, residual_naive, solve_pose_naive, targets_naive
+from oracles import features_naive, residual_naive, solve_pose_naive, targets_naive, uncertainty_sums_naive
 
 
 def rot_err_deg(R_est, R):
@@ -409,3 +409,31 @@ def test_no_confident_wrong_pose_on_planes_and_near_planes(tilt, dist, half, sag
                                                                             sol.translation_bound)
     if sagitta == 0.0 and sigma > 0:
         pytest.fail("a noisy plane was answered")  # R and t are confounded there: never an answer
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_uncertainty_sums_match_the_explicit_jacobians(seed):
+    # Each sum has n terms; two float64 summations of them differ by at most 2·n·eps·Σ|term|.  Σ|term|
+    # is bounded by AM-GM, |a·b| ≤ (a² + b²)/2: by the largest diagonal entry for Σ w p pᵀ and Σ w² g gᵀ,
+    # by (S + Σ w‖p‖²)/2 for Σ w κ p; the other three sums have non-negative terms.
+    from geo6d.constraints import _uncertainty_sums
+
+    rng = np.random.default_rng(seed)
+    n = 257
+    R = Rotation.random(random_state=seed).as_matrix()
+    t = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.4, 2.0)])
+    x = t + rng.uniform(-0.1, 0.1, (n, 3))
+    t0 = x.mean(0)
+    q = object_targets(x, R, t, t0) + rng.normal(0, 1e-3, (n, 3))  # residuals r ≠ 0
+    w = rng.uniform(0, 2, n)
+    w[::5] = 0.0  # skipped points
+    got = _uncertainty_sums(x, t0, q, w, R, t)
+    want = uncertainty_sums_naive(x, t0, q, w, R, t)
+    P, pk, S, B, wrr, wpp = want
+    scales = (P.diagonal().max(), (S + wpp) / 2, S, B.diagonal().max(), wrr, wpp)
+    for g, w_, m in zip(got, want, scales):
+        g, w_ = np.asarray(g), np.asarray(w_)
+        assert g.shape == w_.shape
+        assert np.all(np.abs(g - w_) <= 2 * n * np.finfo(np.float64).eps * m)
+    B = got[3]
+    assert np.array_equal(B, B.T) and np.array_equal(got[0], got[0].T)  # symmetric by construction
