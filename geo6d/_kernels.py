@@ -96,23 +96,25 @@ def _block_sums(points, lo, hi):
 # --------------------------------------------------------------------------- rows (constraints)
 
 
+#: ``_CHANNEL_TAGS[c]``: a tuple of c zeros, the row kernels' ``tag`` argument.  Its length is part of the
+#: compiled signature, so the channel count is a constant there (the flat loop vectorises) and a caller
+#: of the 7 channels never compiles the 8-channel loop (less to compile on the first call).
+_CHANNEL_TAGS = {7: (0,) * 7, 8: (0,) * 8}
+
+
 @jit(inline="always")
-def _features_rows(points, lo, hi, t0, out, one):
-    # The input channels of points lo..hi, one division per point.  Flat views and the channel count as
-    # a constant: that loop LLVM vectorises (2-D indexing or a run-time row width keep it scalar).
-    # ``one`` is 1 in the points' dtype: a literal 1.0 would promote float32 to float64.
+def _features_rows(points, lo, hi, t0, out, one, tag):
+    # The input channels of points lo..hi (len(tag) of them, = out.shape[1]), one division per point.
+    # Flat views and a constant channel count: that loop LLVM vectorises (2-D indexing or a run-time
+    # row width keep it scalar).  ``one`` is 1 in the points' dtype (a literal 1.0 would promote
+    # float32 to float64).
     p = points.ravel()
     o = out.ravel()
+    width = len(tag)
     x0, y0, d0 = t0[0], t0[1], t0[2]
     inv_d0 = one / d0
-    if out.shape[1] == 7:
-        for i in range(lo, hi):
-            _features_at(p, o, i, 7, x0, y0, d0, inv_d0, one)
-    else:
-        for i in range(lo, hi):
-            _features_at(p, o, i, 8, x0, y0, d0, inv_d0, one)
-            d = p[3 * i + 2]
-            o[8 * i + 7] = (d - d0) * ((one / d) * inv_d0)
+    for i in range(lo, hi):
+        _features_at(p, o, i, width, x0, y0, d0, inv_d0, one)
 
 
 @jit(inline="always")
@@ -128,6 +130,8 @@ def _features_at(p, o, i, width, x0, y0, d0, inv_d0, one):
     o[k + 4] = x0 * inv_dd0
     o[k + 5] = y0 * inv_dd0
     o[k + 6] = inv_d  # = d0/(d d0), without the rounding of the product
+    if width == 8:
+        o[k + 7] = (d - d0) * inv_dd0
 
 
 @jit(inline="always")

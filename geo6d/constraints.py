@@ -29,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import _validate as V
-from ._kernels import _features_rows, _reference_object_coords, _targets_rows
+from ._kernels import _CHANNEL_TAGS, _features_rows, _reference_object_coords, _targets_rows
 from ._numba import jit
 from .reference import MIN_POINTS
 
@@ -67,7 +67,7 @@ class KindSpec:
 
 def _geo6d_features_np(pts, ref, exact):
     out = np.empty((pts.shape[0], 8 if exact else 7), dtype=pts.dtype)  # the kernel writes κ into an 8th column
-    _geo6d_features(pts, ref, out, pts.dtype.type(1))
+    _geo6d_features(pts, ref, out, pts.dtype.type(1), _CHANNEL_TAGS[out.shape[1]])
     return out
 
 
@@ -148,9 +148,9 @@ def _non_negative(x: Any, name: str, n: int) -> np.ndarray:
 # each formula is written once.
 
 @jit
-def _geo6d_features(points, t0, out, one):
+def _geo6d_features(points, t0, out, one, tag):
     # points and out C-contiguous (the wrappers make them so): the rows kernel reads them flat
-    _features_rows(points, 0, points.shape[0], t0, out, one)
+    _features_rows(points, 0, points.shape[0], t0, out, one, tag)
 
 
 @jit

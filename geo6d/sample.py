@@ -13,7 +13,7 @@ from . import _validate as V
 from ._validate import _rotation_check
 from ._numba import jit, jit_parallel, parallel_allowed, prange
 from ._numba import threads as numba_threads
-from ._kernels import (_block_sums, _count_valid, _features_rows, _put_point, _rays, _reference_object_coords,
+from ._kernels import (_CHANNEL_TAGS, _block_sums, _count_valid, _features_rows, _put_point, _rays, _reference_object_coords,
                        _targets_rows, _valid)
 from .camera import backproject, camera_args, check_metres, depth_dtype
 from .constraints import camera_features, feature_names, object_targets, translation_target
@@ -57,9 +57,9 @@ class Sample:
 
 
 @jit(inline="always")
-def _rows(points, lo, hi, t0, R, t, a0, with_pose, inputs, targets, one):
+def _rows(points, lo, hi, t0, R, t, a0, with_pose, inputs, targets, one, tag):
     # Features and targets of points lo..hi, in two loops: each vectorises on its own.
-    _features_rows(points, lo, hi, t0, inputs, one)
+    _features_rows(points, lo, hi, t0, inputs, one, tag)
     if with_pose:
         _targets_rows(points, lo, hi, R, t, a0, targets, one)
 
@@ -133,7 +133,7 @@ def _block_tables(n_max):
 
 
 @jit
-def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one, box,
+def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one, tag, box,
                       pose_tol):
     # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and two
     # passes: back-projection summing the mean's blocks, then features and targets.
@@ -156,13 +156,13 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
     if n < 3:
         return n, t0, True
     _mean_of_blocks(points, n, sums, t0)
-    _rows(points, 0, n, t0, R, t, _reference_object_coords(R, t, t0), with_pose, inputs, targets, one)
+    _rows(points, 0, n, t0, R, t, _reference_object_coords(R, t, t0), with_pose, inputs, targets, one, tag)
     return n, t0, True
 
 
 @jit_parallel
 def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one,
-                               chunks):
+                               tag, chunks):
     # The same pipeline with its passes split into ``chunks`` bands (one per thread):
     # (1) count the valid pixels of each band of image rows, (2) back-project each band
     # straight into its final rows, summing the mean's blocks, (3) features and targets
@@ -189,7 +189,7 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
     _mean_of_blocks(points, n, sums, t0)
     a0 = _reference_object_coords(R, t, t0)
     for c in prange(chunks):
-        _rows(points, c * n // chunks, (c + 1) * n // chunks, t0, R, t, a0, with_pose, inputs, targets, one)
+        _rows(points, c * n // chunks, (c + 1) * n // chunks, t0, R, t, a0, with_pose, inputs, targets, one, tag)
     return n, t0
 
 
@@ -300,7 +300,7 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     pixels, points, inputs, targets = _outputs(n_max, len(names), dtype, with_pose, workspace)
     one = _ONE[dtype]  # the kernels' scalars in the working dtype (one signature per dtype)
     args = (depth, mask, one if scale == 1.0 else dtype.type(scale), cam, Rm, tv, with_pose, points, pixels,
-            inputs, targets, one)
+            inputs, targets, one, _CHANNEL_TAGS[len(names)])
     chunks = min(threads, depth.shape[0]) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() \
         else 1
     # the split path scans whole rows in bands (its crops are large: ≥ PARALLEL_MIN_PIXELS mask pixels)
@@ -522,12 +522,12 @@ def sample(
 
 @jit_parallel
 def _fused_batch(depths, masks, scale, cam, Rs, ts, with_pose, offsets, points, pixels, inputs, targets,
-                 counts, t0s, one, boxes):
+                 counts, t0s, one, tag, boxes):
     # Crops in parallel; crop b writes rows offsets[b] .. offsets[b+1] (its mask count).
     for b in prange(depths.shape[0]):
         lo, hi = offsets[b], offsets[b + 1]
         n, t0, _ = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
-                                     points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one,
+                                     points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one, tag,
                                      (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]), 0.0)  # checked by the caller
         counts[b] = n
         t0s[b] = t0
@@ -569,7 +569,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace, split) 
     counts = np.empty(B, dtype=np.int64)
     t0s = np.empty((B, 3), dtype=dtype)
     (_fused_batch if split else _fused_batch.serial)(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
-                 counts, t0s, dtype.type(1), np.array([_mask_box_count(m)[0] for m in M], dtype=np.int64).reshape(B, 4))
+                 counts, t0s, dtype.type(1), _CHANNEL_TAGS[len(names)], np.array([_mask_box_count(m)[0] for m in M], dtype=np.int64).reshape(B, 4))
     out = []
     for b in range(B):
         n, lo = int(counts[b]), int(offsets[b])

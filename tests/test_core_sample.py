@@ -169,7 +169,7 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         inp = np.full((n_max, 7), np.nan)
         tgt = np.full((n_max, 3), np.nan)
         cam = geo6d.camera.camera_args(LINEMOD_K)
-        n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, *extra)[:2]
+        n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, (0,) * 7, *extra)[:2]
         return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
 
     box = sample_module._mask_box_count(mask)[0]
