@@ -353,9 +353,10 @@ def _why_missed(results: dict) -> list[str]:
             notes.append(
                 f"* **Feature extraction vs the memory floor at 16k: {r(16_384, PAR, 'floor'):.1f}× with threads=2, "
                 f"{r(16_384, 'geo6d', 'floor'):.1f}× for the default serial call (wanted ≤ 2.5×).** At this size the floor "
-                "(a copy of the output bytes into recycled memory) runs from cache, while the kernel does "
-                "about 30 flops, one division and 15 scalar stores per point into row-major (N, C) outputs, "
-                "which LLVM does not vectorise (no fastmath, by policy). Out of cache the gap closes: "
+                "(a copy of the output bytes into recycled memory) runs from cache, while the kernel's "
+                "back-projection stores five scalars per valid pixel behind a data-dependent branch (which "
+                "pixels are valid), a loop no compiler vectorises; the feature and target loops after it "
+                "are vectorised (packed divisions and products). Out of cache the gap closes: "
                 f"{r(65_536, PAR, 'floor'):.1f}× at 64k, {r(262_144, PAR, 'floor'):.1f}× at 256k."
                 + ("" if r(16_384, "geo6d", PAR) > 1 else
                    f" In this run the thread split did not pay at 16k (serial / threads=2: "

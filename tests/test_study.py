@@ -13,8 +13,8 @@ torch = pytest.importorskip("torch")
 from geo6d.app import train_cli as cli  # noqa: E402
 from geo6d.nn.regressor import TABLE5  # noqa: E402
 from geo6d.app.stats import paired_bootstrap  # noqa: E402
-from geo6d.app.study import (BASELINE, PAPER_LMO, README_MARKERS, StudyConfig, render_markdown,  # noqa: E402
-                            render_readme, run_study)
+from geo6d.app.study import (BASELINE, PAPER_LMO, README_MARKERS, StudyConfig, correct_bits,  # noqa: E402
+                            render_markdown, render_readme, run_study)
 from geo6d.nn.train import TrainConfig, _train_indices  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -125,6 +125,36 @@ def test_the_study_host_is_the_6d_dense_host_and_the_committed_curves_keep_their
         assert ModelConfig(**cfg.model).rotation_repr == "quaternion"
         # a run saved by the committed curve has this model exactly, so the curve resumes where it stopped
         assert json.loads((ROOT / "docs" / folder / "results.json").read_text())["config"]["model"] == cfg.model
+
+
+def test_compare_pairs_two_studies_run_by_run_and_refuses_unpaired_ones(tiny):
+    import copy
+
+    from geo6d.app.study import compare_markdown
+
+    cfg, res, tmp = tiny
+    doc = json.loads((tmp / "out" / "results.json").read_text())
+    same = compare_markdown(doc, doc, "a", "b", n_boot=500)
+    assert "the model settings that differ: none" in same and "| **" not in same  # a study against itself: 0
+    assert same.count("+0.0 [+0.0, +0.0]") == len(ROWS) * len(cfg.scenarios) * len(doc["splits"])
+    # flip one row's verdicts in one split: only that cell moves, by the accuracy difference
+    other = copy.deepcopy(doc)
+    cell = other["results"][BASELINE]["full"]["test"]
+    cell["correct"] = ["1" * len(s) for s in cell["correct"]]
+    other["config"]["model"] = {**other["config"]["model"], "rotation": "6d"}
+    out = compare_markdown(other, doc, "6D", "quaternion", n_boot=500)
+    assert "rotation quaternion → 6d" in out
+    gain = 100 * (1 - np.mean(correct_bits(doc["results"][BASELINE]["full"]["test"]["correct"])))
+    line = next(x for x in out.splitlines() if x.startswith(f"| {BASELINE} | all |"))
+    assert line.split(" | ")[2].strip("*").startswith(f"+{gain:.1f}")
+    # data renamed in a later version still pairs; other seeds do not
+    renamed = copy.deepcopy(doc)
+    renamed["config"]["data"] = {("size" if k == "grid_side" else k): v for k, v in doc["config"]["data"].items()}
+    assert compare_markdown(renamed, doc, "a", "b", n_boot=500) == same
+    unpaired = copy.deepcopy(doc)
+    unpaired["config"]["seeds"] = [5, 6]
+    with pytest.raises(ValueError, match="expected two studies of the same data, seeds and budget.*seeds"):
+        compare_markdown(unpaired, doc, "a", "b")
 
 
 def test_render_readme_between_markers(tiny, tmp_path):

@@ -51,7 +51,7 @@ from .._progress import progress_bar
 from ..nn.regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
 
 __all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "render_markdown", "render_readme",
-           "find_lmo_root", "PAPER_LMO", "BASELINE", "CLAIMS", "SPLIT_LABELS", "README_MARKERS", "STUDY_MODEL",
+           "find_lmo_root", "PAPER_LMO", "BASELINE", "CLAIMS", "SPLIT_LABELS", "README_MARKERS", "STUDY_MODEL", "compare_markdown",
            "QUATERNION_STUDY_MODEL"]
 
 #: The host of every study row.  Standardised inputs, not the official raw ones: they learn faster at
@@ -577,6 +577,67 @@ def render_markdown(doc: dict) -> str:
                          + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines).rstrip()
+
+
+#: What two studies must share for :func:`compare_markdown` to pair their runs instance by instance.
+_PAIRED_KEYS = ("benchmark", "data", "seeds", "scenarios", "steps", "batch_size")
+
+
+def _resolved_model(model: dict) -> dict:
+    """A study's model fields with the host's defaults for the rotation and the input scaling filled in."""
+    from ..nn.head import ModelConfig
+
+    mc = ModelConfig(**model)
+    return {**model, "rotation": mc.rotation_repr, "input_scaling": mc.scaling}
+
+
+def _resolved_benchmark(cfg: dict, key: str):
+    """``cfg[key]``; for ``data``, the benchmark's whole configuration (defaults and renamed keys
+    resolved), so that a study saved before a rename still pairs with one saved after it."""
+    if key != "data":
+        return cfg.get(key)
+    from dataclasses import asdict as _asdict
+
+    from ..sim import lmo_like, synthetic
+
+    kind = lmo_like.LmoLikeConfig if cfg.get("benchmark") == "lmo_like" else synthetic.SyntheticConfig
+    return _asdict(kind.from_dict(dict(cfg.get("data") or {})))
+
+
+def compare_markdown(doc_a: dict, doc_b: dict, label_a: str, label_b: str, *, n_boot: int = 10000) -> str:
+    """The paired difference ``a − b`` of every row two studies share, split by split: two
+    ``results.json`` documents of one benchmark, data, seeds, scenarios and budget that differ in
+    one setting (e.g. the host's rotation).  Each row's runs see the same data and seeds in both,
+    so the bootstrap pairs them by seed and test instance; **bold** where the interval excludes 0."""
+    from .stats import paired_bootstrap
+
+    ca, cb = doc_a["config"], doc_b["config"]
+    same = lambda k, a, b: json.dumps(a, sort_keys=True, default=list) == json.dumps(b, sort_keys=True, default=list)  # noqa: E731
+    diff = [k for k in _PAIRED_KEYS if not same(k, _resolved_benchmark(ca, k), _resolved_benchmark(cb, k))]
+    if diff or doc_a["splits"] != doc_b["splits"] or doc_a["n"] != doc_b["n"]:
+        raise ValueError(f"expected two studies of the same data, seeds and budget (paired), got differences in "
+                         f"{diff or ['splits']}")
+    ma, mb = _resolved_model(ca["model"]), _resolved_model(cb["model"])
+    changed = sorted(k for k in set(ma) | set(mb) if ma.get(k) != mb.get(k))
+    splits = doc_a["splits"]
+    data = {"low_data": "10 %", "full": "all"}
+    rows = [r for r in ca["rows"] if r in doc_a["results"] and r in doc_b["results"]]
+    lines = [f"Paired difference {label_a} − {label_b} in ADD(S)-0.1d (points; 95 % bootstrap interval over seeds "
+             f"{ca['seeds']} and test instances; **bold** where it excludes 0). {ca['steps']} steps of batch "
+             f"{ca['batch_size']}; the model settings that differ: "
+             + (", ".join(f"{k} {mb.get(k)} → {ma.get(k)}" for k in changed) or "none")
+             + f"; tuned lr {doc_b['tuning']['lr']:g} → {doc_a['tuning']['lr']:g}, λ_geo "
+             f"{doc_b['tuning']['lambda_geo']} → {doc_a['tuning']['lambda_geo']}.", "",
+             "| row | data | " + " | ".join(SPLIT_LABELS[s] for s in splits) + " |", "|" + "---|" * (len(splits) + 2)]
+    for r in rows:
+        for sc in ca["scenarios"]:
+            cells = []
+            for split in splits:
+                d = paired_bootstrap(correct_bits(doc_a["results"][r][sc][split]["correct"]),
+                                     correct_bits(doc_b["results"][r][sc][split]["correct"]), n_boot=n_boot, seed=0)
+                cells.append(interval_text(d.to_dict()))
+            lines.append(f"| {r} | {data[sc]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def render_readme(results_json: str | os.PathLike, readme: str | os.PathLike, *, check: bool = False) -> bool:

@@ -1,0 +1,42 @@
+"""The paired difference of two studies that differ in one setting (issue 22: the host's rotation).
+
+    python scripts/compare_studies.py A/results.json B/results.json --labels 6D quaternion --out F.md
+
+Both ``results.json`` must come from ``geo6d study`` runs of one benchmark, data, seeds and budget
+(``geo6d.app.study.compare_markdown`` refuses others); ``--out`` is written atomically, and a test
+checks that each committed comparison is the rendering of its two documents.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("a", type=Path)
+    ap.add_argument("b", type=Path)
+    ap.add_argument("--labels", nargs=2, default=["a", "b"], metavar=("A", "B"))
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args(argv)
+    from geo6d._io import atomic_write_text
+    from geo6d.app.study import compare_markdown
+
+    try:
+        text = compare_markdown(json.loads(args.a.read_text()), json.loads(args.b.read_text()), *args.labels)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"compare_studies: {exc}", file=sys.stderr)
+        return 2
+    if args.out:
+        atomic_write_text(args.out, text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
