@@ -52,7 +52,7 @@ def _probe(variant: str, out: Path, steps: int, seed: int) -> dict:
     import numpy as np
     import torch
 
-    from geo6d.app.study import BASELINE, QUATERNION_STUDY_MODEL, StudyConfig
+    from geo6d.app.study import BASELINE, StudyConfig
     from geo6d.nn.regressor import ABLATIONS
     from geo6d.nn.batches import make_source
     from geo6d.nn.train import TrainConfig, evaluate, train
@@ -65,7 +65,7 @@ def _probe(variant: str, out: Path, steps: int, seed: int) -> dict:
     n_train = int(data["n_train"] * fraction)
     run = out / variant / f"seed{seed}"
     epochs = max(1, steps * study.batch_size // n_train)
-    cfg = TrainConfig(model={**QUATERNION_STUDY_MODEL, **ABLATIONS[BASELINE], **model_over}, benchmark="lmo_like", data=data,
+    cfg = TrainConfig(model={**study.model, **ABLATIONS[BASELINE], **model_over}, benchmark="lmo_like", data=data,
                       out_dir=str(run), epochs=epochs, batch_size=study.batch_size,
                       lr=train_over.get("lr", 3e-3), seed=seed, train_fraction=fraction, eval_splits=("val",),
                       eval_every=epochs, threads=1, progress=False, plots=False)

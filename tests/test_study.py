@@ -112,19 +112,17 @@ def test_config_errors_and_quick_definition():
     assert args.quick and args.seeds == [0, 1] and args.rows == [BASELINE] and args.steps == 20
 
 
-def test_the_study_host_is_the_6d_dense_host_and_the_committed_curves_keep_their_quaternion():
+def test_the_study_host_is_the_standardised_quaternion_dense_host_and_the_curves_resume_on_it():
     from geo6d.app.curves import curve_config
     from geo6d.nn.head import ModelConfig
 
     for cfg in (StudyConfig(), StudyConfig.quick()):
         mc = ModelConfig(**cfg.model)
-        assert (mc.host, mc.rotation_repr, mc.scaling) == ("dense", "6d", "standardised")
-    assert ModelConfig(host="dense").rotation_repr == "quaternion"  # the library's dense default is the paper's
+        assert (mc.host, mc.rotation_repr, mc.scaling) == ("dense", "quaternion", "standardised")
     for folder, over in (("curves", {}), ("curves-full", {"scenarios": ("full",)})):
-        cfg = curve_config(**over)
-        assert ModelConfig(**cfg.model).rotation_repr == "quaternion"
         # a run saved by the committed curve has this model exactly, so the curve resumes where it stopped
-        assert json.loads((ROOT / "docs" / folder / "results.json").read_text())["config"]["model"] == cfg.model
+        assert json.loads((ROOT / "docs" / folder / "results.json").read_text())["config"]["model"] == \
+            curve_config(**over).model
 
 
 def test_compare_pairs_two_studies_run_by_run_and_refuses_unpaired_ones(tiny):
@@ -155,6 +153,14 @@ def test_compare_pairs_two_studies_run_by_run_and_refuses_unpaired_ones(tiny):
     unpaired["config"]["seeds"] = [5, 6]
     with pytest.raises(ValueError, match="expected two studies of the same data, seeds and budget.*seeds"):
         compare_markdown(unpaired, doc, "a", "b")
+
+
+def test_the_committed_rotation_comparison_is_the_rendering_of_its_two_studies():
+    from geo6d.app.study import compare_markdown
+
+    docs = ROOT / "docs" / "study"
+    a, b = (json.loads((docs / d / "results.json").read_text()) for d in ("quick-6d", "quick"))
+    assert (docs / "quick-6d" / "vs-quaternion.md").read_text() == compare_markdown(a, b, "6D", "quaternion") + "\n"
 
 
 def test_render_readme_between_markers(tiny, tmp_path):

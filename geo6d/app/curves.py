@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import (BASELINE, QUATERNION_STUDY_MODEL, SCENARIOS, SPLIT_LABELS, StudyConfig, correct_bits,
+from .study import (BASELINE, SCENARIOS, SPLIT_LABELS, StudyConfig, correct_bits,
                     interval_text, map_jobs, resolved_data, slug, train_config, verdict_text)
 
 __all__ = ["CURVE_ROWS", "BUDGETS", "curve_config", "run_curves", "curve_job", "render_curves"]
@@ -38,10 +38,10 @@ BUDGETS = (200, 400, 1000, 2000, 4000)
 def curve_config(budgets=BUDGETS, **over) -> StudyConfig:
     """The study configuration of a curve: :data:`CURVE_ROWS`, 3 seeds, 10 % data, ``steps =
     max(budgets)``, lr and λ fixed to the quick study's tuned values (3e-3, 0.1): one schedule for
-    every row, on :data:`~geo6d.app.study.QUATERNION_STUDY_MODEL` (the host the committed curves ran on)."""
+    every row."""
     budgets = _budgets(budgets)
     base = dict(rows=CURVE_ROWS, seeds=(0, 1, 2), scenarios=("low_data",), steps=budgets[-1], lr=3e-3,
-                lambda_geo=0.1, model=dict(QUATERNION_STUDY_MODEL), out_dir="runs/curves")
+                lambda_geo=0.1, out_dir="runs/curves")
     cfg = StudyConfig(**{**base, **over})
     if cfg.steps != budgets[-1]:
         raise ValueError(f"expected 'steps' = the largest budget ({budgets[-1]}), got {cfg.steps}")

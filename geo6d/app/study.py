@@ -8,8 +8,8 @@ What it runs, and why each choice (one factor at a time):
   "pose from solver" / "pose fused" are row (4)'s weights with another inference
   rule, so they reuse row (4)'s runs instead of retraining.
 * **Host** — the dense ES6D-style CNN (:mod:`geo6d.nn.dense`) by default, the kind of
-  host the official code plugs into (:data:`STUDY_MODEL`: standardised inputs and the 6D
-  rotation, the two host changes measured to learn better here; every row the same host).
+  host the official code plugs into (:data:`STUDY_MODEL`: standardised inputs, measured to learn
+  faster here, and its quaternion rotation; every row the same host).
 * **Data** — the LM-O-like image-grid benchmark (:mod:`geo6d.sim.lmo_like`): the
   real LM-O meshes, LineMOD-like training poses; test splits ``test`` (the training
   distribution), ``lmo_poses`` (the real LM-O scene-2 GT poses rendered with their
@@ -51,16 +51,13 @@ from .._progress import progress_bar
 from ..nn.regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
 
 __all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "render_markdown", "render_readme",
-           "find_lmo_root", "PAPER_LMO", "BASELINE", "CLAIMS", "SPLIT_LABELS", "README_MARKERS", "STUDY_MODEL", "compare_markdown",
-           "QUATERNION_STUDY_MODEL"]
+           "find_lmo_root", "PAPER_LMO", "BASELINE", "CLAIMS", "SPLIT_LABELS", "README_MARKERS", "STUDY_MODEL", "compare_markdown"]
 
-#: The host of every study row.  Standardised inputs, not the official raw ones: they learn faster at
-#: this budget (docs/study/quick-raw).  The 6D rotation, not the dense host's quaternion: on all the
-#: data it scores higher at every seed (docs/rotation-probe-4000).
-STUDY_MODEL = dict(host="dense", width=32, hidden=64, input_scaling="standardised", rotation="6d")
-#: The study's host before it took the 6D rotation (no ``rotation`` key: the dense host's quaternion).
-#: The committed learning curves and rotation probe ran with it; it is kept so that they resume.
-QUATERNION_STUDY_MODEL = {k: v for k, v in STUDY_MODEL.items() if k != "rotation"}
+#: The host of every study row: the dense host with standardised inputs, not the official raw ones
+#: (they learn faster at this budget: docs/study/quick-raw) and its quaternion rotation.  The 6D
+#: rotation scores higher with all the data at 4000 steps (docs/rotation-probe-4000) but lower at the
+#: study's budgets on 10 % of it (docs/study/quick-6d, docs/rotation-probe-400), so it is not the default.
+STUDY_MODEL = dict(host="dense", width=32, hidden=64, input_scaling="standardised")
 
 #: The paper's LM-O ADD(S)-0.1d (%) for its rows (Tables 5 and 6): Uni6Dv2 host, real
 #: LM-O data, 10 % of the training data — printed for reference, not comparable.
