@@ -1,5 +1,5 @@
 """scripts/rotation_probe.py (issue 22, item 2): its variants combine one factor each, and the
-committed summary of docs/rotation-probe-4000 is the rendering of its JSON (never edited by hand)."""
+committed summaries of docs/rotation-probe-4000 and -400 are the rendering of its JSON (never edited by hand)."""
 from __future__ import annotations
 
 import importlib.util
@@ -26,9 +26,10 @@ def test_variants_combine_and_misspellings_fail():
         rp._overrides("full+6d")
 
 
-def test_committed_summary_is_the_rendering_of_its_json():
+@pytest.mark.parametrize("folder", ["rotation-probe-4000", "rotation-probe-400"])
+def test_committed_summary_is_the_rendering_of_its_json(folder):
     rp = _probe()
-    folder = ROOT / "docs" / "rotation-probe-4000"
+    folder = ROOT / "docs" / folder
     assert rp._summary(folder) + "\n" == (folder / "summary.md").read_text()
 
 
