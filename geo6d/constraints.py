@@ -444,27 +444,8 @@ def _uncertainty_sums(pts, ref, q, w, R, t):
     t0_, t1_, t2_ = t[0], t[1], t[2]
     p00 = p01 = p02 = p11 = p12 = p22 = 0.0
     k0 = k1 = k2 = 0.0
-    b00 = 0.0
-    b01 = 0.0
-    b02 = 0.0
-    b03 = 0.0
-    b04 = 0.0
-    b05 = 0.0
-    b11 = 0.0
-    b12 = 0.0
-    b13 = 0.0
-    b14 = 0.0
-    b15 = 0.0
-    b22 = 0.0
-    b23 = 0.0
-    b24 = 0.0
-    b25 = 0.0
-    b33 = 0.0
-    b34 = 0.0
-    b35 = 0.0
-    b44 = 0.0
-    b45 = 0.0
-    b55 = 0.0
+    b00 = b01 = b02 = b03 = b04 = b05 = b11 = b12 = b13 = b14 = b15 = 0.0
+    b22 = b23 = b24 = b25 = b33 = b34 = b35 = b44 = b45 = b55 = 0.0
     S = 0.0
     wrr = 0.0
     wpp = 0.0
@@ -522,36 +503,24 @@ def _uncertainty_sums(pts, ref, q, w, R, t):
         S += wk * k
         wrr += wi * (ra * ra + rb * rb + rc * rc)
         wpp += wi * (pa * pa + pb * pb + pc * pc)
-    P = np.empty((3, 3))
-    P[0, 0], P[1, 1], P[2, 2] = p00, p11, p22
-    P[0, 1] = P[1, 0] = p01
-    P[0, 2] = P[2, 0] = p02
-    P[1, 2] = P[2, 1] = p12
     pk = np.empty(3)
     pk[0], pk[1], pk[2] = k0, k1, k2
-    B = np.empty((6, 6))
-    B[0, 0] = b00
-    B[0, 1] = B[1, 0] = b01
-    B[0, 2] = B[2, 0] = b02
-    B[0, 3] = B[3, 0] = b03
-    B[0, 4] = B[4, 0] = b04
-    B[0, 5] = B[5, 0] = b05
-    B[1, 1] = b11
-    B[1, 2] = B[2, 1] = b12
-    B[1, 3] = B[3, 1] = b13
-    B[1, 4] = B[4, 1] = b14
-    B[1, 5] = B[5, 1] = b15
-    B[2, 2] = b22
-    B[2, 3] = B[3, 2] = b23
-    B[2, 4] = B[4, 2] = b24
-    B[2, 5] = B[5, 2] = b25
-    B[3, 3] = b33
-    B[3, 4] = B[4, 3] = b34
-    B[3, 5] = B[5, 3] = b35
-    B[4, 4] = b44
-    B[4, 5] = B[5, 4] = b45
-    B[5, 5] = b55
+    P = _symmetric((p00, p01, p02, p11, p12, p22), 3)
+    B = _symmetric((b00, b01, b02, b03, b04, b05, b11, b12, b13, b14, b15,
+                    b22, b23, b24, b25, b33, b34, b35, b44, b45, b55), 6)
     return P, pk, S, B, wrr, wpp
+
+
+@jit
+def _symmetric(upper, n):
+    """The symmetric n×n matrix whose upper triangle, row by row, is the tuple ``upper``."""
+    M = np.empty((n, n))
+    k = 0
+    for a in range(n):
+        for b in range(a, n):
+            M[a, b] = M[b, a] = upper[k]
+            k += 1
+    return M
 
 
 def _uncertainty(pts, ref, q, w, R, t, var_sum, eps):
