@@ -13,8 +13,8 @@ from . import _validate as V
 from ._validate import _rotation_check
 from ._numba import jit, jit_parallel, parallel_allowed, prange
 from ._numba import threads as numba_threads
-from ._kernels import (_CHANNEL_TAGS, _block_sums, _count_valid, _features_rows, _put_point, _rays, _reference_object_coords,
-                       _targets_rows, _valid)
+from ._kernels import (_CHANNEL_TAGS, _block_sums, _count_valid, _features_rows, _put_point, _rays,
+                       _reference_object_coords, _targets_rows, _valid)
 from .camera import backproject, camera_args, check_metres, depth_dtype
 from .constraints import camera_features, feature_names, object_targets, translation_target
 from .reference import MEAN_BLOCK, MIN_POINTS, check_strategy, reference_point

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import (BASELINE, SCENARIOS, SPLIT_LABELS, StudyConfig, correct_bits,
-                    interval_text, map_jobs, resolved_data, slug, train_config, verdict_text)
+from .study import (BASELINE, SCENARIOS, SPLIT_LABELS, StudyConfig, correct_bits, interval_text, map_jobs,
+                    resolved_data, slug, train_config, verdict_text)
 
 __all__ = ["CURVE_ROWS", "BUDGETS", "curve_config", "run_curves", "curve_job", "render_curves"]
 

@@ -51,7 +51,8 @@ from .._progress import progress_bar
 from ..nn.regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
 
 __all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "render_markdown", "render_readme",
-           "find_lmo_root", "PAPER_LMO", "BASELINE", "CLAIMS", "SPLIT_LABELS", "README_MARKERS", "STUDY_MODEL", "compare_markdown"]
+           "find_lmo_root", "PAPER_LMO", "BASELINE", "CLAIMS", "SPLIT_LABELS", "README_MARKERS", "STUDY_MODEL",
+           "compare_markdown"]
 
 #: The host of every study row: the dense host with standardised inputs, not the official raw ones
 #: (they learn faster at this budget: docs/study/quick-raw) and its quaternion rotation.  The 6D
@@ -609,8 +610,8 @@ def compare_markdown(doc_a: dict, doc_b: dict, label_a: str, label_b: str, *, n_
     from .stats import paired_bootstrap
 
     ca, cb = doc_a["config"], doc_b["config"]
-    same = lambda k, a, b: json.dumps(a, sort_keys=True, default=list) == json.dumps(b, sort_keys=True, default=list)  # noqa: E731
-    diff = [k for k in _PAIRED_KEYS if not same(k, _resolved_benchmark(ca, k), _resolved_benchmark(cb, k))]
+    same = lambda a, b: json.dumps(a, sort_keys=True, default=list) == json.dumps(b, sort_keys=True, default=list)  # noqa: E731
+    diff = [k for k in _PAIRED_KEYS if not same(_resolved_benchmark(ca, k), _resolved_benchmark(cb, k))]
     if diff or doc_a["splits"] != doc_b["splits"] or doc_a["n"] != doc_b["n"]:
         raise ValueError(f"expected two studies of the same data, seeds and budget (paired), got differences in "
                          f"{diff or ['splits']}")
