@@ -57,7 +57,7 @@ __all__ = ["StudyConfig", "StudyResult", "run_study", "quick_study", "render_mar
 #: The host of every study row: the dense host with standardised inputs, not the official raw ones
 #: (they learn faster at this budget: docs/study/quick-raw) and its quaternion rotation.  The 6D
 #: rotation scores higher with all the data at 4000 steps (docs/rotation-probe-4000) but lower at the
-#: study's budgets on 10 % of it (docs/study/quick-6d, docs/rotation-probe-400), so it is not the default.
+#: study's budgets, with 10 % or all of the data (docs/study/quick-6d, docs/rotation-probe-400).
 STUDY_MODEL = dict(host="dense", width=32, hidden=64, input_scaling="standardised")
 
 #: The paper's LM-O ADD(S)-0.1d (%) for its rows (Tables 5 and 6): Uni6Dv2 host, real
