@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import (BASELINE, SCENARIOS, SPLIT_LABELS, StudyConfig, correct_bits, interval_text, map_jobs,
+from .study import (BASELINE, SCENARIOS, SPLIT_LABELS, StudyConfig, interval_text, map_jobs, paired_cells,
                     resolved_data, slug, train_config, verdict_text)
 
 __all__ = ["CURVE_ROWS", "BUDGETS", "curve_config", "run_curves", "curve_job", "render_curves"]
@@ -173,8 +173,6 @@ def run_curves(cfg: StudyConfig, budgets=BUDGETS, *, progress: bool = True, verb
 
 def _collect(cfg: StudyConfig, runs: dict, budgets, report) -> dict:
     """``results[steps][row][split] = {"acc": [per seed], "correct": [...], "vs_baseline": paired}``."""
-    from .stats import paired_bootstrap
-
     res: dict = {}
     for b in budgets:
         for row in cfg.rows:
@@ -187,9 +185,8 @@ def _collect(cfg: StudyConfig, runs: dict, budgets, report) -> dict:
             for row in cfg.rows:
                 for split in report:
                     cell = res[str(b)][row][split]
-                    cell["vs_baseline"] = None if row == BASELINE else paired_bootstrap(
-                        correct_bits(cell["correct"]), correct_bits(res[str(b)][BASELINE][split]["correct"]),
-                        n_boot=cfg.n_boot, seed=0).to_dict()
+                    cell["vs_baseline"] = None if row == BASELINE else paired_cells(
+                        cell, res[str(b)][BASELINE][split], cfg.n_boot)
     return res
 
 

@@ -466,11 +466,16 @@ def correct_bits(strings) -> np.ndarray:
     return np.array([[c == "1" for c in s] for s in strings], dtype=np.float64)
 
 
-def _paired(cfg: StudyConfig, results: dict, a: str, b: str, sc: str, split: str):
+def paired_cells(a: dict, b: dict, n_boot: int) -> dict:
+    """The paired bootstrap (seed 0) of two result cells' per-seed correctness strings, as a dict: the
+    one rule the study, the curves and :func:`compare_markdown` pair runs by."""
     from .stats import paired_bootstrap
 
-    return paired_bootstrap(correct_bits(results[a][sc][split]["correct"]), correct_bits(results[b][sc][split]["correct"]),
-                            n_boot=cfg.n_boot, seed=0)
+    return paired_bootstrap(correct_bits(a["correct"]), correct_bits(b["correct"]), n_boot=n_boot, seed=0).to_dict()
+
+
+def _paired(cfg: StudyConfig, results: dict, a: str, b: str, sc: str, split: str) -> dict:
+    return paired_cells(results[a][sc][split], results[b][sc][split], cfg.n_boot)
 
 
 def _compare(cfg: StudyConfig, results: dict, report_splits) -> None:
@@ -480,7 +485,7 @@ def _compare(cfg: StudyConfig, results: dict, report_splits) -> None:
         for sc in cfg.scenarios:
             for split in report_splits:
                 cell = results[row][sc][split]
-                cell["vs_baseline"] = None if row == BASELINE else _paired(cfg, results, row, BASELINE, sc, split).to_dict()
+                cell["vs_baseline"] = None if row == BASELINE else _paired(cfg, results, row, BASELINE, sc, split)
 
 
 def _claims(cfg: StudyConfig, results: dict, report_splits) -> list[dict]:
@@ -489,7 +494,7 @@ def _claims(cfg: StudyConfig, results: dict, report_splits) -> list[dict]:
         if a not in results or b not in results:
             continue
         for sc in cfg.scenarios:
-            per = {split: _paired(cfg, results, a, b, sc, split).to_dict() for split in report_splits}
+            per = {split: _paired(cfg, results, a, b, sc, split) for split in report_splits}
             out.append({"claim": text, "a": a, "b": b, "scenario": sc, "splits": per})
     return out
 
@@ -589,17 +594,13 @@ def _resolved_model(model: dict) -> dict:
     return {**model, "rotation": mc.rotation_repr, "input_scaling": mc.scaling}
 
 
-def _resolved_benchmark(cfg: dict, key: str):
-    """``cfg[key]``; for ``data``, the benchmark's whole configuration (defaults and renamed keys
-    resolved), so that a study saved before a rename still pairs with one saved after it."""
-    if key != "data":
-        return cfg.get(key)
-    from dataclasses import asdict as _asdict
-
+def _data_key(cfg: dict) -> str:
+    """The benchmark configuration's cache key (every field, defaults and renamed keys resolved): the
+    data two studies must share to be paired, whatever version saved them."""
     from ..sim import lmo_like, synthetic
 
     kind = lmo_like.LmoLikeConfig if cfg.get("benchmark") == "lmo_like" else synthetic.SyntheticConfig
-    return _asdict(kind.from_dict(dict(cfg.get("data") or {})))
+    return kind.from_dict(dict(cfg.get("data") or {})).key()
 
 
 def compare_markdown(doc_a: dict, doc_b: dict, label_a: str, label_b: str, *, n_boot: int = 10000) -> str:
@@ -607,11 +608,8 @@ def compare_markdown(doc_a: dict, doc_b: dict, label_a: str, label_b: str, *, n_
     ``results.json`` documents of one benchmark, data, seeds, scenarios and budget that differ in
     one setting (e.g. the host's rotation).  Each row's runs see the same data and seeds in both,
     so the bootstrap pairs them by seed and test instance; **bold** where the interval excludes 0."""
-    from .stats import paired_bootstrap
-
     ca, cb = doc_a["config"], doc_b["config"]
-    same = lambda a, b: json.dumps(a, sort_keys=True, default=list) == json.dumps(b, sort_keys=True, default=list)  # noqa: E731
-    diff = [k for k in _PAIRED_KEYS if not same(_resolved_benchmark(ca, k), _resolved_benchmark(cb, k))]
+    diff = [k for k in _PAIRED_KEYS if (_data_key(ca) != _data_key(cb) if k == "data" else ca.get(k) != cb.get(k))]
     if diff or doc_a["splits"] != doc_b["splits"] or doc_a["n"] != doc_b["n"]:
         raise ValueError(f"expected two studies of the same data, seeds and budget (paired), got differences in "
                          f"{diff or ['splits']}")
@@ -629,11 +627,8 @@ def compare_markdown(doc_a: dict, doc_b: dict, label_a: str, label_b: str, *, n_
              "| row | data | " + " | ".join(SPLIT_LABELS[s] for s in splits) + " |", "|" + "---|" * (len(splits) + 2)]
     for r in rows:
         for sc in ca["scenarios"]:
-            cells = []
-            for split in splits:
-                d = paired_bootstrap(correct_bits(doc_a["results"][r][sc][split]["correct"]),
-                                     correct_bits(doc_b["results"][r][sc][split]["correct"]), n_boot=n_boot, seed=0)
-                cells.append(interval_text(d.to_dict()))
+            cells = [interval_text(paired_cells(doc_a["results"][r][sc][split], doc_b["results"][r][sc][split], n_boot))
+                     for split in splits]
             lines.append(f"| {r} | {data[sc]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
