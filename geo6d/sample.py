@@ -336,77 +336,78 @@ def _sample_of(*values) -> Sample:
 BOX_MIN_PIXELS = 16384
 
 @jit(inline="always")
-def _first_nonzero_word(words):
-    # The first i with words[i] != 0, else words.size: 8 words OR-ed per step (one vector op
-    # written out: a loop of 32 unrolled compiled 4× slower for no speed), then word by word.
-    # The index starts at 0 and only grows, which lets LLVM drop numba's negative-index wraparound.
-    n = words.size
-    i = 0
-    while i + 8 <= n:
-        if (words[i] | words[i + 1] | words[i + 2] | words[i + 3] | words[i + 4] | words[i + 5] | words[i + 6]
-                | words[i + 7]) != 0:
-            break
-        i += 8
-    while i < n and words[i] == 0:
-        i += 1
-    return i
+def _or_words(words):
+    # The OR of a 1-D run of words: a reduction without an early exit, which LLVM vectorises
+    # (a row of 640 pixels is 80 words, 10 AVX-512 loads).
+    acc = np.uint64(0)
+    for j in range(words.size):
+        acc |= words[j]
+    return acc
 
 
 @jit(inline="always")
-def _last_nonzero_word(words):
-    # One past the last i with words[i] != 0, else 0 (the mirror of _first_nonzero_word).
-    i = words.size
-    while i >= 8:
-        if (words[i - 8] | words[i - 7] | words[i - 6] | words[i - 5] | words[i - 4] | words[i - 3] | words[i - 2]
-                | words[i - 1]) != 0:
-            break
-        i -= 8
-    while i > 0 and words[i - 1] == 0:
-        i -= 1
-    return i
+def _nonzero_bytes(words):
+    # How many bytes of the words are nonzero: each byte folded onto its lowest bit, then the eight
+    # bits summed by shifts (no wrapping multiply: the JIT-off path runs it as numpy scalars).
+    lsb = np.uint64(0x0101010101010101)
+    n = np.uint64(0)
+    for j in range(words.size):
+        x = words[j]
+        x |= x >> np.uint64(4)
+        x |= x >> np.uint64(2)
+        x |= x >> np.uint64(1)
+        x &= lsb
+        x += x >> np.uint64(32)
+        x += x >> np.uint64(16)
+        x += x >> np.uint64(8)
+        n += x & np.uint64(255)
+    return n
 
 
 @jit
-def _box_and_count(words, mask):
-    # (v0, v1, u0, u1, count) of the nonzero bytes of a C-contiguous (H, W) uint8 mask, W % 8 == 0,
-    # read also as H·W/8 uint64 ``words`` (zeros when none).  The rows above and below the object
-    # are read once, 8 words a step; the columns and the count read only the object's rows.  Both
-    # views come from the caller, and the loops are plain scans: numba's own reshape-and-view and
-    # a vectorised column OR each cost more compile time (first call) than they save.
-    H, W = mask.shape
-    nw = W // 8
-    first = _first_nonzero_word(words)
-    if first == words.size:
+def _box_and_count(words):
+    # (v0, v1, u0, u1, count) of the nonzero bytes of a C-contiguous (H, W) uint8 mask, W % 8 == 0, read
+    # as its (H, W/8) little-endian uint64 ``words`` (zeros when none).  Whole rows are OR-ed (vectorised)
+    # from the top and the bottom until the object's rows; in those, only the words outside the
+    # column extent found so far are read; then the edge words give the pixel edges and the box's
+    # words the count (every nonzero byte lies in the box).
+    H, nw = words.shape
+    v0 = 0
+    while v0 < H and _or_words(words[v0]) == 0:
+        v0 += 1
+    if v0 == H:
         return 0, 0, 0, 0, 0
-    last = _last_nonzero_word(words)
-    v0, v1 = first // nw, (last - 1) // nw + 1
-    j0, j1 = nw, 0  # the words' column extent: each row read from either end up to the extent so far
+    v1 = H
+    while _or_words(words[v1 - 1]) == 0:
+        v1 -= 1
+    j0, j1 = nw, 0  # the words' column extent, end exclusive
     for v in range(v0, v1):
-        base = v * nw
-        j = 0
-        while j < j0 and words[base + j] == 0:
-            j += 1
-        j0 = min(j0, j)
-        j = nw
-        while j > j1 and words[base + j - 1] == 0:
-            j -= 1
-        j1 = max(j1, j)
-    u0, u1 = 8 * j0 + 8, 8 * j1 - 8  # the pixels of the edge words, found byte by byte
+        row = words[v]
+        if _or_words(row[:j0]) != 0:
+            j = 0
+            while row[j] == 0:
+                j += 1
+            j0 = j
+        if _or_words(row[j1:]) != 0:
+            j = nw
+            while row[j - 1] == 0:
+                j -= 1
+            j1 = j
+    left = np.uint64(0)
+    right = np.uint64(0)
+    n = np.uint64(0)
     for v in range(v0, v1):
-        for u in range(8 * j0, min(u0, W)):
-            if mask[v, u] != 0:
-                u0 = u
-                break
-        for u in range(8 * j1 - 1, max(u1, 0) - 1, -1):
-            if mask[v, u] != 0:
-                u1 = u + 1
-                break
-    n = 0
-    for v in range(v0, v1):
-        seg = mask[v, u0:u1]
-        for u in range(u1 - u0):
-            n += seg[u] != 0
-    return v0, v1, u0, u1, n
+        left |= words[v, j0]
+        right |= words[v, j1 - 1]
+        n += _nonzero_bytes(words[v, j0:j1])
+    k = 0  # byte k of a little-endian word is pixel 8j + k
+    while (left >> np.uint64(8 * k)) & np.uint64(255) == 0:
+        k += 1
+    u0 = 8 * j0 + k
+    k = 7
+    while (right >> np.uint64(8 * k)) & np.uint64(255) == 0:
+        k -= 1
+    return v0, v1, u0, 8 * (j1 - 1) + k + 1, np.int64(n)
 
 
 def _mask_box_count(mask: np.ndarray) -> tuple[tuple[int, int, int, int], int]:
@@ -417,7 +418,7 @@ def _mask_box_count(mask: np.ndarray) -> tuple[tuple[int, int, int, int], int]:
     if H * W <= BOX_MIN_PIXELS:
         return (0, H, 0, W), int(np.count_nonzero(mask))
     if W % 8 == 0 and sys.byteorder == "little" and mask.flags.c_contiguous:
-        v0, v1, u0, u1, n = _box_and_count(mask.reshape(-1).view(np.uint64), mask.view(np.uint8))
+        v0, v1, u0, u1, n = _box_and_count(mask.view(np.uint64))
         return (v0, v1, u0, u1), n
     v0, v1, u0, u1 = (int(x) for x in _mask_box_naive(mask))
     return (v0, v1, u0, u1), int(np.count_nonzero(mask[v0:v1, u0:u1]))

@@ -356,8 +356,8 @@ def _box_oracle(mask):
 @given(h=st.integers(129, 300), w8=st.integers(16, 90), extra=st.integers(0, 7), seed=st.integers(0, 2 ** 32 - 1),
        n=st.integers(0, 40), edge=st.sampled_from(["none", "corners", "first_row", "last_col", "one_pixel"]))
 def test_mask_box_count_against_nonzero(h, w8, extra, seed, n, edge):
-    """Issue 20: the box and count come from a word-wise scan (8 pixels a uint64, blocks of 32 words);
-    widths not a multiple of 8 take numpy's path.  Both equal np.nonzero's box and count, for masks
+    """Issue 20: the box and count come from a word-wise scan (8 pixels a uint64, whole rows OR-ed,
+    nonzero bytes counted by bit folding); widths not a multiple of 8 take numpy's path.  Both equal np.nonzero's box and count, for masks
     with pixels on the frame's edges, in the first/last word of a row, in one pixel, or none."""
     rng = np.random.default_rng(seed)
     W = 8 * w8 + extra
