@@ -135,6 +135,33 @@ def test_parallel_batch_equals_problems_one_by_one():
         umeyama(src, dst)
 
 
+@pytest.mark.parametrize("where", ["src", "dst"])
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf", "both infs", "zero weight"])
+@pytest.mark.parametrize("batched", [False, True])
+def test_non_finite_input_is_reported_without_a_check_of_its_own(where, bad, batched):
+    # The kernel checks only the moments: a non-finite coordinate must make them non-finite in
+    # every case (+inf and -inf in one column sum to NaN; a zero weight gives 0·inf = NaN), and the
+    # error names the argument and counts its bad entries.
+    rng = np.random.default_rng(11)
+    src = rng.normal(size=(3, 40, 3))
+    dst = src @ Rotation.random(3, random_state=11).as_matrix().transpose(0, 2, 1)
+    arr = src if where == "src" else dst
+    weights = None
+    if bad == "both infs":
+        arr[1, 5, 2], arr[1, 9, 2] = np.inf, -np.inf
+    elif bad == "zero weight":
+        arr[1, 5, 0] = np.inf
+        weights = np.ones((3, 40))
+        weights[1, 5] = 0.0
+    else:
+        arr[1, 5, 1] = float(bad)
+    args = (src, dst) if batched else (src[1], dst[1])
+    if weights is not None:
+        weights = weights if batched else weights[1]
+    with pytest.raises(ValueError, match=f"finite values in '{where}'"):
+        umeyama(*args, weights=weights)
+
+
 def test_matches_open3d_point_to_point():
     pytest.importorskip("open3d")
     from verification.icp import o3d_point_to_point

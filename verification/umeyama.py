@@ -83,7 +83,8 @@ class UmeyamaResult:
         # The frozen dataclass's __init__ sets each field through object.__setattr__, a visible share
         # of a small solve's call; filling __dict__ makes the same, equally frozen object.
         obj = object.__new__(cls)
-        obj.__dict__.update(R=R, t=t, scale=scale, rms=rms, degenerate=degenerate)
+        fields = obj.__dict__
+        fields["R"], fields["t"], fields["scale"], fields["rms"], fields["degenerate"] = R, t, scale, rms, degenerate
         return obj
 
     @property
@@ -192,30 +193,27 @@ def _umeyama_problem(S, D, wn, uniform, b, with_scale, R, t, scale, rms, sv, fin
     # Problem b, whole: moments, SVD, R, c, t and the residual, so that a batch is one
     # compiled call with no (B, 3, 3) temporaries.  Two passes over the points (means,
     # then centred sums) for precision; each sum runs in point order, and the six means
-    # share one pass so that their chains overlap.  The input's finiteness is checked
-    # on the way; a non-finite problem (input, or moments that overflow) is left for
-    # the caller to report.
+    # share one pass so that their chains overlap.  Non-finite input needs no check of its own:
+    # it makes a mean non-finite (an inf sums to ±inf, or to NaN with a zero weight), hence every
+    # centred term and so the moments, which are checked; such a problem (input, or moments that
+    # overflow) is left for the caller to report.
     N = S.shape[1]
     # Uniform weights (no (B, N) array exists): plain sums scaled once by 1/N at the end, so the
     # point loops drop a multiply per term (they are flop-bound: no fastmath, by policy).
     scl = 1.0 / N if uniform else 1.0
     m0 = m1 = m2 = 0.0
     e0 = e1 = e2 = 0.0
-    ok = True
     for n in range(N):
         w = 1.0 if uniform else wn[b, n]
         s0, s1, s2 = S[b, n, 0], S[b, n, 1], S[b, n, 2]
         d0, d1, d2 = D[b, n, 0], D[b, n, 1], D[b, n, 2]
-        ok &= np.isfinite(s0 + s1 + s2 + d0 + d1 + d2)  # inf − inf and NaN both give NaN
         m0 += w * s0
         m1 += w * s1
         m2 += w * s2
         e0 += w * d0
         e1 += w * d1
         e2 += w * d2
-    finite[b] = ok
-    if not ok:
-        return
+    finite[b] = True
     m0, m1, m2, e0, e1, e2 = m0 * scl, m1 * scl, m2 * scl, e0 * scl, e1 * scl, e2 * scl
     # centred sums in scalars (registers: ten independent chains per point)
     v = 0.0
@@ -261,14 +259,19 @@ def _umeyama_problem(S, D, wn, uniform, b, with_scale, R, t, scale, rms, sv, fin
     t[b, 0] = e0 - k * (R[b, 0, 0] * m0 + R[b, 0, 1] * m1 + R[b, 0, 2] * m2)
     t[b, 1] = e1 - k * (R[b, 1, 0] * m0 + R[b, 1, 1] * m1 + R[b, 1, 2] * m2)
     t[b, 2] = e2 - k * (R[b, 2, 0] * m0 + R[b, 2, 1] * m1 + R[b, 2, 2] * m2)
-    # One sum per coordinate: three independent chains instead of one.
+    # One sum per coordinate: three independent chains instead of one.  R and t as scalars: LLVM
+    # cannot keep array elements in registers across the loop (R, t may alias S or D).
+    r00, r01, r02 = R[b, 0, 0], R[b, 0, 1], R[b, 0, 2]
+    r10, r11, r12 = R[b, 1, 0], R[b, 1, 1], R[b, 1, 2]
+    r20, r21, r22 = R[b, 2, 0], R[b, 2, 1], R[b, 2, 2]
+    t0, t1, t2 = t[b, 0], t[b, 1], t[b, 2]
     r0s = r1s = r2s = 0.0
     for n in range(N):
         w = 1.0 if uniform else wn[b, n]
         s0, s1, s2 = S[b, n, 0], S[b, n, 1], S[b, n, 2]
-        r0 = D[b, n, 0] - t[b, 0] - k * (R[b, 0, 0] * s0 + R[b, 0, 1] * s1 + R[b, 0, 2] * s2)
-        r1 = D[b, n, 1] - t[b, 1] - k * (R[b, 1, 0] * s0 + R[b, 1, 1] * s1 + R[b, 1, 2] * s2)
-        r2 = D[b, n, 2] - t[b, 2] - k * (R[b, 2, 0] * s0 + R[b, 2, 1] * s1 + R[b, 2, 2] * s2)
+        r0 = D[b, n, 0] - t0 - k * (r00 * s0 + r01 * s1 + r02 * s2)
+        r1 = D[b, n, 1] - t1 - k * (r10 * s0 + r11 * s1 + r12 * s2)
+        r2 = D[b, n, 2] - t2 - k * (r20 * s0 + r21 * s1 + r22 * s2)
         r0s += w * r0 * r0
         r1s += w * r1 * r1
         r2s += w * r2 * r2
@@ -289,14 +292,14 @@ def _umeyama_batch(S, D, wn, uniform, with_scale, R, t, scale, rms, sv, finite):
 
 
 @jit
-def _umeyama_single(S, D, wn, uniform, with_scale):
-    # One problem ((1, N, 3) inputs): the same per-problem code, its outputs allocated here and
-    # returned, which costs less than six arrays made and unpacked in Python.
-    R, t = np.empty((1, 3, 3)), np.empty((1, 3))
+def _umeyama_single(S, D, wn, uniform, with_scale, R, t):
+    # One problem ((1, N, 3) inputs): the same per-problem code, into the caller's (3, 3) R and (3,) t;
+    # the scalar outputs allocated here and returned as scalars.  Cheaper than six arrays made and
+    # unpacked in Python, or than two arrays made here and returned (boxing an array costs more).
     scale, rms, sv = np.empty(1), np.empty(1), np.empty((1, 3))
     finite = np.empty(1, dtype=np.bool_)
-    _umeyama_problem(S, D, wn, uniform, 0, with_scale, R, t, scale, rms, sv, finite)
-    return R[0], t[0], scale[0], rms[0], sv[0, 0], sv[0, 1], finite[0]
+    _umeyama_problem(S, D, wn, uniform, 0, with_scale, R.reshape(1, 3, 3), t.reshape(1, 3), scale, rms, sv, finite)
+    return scale[0], rms[0], sv[0, 0], sv[0, 1], finite[0]
 
 
 #: The weights argument of the kernel when they are uniform (never read).
@@ -359,9 +362,11 @@ def umeyama(
         raise ValueError(f"expected 'rank_tol' in [0, 1), got {rank_tol}")
     dtype = s.dtype
     batched = s.ndim == 3
-    # float64 arithmetic; asarray copies only float32 input
-    S = np.asarray(s, dtype=np.float64) if batched else np.asarray(s, dtype=np.float64)[None]
-    D = np.asarray(d, dtype=np.float64) if batched else np.asarray(d, dtype=np.float64)[None]
+    # float64 arithmetic: only float32 input is copied
+    S = s if dtype == np.float64 else s.astype(np.float64)
+    D = d if dtype == np.float64 else d.astype(np.float64)
+    if not batched:
+        S, D = S[None], D[None]
     B, N = S.shape[0], S.shape[1]
     if N == 0:
         raise ValueError("expected at least 3 points in 'src', got 0")
@@ -407,7 +412,8 @@ def umeyama(
 def _one(s, d, S, D, wn, uniform, n_pos, with_scale, allow_degenerate, rank_tol, dtype) -> UmeyamaResult:
     # umeyama() of one problem: Python floats where the batch path uses arrays (numpy's
     # element-wise calls on 1-element arrays cost more than the solve).
-    R, t, scale, rms, s0, s1, finite = _umeyama_single(S, D, wn, uniform, with_scale)
+    R, t = np.empty((3, 3)), np.empty(3)
+    scale, rms, s0, s1, finite = _umeyama_single(S, D, wn, uniform, with_scale, R, t)
     if not finite:
         _overflow(s, d, S[0], D[0], "")
     npos = S.shape[1] if uniform else int(n_pos[0])
