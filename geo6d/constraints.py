@@ -23,6 +23,7 @@ that the erratum can be demonstrated (tests/test_core_constraints.py).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -523,7 +524,14 @@ def _symmetric(upper, n):
     return M
 
 
-def _uncertainty(pts, ref, q, w, R, t, var_sum, eps):
+def _det3(A: np.ndarray) -> float:
+    """det of a 3×3 array, in Python floats (``np.linalg.det``'s LU costs more than the solve's
+    own arithmetic at small N; used only for the sign of an orthogonal matrix's ±1)."""
+    (a, b, c), (d, e, f), (g, h, i) = A.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+def _uncertainty(pts, ref, q, w, n_pos, R, t, var_sum, eps):
     """(covariance, rotation_se, translation_se, rotation_bias, translation_bias, sigma): docs/design.md §5.
 
     Linearised least squares at the solution with per-point Jacobians ``J_i = [−[p_i]×, −κ_i I]``
@@ -539,7 +547,6 @@ def _uncertainty(pts, ref, q, w, R, t, var_sum, eps):
     so is what a ``kappa_variance`` correction moved, ``Σ w var κ · ‖t‖² / λmin(H')`` (the same
     perturbation argument: it is all error were the stated variance wrong)."""
     P, pk, S, B, wrr, wpp = _uncertainty_sums(pts, ref, q, w, R, np.zeros(3) if t is None else t)
-    n_pos = int(np.count_nonzero(w > 0))
     dof = 3 * n_pos - 6
     e64 = ROUNDING_ULPS * float(np.finfo(np.float64).eps)
     Wsum = float(w.sum())
@@ -564,20 +571,23 @@ def _uncertainty(pts, ref, q, w, R, t, var_sum, eps):
     floor = sq - wrr  # the rounding floor's share of sq
     cov[:m, :m] = (Hi @ B @ Hi) * (3 * n_pos / dof) + (floor / dof) * Hi
 
-    def se(block):
-        return float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (block + block.T))[-1], 0.0)))
+    def se(*blocks):  # sqrt λmax of each symmetrised block, in one eigvalsh call
+        sym = np.stack(blocks)
+        top = np.linalg.eigvalsh(0.5 * (sym + sym.transpose(0, 2, 1)))[:, -1]
+        return [float(np.sqrt(max(v, 0.0))) for v in top.tolist()]
 
     if t is None:
-        return cov, se(cov[:3, :3]), float("nan"), sq / lam[0] + e64 * lam[-1] / lam[0], float("nan"), sigma
+        return cov, se(cov[:3, :3])[0], float("nan"), sq / lam[0] + e64 * lam[-1] / lam[0], float("nan"), sigma
     tn = float(np.linalg.norm(t))
     Dg = np.array([1.0, 1.0, 1.0, tn, tn, tn])
     lam = np.linalg.eigvalsh(H * np.outer(Dg, Dg))
+    rot_se, t_se = se(cov[:3, :3], cov[3:, 3:])
     if not lam[0] > 0:
-        return cov, se(cov[:3, :3]), se(cov[3:, 3:]), float("inf"), float("inf"), sigma
+        return cov, rot_se, t_se, float("inf"), float("inf"), sigma
     eiv = sq / lam[0]
     rnd = ROUNDING_ULPS * eps * lam[-1] / lam[0]
     rel = eiv + rnd + var_sum * tn * tn / lam[0]
-    return cov, se(cov[:3, :3]), se(cov[3:, 3:]), rel, rel * tn, sigma
+    return cov, rot_se, t_se, rel, rel * tn, sigma
 
 
 def solve_pose(
@@ -669,7 +679,8 @@ def _solve_pose(points, t0, dabc, weights=None, *, tol=None, kappa_variance=None
     if n_pos < MIN_POINTS:
         raise ValueError(f"expected at least {MIN_POINTS} points with positive weight, got {n_pos}")
     Wsum, S, qbar, ubar, M = _solver_moments(pts, ref.astype(np.float64), q, w)
-    if not np.isfinite(np.r_[Wsum, S, qbar, ubar, M.ravel()]).all():
+    if not (math.isfinite(Wsum) and math.isfinite(S) and np.isfinite(qbar).all() and np.isfinite(ubar).all()
+            and np.isfinite(M).all()):
         raise ValueError(
             "expected points, weights and 'dabc' whose moments fit in float64 (κ = Δd/(d d0) and x/d grow "
             f"as 1/d), got min depth {float(pts[:, 2].min()):.3g}, max |dabc| {float(np.abs(q).max()):.3g}, "
@@ -693,14 +704,14 @@ def _solve_pose(points, t0, dabc, weights=None, *, tol=None, kappa_variance=None
             f"singular values of M: {sv.tolist()}"
         )
     Vm = Vt.T
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vm @ U.T)) or 1.0])
+    D = np.diag([1.0, 1.0, np.sign(_det3(Vm @ U.T)) or 1.0])
     R = Vm @ D @ U.T
     t = (R @ qbar - ubar) / S if observable else None
     # unobservable: the residual with the κ terms dropped, i.e. at t = 0
     sq = _weighted_square_residual(pts, ref, q, w, R, np.zeros(3) if t is None else t)
     rms = float(np.sqrt(sq / Wsum))
     cov, rot_se, t_se, rot_bias, bias, sigma = _uncertainty(
-        pts.astype(np.float64, copy=False), ref.astype(np.float64), q.astype(np.float64, copy=False), w, R,
+        pts.astype(np.float64, copy=False), ref.astype(np.float64), q.astype(np.float64, copy=False), w, n_pos, R,
         t, var_sum, float(np.finfo(pts.dtype).eps))
     return PoseSolution(
         R=R.astype(pts.dtype),

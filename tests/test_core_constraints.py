@@ -437,3 +437,17 @@ def test_uncertainty_sums_match_the_explicit_jacobians(seed):
         assert np.all(np.abs(g - w_) <= 2 * n * np.finfo(np.float64).eps * m)
     B = got[3]
     assert np.array_equal(B, B.T) and np.array_equal(got[0], got[0].T)  # symmetric by construction
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_det3_against_numpy(seed):
+    """The solver's 3×3 determinant (Python floats, for the sign of V Uᵀ) equals LU's to rounding on
+    random, orthogonal (±1) and singular matrices."""
+    from geo6d.constraints import _det3
+
+    rng = np.random.default_rng(seed)
+    Q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    for A in (rng.normal(size=(3, 3)), Q, -Q, np.outer(rng.normal(size=3), rng.normal(size=3))):
+        scale = float(np.prod(np.linalg.norm(A, axis=1)))  # Hadamard's bound on |det|
+        assert abs(_det3(A) - np.linalg.det(A)) <= 16 * np.finfo(float).eps * scale
+    assert np.sign(_det3(Q)) == np.sign(np.linalg.det(Q)) and abs(abs(_det3(Q)) - 1) < 1e-14
