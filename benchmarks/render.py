@@ -14,10 +14,22 @@ def _verdict(ok: bool) -> str:
     return "met" if ok else "**missed**"
 
 
-def _target(targets: list[dict], name: str, wanted: str, value: float, shown: str, ok: bool, unit: str) -> None:
-    """One row of the targets table: ``value`` (in ``unit``) is what history.json keeps of it."""
-    targets.append({"name": name, "wanted": wanted, "value": float(value), "shown": shown, "ok": bool(ok),
-                    "unit": unit})
+#: A target's rule: ``(op, bound)`` on its value (in its unit), e.g. ``(">=", 8.0)`` for "≥ 8×".
+_OPS = {"<=": float.__le__, ">=": float.__ge__, "<": float.__lt__, ">": float.__gt__}
+
+
+def meets(rule: tuple[str, float], value: float) -> bool:
+    """Whether ``value`` meets ``rule``: the verdict of this run, and of every run history.json kept."""
+    op, bound = rule
+    return bool(_OPS[op](float(value), float(bound)))
+
+
+def _target(targets: list[dict], name: str, wanted: str, value: float, shown: str, rule: tuple[str, float],
+            unit: str) -> None:
+    """One row of the targets table: ``value`` (in ``unit``) is what history.json keeps of it, and
+    ``rule`` decides it (so that every recorded run's value gets the same verdict)."""
+    targets.append({"name": name, "wanted": wanted, "value": float(value), "shown": shown,
+                    "ok": meets(rule, value), "rule": rule, "unit": unit})
 
 
 #: The README section these tables fill (``python -m benchmarks --render-readme README.md``).
@@ -63,8 +75,8 @@ def targets_table(targets: dict[str, list[dict]], history: list[dict]) -> list[s
     """The targets with this run's value, its verdict and the range every recorded full run gave
     (``history``: benchmarks/history.json; quick runs are not counted)."""
     runs = [h for h in history if not h.get("quick")]
-    lines = ["| target | wanted | this run | verdict | seen: range over runs (runs, CPU models) |",
-             "|---|---|---|---|---|"]
+    lines = ["| target | wanted | this run | verdict | seen: range over runs (runs, CPU models) | met in |",
+             "|---|---|---|---|---|---|"]
     for rows in targets.values():
         for t in rows:
             seen = [(h["targets"][t["name"]], h["cpu"]) for h in runs if t["name"] in h["targets"]]
@@ -72,9 +84,10 @@ def targets_table(targets: dict[str, list[dict]], history: list[dict]) -> list[s
                 vals = [v for v, _ in seen]
                 spread = (f"{_fmt(min(vals), t['unit'])} – {_fmt(max(vals), t['unit'])} "
                           f"({len(seen)}, {len({c for _, c in seen})})")
+                met = f"{sum(meets(t['rule'], v) for v in vals)} of {len(vals)} runs"
             else:
-                spread = "one run"
-            lines.append(f"| {t['name']} | {t['wanted']} | {t['shown']} | {_verdict(t['ok'])} | {spread} |")
+                spread, met = "one run", "–"
+            lines.append(f"| {t['name']} | {t['wanted']} | {t['shown']} | {_verdict(t['ok'])} | {spread} | {met} |")
     return lines
 
 
@@ -84,9 +97,11 @@ def readme_section(results: dict, history: list[dict]) -> str:
     runs = [h for h in history if not h.get("quick")]
     return "\n".join([
         f"From the committed run (`benchmarks/results.json`, {results['started']}, {results['machine'].get('cpu', '?')}, "
-        f"{results['machine'].get('cores', '?')} cores); the last column is the range over the "
+        f"{results['machine'].get('cores', '?')} cores); the last two columns are the range over the "
         f"{len(runs)} full runs recorded in `benchmarks/history.json` "
-        f"({len({h['cpu'] for h in runs})} CPU model{'s' if len({h['cpu'] for h in runs}) != 1 else ''}). "
+        f"({len({h['cpu'] for h in runs})} CPU model{'s' if len({h['cpu'] for h in runs}) != 1 else ''}) "
+        "and in how many of them the target was met (each run's value under the target's own rule; runs "
+        "before a change to the code it measures count too). "
         "Every table, and why each missed target is missed: [`benchmarks/README.md`](benchmarks/README.md).", ""]
         + targets_table(targets, history))
 
@@ -121,20 +136,20 @@ def _features(r: dict, lines: list[str], targets: list[dict]) -> None:
     if at:
         a, b, c = at["numpy"] / at["geo6d"], at["torch"] / at["geo6d"], at["geo6d"] / at["floor"]
         a2, c2 = at["numpy"] / at[PAR], at[PAR] / at["floor"]
-        _target(targets, "features N=16k vs numpy", "≥ 8×", a, f"{a:.1f}× (threads=2: {a2:.1f}×)", a >= 8, "×")
-        _target(targets, "features N=16k vs torch CPU", "≥ 2×", b, f"{b:.1f}×", b >= 2, "×")
+        _target(targets, "features N=16k vs numpy", "≥ 8×", a, f"{a:.1f}× (threads=2: {a2:.1f}×)", (">=", 8), "×")
+        _target(targets, "features N=16k vs torch CPU", "≥ 2×", b, f"{b:.1f}×", (">=", 2), "×")
         _target(targets, "features N=16k vs memory floor (threads=2)", "≤ 2.5×", c2,
-                f"{c2:.1f}× (default, serial: {c:.1f}×)", c2 <= 2.5, "×")
+                f"{c2:.1f}× (default, serial: {c:.1f}×)", ("<=", 2.5), "×")
     k1 = {row["n"]: row["seconds"] for row in r["rows"]}.get(1_024)
     if "fixed" in r:
         fx = r["fixed"]["seconds"]
         lines += ["", f"Fixed cost per call ({r['fixed']['n']}-point crop): {_us(fx['with pose'])} with a pose, "
                   f"{_us(fx['no pose'])} without (validation, allocation, dispatch, the result object).", ""]
         _target(targets, f"fixed cost of `sample` ({r['fixed']['n']} points, with a pose)", "≤ 15 µs",
-                fx["with pose"] * 1e6, _us(fx["with pose"]), fx["with pose"] <= 15e-6, " µs")
+                fx["with pose"] * 1e6, _us(fx["with pose"]), ("<=", 15), " µs")
     if k1:
         _target(targets, "`sample` at 1k points", "≤ 30 µs", k1["geo6d"] * 1e6, _us(k1["geo6d"]),
-                k1["geo6d"] <= 30e-6, " µs")
+                ("<=", 30), " µs")
     bt = r["batch"]
     fresh, reused = _batch_speedups(bt)
     lines += ["", f"### Batch driver: {bt['crops']} crops of {bt['n']:,} points "
@@ -155,7 +170,7 @@ def _features(r: dict, lines: list[str], targets: list[dict]) -> None:
                   "over threads waits for its slowest thread, and on a shared core that is a scheduler time "
                   "slice: this is why `sample` is serial by default.", ""]
     _target(targets, "batch driver, 2 threads vs 1 (reused Workspace)", "> 1.2× (uses both cores)", reused,
-            f"{reused:.2f}× (fresh memory: {fresh:.2f}×, {at_floor:.2f}× its floor)", reused > 1.2, "×")
+            f"{reused:.2f}× (fresh memory: {fresh:.2f}×, {at_floor:.2f}× its floor)", (">", 1.2), "×")
 
 
 def _adds(r: dict, lines: list[str], targets: list[dict]) -> None:
@@ -169,8 +184,8 @@ def _adds(r: dict, lines: list[str], targets: list[dict]) -> None:
         c = s["torch cdist"] / s["geo6d"]
         lines.append(f"| {row['b']} | {row['m']} | " + " | ".join(_us(s[k_]) for k_ in impls) + f" | {k:.1f}× | {c:.1f}× |")
         if row["b"] == 1000:
-            _target(targets, f"ADD-S B=1000 m={row['m']} vs cKDTree per pose", "≥ 10×", k, f"{k:.1f}×", k >= 10, "×")
-            _target(targets, f"ADD-S B=1000 m={row['m']} vs torch cdist", "> 1×", c, f"{c:.1f}×", c > 1, "×")
+            _target(targets, f"ADD-S B=1000 m={row['m']} vs cKDTree per pose", "≥ 10×", k, f"{k:.1f}×", (">=", 10), "×")
+            _target(targets, f"ADD-S B=1000 m={row['m']} vs torch cdist", "> 1×", c, f"{c:.1f}×", (">", 1), "×")
     lines.append("")
     if r.get("real"):
         lines += ["### Real models, warm (the index built in the warm-up)", "",
@@ -214,7 +229,7 @@ def _adds_cold(c: dict, started: str | None, lines: list[str], targets: list[dic
                          f"{base / v['import_and_first_s']:.2f}× |")
         ratio = base / st["seconds"]["geo6d"]["import_and_first_s"]
         _target(targets, f"ADD-S cold process, {name}, B={c['b']}: import + first call vs cKDTree per pose", "> 1×",
-                ratio, f"{ratio:.2f}×", ratio > 1, "×")
+                ratio, f"{ratio:.2f}×", (">", 1), "×")
     lines.append("")
 
 
@@ -229,11 +244,11 @@ def _pose(r: dict, lines: list[str], targets: list[dict]) -> None:
     ours = last[impls[0]]
     for other in impls[1:]:
         k = last[other] / ours
-        _target(targets, f"Umeyama B={rows[-1]['b']} vs {other}", "> 1×", k, f"{k:.1f}×", k > 1, "×")
+        _target(targets, f"Umeyama B={rows[-1]['b']} vs {other}", "> 1×", k, f"{k:.1f}×", (">", 1), "×")
     one = r.get("umeyama_one", {})
     if "open3d, one problem" in one:  # the (N, 3) call, timed side by side with Open3D's
         ratio = one["open3d, one problem"] / one["umeyama, one problem"]
-        _target(targets, "Umeyama, one (N, 3) problem vs Open3D", "≥ 1×", ratio, f"{ratio:.2f}×", ratio >= 1, "×")
+        _target(targets, "Umeyama, one (N, 3) problem vs Open3D", "≥ 1×", ratio, f"{ratio:.2f}×", (">=", 1), "×")
     lines += ["", "## solve_pose for one crop vs Umeyama on the same N", "",
               "| N | solve_pose | umeyama | ratio |", "|---:|---:|---:|---:|"]
     worst = 0.0
@@ -243,7 +258,7 @@ def _pose(r: dict, lines: list[str], targets: list[dict]) -> None:
         worst = max(worst, ratio, 1 / ratio)
         lines.append(f"| {row['n']:,} | {_us(s['solve_pose'])} | {_us(s['umeyama (same N)'])} | {ratio:.2f} |")
     _target(targets, "solve_pose vs Umeyama, same N", "same order (within 10×)", worst, f"worst {worst:.1f}×",
-            worst <= 10, "×")
+            ("<=", 10), "×")
     lines.append("")
 
 
@@ -260,7 +275,7 @@ def _training(r: dict, lines: list[str], targets: list[dict]) -> None:
         lines += [f"The study's training step ({d['setup']}): "
                   + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in d["seconds_per_step"].items()) + ".", ""]
     _target(targets, "training step, geo6d vs absolute inputs", "≤ +5 %", over * 100, f"{over * 100:+.1f} %",
-            over <= 0.05, " %")
+            ("<=", 5), " %")
 
 
 def _compile(r: dict, lines: list[str], targets: list[dict]) -> None:
@@ -299,10 +314,10 @@ def _cold(r: dict, lines: list[str], targets: list[dict]) -> None:
                   f"{len(par)} parallel variants.", ""]
     imp = r["empty_cache"]["import_s"]["max"]
     first = r["empty_cache"]["first_sample_s"]["max"]
-    _target(targets, "`import geo6d`, empty numba cache (worst process)", "≤ 0.5 s", imp, f"{imp:.2f} s", imp <= 0.5,
+    _target(targets, "`import geo6d`, empty numba cache (worst process)", "≤ 0.5 s", imp, f"{imp:.2f} s", ("<=", 0.5),
             " s")
     _target(targets, "first `geo6d.sample`, empty numba cache (worst process)", "≤ 3 s", first, f"{first:.2f} s",
-            first <= 3.0, " s")
+            ("<=", 3), " s")
 
 
 def _loader(r: dict, lines: list[str], targets: list[dict]) -> None:
@@ -326,11 +341,11 @@ def _loader(r: dict, lines: list[str], targets: list[dict]) -> None:
                   f"per instance, against {_us(ff['crop_s'] / ff['instances'])} on its bounding-box crop "
                   f"({ratio_ff:.2f}×, {ff['instances']} instances; the scan follows the mask's box)."]
         _target(targets, "sample on a full-frame mask vs its crop (LM-O)", "≤ 1.3×", ratio_ff, f"{ratio_ff:.2f}×",
-                ratio_ff <= 1.3, "×")
+                ("<=", 1.3), "×")
     lines.append("")
     med = r["items_per_s"]["PoseDataset, 0 workers"][0]
     ratio = 1 / med / dec
-    _target(targets, "PoseDataset item on LM-O vs one frame's decode", "≤ 0.5×", ratio, f"{ratio:.2f}×", ratio <= 0.5,
+    _target(targets, "PoseDataset item on LM-O vs one frame's decode", "≤ 0.5×", ratio, f"{ratio:.2f}×", ("<=", 0.5),
             "×")
 
 

@@ -52,7 +52,8 @@ def test_readme_verdicts_follow_the_numbers(tmp_path, numpy_s, floor_s, reused, 
 
 def test_targets_show_the_range_of_every_recorded_run(tmp_path):
     """history.json: each full run's target values; the table gives this run's value and the range
-    over the full runs (quick ones not counted), with how many runs and CPU models."""
+    over the full runs (quick ones not counted), with how many runs and CPU models, and in how many
+    of them the target was met (issue 20: the spread seen, not one run's figure)."""
     from benchmarks.render import history_entry, readme_section
 
     runs = [fake_results(t, 5e-5) for t in (1.5e-3, 0.8e-3, 2.4e-3)]
@@ -64,10 +65,12 @@ def test_targets_show_the_range_of_every_recorded_run(tmp_path):
     row = next(line for line in (tmp_path / "README.md").read_text().splitlines()
                if line.startswith("| features N=16k vs numpy"))
     assert row.split("|")[3].strip().startswith("9.4×") and row.split("|")[5].strip() == "5.00× – 15.00× (3, 2)"
+    # the target's own rule (≥ 8×) applied to every recorded value: 9.4× and 15× meet it, 5× does not
+    assert row.split("|")[6].strip() == "2 of 3 runs"
     section = readme_section(runs[0], history)
     assert "the 3 full runs recorded" in section and "(2 CPU models)" in section and row in section
     render_readme(runs[0], tmp_path, [])
-    assert "| one run |" in (tmp_path / "README.md").read_text()
+    assert "| one run | – |" in (tmp_path / "README.md").read_text()
 
 
 def test_readme_names_the_batches_where_open3d_wins(tmp_path):
@@ -143,3 +146,11 @@ def test_adds_cold_child_agrees_with_ckdtree(tmp_path):
     np.testing.assert_allclose(ours["values"]["tiny"], ref["values"]["tiny"], rtol=1e-10)
     assert set(ours["first"]) == {"tiny"} and ours["later"]["tiny"] > 0 and ref["later"] == {}
     assert ours["import"] > 0 and ours["wall"] > ours["import"]
+
+
+@pytest.mark.parametrize("rule, value, ok", [((">=", 8), 8.0, True), ((">=", 8), 7.99, False), ((">", 1), 1.0, False),
+                                             (("<=", 1.3), 1.3, True), (("<", 0.5), 0.5, False)])
+def test_target_rules_hand_checked(rule, value, ok):
+    from benchmarks.render import meets
+
+    assert meets(rule, value) is ok

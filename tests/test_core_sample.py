@@ -357,8 +357,9 @@ def _box_oracle(mask):
        n=st.integers(0, 40), edge=st.sampled_from(["none", "corners", "first_row", "last_col", "one_pixel"]))
 def test_mask_box_count_against_nonzero(h, w8, extra, seed, n, edge):
     """Issue 20: the box and count come from a word-wise scan (8 pixels a uint64, whole rows OR-ed,
-    nonzero bytes counted by bit folding); widths not a multiple of 8 take numpy's path.  Both equal np.nonzero's box and count, for masks
-    with pixels on the frame's edges, in the first/last word of a row, in one pixel, or none."""
+    nonzero bytes counted by bit folding); widths not a multiple of 8 take numpy's path.  Both equal
+    np.nonzero's box and count, for masks with pixels on the frame's edges, in the first/last word of
+    a row, in one pixel, or none, and for mask bytes other than 1."""
     rng = np.random.default_rng(seed)
     W = 8 * w8 + extra
     mask = np.zeros((h, W), bool)
