@@ -15,14 +15,20 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
+
+from numba.core.event import Listener
 
 #: The README core snippet's import and first ``sample``, timed (t0, t1, a, b); also run by
-#: scripts/compare_trees.py against older trees, so it names nothing those lack.
-SNIPPET = r"""
+#: scripts/compare_trees.py against older trees, so it names nothing those lack.  In two parts, so
+#: that the child can start recording numba's compiles between the import and the first call.
+SNIPPET_IMPORT = r"""
 import json, time
 t0 = time.perf_counter()
 import geo6d
 t1 = time.perf_counter()
+"""
+SNIPPET_CALLS = r"""
 import numpy as np
 K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
 depth = np.zeros((480, 640))
@@ -33,8 +39,51 @@ a = time.perf_counter()
 s = geo6d.sample(depth, K, mask, R, t)
 b = time.perf_counter()
 """
+SNIPPET = SNIPPET_IMPORT + SNIPPET_CALLS
 
-CHILD = SNIPPET + r"""
+#: numba's compile events from here on (outside the timed regions): the first sample's time spent
+#: compiling is the union of the outermost compiles (a kernel's compile may start another's).
+RECORD = r"""
+from numba.core import event as _event
+from benchmarks.bench_cold import CompileRecorder
+_recorder = CompileRecorder()
+_event.register("numba:compile", _recorder)
+from geo6d._numba import compile_seconds
+"""
+
+
+class CompileRecorder(Listener):
+    """A numba event listener keeping ``(time.perf_counter(), is_start)`` of each event (numba's own
+    RecordingListener stamps ``time.time()``, not comparable with the benchmark's timers)."""
+
+    def __init__(self) -> None:
+        self.buffer: list[tuple[float, bool]] = []
+
+    def on_start(self, event) -> None:
+        self.buffer.append((time.perf_counter(), True))
+
+    def on_end(self, event) -> None:
+        self.buffer.append((time.perf_counter(), False))
+
+
+def outermost_seconds(buffer, since: float, until: float) -> float:
+    """Seconds inside outermost compile events of a :class:`CompileRecorder` buffer that lie
+    between ``since`` and ``until`` (``time.perf_counter`` times)."""
+    depth, start, total = 0, 0.0, 0.0
+    for ts, is_start in buffer:
+        if is_start:
+            if depth == 0:
+                start = ts
+            depth += 1
+        else:
+            depth -= 1
+            if depth == 0 and since <= start and ts <= until:
+                total += ts - start
+    return total
+
+
+CHILD = SNIPPET_IMPORT + RECORD + SNIPPET_CALLS + r"""
+sample_passes = compile_seconds()
 sol = geo6d.solve_pose(s.points, s.t0, s.targets)
 c = time.perf_counter()
 geo6d.sample(depth, K, mask, R, t)
@@ -42,8 +91,10 @@ d = time.perf_counter()
 geo6d.solve_pose(s.points, s.t0, s.targets)
 e = time.perf_counter()
 from geo6d._numba import compiled_kernels
+from benchmarks.bench_cold import outermost_seconds
 print(json.dumps(dict(import_s=t1 - t0, first_sample_s=b - a, first_solve_s=c - b, later_sample_s=d - c,
-                      later_solve_s=e - d, kernels=compiled_kernels())))
+                      later_solve_s=e - d, kernels=compiled_kernels(), compile_passes=sample_passes,
+                      sample_compiling_s=outermost_seconds(_recorder.buffer, a, b))))
 """
 
 KEYS = ("import_s", "first_sample_s", "first_solve_s", "later_sample_s", "later_solve_s")
@@ -74,7 +125,11 @@ def run(quick: bool = False) -> dict:
                 empty.append(_child(fresh))
             warm.append(_child(shared))
     # what the snippet compiled: the same in every process (kernel → specialisations)
-    return {"processes": n, "empty_cache": _stats(empty), "warm_cache": _stats(warm), "kernels": empty[0]["kernels"]}
+    # where the empty-cache first sample's time went: the process with the median first sample
+    mid = sorted(empty, key=lambda r: r["first_sample_s"])[len(empty) // 2]
+    return {"processes": n, "empty_cache": _stats(empty), "warm_cache": _stats(warm), "kernels": empty[0]["kernels"],
+            "first_sample_breakdown": {"first_sample_s": mid["first_sample_s"],
+                                       "compiling_s": mid["sample_compiling_s"], "passes": mid["compile_passes"]}}
 
 
 if __name__ == "__main__":

@@ -312,6 +312,9 @@ def _cold(r: dict, lines: list[str], targets: list[dict]) -> None:
         lines += [f"The snippet compiles {len(k)} kernels, {sum(k.values())} specialisations in all "
                   f"({', '.join(f'`{n.rsplit(chr(46), 1)[-1]}`' for n in sorted(k))}); "
                   f"{len(par)} parallel variants.", ""]
+    if r.get("first_sample_breakdown"):
+        lines += ["Where the first sample's time goes (empty cache; numba's own pass timings, "
+                  "`geo6d._numba.compile_seconds`). " + _compile_split(r["first_sample_breakdown"]), ""]
     imp = r["empty_cache"]["import_s"]["max"]
     first = r["empty_cache"]["first_sample_s"]["max"]
     _target(targets, "`import geo6d`, empty numba cache (worst process)", "≤ 0.5 s", imp, f"{imp:.2f} s", ("<=", 0.5),
@@ -415,9 +418,26 @@ def _why_missed(results: dict) -> list[str]:
                 f"fixed cost of small numpy linear algebra that dominates at N = {small['n']:,} "
                 f"({_us(small['seconds']['solve_pose'])} against {_us(small['seconds']['umeyama (same N)'])}), "
                 "and shrinks relative to the per-point work as N grows.")
+    cold = results.get("cold", {})
+    if cold.get("first_sample_breakdown") and cold["empty_cache"]["first_sample_s"]["max"] > 3:
+        notes.append(f"* **The first `geo6d.sample` with an empty numba cache: "
+                     f"{cold['empty_cache']['first_sample_s']['max']:.2f} s in the worst process (wanted ≤ 3 s).** "
+                     + _compile_split(cold["first_sample_breakdown"]))
     if notes:
         notes = ["## Where a target is missed, and why", ""] + notes + [""]
     return notes
+
+
+def _compile_split(b: dict) -> str:
+    """Where an empty-cache first call's time went (bench_cold's ``first_sample_breakdown``)."""
+    kernels = sorted(b["passes"].items(), key=lambda kv: -kv[1]["total"])
+    each = "; ".join(f"`{name.rsplit('.', 1)[-1]}` {p['total']:.2f} s (type inference {p['typing']:.2f} s, "
+                     f"lowering with LLVM's optimisation {p['lowering']:.2f} s)" for name, p in kernels)
+    rest = b["first_sample_s"] - b["compiling_s"]
+    return (f"In the process with the median first call ({b['first_sample_s']:.2f} s), numba's compiles took "
+            f"{b['compiling_s']:.2f} s: {each}; a kernel's time includes the compiles it starts, such as "
+            f"a non-inlined kernel it calls. The other {rest:.2f} s is outside numba's compile events: its "
+            "one-time start-up in the process and the call itself.")
 
 
 def _plot(results: dict, out: Path) -> None:

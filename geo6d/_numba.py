@@ -56,7 +56,7 @@ import warnings
 import numba
 
 __all__ = ["jit", "jit_parallel", "ParallelKernel", "prange", "NUMBA_VERSION", "threads",
-           "parallel_allowed", "compiled_kernels"]
+           "parallel_allowed", "compiled_kernels", "compile_seconds"]
 
 NUMBA_VERSION: str = numba.__version__
 prange = numba.prange
@@ -208,19 +208,13 @@ def parallel_allowed() -> bool:
     return os.getpid() == _IMPORT_PID
 
 
-def compiled_kernels() -> dict[str, int]:
-    """The kernels of the imported geo6d modules that this process has compiled or loaded from the cache.
-
-    ``{"module.function": number of specialisations}``; a :class:`ParallelKernel` appears as
-    ``"module.function[parallel]"`` and ``"module.function[serial]"``, each only once that
-    variant has run.  For auditing what a call costs on first use (``benchmarks.bench_cold``,
-    ``tests/test_numba_cache.py``): a call should compile only the kernels it uses, once per dtype.
-    """
+def _dispatchers():
+    """``(name, dispatcher)`` of every kernel of the imported geo6d modules, each variant of a
+    :class:`ParallelKernel` as ``"module.function[parallel]"`` / ``"[serial]"``, re-exports once (at home)."""
     import sys
 
     from numba.core.registry import CPUDispatcher
 
-    out: dict[str, int] = {}
     for name, mod in list(sys.modules.items()):
         if not (name == "geo6d" or name.startswith("geo6d.")) or mod is None:
             continue
@@ -232,6 +226,42 @@ def compiled_kernels() -> dict[str, int]:
             else:
                 continue
             for disp, tag in pairs:
-                if disp.signatures and disp.py_func.__module__ == name:  # re-exports counted once, at home
-                    out[f"{name}.{obj.py_func.__name__}{tag}"] = len(disp.signatures)
+                if disp.py_func.__module__ == name:
+                    yield f"{name}.{obj.py_func.__name__}{tag}", disp
+
+
+def compiled_kernels() -> dict[str, int]:
+    """The kernels of the imported geo6d modules that this process has compiled or loaded from the cache.
+
+    ``{"module.function": number of specialisations}``; a :class:`ParallelKernel` appears as
+    ``"module.function[parallel]"`` and ``"module.function[serial]"``, each only once that
+    variant has run.  For auditing what a call costs on first use (``benchmarks.bench_cold``,
+    ``tests/test_numba_cache.py``): a call should compile only the kernels it uses, once per dtype.
+    """
+    return {name: len(disp.signatures) for name, disp in _dispatchers() if disp.signatures}
+
+
+def compile_seconds() -> dict[str, dict[str, float]]:
+    """Where this process's compile time went, per kernel it compiled (not those loaded from the cache).
+
+    ``{"module.function": {"typing": s, "lowering": s, "total": s}}``, summed over its
+    specialisations, from numba's own pass timings: *typing* is type inference (which also
+    compiles any non-inlined kernel the kernel calls), *lowering* is code generation, LLVM's
+    optimisation included, *total* every pass.  The part of a first call that is in none of these
+    is numba's one-time start-up in the process (its target, registries and LLVM) and the call
+    itself.  For the cold-start benchmark (``benchmarks.bench_cold``, issue 19).
+    """
+    out: dict[str, dict[str, float]] = {}
+    for name, disp in _dispatchers():
+        for cres in list(disp.overloads.values()):
+            passes = (getattr(cres, "metadata", None) or {}).get("pipeline_times", {}).get("nopython")
+            if not passes:  # loaded from the cache: nothing was compiled
+                continue
+            row = out.setdefault(name, {"typing": 0.0, "lowering": 0.0, "total": 0.0})
+            for key, timing in passes.items():
+                row["total"] += timing.run
+                if key.endswith("nopython_type_inference"):
+                    row["typing"] += timing.run
+                elif key.endswith("native_lowering"):
+                    row["lowering"] += timing.run
     return out

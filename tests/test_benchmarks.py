@@ -154,3 +154,28 @@ def test_target_rules_hand_checked(rule, value, ok):
     from benchmarks.render import meets
 
     assert meets(rule, value) is ok
+
+
+def test_outermost_compile_seconds_hand_worked():
+    """The cold benchmark's compile share: nested compiles count once, only inside the window."""
+    from benchmarks.bench_cold import outermost_seconds
+
+    buf = [(1.0, True), (1.5, True), (2.0, False), (3.0, False),  # 1–3 with a nested 1.5–2: 2 s
+           (4.0, True), (4.5, False),                            # 0.5 s
+           (9.0, True), (9.5, False)]                             # outside the window
+    assert outermost_seconds(buf, 0.5, 5.0) == pytest.approx(2.5)
+    assert outermost_seconds(buf, 3.5, 5.0) == pytest.approx(0.5)
+
+
+def test_cold_start_note_splits_the_first_call(tmp_path):
+    stats = {k: {"median": v, "min": v, "max": v} for k, v in
+             (("import_s", 0.4), ("first_sample_s", 3.6), ("first_solve_s", 2.0), ("later_sample_s", 1e-3),
+              ("later_solve_s", 1e-3))}
+    cold = {"processes": 3, "empty_cache": stats, "warm_cache": stats, "kernels": {"geo6d.sample._k": 1},
+            "first_sample_breakdown": {"first_sample_s": 3.5, "compiling_s": 3.0,
+                                       "passes": {"geo6d.sample._k": {"typing": 1.0, "lowering": 1.5, "total": 3.0}}}}
+    render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "cold": cold}, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "**The first `geo6d.sample` with an empty numba cache: 3.60 s in the worst process" in text
+    assert "`_k` 3.00 s (type inference 1.00 s, lowering with LLVM's optimisation 1.50 s)" in text
+    assert "The other 0.50 s is outside numba's compile events" in text

@@ -137,3 +137,34 @@ def test_a_call_compiles_only_the_kernels_it_uses():
     # only a split call compiles a parallel variant
     par = [k for k in seen["threads"] if k.endswith("[parallel]")]
     assert par and all(k.startswith("geo6d.sample.") for k in par)
+
+
+COMPILE_TIMES = """
+import json, time
+import numpy as np
+import geo6d
+from geo6d._numba import compile_seconds
+x = np.random.default_rng(0).uniform(0.1, 0.2, size=(50, 3)) + [0, 0, 1]
+t = time.perf_counter()
+geo6d.reference_point(x)
+wall = time.perf_counter() - t
+print(json.dumps({"passes": compile_seconds(), "wall": wall}))
+"""
+
+
+def test_compile_seconds_reports_what_this_process_compiled(tmp_path):
+    """Issue 19's compile share: with an empty cache the kernel a call compiled appears with numba's
+    pass timings (typing and lowering within the total, the total within the call's wall time); a
+    second process that loads it from the cache compiled nothing."""
+    import json
+
+    env = {**{k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"},
+           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    runs = [json.loads(subprocess.run([sys.executable, "-c", COMPILE_TIMES], env=env, capture_output=True, text=True,
+                                      timeout=600, check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
+    first, second = runs
+    assert first["passes"], "expected the first process to compile a kernel"
+    for p in first["passes"].values():
+        assert 0 < p["typing"] < p["total"] and 0 < p["lowering"] < p["total"]
+    assert sum(p["total"] for p in first["passes"].values()) <= first["wall"]
+    assert second["passes"] == {}
