@@ -576,3 +576,47 @@ def test_projected_box_of_the_hull_is_the_box_of_every_point():
 
         np.testing.assert_allclose(box(hull), box(pts), rtol=0, atol=1e-9)
         assert len(hull) < len(pts) / 5
+
+
+@needs_lmo
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_lmo_full_frame_masks_equal_their_crops(lmo, dtype):
+    """Issue 20, on what users have: on the real frame's 640×480 masks the word scan finds np.nonzero's
+    box and count, and sample() on the full frame gives its bounding-box crop's result bit for bit
+    (principal point moved, pixels shifted), with and without a pose."""
+    import importlib
+
+    from geo6d.readers.images import read_depth, read_mask
+
+    sample_module = importlib.import_module("geo6d.sample")
+    K, scale = lmo.camera(2, 3)
+    frame = LMO / "test" / "000002"
+    depth = read_depth(frame / "depth" / "000003.png", scale * 1e-3, "depth_scale").astype(dtype)
+    n = 0
+    for g in lmo.gt(2, 3):
+        path = frame / "mask_visib_derived" / f"000003_{g.gt_index:06d}.png"
+        if not path.is_file():
+            continue
+        m = read_mask(path, depth.shape)
+        vs, us = np.nonzero(m)
+        if vs.size == 0:
+            continue
+        box, count = sample_module._mask_box_count(m)
+        assert box == (vs.min(), vs.max() + 1, us.min(), us.max() + 1) and count == vs.size
+        m &= depth > 0
+        vs, us = np.nonzero(m)
+        if vs.size < 3:
+            continue
+        y0, y1, x0, x1 = vs.min(), vs.max() + 1, us.min(), us.max() + 1
+        Kc = np.array(K, dtype=float)
+        Kc[0, 2] -= x0
+        Kc[1, 2] -= y0
+        dc, mc = np.ascontiguousarray(depth[y0:y1, x0:x1]), np.ascontiguousarray(m[y0:y1, x0:x1])
+        for pose in ((g.R, g.t), (None, None)):
+            full, crop = geo6d.sample(depth, K, m, *pose), geo6d.sample(dc, Kc, mc, *pose)
+            np.testing.assert_array_equal(full.pixels, crop.pixels + [x0, y0])
+            for name in ("points", "t0", "inputs", "targets"):
+                a, b = getattr(full, name), getattr(crop, name)
+                assert (a is None and b is None) or np.array_equal(a, b), name
+        n += 1
+    assert n >= 6  # the frame's 8 instances, less any without valid depth
