@@ -259,8 +259,8 @@ def _umeyama_problem(S, D, wn, uniform, b, with_scale, R, t, scale, rms, sv, fin
     t[b, 0] = e0 - k * (R[b, 0, 0] * m0 + R[b, 0, 1] * m1 + R[b, 0, 2] * m2)
     t[b, 1] = e1 - k * (R[b, 1, 0] * m0 + R[b, 1, 1] * m1 + R[b, 1, 2] * m2)
     t[b, 2] = e2 - k * (R[b, 2, 0] * m0 + R[b, 2, 1] * m1 + R[b, 2, 2] * m2)
-    # One sum per coordinate: three independent chains instead of one.  R and t as scalars: LLVM
-    # cannot keep array elements in registers across the loop (R, t may alias S or D).
+    # One sum per coordinate: three independent chains instead of one.  R and t are read once, into
+    # scalars: indexing the output arrays at every point measured slower.
     r00, r01, r02 = R[b, 0, 0], R[b, 0, 1], R[b, 0, 2]
     r10, r11, r12 = R[b, 1, 0], R[b, 1, 1], R[b, 1, 2]
     r20, r21, r22 = R[b, 2, 0], R[b, 2, 1], R[b, 2, 2]
