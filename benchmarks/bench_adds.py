@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from .harness import timeit, timeit_many
+from .harness import fresh_process_env, timeit, timeit_many
 
 DATA = Path(os.environ.get("GEO6D_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 LMO_MODELS = DATA / "lmo" / "models_eval"
@@ -97,7 +97,7 @@ def real_models() -> dict[str, dict[str, np.ndarray]]:
 
 def _child(mode: str, data: str, cache_dir: str | None = None) -> dict:
     """Run one fresh process of ``_adds_cold_child.py``; its JSON plus the process's wall time."""
-    env = dict(os.environ)
+    env = fresh_process_env()
     root = str(Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     if cache_dir is not None:
@@ -122,14 +122,15 @@ def cold(sets: dict[str, dict[str, np.ndarray]], b: int = 100, repeat: int = 3,
     each model in turn, their sum, and for geo6d the later calls.
     """
     Re, te, Rg, tg = poses(b)
-    out: dict = {"b": b, "repeat": repeat, "empty_cache_repeat": empty_cache_repeat, "sets": {}}
+    out: dict = {"b": b, "repeat": repeat, "empty_cache_repeat": empty_cache_repeat, "bytecode": True, "sets": {}}
     with tempfile.TemporaryDirectory() as tmp:
         files = {}
         for name, models in sets.items():
             files[name] = os.path.join(tmp, f"set{len(files)}.npz")
             np.savez(files[name], Re=Re, te=te, Rg=Rg, tg=tg, **{k + "_pts": v for k, v in models.items()})
-        if files:
-            _child("geo6d", list(files.values())[-1])  # compile / load once: the cache is warm
+        if files:  # compile / load once: numba's cache and both sides' Python bytecode are warm
+            _child("geo6d", list(files.values())[-1])
+            _child("ckdtree", list(files.values())[-1])
         runs: dict = {name: {"geo6d": [], "scipy cKDTree per pose": [], "geo6d, empty numba cache": []}
                       for name in sets}
         for rep in range(repeat):

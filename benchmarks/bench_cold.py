@@ -19,6 +19,8 @@ import time
 
 from numba.core.event import Listener
 
+from .harness import fresh_process_env
+
 #: The README core snippet's import and first ``sample``, timed (t0, t1, a, b); also run by
 #: scripts/compare_trees.py against older trees, so it names nothing those lack.  In two parts, so
 #: that the child can start recording numba's compiles between the import and the first call.
@@ -101,7 +103,7 @@ KEYS = ("import_s", "first_sample_s", "first_solve_s", "later_sample_s", "later_
 
 
 def _child(cache: str) -> dict:
-    env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONWARNINGS": "ignore"}
+    env = fresh_process_env(NUMBA_CACHE_DIR=cache, PYTHONWARNINGS="ignore")
     r = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, timeout=600,
                        check=True)
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -119,15 +121,15 @@ def run(quick: bool = False) -> dict:
     n = 2 if quick else 3
     empty, warm = [], []
     with tempfile.TemporaryDirectory() as shared:
-        _child(shared)  # fills the warm cache
+        _child(shared)  # fills the warm numba cache (and writes geo6d's bytecode, see fresh_process_env)
         for _ in range(n):  # alternate, so that both see the same machine load
             with tempfile.TemporaryDirectory() as fresh:
                 empty.append(_child(fresh))
             warm.append(_child(shared))
-    # what the snippet compiled: the same in every process (kernel → specialisations)
     # where the empty-cache first sample's time went: the process with the median first sample
     mid = sorted(empty, key=lambda r: r["first_sample_s"])[len(empty) // 2]
-    return {"processes": n, "empty_cache": _stats(empty), "warm_cache": _stats(warm), "kernels": empty[0]["kernels"],
+    return {"processes": n, "bytecode": True, "empty_cache": _stats(empty), "warm_cache": _stats(warm),
+            "kernels": empty[0]["kernels"],  # what the snippet compiled: the same in every process
             "first_sample_breakdown": {"first_sample_s": mid["first_sample_s"],
                                        "compiling_s": mid["sample_compiling_s"], "passes": mid["compile_passes"]}}
 

@@ -11,6 +11,17 @@ from typing import Any, Callable
 import numpy as np
 
 
+def fresh_process_env(**extra: str) -> dict[str, str]:
+    """The environment of a benchmark's fresh process: the parent's, without PYTHONDONTWRITEBYTECODE
+    (set in some sandboxes and CI images), plus ``extra``.  Python then keeps the bytecode of geo6d's
+    sources as a user's copy has it (pip compiles an installed package; a checkout writes it on its
+    first import), instead of compiling every module again in every process while the packages it is
+    compared with load theirs from site-packages.  Each benchmark's warm-up process writes it."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env.update(extra)
+    return env
+
+
 def timeit(fn: Callable[[], Any], *, repeat: int = 15, min_time: float = 0.02, warmup: int = 2) -> float:
     """Median seconds per call of ``fn`` (see :func:`timeit_many`)."""
     return timeit_many({"fn": fn}, repeat=repeat, min_time=min_time, warmup=warmup)["fn"]

@@ -212,7 +212,9 @@ def _adds_cold(c: dict, started: str | None, lines: list[str], targets: list[dic
               "*import + first calls* is `import geo6d` (or `from scipy.spatial import cKDTree`) plus the "
               "first ADD-S call on each model in turn; geo6d's first call loads its kernels from the numba "
               "cache (or compiles them: *empty numba cache*) and builds the model's index. *later calls*: "
-              "the same calls again in that process.", "",
+              "the same calls again in that process. Both sides import Python bytecode, as installed packages "
+              "do (`benchmarks.harness.fresh_process_env`)" + ("" if c.get("bytecode") else
+                                                               " — not in this run, made before that rule") + ".", "",
               "| models | implementation | import | first calls | import + first calls | later calls | "
               "cKDTree / this (import + first) |",
               "|---|---|---:|---:|---:|---:|---:|"]
@@ -298,7 +300,10 @@ def _cold(r: dict, lines: list[str], targets: list[dict]) -> None:
     lines += ["## Cold start: the README's core snippet in a fresh process", "",
               f"Median (range) over {r['processes']} fresh processes each; *empty cache*: a new "
               "`NUMBA_CACHE_DIR` per process (what a first user meets: the kernels compile), *warm*: one "
-              "filled before (`python -m benchmarks.bench_cold`).", "",
+              "filled before (`python -m benchmarks.bench_cold`). "
+              + ("Python's bytecode of geo6d is there, as in an installed or once-imported copy "
+                 "(`benchmarks.harness.fresh_process_env`)." if r.get("bytecode") else
+                 "This run predates keeping Python's bytecode: every process compiled geo6d's sources too."), "",
               "| numba cache | import geo6d | first sample | first solve_pose | later sample | later solve_pose |",
               "|---|---:|---:|---:|---:|---:|"]
     for label, key in (("empty", "empty_cache"), ("warm", "warm_cache")):

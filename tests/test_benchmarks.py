@@ -179,3 +179,19 @@ def test_cold_start_note_splits_the_first_call(tmp_path):
     assert "**The first `geo6d.sample` with an empty numba cache: 3.60 s in the worst process" in text
     assert "`_k` 3.00 s (type inference 1.00 s, lowering with LLVM's optimisation 1.50 s)" in text
     assert "The other 0.50 s is outside numba's compile events" in text
+
+
+def test_fresh_processes_keep_python_bytecode(monkeypatch, tmp_path):
+    """The cold benchmarks' processes import geo6d's bytecode as a user's copy has it, even where the
+    environment forbids writing it: a child with fresh_process_env writes __pycache__ for a new module."""
+    import subprocess
+    import sys
+
+    from benchmarks.harness import fresh_process_env
+
+    monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")
+    (tmp_path / "probe_mod.py").write_text("X = 1\n")
+    env = fresh_process_env(EXTRA_FLAG="1")
+    assert "PYTHONDONTWRITEBYTECODE" not in env and env["EXTRA_FLAG"] == "1"
+    subprocess.run([sys.executable, "-c", "import probe_mod"], cwd=tmp_path, env=env, check=True)
+    assert list((tmp_path / "__pycache__").glob("probe_mod.*.pyc"))
