@@ -423,6 +423,16 @@ def _why_missed(results: dict) -> list[str]:
                 f"fixed cost of small numpy linear algebra that dominates at N = {small['n']:,} "
                 f"({_us(small['seconds']['solve_pose'])} against {_us(small['seconds']['umeyama (same N)'])}), "
                 "and shrinks relative to the per-point work as N grows.")
+    for name, entry in results.get("adds", {}).get("cold", {}).get("sets", {}).items():
+        g, k = entry["seconds"].get("geo6d"), entry["seconds"].get("scipy cKDTree per pose")
+        if g and k and k["import_and_first_s"] / g["import_and_first_s"] <= 1:
+            notes.append(
+                f"* **ADD-S in a cold process, {name}: {k['import_and_first_s'] / g['import_and_first_s']:.2f}× "
+                f"cKDTree (wanted > 1×).** geo6d's import {g['import_s']:.2f} s and first call "
+                f"{g['first_calls_s']:.2f} s against cKDTree's {k['import_s']:.2f} s and {k['first_calls_s']:.2f} s. "
+                "The first call loads the kernels from the numba cache, which starts numba's compiler in the "
+                "process (its target and registries, whatever the kernel), and builds the model's index; "
+                f"the same call later in the process takes {g['later_calls_s']:.2f} s.")
     cold = results.get("cold", {})
     if cold.get("first_sample_breakdown") and cold["empty_cache"]["first_sample_s"]["max"] > 3:
         notes.append(f"* **The first `geo6d.sample` with an empty numba cache: "

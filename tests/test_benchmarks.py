@@ -195,3 +195,20 @@ def test_fresh_processes_keep_python_bytecode(monkeypatch, tmp_path):
     assert "PYTHONDONTWRITEBYTECODE" not in env and env["EXTRA_FLAG"] == "1"
     subprocess.run([sys.executable, "-c", "import probe_mod"], cwd=tmp_path, env=env, check=True)
     assert list((tmp_path / "__pycache__").glob("probe_mod.*.pyc"))
+
+
+@pytest.mark.parametrize("ckdtree_first, noted", [(0.2, True), (2.0, False)])
+def test_cold_adds_note_only_where_cKDTree_wins(tmp_path, ckdtree_first, noted):
+    def side(imp, first, later):
+        return {"processes": 3, "import_s": imp, "first_calls_s": first, "import_and_first_s": imp + first,
+                "process_wall_s": imp + first + 0.1, "later_calls_s": later, "first_call_per_model_s": {"m": first}}
+
+    cold = {"b": 100, "repeat": 3, "empty_cache_repeat": 1, "bytecode": True, "sets": {"one model": {
+        "models": {"m": 2600}, "seconds": {"geo6d": side(0.4, 0.5, 0.01),
+                                           "scipy cKDTree per pose": side(0.5, ckdtree_first, None)}}}}
+    rows = [{"b": 10, "m": 50, "seconds": {"geo6d": 1e-3, "scipy cKDTree per pose": 2e-3, "torch cdist": 3e-3}}]
+    render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "adds": {"rows": rows, "cold": cold}},
+                  tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert ("**ADD-S in a cold process, one model: 0.78× cKDTree (wanted > 1×).**" in text) == noted
+    assert ("geo6d's import 0.40 s and first call 0.50 s against cKDTree's 0.50 s and 0.20 s" in text) == noted
