@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from .harness import fresh_process_env, timeit, timeit_many
+from .harness import ROOT, fresh_process_env, timeit, timeit_many
 
 DATA = Path(os.environ.get("GEO6D_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 LMO_MODELS = DATA / "lmo" / "models_eval"
@@ -97,13 +97,9 @@ def real_models() -> dict[str, dict[str, np.ndarray]]:
 
 def _child(mode: str, data: str, cache_dir: str | None = None) -> dict:
     """Run one fresh process of ``_adds_cold_child.py``; its JSON plus the process's wall time."""
-    env = fresh_process_env()
-    root = str(Path(__file__).resolve().parents[1])
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    if cache_dir is not None:
-        env["NUMBA_CACHE_DIR"] = cache_dir
+    env = fresh_process_env(**({} if cache_dir is None else {"NUMBA_CACHE_DIR": cache_dir}))
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, str(CHILD), mode, data], env=env, cwd=root, capture_output=True,
+    r = subprocess.run([sys.executable, str(CHILD), mode, data], env=env, cwd=ROOT, capture_output=True,
                        text=True, check=False)
     wall = time.perf_counter() - t0
     if r.returncode:

@@ -11,13 +11,19 @@ from typing import Any, Callable
 import numpy as np
 
 
+#: The checkout holding geo6d and benchmarks/, first on a fresh process's path.
+ROOT = Path(__file__).resolve().parents[1]
+
+
 def fresh_process_env(**extra: str) -> dict[str, str]:
-    """The environment of a benchmark's fresh process: the parent's, without PYTHONDONTWRITEBYTECODE
-    (set in some sandboxes and CI images), plus ``extra``.  Python then keeps the bytecode of geo6d's
-    sources as a user's copy has it (pip compiles an installed package; a checkout writes it on its
-    first import), instead of compiling every module again in every process while the packages it is
-    compared with load theirs from site-packages.  Each benchmark's warm-up process writes it."""
+    """The environment of a benchmark's fresh process: the parent's with this checkout first on
+    PYTHONPATH (whatever the working directory), without PYTHONDONTWRITEBYTECODE (set in some
+    sandboxes and CI images), plus ``extra``.  Python then keeps the bytecode of geo6d's sources as a
+    user's copy has it (pip compiles an installed package; a checkout writes it on its first import),
+    instead of compiling every module again in every process while the packages it is compared with
+    load theirs from site-packages.  Each benchmark's warm-up process writes it."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env.update(extra)
     return env
 

@@ -212,3 +212,13 @@ def test_cold_adds_note_only_where_cKDTree_wins(tmp_path, ckdtree_first, noted):
     text = (tmp_path / "README.md").read_text()
     assert ("**ADD-S in a cold process, one model: 0.78× cKDTree (wanted > 1×).**" in text) == noted
     assert ("geo6d's import 0.40 s and first call 0.50 s against cKDTree's 0.50 s and 0.20 s" in text) == noted
+
+
+@pytest.mark.parametrize("rule, unit, note, text", [(("<=", 0.5), " s", "", "≤ 0.5 s"), ((">=", 8), "×", "", "≥ 8×"),
+                                                   (("<=", 5), " %", "", "≤ +5 %"),
+                                                   ((">", 1.2), "×", "uses both cores", "> 1.2× (uses both cores)")])
+def test_wanted_text_comes_from_the_rule(rule, unit, note, text):
+    """A target's "wanted" column and the notes' "wanted …" are printed from the rule that decides it."""
+    from benchmarks.render import _wanted
+
+    assert _wanted(rule, unit, note) == text
