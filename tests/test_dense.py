@@ -268,3 +268,79 @@ def test_split_features_and_channels_last_compute_the_same_function():
     (sum(o.sum() for o in head(feats.detach(), 8, True))).backward()
     for u, p in zip(ga, head.parameters()):
         assert torch.allclose(u, p.grad, atol=1e-10)
+
+
+def _step_outputs(cfg, dtype, pixels_from_loss: bool):
+    """One forward/loss/backward of a seeded dense model on a fixed batch: (loss, logs, out, grads)."""
+    from benchmarks.bench_compile import _batches
+
+    torch.manual_seed(0)
+    b = _batches(torch, 1, 6, 16, seed=3)[0]
+    b = {k: (v.to(dtype) if isinstance(v, torch.Tensor) and v.is_floating_point() else v) for k, v in b.items()}
+    model = build_regressor(cfg).to(dtype)
+    model.fit_normalizer(b["points"], b["mask"], b["R"], b["t"])
+    loss_fn = Geo6DLoss.from_config(cfg)
+    pixels = loss_fn.pixel_index(b["mask"]) if pixels_from_loss else None
+    out = model(b["points"], b["mask"], with_geo=cfg.geo_head, pose_source="head", pixels=pixels)
+    if cfg.geo_head:
+        b["geo_target"] = model.geo_target(b["points"], b["mask"], b["R"], b["t"], out.t0)
+    loss, logs = loss_fn(out, b)
+    loss.backward()
+    return loss.detach(), logs, out, [p.grad.clone() for p in model.parameters()]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("over", [dict(kind="offset", geo_head=False),
+                                  dict(kind="geo6d", geo_head=True, frame="allocentric"),
+                                  dict(kind="absolute", geo_head=True, rotation="6d")])
+def test_poses_at_the_loss_pixels_compute_the_same_step(dtype, over):
+    """Issue 22's quicker step evaluates the per-pixel rotation and translation only at the loss's
+    pixels and the pose rule's (``forward(pixels=...)``, as ``train_step`` does): the loss, every log,
+    the pose, the scores and the Geo head are bit for bit those of the every-pixel forward (a pixel
+    takes its cell's value either way), and the gradients differ by the order of their sums only:
+    to a few float epsilons of the largest (float32 1.2e-7, float64 2.2e-16; 64 eps allowed)."""
+    cfg = ModelConfig(host="dense", width=8, hidden=16, loss_pixels=10, top_k=5, **over)
+    l0, logs0, o0, g0 = _step_outputs(cfg, dtype, False)
+    l1, logs1, o1, g1 = _step_outputs(cfg, dtype, True)
+    assert torch.equal(l0, l1) and logs0 == logs1
+    for name in ("R", "t", "R_head", "t_head", "score", "dabc", "dt"):
+        a, b = getattr(o0, name), getattr(o1, name)
+        assert (a is None and b is None) or torch.equal(a, b), name
+    assert o0.pixels is None and o1.pixels.shape == (6, 10) and o1.R_pix.shape == (6, 10, 3, 3)
+    idx = o1.pixels
+    assert torch.equal(torch.gather(o0.R_pix, 1, idx[..., None, None].expand(-1, -1, 3, 3)), o1.R_pix)
+    assert torch.equal(torch.gather(o0.t_pix, 1, idx[..., None].expand(-1, -1, 3)), o1.t_pix)
+    eps = torch.finfo(dtype).eps
+    for a, b in zip(g0, g1):
+        assert float((a - b).abs().max()) <= 64 * eps * max(float(a.abs().max()), 1e-30)
+
+
+def test_pixels_argument_is_validated():
+    mask = torch.ones(2, 64, dtype=torch.bool)
+    pts = torch.randn(2, 64, 3) * 0.02 + torch.tensor([0.0, 0.0, 0.7])
+    dense = build_regressor(ModelConfig(host="dense", width=8, hidden=8))
+    with pytest.raises(ValueError, match=r"expected 'pixels' as a \(B=2, P\) long tensor, got torch.float32"):
+        dense(pts, mask, pixels=torch.zeros(2, 3))
+    with pytest.raises(ValueError, match=r"expected 'pixels' as a \(B=2, P\) long tensor, got torch.int64 of shape \(3, 1\)"):
+        dense(pts, mask, pixels=torch.zeros(3, 1, dtype=torch.long))
+    with pytest.raises(ValueError, match=r"expected 'pixels' in \[0, 64\), got \[0, 64\]"):
+        dense(pts, mask, pixels=torch.tensor([[0, 64], [1, 2]]))
+    with pytest.raises(ValueError, match="expected pixels=None for a host without per-pixel poses"):
+        build_regressor(ModelConfig(width=8, hidden=8))(pts, mask, pixels=torch.zeros(2, 3, dtype=torch.long))
+    # the loss refuses poses evaluated at pixels other than its own
+    cfg = ModelConfig(host="dense", width=8, hidden=8, loss_pixels=4, geo_head=False)
+    out = build_regressor(cfg)(pts, mask, pixels=torch.zeros(2, 4, dtype=torch.long))
+    b = dict(R=torch.eye(3).expand(2, 3, 3), t=torch.zeros(2, 3), model_points=torch.randn(2, 5, 3),
+             symmetric=torch.zeros(2, dtype=torch.bool), mask=mask)
+    with pytest.raises(ValueError, match="expected the per-pixel poses at the loss's own 4 pixels per crop"):
+        Geo6DLoss.from_config(cfg)(out, b)
+
+
+@pytest.mark.parametrize("h, side", [(4, 8), (3, 5), (8, 8), (5, 9), (2, 7)])
+def test_pixel_cells_are_nearest_upsampling(h, side):
+    """The head picks each pixel's cell by the map of ``interpolate(mode="nearest")``, odd sizes too."""
+    from geo6d.nn.dense import _pixel_cells
+
+    x = torch.randn(2, 3, h, h)
+    up = torch.nn.functional.interpolate(x, size=(side, side), mode="nearest").flatten(2)
+    assert torch.equal(x.flatten(2)[:, :, _pixel_cells(h, side, x.device)], up)

@@ -75,11 +75,36 @@ def test_add_and_adds_against_brute_force():
         gt = P @ R_gt[b].numpy().T + t_gt[b].numpy()
         assert np.isclose(add[b], np.mean(np.linalg.norm(est - gt, axis=1)), rtol=1e-12)
         nn = [min(np.linalg.norm(est - g, axis=1)) for g in gt]  # each GT point's nearest estimate
-        assert np.isclose(adds[b], np.mean(nn), rtol=1e-10)
+        assert np.isclose(adds[b], np.mean(nn), rtol=1e-13)  # direct differences: a few eps of float64
     sym = torch.tensor([True, False, True, False, False, True])
     both = L.add_or_adds(R_pr, t_pr, R_gt, t_gt, pts, sym).numpy()
     assert np.allclose(both, np.where(sym.numpy(), adds, add))
     assert np.all(adds <= add + 1e-15)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nearest_distances_exact_in_float32_near_convergence(seed):
+    """ADD-S's nearest distances (the losses' ADD-S, the dense host's symmetric pixels) are exact to
+    rounding in float32 where training ends: points 0.8 m from the camera, estimates 0.1–3 mm off.
+    Error model: the difference of two float32 coordinates of size 0.85 m carries at most one
+    rounding of each (2 · 2⁻²⁴ · 0.85 ≈ 1e-7 m), so a distance is within 2e-7 m of the float64 brute
+    force (cdist's default matrix-product distances miss by up to the whole distance here).  The
+    gradient is the nearest pair's unit difference, that of the float64 brute force's min, to the
+    same 1e-7 m over the smallest distance (0.1 mm): 1e-3 of its size."""
+    rng = np.random.default_rng(seed)
+    B, M = 4, 64
+    g64 = rng.uniform(-0.05, 0.05, (B, M, 3)) + [0.0, 0.0, 0.8]
+    p64 = g64[:, rng.permutation(M)] + rng.normal(size=(B, M, 3)) * rng.uniform(1e-4, 3e-3, (B, M, 1))
+    p = torch.tensor(p64, dtype=torch.float32, requires_grad=True)
+    d = L.nearest_distances(torch.tensor(g64, dtype=torch.float32), p)
+    brute = np.linalg.norm(g64[:, :, None] - p.detach().double().numpy()[:, None], axis=-1)
+    assert np.max(np.abs(d.detach().double().numpy() - brute.min(-1))) <= 2e-7
+    assert float(torch.cdist(torch.tensor(g64, dtype=torch.float32), p.detach()).min(-1).values.sub(
+        torch.tensor(brute.min(-1))).abs().max()) > 1e-5  # what the default would have given
+    d.sum().backward()
+    pd = p.detach().double().requires_grad_()
+    torch.cdist(torch.tensor(g64), pd, compute_mode="donot_use_mm_for_euclid_dist").min(-1).values.sum().backward()
+    assert torch.allclose(p.grad.double(), pd.grad, atol=1e-3 * float(pd.grad.abs().max()))
 
 
 def test_decomposition_sums_and_matches_closed_form():

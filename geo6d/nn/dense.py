@@ -36,9 +36,11 @@ import torch
 from torch import nn
 
 from .functional import checks_enabled
+from .losses import nearest_distances
 from .rotation import rotation_dim
 
-__all__ = ["DenseBackbone", "DenseHead", "dense_pose", "dense_loss", "grid_side", "loss_pixels"]
+__all__ = ["DenseBackbone", "DenseHead", "dense_pose", "dense_loss", "grid_side", "loss_pixels", "pose_pixels",
+           "weighted_vote"]
 
 
 def grid_side(n: int) -> int:
@@ -104,7 +106,14 @@ class DenseHead(nn.Module):
     global (B, F − L))``: the same function, cheaper.  The heads' first layers then run as one
     matrix product over the local part, with the global part's contribution ``W_g g + b``
     computed once per crop instead of at each pixel (half the first layers' flops, and no
-    repeated copy of the global features), as ``W [d; g] = W_d d + W_g g``."""
+    repeated copy of the global features), as ``W [d; g] = W_d d + W_g g``.
+
+    The two halves of :meth:`forward` are public, for a caller that needs the pose outputs at
+    a few pixels only (training: the loss's pixels and the pose rule's, see
+    :meth:`geo6d.nn.head.Geo6D.forward`'s ``pixels``): :meth:`dense_outputs` (score and Geo head,
+    every pixel) and :meth:`pose_outputs` (rotation and translation, at given pixels).  A pixel
+    takes its cell's value, so evaluating a head only at the cells of the given pixels computes
+    the same values as upsampling every cell and picking those pixels."""
 
     def __init__(self, feat_dim: int, hidden: int = 64, rotation: str = "quaternion", geo_head: bool = True):
         super().__init__()
@@ -123,29 +132,66 @@ class DenseHead(nn.Module):
             last.bias.copy_(torch.tensor([1.0, 0, 0, 0, 1, 0] if rotation == "6d" else [1.0, 0, 0, 0]))
 
     def forward(self, features, side: int, with_geo: bool = True):
-        heads = [self.rot, self.trans, self.score] + ([self.geo] if with_geo and self.geo is not None else [])
-        if isinstance(features, tuple):
-            local, glob = features
-            L = local.shape[-1]
-            W = torch.cat([h[0].weight for h in heads])  # (heads·hidden, F): the first layers, stacked
-            b = torch.cat([h[0].bias for h in heads])
-            B, n, _ = local.shape
-            per_crop = (glob @ W[:, L:].T + b)[:, None, :].expand(B, n, -1).reshape(B * n, -1)
-            hid = torch.relu(torch.addmm(per_crop, local.reshape(B * n, L), W[:, :L].T)).view(B, n, -1)
-            outs = [h[2](c) for h, c in zip(heads, hid.split([h[0].out_features for h in heads], dim=-1))]
-            features = local
-        else:
-            outs = [h(features) for h in heads]
-        sizes = [o.shape[-1] for o in outs]
-        B, n, _ = features.shape
-        h = math.isqrt(n)
-        if h * h != n:
-            raise ValueError(f"expected features on a square grid, got {n} pixels")
-        y = torch.cat(outs, -1).transpose(1, 2).reshape(B, -1, h, h)
-        if h != side:
-            y = nn.functional.interpolate(y, size=(side, side), mode="nearest")
-        rot, trans, score, *geo = torch.split(y.flatten(2).transpose(1, 2), sizes, dim=-1)
-        return rot, trans, score[..., 0], (geo[0] if geo else None)
+        rot, trans = self.pose_outputs(features, side)
+        score, geo = self.dense_outputs(features, side, with_geo)
+        return rot, trans, score, geo
+
+    def dense_outputs(self, features, side: int, with_geo: bool = True):
+        """``(score_logit (B, N), geo (B, N, 3) | None)`` at every pixel of the ``side × side`` grid."""
+        heads = [self.score] + ([self.geo] if with_geo and self.geo is not None else [])
+        outs = _heads_at(heads, features, None)
+        cell = _pixel_cells(_feature_side(features), side, outs[0].device)
+        score, *geo = (o.index_select(1, cell) for o in outs)
+        return score[..., 0], (geo[0] if geo else None)
+
+    def pose_outputs(self, features, side: int, pixels: torch.Tensor | None = None):
+        """``(rot (B, P, R), trans (B, P, 3))`` at ``pixels`` (B, P), indices into the
+        ``side × side`` grid (row-major), or at every pixel (P = N) when None."""
+        cell = _pixel_cells(_feature_side(features), side, _local(features).device)
+        if pixels is None:
+            rot, trans = _heads_at([self.rot, self.trans], features, None)
+            return rot.index_select(1, cell), trans.index_select(1, cell)
+        return tuple(_heads_at([self.rot, self.trans], features, cell[pixels]))
+
+
+def _local(features) -> torch.Tensor:
+    return features[0] if isinstance(features, tuple) else features
+
+
+def _feature_side(features) -> int:
+    n = _local(features).shape[1]
+    h = math.isqrt(n)
+    if h * h != n:
+        raise ValueError(f"expected features on a square grid, got {n} pixels")
+    return h
+
+
+def _pixel_cells(h: int, side: int, device) -> torch.Tensor:
+    """(side²,) the cell of the ``h × h`` feature grid whose value each pixel of the ``side × side``
+    grid takes: nearest upsampling's own map (found by upsampling the cells' indices, exact in
+    float64), so that indexing equals ``interpolate(mode="nearest")``."""
+    cells = torch.arange(h * h, dtype=torch.float64, device=device).view(1, 1, h, h)
+    if h == side:
+        return cells.view(-1).long()
+    return nn.functional.interpolate(cells, size=(side, side), mode="nearest").view(-1).long()
+
+
+def _heads_at(heads, features, cells: torch.Tensor | None) -> list[torch.Tensor]:
+    """Each head's output ``(B, n, out)`` at every feature cell, or ``(B, P, out)`` at ``cells``
+    (B, P); the heads' first layers as one matrix product (see :class:`DenseHead`)."""
+    local, glob = features if isinstance(features, tuple) else (features, None)
+    if cells is not None:
+        local = torch.gather(local, 1, cells[..., None].expand(-1, -1, local.shape[-1]))
+    B, n, L = local.shape
+    W = torch.cat([h[0].weight for h in heads])  # (heads·hidden, F): the first layers, stacked
+    b = torch.cat([h[0].bias for h in heads])
+    if glob is None:
+        hid = torch.addmm(b, local.reshape(B * n, L), W.T)
+    else:
+        per_crop = (glob @ W[:, L:].T + b)[:, None, :].expand(B, n, -1).reshape(B * n, -1)
+        hid = torch.addmm(per_crop, local.reshape(B * n, L), W[:, :L].T)
+    hid = torch.relu(hid).view(B, n, -1)
+    return [h[2](c) for h, c in zip(heads, hid.split([h[0].out_features for h in heads], dim=-1))]
 
 
 def dense_pose(R_pix: torch.Tensor, t_pix: torch.Tensor, score: torch.Tensor, mask: torch.Tensor, k: int = 32):
@@ -162,18 +208,25 @@ def dense_pose(R_pix: torch.Tensor, t_pix: torch.Tensor, score: torch.Tensor, ma
     R (B, 3, 3) of the best-scoring valid pixel; t (B, 3) = Σ s_i t_i / Σ s_i over the
     ``min(k, n_valid)`` best-scoring valid pixels.
     """
+    best, top, w = pose_pixels(score, mask, k)
+    R = R_pix[torch.arange(R_pix.shape[0], device=R_pix.device), best]
+    return R, weighted_vote(torch.gather(t_pix, 1, top[..., None].expand(-1, -1, 3)), w)
+
+
+def pose_pixels(score: torch.Tensor, mask: torch.Tensor, k: int = 32):
+    """The pixels :func:`dense_pose` reads: ``(best (B,), top (B, K), w (B, K))`` — the
+    best-scoring valid pixel, the ``K = min(k, N)`` best-scoring pixels and their weights
+    (their scores; 0 for the invalid pixels among them)."""
     if int(k) < 1:
         raise ValueError(f"expected a positive 'k', got {k}")
-    B, N = score.shape
     s = torch.where(mask, score, torch.full_like(score, -1.0))  # scores are > 0: invalid never wins
-    best = s.argmax(dim=1)
-    R = R_pix[torch.arange(B, device=score.device), best]
-    kk = min(int(k), N)
-    top_s, top_i = s.topk(kk, dim=1)
-    w = top_s.clamp_min(0.0)  # invalid pixels (−1) beyond n_valid get weight 0
-    t_top = torch.gather(t_pix, 1, top_i[..., None].expand(-1, -1, 3))
-    t = (w[..., None] * t_top).sum(1) / w.sum(1, keepdim=True).clamp_min(torch.finfo(w.dtype).tiny)
-    return R, t
+    top_s, top = s.topk(min(int(k), score.shape[1]), dim=1)
+    return s.argmax(dim=1), top, top_s.clamp_min(0.0)  # invalid pixels (−1) beyond n_valid get weight 0
+
+
+def weighted_vote(t_top: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``Σ w_i t_i / Σ w_i`` (B, 3) over the votes ``t_top`` (B, K, 3) of :func:`pose_pixels`."""
+    return (w[..., None] * t_top).sum(1) / w.sum(1, keepdim=True).clamp_min(torch.finfo(w.dtype).tiny)
 
 
 def loss_pixels(mask: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -193,20 +246,29 @@ def _pixel_adds(gt: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
     the pixels' posed models; ground truth → estimate, as :func:`geo6d.nn.losses.adds`."""
     b, P, M, _ = pred.shape
     gs = gt[:, None].expand(-1, P, -1, -1).reshape(-1, M, 3)
-    return torch.cdist(gs, pred.reshape(-1, M, 3)).min(dim=-1).values.mean(-1).view(b, P)
+    return nearest_distances(gs, pred.reshape(-1, M, 3)).mean(-1).view(b, P)
 
 
 def dense_loss(R_pix, t_pix, score, mask, R_gt, t_gt, model_points, symmetric, *, pixels: int = 48,
-               score_weight: float = 0.01):
+               score_weight: float = 0.01, at: torch.Tensor | None = None):
     """``mean_b mean_i (ADD_i·s_i − w·log s_i)`` over up to ``pixels`` valid pixels per crop.
 
     ADD_i is the ADD of pixel i's pose (ADD-S, ground truth → estimate, for symmetric
-    objects). Returns ``(loss, mean pixel ADD)``, both scalars.
+    objects). Returns ``(loss, mean pixel ADD)``, both scalars.  ``R_pix`` and ``t_pix`` are
+    given at every pixel, or (``at``, (B, P)) at the loss's own pixels only
+    (``loss_pixels(mask, pixels)[0]``, what :meth:`geo6d.nn.head.Geo6D.forward` evaluates
+    with ``pixels=``).
     """
     idx, ok = loss_pixels(mask, pixels)
     B, P = idx.shape
-    R = torch.gather(R_pix, 1, idx[..., None, None].expand(-1, -1, 3, 3))
-    t = torch.gather(t_pix, 1, idx[..., None].expand(-1, -1, 3))
+    if at is None:
+        R = torch.gather(R_pix, 1, idx[..., None, None].expand(-1, -1, 3, 3))
+        t = torch.gather(t_pix, 1, idx[..., None].expand(-1, -1, 3))
+    else:
+        if checks_enabled() and not torch.equal(at, idx):
+            raise ValueError(f"expected the per-pixel poses at the loss's own {P} pixels per crop "
+                             "(loss_pixels(mask, pixels)), got them at other pixels")
+        R, t = R_pix, t_pix
     s = torch.gather(score, 1, idx)
     pred = torch.einsum("bpij,bmj->bpmi", R, model_points) + t[:, :, None, :]
     gt = torch.einsum("bij,bmj->bmi", R_gt, model_points) + t_gt[:, None, :]

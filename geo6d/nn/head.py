@@ -39,6 +39,19 @@ __all__ = ["ModelConfig", "Geo6DOutput", "Geo6DHead", "Geo6D", "masked_pool"]
 
 
 
+def _check_pixels(pixels, per_pixel: bool, shape) -> None:
+    """``Geo6D.forward``'s ``pixels``: (B, P) long indices into the dense host's grid."""
+    if not per_pixel:
+        raise ValueError("expected pixels=None for a host without per-pixel poses (the global host), "
+                         f"got a {type(pixels).__name__}")
+    if not isinstance(pixels, torch.Tensor) or pixels.dtype != torch.long or pixels.ndim != 2 \
+            or pixels.shape[0] != shape[0]:
+        raise ValueError(f"expected 'pixels' as a (B={shape[0]}, P) long tensor, got "
+                         f"{getattr(pixels, 'dtype', type(pixels).__name__)} of shape {tuple(getattr(pixels, 'shape', ()))}")
+    if F.checks_enabled() and pixels.numel() and not (0 <= int(pixels.min()) and int(pixels.max()) < shape[1]):
+        raise ValueError(f"expected 'pixels' in [0, {shape[1]}), got [{int(pixels.min())}, {int(pixels.max())}]")
+
+
 def _check_pose_source(source: str, geo_head: bool, geo_target: str) -> None:
     """The pose-source rule (one definition, for the config and for a forward's override):
     the solver and the fusion need the Geo head's ΔABC."""
@@ -218,7 +231,8 @@ class Geo6DOutput(NamedTuple):
     frame) or None; R_head, t_head: the heads' pose; solver: a
     :class:`~geo6d.nn.functional.TorchPoseSolution` (in the crop's frame) or None;
     dense host only (else None): R_pix (B,N,3,3), t_pix (B,N,3) per-pixel poses and
-    score (B,N) per-pixel confidences in (0, 1).
+    score (B,N) per-pixel confidences in (0, 1); pixels (B,P): where R_pix, t_pix and rot
+    were evaluated (``forward(pixels=...)``: they are then (B,P,·)), None for every pixel.
     """
 
     R: torch.Tensor
@@ -233,6 +247,7 @@ class Geo6DOutput(NamedTuple):
     R_pix: torch.Tensor | None = None
     t_pix: torch.Tensor | None = None
     score: torch.Tensor | None = None
+    pixels: torch.Tensor | None = None
 
 
 def masked_pool(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -431,7 +446,7 @@ class Geo6D(nn.Module):
 
     # ------------------------------------------------------------------ forward
     def forward(self, points, mask=None, rgb=None, roi=None, K=None, *, with_geo: bool | None = None,
-                pose_source: str | None = None) -> Geo6DOutput:
+                pose_source: str | None = None, pixels: torch.Tensor | None = None) -> Geo6DOutput:
         """Pose of each crop.
 
         Parameters
@@ -441,12 +456,21 @@ class Geo6D(nn.Module):
         rgb : (B,N,3) in [0, 1] when ``config.rgb``; roi (B,4), K: for ROI strategies
         with_geo : evaluate the Geo head (default: in training mode, or when the pose needs it)
         pose_source : override ``config.pose_source``
+        pixels : (B, P) long, dense host only: evaluate the per-pixel rotation and translation
+            only at these pixels of the grid (``R_pix``, ``t_pix`` and ``rot`` are then
+            (B, P, ·), and ``out.pixels`` holds them) — what a loss needs, e.g. the dense loss's
+            own pixels (:meth:`geo6d.nn.losses.Geo6DLoss.pixel_index`; ``train_step`` passes
+            them).  The pose, the scores and the Geo head are unchanged: the pose rule's
+            pixels are evaluated too.  None: every pixel.
         """
         c = self.config
         source = c.pose_source if pose_source is None else pose_source
         _check_pose_source(source, c.geo_head, c.geo_target)
         if mask is None:
             mask = torch.ones(points.shape[:2], dtype=torch.bool, device=points.device)
+        per_pixel = host_spec(c.host).per_pixel
+        if pixels is not None:
+            _check_pixels(pixels, per_pixel, points.shape[:2])
         if with_geo is None:
             with_geo = self.training or source != "head"
         t0 = self.reference(points, mask, roi, K)
@@ -455,20 +479,10 @@ class Geo6D(nn.Module):
         x = torch.where(mask[..., None], x, torch.zeros_like(x))
         x = x.to(self.in_mean.dtype)
         # the dense head takes the backbone's features split (its global part applied once per crop)
-        per_pixel = host_spec(c.host).per_pixel
         feats = self.backbone.forward_split(x, mask) if per_pixel else self.backbone(x, mask)
         R_pix = t_pix = score = None
         if per_pixel:
-            from .dense import dense_pose
-
-            from .dense import grid_side
-
-            rot, tr, logit, geo_n = self.head(feats, grid_side(points.shape[1]), with_geo)
-            R_pix = to_matrix(rot, c.rotation_repr).to(points.dtype)
-            o = (tr * self.t_std + self.t_mean).to(points.dtype)
-            t_pix = P + o if c.translation_mode == "offset" else o  # the vote: own point + head output
-            score = torch.sigmoid(logit).to(points.dtype)
-            R_head, t_head = dense_pose(R_pix, t_pix, score, mask, c.top_k)
+            rot, R_pix, t_pix, score, geo_n, R_head, t_head = self._dense(feats, P, mask, with_geo, pixels)
             dt = t_head - t0f if c.translation_mode == "offset" else t_head
         else:
             dt_n, rot, geo_n = self.head(feats, mask, with_geo)
@@ -492,4 +506,30 @@ class Geo6D(nn.Module):
             if R_pix is not None:
                 R_pix = Rr[:, None] @ R_pix
                 t_pix = torch.einsum("bij,bnj->bni", Rr, t_pix)
-        return Geo6DOutput(R, t, t0, dt, rot, dabc, R_head, t_head, solver, R_pix, t_pix, score)
+        return Geo6DOutput(R, t, t0, dt, rot, dabc, R_head, t_head, solver, R_pix, t_pix, score, pixels)
+
+    def _dense(self, feats, P, mask, with_geo, pixels):
+        """The dense host's outputs in the crop's frame: ``(rot, R_pix, t_pix, score, geo, R_head,
+        t_head)``, the per-pixel ones at ``pixels`` (every pixel when None)."""
+        from .dense import grid_side, pose_pixels, weighted_vote
+
+        c = self.config
+        B, N = mask.shape
+        side = grid_side(N)
+        logit, geo_n = self.head.dense_outputs(feats, side, with_geo)
+        score = torch.sigmoid(logit).to(P.dtype)
+        best, top, w = pose_pixels(score, mask, c.top_k)
+        # the pose rule reads the best pixel's rotation and the top pixels' votes: evaluated
+        # after the loss's pixels, then split off (at every pixel: picked from all)
+        at = None if pixels is None else torch.cat([pixels, best[:, None], top], 1)
+        rot, tr = self.head.pose_outputs(feats, side, at)
+        R_all = to_matrix(rot, c.rotation_repr).to(P.dtype)
+        o = (tr * self.t_std + self.t_mean).to(P.dtype)
+        P_at = P if at is None else torch.gather(P, 1, at[..., None].expand(-1, -1, 3))
+        t_all = P_at + o if c.translation_mode == "offset" else o  # the vote: own point + head output
+        if at is None:
+            R_head = R_all[torch.arange(B, device=best.device), best]
+            t_head = weighted_vote(torch.gather(t_all, 1, top[..., None].expand(-1, -1, 3)), w)
+            return rot, R_all, t_all, score, geo_n, R_head, t_head
+        n = pixels.shape[1]
+        return (rot[:, :n], R_all[:, :n], t_all[:, :n], score, geo_n, R_all[:, n], weighted_vote(t_all[:, n + 1:], w))

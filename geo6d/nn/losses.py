@@ -31,7 +31,7 @@ from ..metrics.errors import DIRECTIONS
 from .functional import checks_enabled
 
 __all__ = ["add", "adds", "add_s", "add_or_adds", "add_loss_decomposition", "geo_loss", "geo_squared_loss",
-           "Geo6DLoss"]
+           "nearest_distances", "Geo6DLoss"]
 
 
 def _check(R_est, t_est, R_gt, t_gt, model_points):
@@ -79,8 +79,22 @@ def adds(R_est, t_est, R_gt, t_gt, model_points, direction: str = "gt_to_pred") 
     gt = _posed(R_gt, t_gt, model_points)
     est = _posed(R_est, t_est, model_points)
     queries, searched = (gt, est) if direction == "gt_to_pred" else (est, gt)
-    # squared distances by expansion would lose precision; cdist is exact enough and differentiable
-    return torch.cdist(queries, searched).min(dim=-1).values.mean(-1)
+    return nearest_distances(queries, searched).mean(-1)
+
+
+def nearest_distances(queries: torch.Tensor, searched: torch.Tensor) -> torch.Tensor:
+    """(B, Q) the distance from each of ``queries`` (B, Q, 3) to its nearest point of ``searched``
+    (B, S, 3), exact to rounding, with the gradient of ``min_j ‖q − s_j‖`` (the nearest pair's).
+
+    The neighbour is found without gradient by direct differences: ``cdist``'s default
+    (``|q|² + |s|² − 2 q·s`` by a matrix product) cancels catastrophically for points far from
+    the origin — in float32, 0.8 m from the camera, a 1 mm distance can come out as 0 — so its
+    distances are neither exact nor their gradients true.  The distance is then the norm of the
+    difference to that neighbour (``√(·+tiny)``: a finite, zero gradient where it is 0)."""
+    with torch.no_grad():
+        nearest = torch.cdist(queries, searched, compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)
+    s = torch.gather(searched, 1, nearest[..., None].expand(-1, -1, searched.shape[-1]))
+    return torch.sqrt(((queries - s) ** 2).sum(-1) + torch.finfo(queries.dtype).tiny)
 
 
 def add_s(R_est, t_est, R_gt, t_gt, model_points, symmetric, direction: str = "gt_to_pred") -> torch.Tensor:
@@ -177,6 +191,13 @@ class Geo6DLoss(torch.nn.Module):
         return cls(config.geo_weight, score_weight=config.score_weight, pixels=config.loss_pixels,
                    model_points=config.loss_model_points)
 
+    def pixel_index(self, mask: torch.Tensor) -> torch.Tensor:
+        """(B, P) the pixels the dense host's loss reads (:func:`geo6d.nn.dense.loss_pixels`): pass
+        them to the model's forward (``pixels=``) to evaluate its per-pixel poses there only."""
+        from .dense import loss_pixels
+
+        return loss_pixels(mask, self.pixels)[0]
+
     def forward(self, out, batch):
         if out.dabc is not None and "geo_target" not in batch:
             raise ValueError("expected batch['geo_target'] for a model with a Geo head (see "
@@ -188,7 +209,8 @@ class Geo6DLoss(torch.nn.Module):
             if self.model_points is not None:
                 pts = pts[:, : self.model_points]  # surface samples in random order: a random subset
             loss, pix_add = dense_loss(out.R_pix, out.t_pix, out.score, batch["mask"], batch["R"], batch["t"], pts,
-                                       batch["symmetric"], pixels=self.pixels, score_weight=self.score_weight)
+                                       batch["symmetric"], pixels=self.pixels, score_weight=self.score_weight,
+                                       at=out.pixels)
             logs = {"add_s": pix_add}
             if out.dabc is not None:
                 g = geo_squared_loss(out.dabc, batch["geo_target"], batch["mask"])
