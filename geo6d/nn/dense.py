@@ -136,13 +136,22 @@ class DenseHead(nn.Module):
         score, geo = self.dense_outputs(features, side, with_geo)
         return rot, trans, score, geo
 
-    def dense_outputs(self, features, side: int, with_geo: bool = True):
-        """``(score_logit (B, N), geo (B, N, 3) | None)`` at every pixel of the ``side × side`` grid."""
-        heads = [self.score] + ([self.geo] if with_geo and self.geo is not None else [])
-        outs = _heads_at(heads, features, None)
-        cell = _pixel_cells(_feature_side(features), side, outs[0].device)
-        score, *geo = (o.index_select(1, cell) for o in outs)
-        return score[..., 0], (geo[0] if geo else None)
+    def dense_outputs(self, features, side: int, with_geo: bool = True, score_pixels: torch.Tensor | None = None):
+        """``(score_logit (B, N), geo (B, N, 3) | None)`` at every pixel of the ``side × side`` grid.
+
+        ``score_pixels`` (B, P): the scores' gradient flows from these pixels only (a loss that
+        reads them there: the other pixels' scores, the pose rule's choice, are evaluated
+        without it — the same values, without their backward pass)."""
+        cell = _pixel_cells(_feature_side(features), side, _local(features).device)
+        geo = None
+        if with_geo and self.geo is not None:
+            geo = _heads_at([self.geo], features, None)[0].index_select(1, cell)
+        if score_pixels is None:
+            return _heads_at([self.score], features, None)[0].index_select(1, cell)[..., 0], geo
+        with torch.no_grad():
+            score = _heads_at([self.score], features, None)[0].index_select(1, cell)[..., 0]
+        at = _heads_at([self.score], features, cell[score_pixels])[0][..., 0]
+        return score.scatter(1, score_pixels, at), geo
 
     def pose_outputs(self, features, side: int, pixels: torch.Tensor | None = None):
         """``(rot (B, P, R), trans (B, P, 3))`` at ``pixels`` (B, P), indices into the
@@ -186,11 +195,10 @@ def _heads_at(heads, features, cells: torch.Tensor | None) -> list[torch.Tensor]
     W = torch.cat([h[0].weight for h in heads])  # (heads·hidden, F): the first layers, stacked
     b = torch.cat([h[0].bias for h in heads])
     if glob is None:
-        hid = torch.addmm(b, local.reshape(B * n, L), W.T)
-    else:
-        per_crop = (glob @ W[:, L:].T + b)[:, None, :].expand(B, n, -1).reshape(B * n, -1)
-        hid = torch.addmm(per_crop, local.reshape(B * n, L), W[:, :L].T)
-    hid = torch.relu(hid).view(B, n, -1)
+        hid = torch.addmm(b, local.reshape(B * n, L), W.T).view(B, n, -1)
+    else:  # the per-crop part added by broadcasting: no (B·n, hidden) copy of it
+        hid = (local.reshape(B * n, L) @ W[:, :L].T).view(B, n, -1) + (glob @ W[:, L:].T + b)[:, None, :]
+    hid = torch.relu(hid)
     return [h[2](c) for h, c in zip(heads, hid.split([h[0].out_features for h in heads], dim=-1))]
 
 

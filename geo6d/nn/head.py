@@ -392,9 +392,13 @@ class Geo6D(nn.Module):
         """(B,N,C) unscaled input channels (``config.channel_names``, then RGB) of points
         already in the input frame; 0 at padded points."""
         c = self.config
-        feats = [F.camera_features(points, t0, c.kind, mask=mask)[..., :3]]
+        g = None
         if c.use_dd0 or c.use_t0_over_dd0 or c.exact_kappa:
             g = F.camera_features(points, t0, "geo6d", mask=mask, exact=c.exact_kappa)
+        # Geo6D's own first three channels are g's: computed once
+        base = g if c.kind == "geo6d" and g is not None else F.camera_features(points, t0, c.kind, mask=mask)
+        feats = [base[..., :3]]
+        if g is not None:
             if c.use_dd0:
                 feats.append(g[..., 3:4])
             if c.use_t0_over_dd0:
@@ -516,7 +520,7 @@ class Geo6D(nn.Module):
         c = self.config
         B, N = mask.shape
         side = grid_side(N)
-        logit, geo_n = self.head.dense_outputs(feats, side, with_geo)
+        logit, geo_n = self.head.dense_outputs(feats, side, with_geo, pixels)
         score = torch.sigmoid(logit).to(P.dtype)
         best, top, w = pose_pixels(score, mask, c.top_k)
         # the pose rule reads the best pixel's rotation and the top pixels' votes: evaluated
