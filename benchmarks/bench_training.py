@@ -13,8 +13,24 @@ from __future__ import annotations
 
 import itertools
 import tempfile
+from pathlib import Path
 
-from .harness import timeit_many
+import numpy as np
+
+from .harness import archive_tree, timeit_many, tree_child
+
+#: The tree issue 22 timed the study's step on ("at least 1.5× faster", its item 3): the commit
+#: before the first change made for it (9c9f2e0).
+STEP_BASELINE = "5edd2973e6282f52b2f51ba7dd25bed8d401c0e9"
+
+#: A fresh process's :func:`dense_step` against the geo6d first on its path (ms per step by row).
+STEP_CHILD = r"""
+import json
+from benchmarks.bench_training import dense_step
+import geo6d
+r = dense_step()
+print(json.dumps({"geo6d": geo6d.__file__, **{k + " ms": v * 1e3 for k, v in r["seconds_per_step"].items()}}))
+"""
 
 
 def run(quick: bool = False) -> dict:
@@ -57,6 +73,7 @@ def run(quick: bool = False) -> dict:
     base = seconds["absolute XYD"]
     geo = seconds["Geo6D inputs (no Geo head)"]
     return {"kinds": out, "overhead": geo / base - 1.0, "dense_step": dense_step(quick),
+            "dense_step_vs_baseline": versus_baseline(quick),
             "description": f"PointNet width 64, batch {batch_size}, 1 thread, train_step over {n_batches} batches, "
                            "interleaved medians"}
 
@@ -66,9 +83,8 @@ def dense_step(quick: bool = False) -> dict:
     standardised inputs, batch 40 of 32×32 grids, row (1) offset XYD and the full Geo6D row with
     the Geo head, 1 thread; median seconds per ``train_step`` over a cycle of 4 batches.
 
-    To compare two trees (before/after a change), run this function from each, e.g.
-    ``PYTHONPATH=<tree> python -c "from benchmarks.bench_training import dense_step; print(dense_step())"``
-    alternately (copy this benchmarks/ folder into the older tree)."""
+    It runs against older trees too (:func:`versus_baseline`, ``scripts/compare_trees.py --what
+    step``)."""
     import time
 
     import torch
@@ -82,10 +98,12 @@ def dense_step(quick: bool = False) -> dict:
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    # the base channels' key, in the tree's own vocabulary (issue 21 renamed "inputs" to "kind")
+    kind = "kind" if "kind" in ModelConfig.__dataclass_fields__ else "inputs"
     out = {}
     try:
-        for name, over in (("(1) offset XYD", dict(kind="offset", geo_head=False)),
-                           ("Geo6D + Geo head", dict(kind="geo6d", geo_head=True))):
+        for name, over in (("(1) offset XYD", {kind: "offset", "geo_head": False}),
+                           ("Geo6D + Geo head", {kind: "geo6d", "geo_head": True})):
             torch.manual_seed(0)
             cfg = ModelConfig(host="dense", width=32, hidden=64, input_scaling="standardised", **over)
             batches = _batches(torch, 4, 40, 32)
@@ -104,3 +122,27 @@ def dense_step(quick: bool = False) -> dict:
     finally:
         torch.set_num_threads(threads)
     return {"seconds_per_step": out, "setup": "dense host, width 32, hidden 64, batch 40, 32×32 grid, 1 thread"}
+
+
+def versus_baseline(quick: bool = False, baseline: str = STEP_BASELINE) -> dict:
+    """The study's step (:func:`dense_step`) of this checkout against ``baseline``'s geo6d, in fresh
+    processes that alternate between the two trees (3 each, 2 when quick), so that a slow spell of
+    the machine hits both: ``{"baseline", "before_ms", "after_ms" (lists by row), "speedup" (median
+    before / median after, by row), "speedup_range" (the rounds' ratios, lowest and highest)}``, or ``{"baseline", "skipped": why}`` where this checkout has
+    no git history holding the commit."""
+    with tempfile.TemporaryDirectory() as tmp:
+        old = archive_tree(baseline, Path(tmp) / "before")
+        if old is None:
+            return {"baseline": baseline, "skipped": "no git history holding the baseline commit"}
+        new = Path(__file__).resolve().parents[1]
+        runs: dict[str, dict[str, list[float]]] = {"before_ms": {}, "after_ms": {}}
+        for _ in range(2 if quick else 3):
+            for key, tree in (("before_ms", old), ("after_ms", new)):
+                for row, ms in tree_child(tree, STEP_CHILD).items():
+                    runs[key].setdefault(row.removesuffix(" ms"), []).append(ms)
+    before = runs["before_ms"]
+    speedup = {row: float(np.median(before[row]) / np.median(ms)) for row, ms in runs["after_ms"].items()}
+    paired = {row: [float(min(b / a for b, a in zip(before[row], ms))), float(max(b / a for b, a in zip(before[row], ms)))]
+              for row, ms in runs["after_ms"].items()}  # each round's ratio: its range
+    return {"baseline": baseline, **runs, "speedup": speedup, "speedup_range": paired,
+            "description": "dense_step in fresh processes alternating between the baseline's geo6d and this one"}

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -122,3 +123,46 @@ def write_text_atomic(path: Path, text: str) -> None:
     from geo6d._io import atomic_write_text
 
     atomic_write_text(path, text)
+
+
+def archive_tree(commit: str, dest: Path, paths: tuple[str, ...] = ("geo6d",)) -> Path | None:
+    """Extract ``paths`` of this checkout's ``commit`` into ``dest`` (``git archive``); ``dest``, or
+    None where there is no git history holding the commit (an installed copy, a shallow clone)."""
+    import io
+    import subprocess
+    import tarfile
+
+    try:
+        r = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", commit, *paths],
+                           capture_output=True, timeout=120)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if r.returncode != 0:
+        return None
+    dest.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(fileobj=io.BytesIO(r.stdout)) as tar:
+        tar.extractall(dest, filter="data")
+    return dest
+
+
+def tree_child(tree: Path, code: str, *, timeout: float = 900, extra_env: dict[str, str] | None = None) -> dict:
+    """Run ``code`` in a fresh process with ``tree``'s geo6d first on the path (then this checkout,
+    for ``benchmarks``), an empty numba cache and another working folder; the JSON object its last
+    line prints.  Raises if the child imported geo6d from elsewhere (its ``"geo6d"`` key: the
+    module's ``__file__``, popped)."""
+    import subprocess
+    import tempfile
+
+    env = fresh_process_env(PYTHONWARNINGS="ignore", **(extra_env or {}))
+    env["PYTHONPATH"] = os.pathsep.join([str(tree), str(ROOT)])
+    with tempfile.TemporaryDirectory() as cache:
+        env["NUMBA_CACHE_DIR"] = cache
+        # cwd elsewhere: ``python -c`` puts the working folder first on sys.path
+        r = subprocess.run([sys.executable, "-c", code], env=env, cwd=cache, capture_output=True, text=True,
+                           timeout=timeout)
+    if r.returncode != 0:
+        raise RuntimeError(f"the child process in {tree} failed: {r.stderr.strip().splitlines()[-1:]}")
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    if not out.pop("geo6d").startswith(str(tree)):
+        raise RuntimeError(f"the child did not import geo6d from {tree}")
+    return out

@@ -52,6 +52,7 @@ FLOOR_16K = "features N=16k vs memory floor (threads=2)"
 BATCH_2V1 = "batch driver, 2 threads vs 1 (reused Workspace)"
 SOLVE = "solve_pose vs Umeyama, same N"
 FIRST_SAMPLE = "first `geo6d.sample`, empty numba cache (worst process)"
+STEP_VS_BASELINE = "the study's training step vs issue 22's baseline tree"
 
 
 def adds_cold_target(models: str, b: int) -> str:
@@ -287,6 +288,11 @@ def _pose(r: dict, lines: list[str], targets: list[dict]) -> None:
     lines.append("")
 
 
+def _median(xs: list[float]) -> float:
+    s = sorted(xs)
+    return 0.5 * (s[(len(s) - 1) // 2] + s[len(s) // 2])
+
+
 def _training(r: dict, lines: list[str], targets: list[dict]) -> None:
     lines += ["## Training throughput: Geo6D inputs vs absolute XYD", ""]
     lines += ["| input kind | steps/s | samples/s |", "|---|---:|---:|"]
@@ -299,6 +305,18 @@ def _training(r: dict, lines: list[str], targets: list[dict]) -> None:
         d = r["dense_step"]
         lines += [f"The study's training step ({d['setup']}): "
                   + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in d["seconds_per_step"].items()) + ".", ""]
+    v = r.get("dense_step_vs_baseline")
+    if v is not None and "skipped" in v:
+        lines += [f"The study's step against issue 22's baseline ({v['baseline'][:7]}): not measured, "
+                  f"{v['skipped']}.", ""]
+    elif v is not None:
+        lines += [f"The study's step against issue 22's baseline ({v['baseline'][:7]}, the tree before its "
+                  f"first change), {v['description']} ({len(next(iter(v['after_ms'].values())))} each): "
+                  + "; ".join(f"{row} {_median(v['before_ms'][row]):.0f} → {_median(ms):.0f} ms, "
+                              f"{v['speedup'][row]:.2f}× (rounds {v['speedup_range'][row][0]:.2f}–"
+                              f"{v['speedup_range'][row][1]:.2f}×)" for row, ms in v["after_ms"].items()) + ".", ""]
+        worst = min(v["speedup"].values())
+        _target(targets, STEP_VS_BASELINE, worst, f"worst row {worst:.2f}×", (">=", 1.5), "×")
     _target(targets, "training step, geo6d vs absolute inputs", over * 100, f"{over * 100:+.1f} %",
             ("<=", 5), " %")
 

@@ -19,27 +19,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from benchmarks.bench_cold import SNIPPET  # noqa: E402  (the README snippet, timed: one owner)
+from benchmarks.bench_training import STEP_CHILD as STEP  # noqa: E402
+from benchmarks.harness import tree_child  # noqa: E402
 
 COLD = SNIPPET + r"""
 print(json.dumps({"geo6d": geo6d.__file__, "import_s": t1 - t0, "first_sample_s": b - a}))
 """
-
-STEP = r"""
-import json
-from benchmarks.bench_training import dense_step
-import geo6d
-r = dense_step(quick=True)
-print(json.dumps({"geo6d": geo6d.__file__, **{k + " ms": v * 1e3 for k, v in r["seconds_per_step"].items()}}))
-"""
-
 
 WEIGHTS = r"""
 import hashlib, json, os, sys, tempfile
@@ -67,18 +58,9 @@ print(json.dumps({"geo6d": geo6d.__file__, "weights": h.hexdigest()[:16], "val_a
 
 
 def _child(tree: Path, what: str) -> dict:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), str(ROOT)]), "PYTHONWARNINGS": "ignore"}
-    with tempfile.TemporaryDirectory() as cache:
-        env["NUMBA_CACHE_DIR"] = cache
-        env.setdefault("GEO6D_LMO", str(ROOT.parent / "shared" / "data" / "lmo"))
-        code = {"cold": COLD, "step": STEP, "weights": WEIGHTS}[what]
-        # cwd elsewhere: ``python -c`` puts the working folder first on sys.path
-        r = subprocess.run([sys.executable, "-c", code], env=env, cwd=cache, capture_output=True, text=True,
-                           timeout=900, check=True)
-    out = json.loads(r.stdout.strip().splitlines()[-1])
-    if not out.pop("geo6d").startswith(str(tree)):
-        raise SystemExit(f"error: the child did not import geo6d from {tree}")
-    return out
+    code = {"cold": COLD, "step": STEP, "weights": WEIGHTS}[what]
+    return tree_child(tree, code, extra_env={"GEO6D_LMO": os.environ.get(
+        "GEO6D_LMO", str(ROOT.parent / "shared" / "data" / "lmo"))})
 
 
 def main(argv=None) -> int:

@@ -222,3 +222,59 @@ def test_wanted_text_comes_from_the_rule(rule, unit, note, text):
     from benchmarks.render import _wanted
 
     assert _wanted(rule, unit, note) == text
+
+
+def test_step_versus_baseline_alternates_trees_and_renders_its_target(tmp_path, monkeypatch):
+    """Issue 22 item 3's before/after: fresh processes alternate between the baseline's tree and this
+    one; the speed-up is the ratio of the medians by row, each round's ratio gives the range, and the
+    worst row decides the ≥ 1.5× target (a stub child, its numbers hand-picked)."""
+    from benchmarks import bench_training as bt
+
+    order = []
+    before = iter([150.0, 200.0, 160.0])
+    after = iter([100.0, 100.0, 120.0])
+
+    def child(tree, code):
+        assert code == bt.STEP_CHILD
+        order.append(tree.name)
+        if tree.name == "before":
+            b = next(before)
+            return {"(1) offset XYD ms": b, "Geo6D + Geo head ms": b + 30.0}
+        a = next(after)
+        return {"(1) offset XYD ms": a, "Geo6D + Geo head ms": a + 20.0}
+
+    monkeypatch.setattr(bt, "archive_tree", lambda commit, dest: dest)
+    monkeypatch.setattr(bt, "tree_child", child)
+    v = bt.versus_baseline()
+    assert order[0::2] == ["before"] * 3 and len(order) == 6 and "before" not in order[1::2]
+    assert v["speedup"]["(1) offset XYD"] == pytest.approx(160 / 100)
+    assert v["speedup"]["Geo6D + Geo head"] == pytest.approx(190 / 120)
+    assert v["speedup_range"]["(1) offset XYD"] == pytest.approx([160 / 120, 200 / 100])
+    r = {"machine": {"cpu": "test"}, "quick": True, "started": "now",
+         "training": {"kinds": {}, "overhead": 0.01, "description": "d", "dense_step_vs_baseline": v}}
+    render_readme(r, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "(1) offset XYD 160 → 100 ms, 1.60× (rounds 1.33–2.00×)" in text
+    row = next(line for line in text.splitlines() if line.startswith("| the study's training step vs"))
+    assert row.split("|")[3].strip() == "worst row 1.58×" and row.split("|")[4].strip() == "met"
+    # slower than 1.5× in one row: missed
+    v["speedup"]["Geo6D + Geo head"] = 1.2
+    render_readme(r, tmp_path)
+    row = next(line for line in (tmp_path / "README.md").read_text().splitlines()
+               if line.startswith("| the study's training step vs"))
+    assert row.split("|")[4].strip() == "**missed**"
+    # no git history: said, and no target row
+    monkeypatch.setattr(bt, "archive_tree", lambda commit, dest: None)
+    r["training"]["dense_step_vs_baseline"] = bt.versus_baseline()
+    render_readme(r, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "not measured, no git history holding the baseline commit" in text
+    assert "| the study's training step vs" not in text
+
+
+def test_archive_tree_and_tree_child_refuse_what_they_cannot_do(tmp_path):
+    from benchmarks.harness import archive_tree, tree_child
+
+    assert archive_tree("0" * 40, tmp_path / "x") is None  # no such commit
+    with pytest.raises(RuntimeError, match="did not import geo6d from"):
+        tree_child(tmp_path, "import json, geo6d; print(json.dumps({'geo6d': geo6d.__file__}))")

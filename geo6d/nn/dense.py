@@ -198,7 +198,7 @@ def _heads_at(heads, features, cells: torch.Tensor | None) -> list[torch.Tensor]
         hid = torch.addmm(b, local.reshape(B * n, L), W.T).view(B, n, -1)
     else:  # the per-crop part added by broadcasting: no (B·n, hidden) copy of it
         hid = (local.reshape(B * n, L) @ W[:, :L].T).view(B, n, -1) + (glob @ W[:, L:].T + b)[:, None, :]
-    hid = torch.relu(hid)
+    hid = torch.relu_(hid)  # in place: the sum is a temporary no backward reads
     return [h[2](c) for h, c in zip(heads, hid.split([h[0].out_features for h in heads], dim=-1))]
 
 
