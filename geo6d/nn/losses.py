@@ -86,22 +86,15 @@ def nearest_distances(queries: torch.Tensor, searched: torch.Tensor) -> torch.Te
     """(B, Q) the distance from each of ``queries`` (B, Q, 3) to its nearest point of ``searched``
     (B, S, 3), exact to rounding, with the gradient of ``min_j ‖q − s_j‖`` (the nearest pair's).
 
-    ``cdist``'s default distances (``|q|² + |s|² − 2 q·s`` by a matrix product) cancel
-    catastrophically for points far from the origin — in float32, 0.8 m from the camera, a 1 mm
-    distance can come out as 0 — so they are neither exact nor their gradients true.  Here the
-    neighbour is found without gradient: for float64 points (and on devices without float64) by
-    direct differences; for float32 and narrower points by that matrix product in float64 on
-    coordinates centred on the queries' mean — which ranks the candidates by squared distance to
-    2⁻⁵² of the squared extent, far below the points' own rounding, and is quicker than direct
-    differences.  The distance is then the norm of the difference to that neighbour (``√(·+tiny)``:
-    a finite, zero gradient where it is 0)."""
+    The neighbour is found without gradient by direct differences: ``cdist``'s default
+    (``|q|² + |s|² − 2 q·s`` by a matrix product) cancels catastrophically for points far from
+    the origin — in float32, 0.8 m from the camera, a 1 mm distance can come out as 0 — so its
+    distances are neither exact nor their gradients true.  (That product in float64 on centred
+    coordinates ranks as well, and saved 0.7 of 9.7 ms in the study's step: not worth a second path.)  The
+    distance is then the norm of the difference to that neighbour (``√(·+tiny)``: a finite, zero
+    gradient where it is 0)."""
     with torch.no_grad():
-        if queries.dtype == torch.float64 or queries.device.type == "mps":
-            nearest = torch.cdist(queries, searched, compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)
-        else:
-            c = queries.mean(1, keepdim=True).double()
-            q, p = queries.double() - c, searched.double() - c
-            nearest = torch.baddbmm((p * p).sum(-1)[:, None, :], q, p.mT, alpha=-2.0).argmin(-1)
+        nearest = torch.cdist(queries, searched, compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)
     s = torch.gather(searched, 1, nearest[..., None].expand(-1, -1, searched.shape[-1]))
     return torch.sqrt(((queries - s) ** 2).sum(-1) + torch.finfo(queries.dtype).tiny)
 
