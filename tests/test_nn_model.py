@@ -96,7 +96,7 @@ def test_nearest_distances_exact_in_float32_near_convergence(seed):
     g64 = rng.uniform(-0.05, 0.05, (B, M, 3)) + [0.0, 0.0, 0.8]
     p64 = g64[:, rng.permutation(M)] + rng.normal(size=(B, M, 3)) * rng.uniform(1e-4, 3e-3, (B, M, 1))
     p = torch.tensor(p64, dtype=torch.float32, requires_grad=True)
-    d = L.nearest_distances(torch.tensor(g64, dtype=torch.float32), p)
+    d = F.nearest_distances(torch.tensor(g64, dtype=torch.float32), p)
     brute = np.linalg.norm(g64[:, :, None] - p.detach().double().numpy()[:, None], axis=-1)
     assert np.max(np.abs(d.detach().double().numpy() - brute.min(-1))) <= 2e-7
     assert float(torch.cdist(torch.tensor(g64, dtype=torch.float32), p.detach()).min(-1).values.sub(

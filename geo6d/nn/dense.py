@@ -35,8 +35,7 @@ import math
 import torch
 from torch import nn
 
-from .functional import checks_enabled
-from .losses import nearest_distances
+from .functional import checks_enabled, nearest_distances
 from .rotation import rotation_dim
 
 __all__ = ["DenseBackbone", "DenseHead", "dense_pose", "dense_loss", "grid_side", "loss_pixels", "pose_pixels",

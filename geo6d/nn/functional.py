@@ -42,6 +42,7 @@ __all__ = [
     "KINDS",
     "TARGET_KINDS",
     "checks_enabled",
+    "nearest_distances",
     "pad_points",
     "reference_point",
     "camera_features",
@@ -340,6 +341,23 @@ _TORCH_KINDS = {
     "offset": (lambda points, t0, mask, exact: points - t0[:, None, :], lambda a, a0, points, t0, mask: a - a0),
     "absolute": (lambda points, t0, mask, exact: points, lambda a, a0, points, t0, mask: a),
 }
+
+
+def nearest_distances(queries: torch.Tensor, searched: torch.Tensor) -> torch.Tensor:
+    """(B, Q) the distance from each of ``queries`` (B, Q, 3) to its nearest point of ``searched``
+    (B, S, 3), exact to rounding, with the gradient of ``min_j ‖q − s_j‖`` (the nearest pair's).
+
+    The neighbour is found without gradient by direct differences: ``cdist``'s default
+    (``|q|² + |s|² − 2 q·s`` by a matrix product) cancels catastrophically for points far from
+    the origin — in float32, 0.8 m from the camera, a 1 mm distance can come out as 0 — so its
+    distances are neither exact nor their gradients true.  (That product in float64 on centred
+    coordinates ranks as well, and was barely quicker in the study's step: not worth a second path.)  The
+    distance is then the norm of the difference to that neighbour (``√(·+tiny)``: a finite, zero
+    gradient where it is 0)."""
+    with torch.no_grad():
+        nearest = torch.cdist(queries, searched, compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)
+    s = torch.gather(searched, 1, nearest[..., None].expand(-1, -1, searched.shape[-1]))
+    return torch.sqrt(((queries - s) ** 2).sum(-1) + torch.finfo(queries.dtype).tiny)
 
 
 def camera_features(points, t0, kind: str = "geo6d", *, mask=None, exact: bool = False) -> torch.Tensor:

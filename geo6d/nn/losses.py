@@ -28,10 +28,10 @@ from __future__ import annotations
 import torch
 
 from ..metrics.errors import DIRECTIONS
-from .functional import checks_enabled
+from .functional import checks_enabled, nearest_distances
 
 __all__ = ["add", "adds", "add_s", "add_or_adds", "add_loss_decomposition", "geo_loss", "geo_squared_loss",
-           "nearest_distances", "Geo6DLoss"]
+           "Geo6DLoss"]
 
 
 def _check(R_est, t_est, R_gt, t_gt, model_points):
@@ -80,23 +80,6 @@ def adds(R_est, t_est, R_gt, t_gt, model_points, direction: str = "gt_to_pred") 
     est = _posed(R_est, t_est, model_points)
     queries, searched = (gt, est) if direction == "gt_to_pred" else (est, gt)
     return nearest_distances(queries, searched).mean(-1)
-
-
-def nearest_distances(queries: torch.Tensor, searched: torch.Tensor) -> torch.Tensor:
-    """(B, Q) the distance from each of ``queries`` (B, Q, 3) to its nearest point of ``searched``
-    (B, S, 3), exact to rounding, with the gradient of ``min_j ‖q − s_j‖`` (the nearest pair's).
-
-    The neighbour is found without gradient by direct differences: ``cdist``'s default
-    (``|q|² + |s|² − 2 q·s`` by a matrix product) cancels catastrophically for points far from
-    the origin — in float32, 0.8 m from the camera, a 1 mm distance can come out as 0 — so its
-    distances are neither exact nor their gradients true.  (That product in float64 on centred
-    coordinates ranks as well, and saved 0.7 of 9.7 ms in the study's step: not worth a second path.)  The
-    distance is then the norm of the difference to that neighbour (``√(·+tiny)``: a finite, zero
-    gradient where it is 0)."""
-    with torch.no_grad():
-        nearest = torch.cdist(queries, searched, compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)
-    s = torch.gather(searched, 1, nearest[..., None].expand(-1, -1, searched.shape[-1]))
-    return torch.sqrt(((queries - s) ** 2).sum(-1) + torch.finfo(queries.dtype).tiny)
 
 
 def add_s(R_est, t_est, R_gt, t_gt, model_points, symmetric, direction: str = "gt_to_pred") -> torch.Tensor:
