@@ -83,28 +83,42 @@ def test_add_and_adds_against_brute_force():
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_nearest_distances_exact_in_float32_near_convergence(seed):
-    """ADD-S's nearest distances (the losses' ADD-S, the dense host's symmetric pixels) are exact to
-    rounding in float32 where training ends: points 0.8 m from the camera, estimates 0.1–3 mm off.
-    Error model: the difference of two float32 coordinates of size 0.85 m carries at most one
-    rounding of each (2 · 2⁻²⁴ · 0.85 ≈ 1e-7 m), so a distance is within 2e-7 m of the float64 brute
-    force (cdist's default matrix-product distances miss by up to the whole distance here).  The
-    gradient is the nearest pair's unit difference, that of the float64 brute force's min, to the
-    same 1e-7 m over the smallest distance (0.1 mm): 1e-3 of its size."""
+@pytest.mark.parametrize("direction", ["gt_to_pred", "pred_to_gt"])
+def test_adds_exact_in_float32_near_convergence(seed, direction):
+    """The losses' ADD-S (and the dense host's, which shares its search) is exact to rounding in
+    float32 where training ends: objects 0.8 m from the camera, estimates 0.1–3 mm and a little
+    rotation off.  Error model: the nearest neighbour is ranked in float64 in the object frame
+    (2⁻⁵² of the model's squared extent, far below any gap between candidates here), and each
+    distance is the norm of a difference of float32 camera-frame points of size 0.85 m, each
+    rounded once (2 · 2⁻²⁴ · 0.85 ≈ 1e-7 m): within 2e-7 m of the float64 brute force per point,
+    so the mean too.  cdist's default distances miss by up to the whole distance here.  The
+    gradient is the nearest pair's (that of the brute force's min), to the same 1e-7 m over the
+    smallest distance (0.1 mm): 1e-3 of its size."""
     rng = np.random.default_rng(seed)
     B, M = 4, 64
-    g64 = rng.uniform(-0.05, 0.05, (B, M, 3)) + [0.0, 0.0, 0.8]
-    p64 = g64[:, rng.permutation(M)] + rng.normal(size=(B, M, 3)) * rng.uniform(1e-4, 3e-3, (B, M, 1))
-    p = torch.tensor(p64, dtype=torch.float32, requires_grad=True)
-    d = F.nearest_distances(torch.tensor(g64, dtype=torch.float32), p)
-    brute = np.linalg.norm(g64[:, :, None] - p.detach().double().numpy()[:, None], axis=-1)
-    assert np.max(np.abs(d.detach().double().numpy() - brute.min(-1))) <= 2e-7
-    assert float(torch.cdist(torch.tensor(g64, dtype=torch.float32), p.detach()).min(-1).values.sub(
-        torch.tensor(brute.min(-1))).abs().max()) > 1e-5  # what the default would have given
+    pts64 = rng.uniform(-0.05, 0.05, (B, M, 3))
+    R_gt = Rotation.random(B, random_state=seed).as_matrix()
+    R_pr = (Rotation.from_rotvec(rng.normal(size=(B, 3)) * 1e-3) * Rotation.from_matrix(R_gt)).as_matrix()
+    t_gt = rng.normal(scale=0.05, size=(B, 3)) + [0.0, 0.0, 0.8]
+    t_pr = t_gt + rng.normal(size=(B, 3)) * rng.uniform(1e-4, 3e-3, (B, 1))
+    f32 = [torch.tensor(x, dtype=torch.float32) for x in (R_pr, t_pr, R_gt, t_gt, pts64)]
+    f32[1].requires_grad_()
+    d = L.adds(*f32, direction=direction)
+    P = f32[4].double().numpy()
+    est = np.einsum("bij,bmj->bmi", f32[0].double().numpy(), P) + f32[1].detach().double().numpy()[:, None]
+    gt = np.einsum("bij,bmj->bmi", f32[2].double().numpy(), P) + f32[3].double().numpy()[:, None]
+    q, s = (gt, est) if direction == "gt_to_pred" else (est, gt)
+    brute = np.linalg.norm(q[:, :, None] - s[:, None], axis=-1).min(-1)
+    assert np.max(np.abs(d.detach().double().numpy() - brute.mean(-1))) <= 2e-7
+    cd = torch.cdist(torch.tensor(q, dtype=torch.float32), torch.tensor(s, dtype=torch.float32)).min(-1).values
+    assert float((cd.double() - torch.tensor(brute)).abs().max()) > 1e-5  # what the default would have given
     d.sum().backward()
-    pd = p.detach().double().requires_grad_()
-    torch.cdist(torch.tensor(g64), pd, compute_mode="donot_use_mm_for_euclid_dist").min(-1).values.sum().backward()
-    assert torch.allclose(p.grad.double(), pd.grad, atol=1e-3 * float(pd.grad.abs().max()))
+    t64 = torch.tensor(f32[1].detach().double().numpy(), requires_grad=True)
+    e = torch.einsum("bij,bmj->bmi", f32[0].double(), f32[4].double()) + t64[:, None]
+    g = torch.tensor(gt)
+    qq, ss = (g, e) if direction == "gt_to_pred" else (e, g)
+    torch.cdist(qq, ss, compute_mode="donot_use_mm_for_euclid_dist").min(-1).values.mean(-1).sum().backward()
+    assert torch.allclose(f32[1].grad.double(), t64.grad, atol=1e-3 * float(t64.grad.abs().max()))
 
 
 def test_decomposition_sums_and_matches_closed_form():

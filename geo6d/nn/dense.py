@@ -35,7 +35,7 @@ import math
 import torch
 from torch import nn
 
-from .functional import checks_enabled, nearest_distances
+from .functional import checks_enabled, nearest_model_points, pair_distances
 from .rotation import rotation_dim
 
 __all__ = ["DenseBackbone", "DenseHead", "dense_pose", "dense_loss", "grid_side", "loss_pixels", "pose_pixels",
@@ -248,12 +248,12 @@ def loss_pixels(mask: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]
     return idx, top > -1e8
 
 
-def _pixel_adds(gt: torch.Tensor, pred: torch.Tensor) -> torch.Tensor:
-    """(b, P) ADD-S of each pixel's pose: ``gt`` (b, M, 3) posed model, ``pred`` (b, P, M, 3)
-    the pixels' posed models; ground truth → estimate, as :func:`geo6d.nn.losses.adds`."""
-    b, P, M, _ = pred.shape
-    gs = gt[:, None].expand(-1, P, -1, -1).reshape(-1, M, 3)
-    return nearest_distances(gs, pred.reshape(-1, M, 3)).mean(-1).view(b, P)
+def _pixel_adds(gt, pred, R_gt, t_gt, R, t, model_points) -> torch.Tensor:
+    """(b, P) ADD-S of each pixel's pose ``(R (b, P, 3, 3), t (b, P, 3))``: ``gt`` (b, M, 3) the
+    model posed by ``(R_gt, t_gt)``, ``pred`` (b, P, M, 3) posed by the pixels'; ground truth →
+    estimate, as :func:`geo6d.nn.losses.adds`."""
+    nearest = nearest_model_points(R_gt, t_gt, R, t, model_points)  # (b, P, M)
+    return pair_distances(gt[:, None], torch.gather(pred, 2, nearest[..., None].expand(-1, -1, -1, 3))).mean(-1)
 
 
 def dense_loss(R_pix, t_pix, score, mask, R_gt, t_gt, model_points, symmetric, *, pixels: int = 48,
@@ -285,9 +285,9 @@ def dense_loss(R_pix, t_pix, score, mask, R_gt, t_gt, model_points, symmetric, *
     if checks_enabled():  # eager: search the symmetric crops only (often none)
         if bool(sym.any()):
             add = add.clone()
-            add[sym] = _pixel_adds(gt[sym], pred[sym])
+            add[sym] = _pixel_adds(gt[sym], pred[sym], R_gt[sym], t_gt[sym], R[sym], t[sym], model_points[sym])
     else:  # traced: no data-dependent shapes, so every crop is searched and the ADD-S rows selected
-        add = torch.where(sym[:, None], _pixel_adds(gt, pred), add)
+        add = torch.where(sym[:, None], _pixel_adds(gt, pred, R_gt, t_gt, R, t, model_points), add)
     okf = ok.to(add.dtype)
     per = (add * s - score_weight * torch.log(s.clamp_min(1e-12))) * okf
     n = okf.sum(1).clamp_min(1.0)

@@ -42,7 +42,8 @@ __all__ = [
     "KINDS",
     "TARGET_KINDS",
     "checks_enabled",
-    "nearest_distances",
+    "nearest_model_points",
+    "pair_distances",
     "pad_points",
     "reference_point",
     "camera_features",
@@ -343,21 +344,41 @@ _TORCH_KINDS = {
 }
 
 
-def nearest_distances(queries: torch.Tensor, searched: torch.Tensor) -> torch.Tensor:
-    """(B, Q) the distance from each of ``queries`` (B, Q, 3) to its nearest point of ``searched``
-    (B, S, 3), exact to rounding, with the gradient of ``min_j ‖q − s_j‖`` (the nearest pair's).
+def nearest_model_points(R_q, t_q, R_s, t_s, points) -> torch.Tensor:
+    """(B, P, M) long, no gradient: for each point ``R_q p_i + t_q`` of the model posed by
+    ``(R_q (B, 3, 3), t_q (B, 3))``, the index ``j`` of the nearest point ``R_s p_j + t_s`` of the
+    model posed by each of ``(R_s (B, P, 3, 3), t_s (B, P, 3))``; ``points`` (B, M, 3) the model
+    points ``p`` in the object frame.
 
-    The neighbour is found without gradient by direct differences: ``cdist``'s default
-    (``|q|² + |s|² − 2 q·s`` by a matrix product) cancels catastrophically for points far from
-    the origin — in float32, 0.8 m from the camera, a 1 mm distance can come out as 0 — so its
-    distances are neither exact nor their gradients true.  (That product in float64 on centred
-    coordinates ranks as well, and was barely quicker in the study's step: not worth a second path.)  The
-    distance is then the norm of the difference to that neighbour (``√(·+tiny)``: a finite, zero
-    gradient where it is 0)."""
+    The search runs in each searched pose's object frame, where the candidates are the model's
+    own points (the same for the P poses: one matrix product per sample) and the queries are
+    ``R_sᵀ(R_q p_i + t_q − t_s)``; it ranks by ``|p_j|² − 2 q·p_j`` in float64 (float32 on MPS,
+    which has no float64), resolving squared distances to about 2⁻⁵² of the model's squared
+    extent — its points lie near their origin.  In the camera frame the same expansion, which is
+    ``cdist``'s default, cancels catastrophically: in float32, 0.8 m from the camera, a 1 mm
+    distance can come out as 0."""
     with torch.no_grad():
-        nearest = torch.cdist(queries, searched, compute_mode="donot_use_mm_for_euclid_dist").argmin(-1)
-    s = torch.gather(searched, 1, nearest[..., None].expand(-1, -1, searched.shape[-1]))
-    return torch.sqrt(((queries - s) ** 2).sum(-1) + torch.finfo(queries.dtype).tiny)
+        dt = torch.float32 if points.device.type == "mps" else torch.float64
+        Rq, tq, Rs, ts, p = (x.detach().to(dt) for x in (R_q, t_q, R_s, t_s, points))
+        B, P, M = Rs.shape[0], Rs.shape[1], p.shape[1]
+        A = Rs.mT @ Rq[:, None]  # (B, P, 3, 3): the queries' model points into each searched frame
+        c = torch.einsum("bpji,bpj->bpi", Rs, tq[:, None] - ts)
+        q = (torch.einsum("bpij,bmj->bpmi", A, p) + c[:, :, None]).reshape(B, P * M, 3)
+        # [q, 1] · [−2p, |p|²] = |p|² − 2 q·p: one product per sample
+        q = torch.cat([q, torch.ones_like(q[..., :1])], -1)
+        k = torch.cat([-2.0 * p, (p * p).sum(-1, keepdim=True)], -1).mT
+        # in chunks of samples whose products fit a core's cache (~1 MB) before argmin reads them
+        step = max(1, (1 << 20) // (P * M * M * q.element_size()))
+        out = torch.empty(B, P * M, dtype=torch.long, device=q.device)
+        for i in range(0, B, step):
+            torch.argmin(torch.bmm(q[i:i + step], k[i:i + step]), -1, out=out[i:i + step])
+        return out.view(B, P, M)
+
+
+def pair_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``‖a − b‖`` over the last axis as ``√(Σ(a − b)² + tiny)``: the gradient finite (and 0) where
+    the distance is 0."""
+    return torch.sqrt(((a - b) ** 2).sum(-1) + torch.finfo(a.dtype).tiny)
 
 
 def camera_features(points, t0, kind: str = "geo6d", *, mask=None, exact: bool = False) -> torch.Tensor:

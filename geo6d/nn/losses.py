@@ -28,7 +28,7 @@ from __future__ import annotations
 import torch
 
 from ..metrics.errors import DIRECTIONS
-from .functional import checks_enabled, nearest_distances
+from .functional import checks_enabled, nearest_model_points, pair_distances
 
 __all__ = ["add", "adds", "add_s", "add_or_adds", "add_loss_decomposition", "geo_loss", "geo_squared_loss",
            "Geo6DLoss"]
@@ -76,10 +76,11 @@ def adds(R_est, t_est, R_gt, t_gt, model_points, direction: str = "gt_to_pred") 
     """
     _check(R_est, t_est, R_gt, t_gt, model_points)
     _check_direction(direction)
-    gt = _posed(R_gt, t_gt, model_points)
-    est = _posed(R_est, t_est, model_points)
-    queries, searched = (gt, est) if direction == "gt_to_pred" else (est, gt)
-    return nearest_distances(queries, searched).mean(-1)
+    poses = ((R_gt, t_gt), (R_est, t_est))
+    (Rq, tq), (Rs, ts) = poses if direction == "gt_to_pred" else poses[::-1]
+    nearest = nearest_model_points(Rq, tq, Rs[:, None], ts[:, None], model_points)[:, 0]
+    searched = torch.gather(model_points, 1, nearest[..., None].expand(-1, -1, 3))
+    return pair_distances(_posed(Rq, tq, model_points), _posed(Rs, ts, searched)).mean(-1)
 
 
 def add_s(R_est, t_est, R_gt, t_gt, model_points, symmetric, direction: str = "gt_to_pred") -> torch.Tensor:
