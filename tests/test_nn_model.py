@@ -121,6 +121,24 @@ def test_adds_exact_in_float32_near_convergence(seed, direction):
     assert torch.allclose(f32[1].grad.double(), t64.grad, atol=1e-3 * float(t64.grad.abs().max()))
 
 
+@pytest.mark.parametrize("B, P, M", [(5, 8, 128), (3, 1, 40), (7, 3, 17)])
+def test_nearest_model_points_equal_a_brute_force(B, P, M):
+    """The neighbour search of ADD-S against a float64 brute force in the camera frame, with one
+    query pose per sample and P searched poses; (5, 8, 128) makes each sample's products 1 MiB, so
+    the search runs sample by sample (chunks of one), the others in one chunk or a few."""
+    rng = np.random.default_rng(B * 100 + P)
+    pts = torch.tensor(rng.uniform(-0.05, 0.05, (B, M, 3)))
+    Rq = torch.tensor(Rotation.random(B, random_state=1).as_matrix())
+    Rs = torch.tensor(Rotation.random(B * P, random_state=2).as_matrix()).view(B, P, 3, 3)
+    tq = torch.tensor(rng.normal(scale=0.05, size=(B, 3)) + [0, 0, 0.8])
+    ts = tq[:, None] + torch.tensor(rng.normal(scale=0.01, size=(B, P, 3)))
+    got = F.nearest_model_points(Rq, tq, Rs, ts, pts)
+    q = torch.einsum("bij,bmj->bmi", Rq, pts) + tq[:, None]
+    s = torch.einsum("bpij,bmj->bpmi", Rs, pts) + ts[:, :, None]
+    d = (q[:, None, :, None] - s[:, :, None]).norm(dim=-1)  # (B, P, M queries, M candidates)
+    assert got.shape == (B, P, M) and torch.equal(got, d.argmin(-1))
+
+
 def test_decomposition_sums_and_matches_closed_form():
     R_pr, t_pr, R_gt, t_gt, pts = _poses(1)
     parts = L.add_loss_decomposition(R_pr, t_pr, R_gt, t_gt, pts)
