@@ -32,6 +32,7 @@ import numpy as np
 from . import _validate as V
 from ._kernels import _CHANNEL_TAGS, _features_rows, _reference_object_coords, _targets_rows
 from ._numba import jit
+from ._small_linalg import _inverse, _sym_eigvals
 from .reference import MIN_POINTS
 
 __all__ = [
@@ -430,10 +431,6 @@ ROTATION_TOL = float(np.radians(5.0))
 ROUNDING_ULPS = 64
 
 
-def _skew(p):
-    return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
-
-
 @jit
 def _uncertainty_sums(pts, ref, q, w, R, t):
     """Float64 sums of :func:`_uncertainty` (p = R q, r = p − κ t − u, g = Jᵀr = [p × r, −κ r]):
@@ -524,6 +521,10 @@ def _symmetric(upper, n):
     return M
 
 
+_ZERO3 = np.zeros(3)
+_EPS = {np.dtype(np.float32): float(np.finfo(np.float32).eps), np.dtype(np.float64): float(np.finfo(np.float64).eps)}
+
+
 def _det3(A: np.ndarray) -> float:
     """det of a 3×3 array, in Python floats (``np.linalg.det``'s LU costs more than the solve's
     own arithmetic at small N; used only for the sign of an orthogonal matrix's ±1)."""
@@ -547,47 +548,82 @@ def _uncertainty(pts, ref, q, w, n_pos, R, t, var_sum, eps):
     so is what a ``kappa_variance`` correction moved, ``Σ w var κ · ‖t‖² / λmin(H')`` (the same
     perturbation argument: it is all error were the stated variance wrong)."""
     P, pk, S, B, wrr, wpp = _uncertainty_sums(pts, ref, q, w, R, np.zeros(3) if t is None else t)
+    cov = np.empty((6, 6))
+    tn = 0.0 if t is None else math.sqrt(float(t[0]) ** 2 + float(t[1]) ** 2 + float(t[2]) ** 2)
+    rot_se, t_se, rot_bias, bias, sigma = _uncertainty_tail(
+        P, pk, S, B, wrr, wpp, float(w.sum()), n_pos, t is not None, tn, var_sum, eps,
+        ROUNDING_ULPS * float(np.finfo(np.float64).eps), float(ROUNDING_ULPS), cov)
+    return cov, rot_se, t_se, rot_bias, bias, sigma
+
+
+@jit
+def _uncertainty_tail(P, pk, S, B, wrr, wpp, Wsum, n_pos, has_t, tn, var_sum, eps, e64, ulps, cov):
+    """:func:`_uncertainty`'s algebra after its sums, in one call (numpy's per-call cost on these 3×3
+    and 6×6 matrices was most of solve_pose's time at small N): fills ``cov`` (6, 6) and returns
+    (rotation_se, translation_se, rotation_bias, translation_bias, sigma)."""
+    inf, nan = np.inf, np.nan
     dof = 3 * n_pos - 6
-    e64 = ROUNDING_ULPS * float(np.finfo(np.float64).eps)
-    Wsum = float(w.sum())
-    sq = wrr + Wsum * (e64 * (1.0 + float(np.sqrt(wpp / Wsum)))) ** 2
-    H = np.trace(P) * np.eye(3) - P
-    if t is None:
-        B = B[:3, :3]
-    else:
-        px = _skew(pk)
-        H6 = np.zeros((6, 6))
-        H6[:3, :3], H6[:3, 3:], H6[3:, :3], H6[3:, 3:] = H, -px, px, S * np.eye(3)
-        H = H6
-    m = H.shape[0]
-    lam = np.linalg.eigvalsh(H)
-    cov = np.full((6, 6), np.nan)
-    sigma = float(np.sqrt(sq / dof)) if dof > 0 else float("inf")
-    if not (lam[0] > 0 and dof > 0):
-        cov[:m, :m] = np.inf
-        return cov, float("inf"), float("inf") if t is not None else float("nan"), float("inf"), \
-            float("inf") if t is not None else float("nan"), sigma
-    Hi = np.linalg.inv(H)
+    sq = wrr + Wsum * (e64 * (1.0 + np.sqrt(wpp / Wsum))) ** 2
+    m = 6 if has_t else 3
+    H = np.zeros((m, m))
+    tr = P[0, 0] + P[1, 1] + P[2, 2]
+    for i in range(3):
+        for j in range(3):
+            H[i, j] = (tr if i == j else 0.0) - P[i, j]
+    if has_t:  # [[H, −[pk]×], [[pk]×, S I]] with [p]× = [[0, −p2, p1], [p2, 0, −p0], [−p1, p0, 0]]
+        for i in range(3):
+            H[3 + i, 3 + i] = S
+        H[3, 1], H[3, 2], H[4, 0], H[4, 2], H[5, 0], H[5, 1] = -pk[2], pk[1], pk[2], -pk[0], -pk[1], pk[0]
+        for i in range(3):
+            for j in range(3):
+                H[j, 3 + i] = H[3 + i, j]  # −[pk]× = [pk]×ᵀ
+    lam = np.empty(m)
+    _sym_eigvals(H, lam)
+    for i in range(6):
+        for j in range(6):
+            cov[i, j] = nan
+    sigma = np.sqrt(sq / dof) if dof > 0 else inf
+    Hi = np.empty((m, m))
+    if not (lam[0] > 0 and dof > 0 and _inverse(H, Hi)):
+        for i in range(m):
+            for j in range(m):
+                cov[i, j] = inf
+        return inf, (inf if has_t else nan), inf, (inf if has_t else nan), sigma
     floor = sq - wrr  # the rounding floor's share of sq
-    cov[:m, :m] = (Hi @ B @ Hi) * (3 * n_pos / dof) + (floor / dof) * Hi
-
-    def se(*blocks):  # sqrt λmax of each symmetrised block, in one eigvalsh call
-        sym = np.stack(blocks)
-        top = np.linalg.eigvalsh(0.5 * (sym + sym.transpose(0, 2, 1)))[:, -1]
-        return [float(np.sqrt(max(v, 0.0))) for v in top.tolist()]
-
-    if t is None:
-        return cov, se(cov[:3, :3])[0], float("nan"), sq / lam[0] + e64 * lam[-1] / lam[0], float("nan"), sigma
-    tn = float(np.linalg.norm(t))
-    Dg = np.array([1.0, 1.0, 1.0, tn, tn, tn])
-    lam = np.linalg.eigvalsh(H * np.outer(Dg, Dg))
-    rot_se, t_se = se(cov[:3, :3], cov[3:, 3:])
+    c1, c2 = 3 * n_pos / dof, floor / dof
+    for i in range(m):  # cov = Hi B Hi · 3n/dof + (floor/dof) Hi, in loops: np.dot would bind BLAS
+        for j in range(m):
+            acc = 0.0
+            for k in range(m):
+                bk = 0.0
+                for l in range(m):
+                    bk += B[k, l] * Hi[l, j]
+                acc += Hi[i, k] * bk
+            cov[i, j] = acc * c1 + c2 * Hi[i, j]
+    rot_se = _top_se(cov, 0)
+    if not has_t:
+        return rot_se, nan, sq / lam[0] + e64 * lam[m - 1] / lam[0], nan, sigma
+    t_se = _top_se(cov, 3)
+    for i in range(6):  # H' = H in the relative parameters (θ, t/‖t‖): D H D, D = diag(1, 1, 1, ‖t‖ ×3)
+        for j in range(6):
+            H[i, j] *= (tn if i >= 3 else 1.0) * (tn if j >= 3 else 1.0)
+    _sym_eigvals(H, lam)
     if not lam[0] > 0:
-        return cov, rot_se, t_se, float("inf"), float("inf"), sigma
-    eiv = sq / lam[0]
-    rnd = ROUNDING_ULPS * eps * lam[-1] / lam[0]
-    rel = eiv + rnd + var_sum * tn * tn / lam[0]
-    return cov, rot_se, t_se, rel, rel * tn, sigma
+        return rot_se, t_se, inf, inf, sigma
+    rel = sq / lam[0] + ulps * eps * lam[5] / lam[0] + var_sum * tn * tn / lam[0]
+    return rot_se, t_se, rel, rel * tn, sigma
+
+
+@jit(inline="always")
+def _top_se(cov, a):
+    """√λmax of the symmetrised 3×3 block of ``cov`` at (a, a), 0 if it is negative."""
+    sym = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            sym[i, j] = 0.5 * (cov[a + i, a + j] + cov[a + j, a + i])
+    lam = np.empty(3)
+    _sym_eigvals(sym, lam)
+    return np.sqrt(max(lam[2], 0.0))
 
 
 def solve_pose(
@@ -675,27 +711,30 @@ def _solve_pose(points, t0, dabc, weights=None, *, tol=None, kappa_variance=None
     n = pts.shape[0]
     q = _per_point(dabc, "dabc", n, pts.dtype)
     w = np.ones(n, dtype=np.float64) if weights is None else _non_negative(weights, "weights", n)
-    n_pos = int(np.count_nonzero(w > 0))
+    n_pos = n if weights is None else int(np.count_nonzero(w > 0))
     if n_pos < MIN_POINTS:
         raise ValueError(f"expected at least {MIN_POINTS} points with positive weight, got {n_pos}")
-    Wsum, S, qbar, ubar, M = _solver_moments(pts, ref.astype(np.float64), q, w)
-    if not (math.isfinite(Wsum) and math.isfinite(S) and np.isfinite(qbar).all() and np.isfinite(ubar).all()
-            and np.isfinite(M).all()):
+    ref64 = ref.astype(np.float64)
+    Wsum, S, qbar, ubar, M = _solver_moments(pts, ref64, q, w)
+    # one pass over the 15 moments: a NaN or inf anywhere makes the sum of their products with 0 NaN
+    if not (math.isfinite(Wsum) and math.isfinite(S)
+            and math.isfinite(float(qbar @ _ZERO3 + ubar @ _ZERO3 + _ZERO3 @ M @ _ZERO3))):
         raise ValueError(
             "expected points, weights and 'dabc' whose moments fit in float64 (κ = Δd/(d d0) and x/d grow "
             f"as 1/d), got min depth {float(pts[:, 2].min()):.3g}, max |dabc| {float(np.abs(q).max()):.3g}, "
             f"max weight {float(w.max()):.3g}")
-    tol = 1e3 * float(np.finfo(pts.dtype).eps) if tol is None else float(tol)
+    eps = _EPS[pts.dtype]
+    tol = 1e3 * eps if tol is None else float(tol)
     reliable = True
     if kappa_variance is not None:
         kv = _non_negative(kappa_variance, "kappa_variance", n)
         S_raw, S = S, S - float(w @ kv)
         reliable = S > MIN_RELIABILITY * S_raw
     var_sum = S_raw - S if kappa_variance is not None else 0.0
-    spread = float(np.sqrt(max(S, 0.0) / Wsum) * ref[2])
+    spread = math.sqrt(max(S, 0.0) / Wsum) * float(ref[2])  # float64 (a Python float times float32 is float32)
     observable = reliable and spread > tol
     if observable:
-        M = M - np.outer(qbar, ubar) / S
+        M = M - (qbar[:, None] * ubar[None, :]) / S  # np.outer's products, without its call
     U, sv, Vt = np.linalg.svd(M)
     if not sv[1] > RANK_RTOL * max(sv[0], 1e-300) or sv[0] == 0.0:
         raise DegenerateConfiguration(
@@ -704,15 +743,16 @@ def _solve_pose(points, t0, dabc, weights=None, *, tol=None, kappa_variance=None
             f"singular values of M: {sv.tolist()}"
         )
     Vm = Vt.T
-    D = np.diag([1.0, 1.0, np.sign(_det3(Vm @ U.T)) or 1.0])
-    R = Vm @ D @ U.T
+    Ut = U.T
+    Vm = Vm * np.array([1.0, 1.0, np.sign(_det3(Vm @ Ut)) or 1.0])  # V·diag(1, 1, ±1): the same products
+    R = Vm @ Ut
     t = (R @ qbar - ubar) / S if observable else None
     # unobservable: the residual with the κ terms dropped, i.e. at t = 0
     sq = _weighted_square_residual(pts, ref, q, w, R, np.zeros(3) if t is None else t)
-    rms = float(np.sqrt(sq / Wsum))
+    rms = math.sqrt(sq / Wsum)
     cov, rot_se, t_se, rot_bias, bias, sigma = _uncertainty(
-        pts.astype(np.float64, copy=False), ref.astype(np.float64), q.astype(np.float64, copy=False), w, n_pos, R,
-        t, var_sum, float(np.finfo(pts.dtype).eps))
+        pts.astype(np.float64, copy=False), ref64, q.astype(np.float64, copy=False), w, n_pos, R,
+        t, var_sum, eps)
     return PoseSolution(
         R=R.astype(pts.dtype),
         t=None if t is None else t.astype(pts.dtype),

@@ -92,3 +92,54 @@ def uncertainty_sums_naive(x, t0, q, w, R, t):
         wrr += wi * r @ r
         wpp += wi * p @ p
     return P, pk, S, B, wrr, wpp
+
+
+def uncertainty_tail_naive(P, pk, S, B, wrr, wpp, Wsum, n_pos, t, var_sum, eps, ulps=64):
+    """numpy twin of geo6d.constraints._uncertainty's algebra after its sums (the implementation
+    before the compiled one, issue 20): (cov, rotation_se, translation_se, rotation_bias,
+    translation_bias, sigma)."""
+    ROUNDING_ULPS = ulps
+
+    def _skew(p):
+        return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+    dof = 3 * n_pos - 6
+    e64 = ROUNDING_ULPS * float(np.finfo(np.float64).eps)
+    sq = wrr + Wsum * (e64 * (1.0 + float(np.sqrt(wpp / Wsum)))) ** 2
+    H = np.trace(P) * np.eye(3) - P
+    if t is None:
+        B = B[:3, :3]
+    else:
+        px = _skew(pk)
+        H6 = np.zeros((6, 6))
+        H6[:3, :3], H6[:3, 3:], H6[3:, :3], H6[3:, 3:] = H, -px, px, S * np.eye(3)
+        H = H6
+    m = H.shape[0]
+    lam = np.linalg.eigvalsh(H)
+    cov = np.full((6, 6), np.nan)
+    sigma = float(np.sqrt(sq / dof)) if dof > 0 else float("inf")
+    if not (lam[0] > 0 and dof > 0):
+        cov[:m, :m] = np.inf
+        return cov, float("inf"), float("inf") if t is not None else float("nan"), float("inf"), \
+            float("inf") if t is not None else float("nan"), sigma
+    Hi = np.linalg.inv(H)
+    floor = sq - wrr  # the rounding floor's share of sq
+    cov[:m, :m] = (Hi @ B @ Hi) * (3 * n_pos / dof) + (floor / dof) * Hi
+
+    def se(*blocks):  # sqrt λmax of each symmetrised block, in one eigvalsh call
+        sym = np.stack(blocks)
+        top = np.linalg.eigvalsh(0.5 * (sym + sym.transpose(0, 2, 1)))[:, -1]
+        return [float(np.sqrt(max(v, 0.0))) for v in top.tolist()]
+
+    if t is None:
+        return cov, se(cov[:3, :3])[0], float("nan"), sq / lam[0] + e64 * lam[-1] / lam[0], float("nan"), sigma
+    tn = float(np.linalg.norm(t))
+    Dg = np.array([1.0, 1.0, 1.0, tn, tn, tn])
+    lam = np.linalg.eigvalsh(H * np.outer(Dg, Dg))
+    rot_se, t_se = se(cov[:3, :3], cov[3:, 3:])
+    if not lam[0] > 0:
+        return cov, rot_se, t_se, float("inf"), float("inf"), sigma
+    eiv = sq / lam[0]
+    rnd = ROUNDING_ULPS * eps * lam[-1] / lam[0]
+    rel = eiv + rnd + var_sum * tn * tn / lam[0]
+    return cov, rot_se, t_se, rel, rel * tn, sigma
