@@ -693,7 +693,7 @@ def confident(sol: PoseSolution) -> bool:
     (False when it has no ``t``)."""
     if sol.t is None:
         return False
-    tn = float(np.linalg.norm(np.asarray(sol.t, dtype=np.float64)))
+    tn = math.hypot(*np.asarray(sol.t, dtype=np.float64).tolist())  # Python floats: no numpy call for 3 numbers
     return bool(sol.translation_bound <= TRANSLATION_RTOL * tn and sol.rotation_bound <= ROTATION_TOL)
 
 
