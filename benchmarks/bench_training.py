@@ -128,8 +128,8 @@ def versus_baseline(quick: bool = False, baseline: str = STEP_BASELINE) -> dict:
     """The study's step (:func:`dense_step`) of this checkout against ``baseline``'s geo6d, in fresh
     processes that alternate between the two trees (3 each, 2 when quick), so that a slow spell of
     the machine hits both: ``{"baseline", "before_ms", "after_ms" (lists by row), "speedup" (median
-    before / median after, by row), "speedup_range" (the rounds' ratios, lowest and highest)}``, or ``{"baseline", "skipped": why}`` where this checkout has
-    no git history holding the commit."""
+    before / median after, by row), "speedup_range" (the rounds' ratios, lowest and highest)}``,
+    or ``{"baseline", "skipped": why}`` where this checkout has no git history holding the commit."""
     with tempfile.TemporaryDirectory() as tmp:
         old = archive_tree(baseline, Path(tmp) / "before")
         if old is None:
@@ -142,7 +142,7 @@ def versus_baseline(quick: bool = False, baseline: str = STEP_BASELINE) -> dict:
                     runs[key].setdefault(row.removesuffix(" ms"), []).append(ms)
     before = runs["before_ms"]
     speedup = {row: float(np.median(before[row]) / np.median(ms)) for row, ms in runs["after_ms"].items()}
-    paired = {row: [float(min(b / a for b, a in zip(before[row], ms))), float(max(b / a for b, a in zip(before[row], ms)))]
-              for row, ms in runs["after_ms"].items()}  # each round's ratio: its range
+    rounds = {row: [b / a for b, a in zip(before[row], ms)] for row, ms in runs["after_ms"].items()}
+    paired = {row: [float(min(r)), float(max(r))] for row, r in rounds.items()}  # each round's ratio: its range
     return {"baseline": baseline, **runs, "speedup": speedup, "speedup_range": paired,
             "description": "dense_step in fresh processes alternating between the baseline's geo6d and this one"}

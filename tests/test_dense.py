@@ -321,7 +321,7 @@ def test_pixels_argument_is_validated():
     dense = build_regressor(ModelConfig(host="dense", width=8, hidden=8))
     with pytest.raises(ValueError, match=r"expected 'pixels' as a \(B=2, P\) long tensor, got torch.float32"):
         dense(pts, mask, pixels=torch.zeros(2, 3))
-    with pytest.raises(ValueError, match=r"expected 'pixels' as a \(B=2, P\) long tensor, got torch.int64 of shape \(3, 1\)"):
+    with pytest.raises(ValueError, match=r"as a \(B=2, P\) long tensor, got torch.int64 of shape \(3, 1\)"):
         dense(pts, mask, pixels=torch.zeros(3, 1, dtype=torch.long))
     with pytest.raises(ValueError, match=r"expected 'pixels' in \[0, 64\), got \[0, 64\]"):
         dense(pts, mask, pixels=torch.tensor([[0, 64], [1, 2]]))

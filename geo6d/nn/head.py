@@ -46,8 +46,9 @@ def _check_pixels(pixels, per_pixel: bool, shape) -> None:
                          f"got a {type(pixels).__name__}")
     if not isinstance(pixels, torch.Tensor) or pixels.dtype != torch.long or pixels.ndim != 2 \
             or pixels.shape[0] != shape[0]:
-        raise ValueError(f"expected 'pixels' as a (B={shape[0]}, P) long tensor, got "
-                         f"{getattr(pixels, 'dtype', type(pixels).__name__)} of shape {tuple(getattr(pixels, 'shape', ()))}")
+        got = getattr(pixels, "dtype", type(pixels).__name__)
+        raise ValueError(f"expected 'pixels' as a (B={shape[0]}, P) long tensor, got {got} of shape "
+                         f"{tuple(getattr(pixels, 'shape', ()))}")
     if F.checks_enabled() and pixels.numel() and not (0 <= int(pixels.min()) and int(pixels.max()) < shape[1]):
         raise ValueError(f"expected 'pixels' in [0, {shape[1]}), got [{int(pixels.min())}, {int(pixels.max())}]")
 

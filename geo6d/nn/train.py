@@ -333,7 +333,8 @@ def train_step(net, model: Geo6D, loss_fn: Geo6DLoss, opt: torch.optim.Optimizer
     target is added to ``b`` when the model has the head.
     """
     with_geo = model.config.geo_head
-    # the dense host's per-pixel poses only where the loss reads them (the same loss, a third of the heads' work)
+    # the dense host's per-pixel poses only where the loss reads them: the same loss, with the rotation and
+    # translation heads at the loss's and the pose rule's pixels (57 of 256 cells at the study's sizes)
     pixels = loss_fn.pixel_index(b["mask"]) if host_spec(model.config.host).per_pixel else None
     o = net(b["points"], b["mask"], b["rgb"], b["roi"], b["K"], with_geo=with_geo, pose_source="head", pixels=pixels)
     if with_geo:
