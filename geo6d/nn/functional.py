@@ -368,7 +368,7 @@ def nearest_model_points(R_q, t_q, R_s, t_s, points) -> torch.Tensor:
         q = torch.cat([q, torch.ones_like(q[..., :1])], -1)
         k = torch.cat([-2.0 * p, (p * p).sum(-1, keepdim=True)], -1).mT
         # in chunks of samples whose products fit a core's cache (~1 MB) before argmin reads them
-        step = max(1, (1 << 20) // (P * M * M * q.element_size()))
+        step = max(1, (1 << 20) // max(1, P * M * M * q.element_size()))
         out = torch.empty(B, P * M, dtype=torch.long, device=q.device)
         for i in range(0, B, step):
             torch.argmin(torch.bmm(q[i:i + step], k[i:i + step]), -1, out=out[i:i + step])
