@@ -549,7 +549,7 @@ def _uncertainty(pts, ref, q, w, n_pos, R, t, var_sum, eps):
     perturbation argument: it is all error were the stated variance wrong)."""
     P, pk, S, B, wrr, wpp = _uncertainty_sums(pts, ref, q, w, R, np.zeros(3) if t is None else t)
     cov = np.empty((6, 6))
-    tn = 0.0 if t is None else math.sqrt(float(t[0]) ** 2 + float(t[1]) ** 2 + float(t[2]) ** 2)
+    tn = 0.0 if t is None else math.hypot(*t.tolist())  # ‖t‖, as confident() takes it
     rot_se, t_se, rot_bias, bias, sigma = _uncertainty_tail(
         P, pk, S, B, wrr, wpp, float(w.sum()), n_pos, t is not None, tn, var_sum, eps,
         ROUNDING_ULPS * float(np.finfo(np.float64).eps), float(ROUNDING_ULPS), cov)

@@ -38,8 +38,8 @@ from torch import nn
 from .functional import checks_enabled, nearest_model_points, pair_distances
 from .rotation import rotation_dim
 
-__all__ = ["DenseBackbone", "DenseHead", "dense_pose", "dense_loss", "grid_side", "loss_pixels", "pose_pixels",
-           "weighted_vote"]
+__all__ = ["DenseBackbone", "DenseHead", "dense_pose", "dense_loss", "grid_side", "loss_pixels", "pose_at",
+           "pose_pixels", "weighted_vote"]
 
 
 def grid_side(n: int) -> int:
@@ -215,7 +215,12 @@ def dense_pose(R_pix: torch.Tensor, t_pix: torch.Tensor, score: torch.Tensor, ma
     R (B, 3, 3) of the best-scoring valid pixel; t (B, 3) = Σ s_i t_i / Σ s_i over the
     ``min(k, n_valid)`` best-scoring valid pixels.
     """
-    best, top, w = pose_pixels(score, mask, k)
+    return pose_at(R_pix, t_pix, *pose_pixels(score, mask, k))
+
+
+def pose_at(R_pix: torch.Tensor, t_pix: torch.Tensor, best: torch.Tensor, top: torch.Tensor, w: torch.Tensor):
+    """:func:`dense_pose` from its pixels (:func:`pose_pixels`, positions in ``R_pix`` / ``t_pix``):
+    ``(R_pix[best], Σ w t_pix[top] / Σ w)``."""
     R = R_pix[torch.arange(R_pix.shape[0], device=R_pix.device), best]
     return R, weighted_vote(torch.gather(t_pix, 1, top[..., None].expand(-1, -1, 3)), w)
 

@@ -516,7 +516,7 @@ class Geo6D(nn.Module):
     def _dense(self, feats, P, mask, with_geo, pixels):
         """The dense host's outputs in the crop's frame: ``(rot, R_pix, t_pix, score, geo, R_head,
         t_head)``, the per-pixel ones at ``pixels`` (every pixel when None)."""
-        from .dense import grid_side, pose_pixels, weighted_vote
+        from .dense import grid_side, pose_at, pose_pixels
 
         c = self.config
         B, N = mask.shape
@@ -533,8 +533,8 @@ class Geo6D(nn.Module):
         P_at = P if at is None else torch.gather(P, 1, at[..., None].expand(-1, -1, 3))
         t_all = P_at + o if c.translation_mode == "offset" else o  # the vote: own point + head output
         if at is None:
-            R_head = R_all[torch.arange(B, device=best.device), best]
-            t_head = weighted_vote(torch.gather(t_all, 1, top[..., None].expand(-1, -1, 3)), w)
-            return rot, R_all, t_all, score, geo_n, R_head, t_head
-        n = pixels.shape[1]
-        return (rot[:, :n], R_all[:, :n], t_all[:, :n], score, geo_n, R_all[:, n], weighted_vote(t_all[:, n + 1:], w))
+            return (rot, R_all, t_all, score, geo_n, *pose_at(R_all, t_all, best, top, w))
+        n, k = pixels.shape[1], top.shape[1]  # the pose rule's pixels sit at n (best) and n + 1 … n + k (top)
+        pos_top = torch.arange(n + 1, n + 1 + k, device=top.device).expand(B, k)
+        R_head, t_head = pose_at(R_all, t_all, torch.full_like(best, n), pos_top, w)
+        return rot[:, :n], R_all[:, :n], t_all[:, :n], score, geo_n, R_head, t_head
