@@ -17,7 +17,7 @@ demo: setup
 # files over the cores (pytest-xdist, one file per worker at a time: module fixtures run once).
 NOJIT_TESTS := tests/test_core_camera.py tests/test_core_reference.py tests/test_core_constraints.py \
 	tests/test_core_validation.py tests/test_core_sample.py tests/test_metrics.py tests/test_metrics_bop19.py \
-	tests/test_small_linalg.py
+	tests/test_small_linalg.py tests/test_numba_flat.py
 
 test: setup
 	@$(PY) -m pytest -q -n auto --dist loadfile

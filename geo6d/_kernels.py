@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._numba import jit
+from ._numba import flat, jit
 
 # --------------------------------------------------------------------------- pixels (camera)
 
@@ -63,18 +63,16 @@ def _count_valid(depth, mask, scale, v0, v1):
 
 
 @jit(inline="always")
-def _rays(cam, h, w, like):
+def _rays(cam, xs, ys):
     # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy for cam = (fx, fy, cx, cy), computed
-    # in float64 and rounded once to like's dtype (as numpy's astype would), so float32
-    # images are then processed in float32 arithmetic throughout.
+    # in float64 and rounded once to the arrays' dtype (the points', as numpy's astype would), so
+    # float32 images are then processed in float32 arithmetic throughout.  The caller allocates
+    # them (sample's serial kernel allocates nothing: no allocation routine to compile on first use).
     fx, fy, cx, cy = cam
-    xs = np.empty(w, like.dtype)
-    ys = np.empty(h, like.dtype)
-    for u in range(w):
+    for u in range(xs.size):
         xs[u] = (u - cx) / fx
-    for v in range(h):
+    for v in range(ys.size):
         ys[v] = (v - cy) / fy
-    return xs, ys
 
 
 # --------------------------------------------------------------------------- the mean (reference)
@@ -108,38 +106,33 @@ def _features_rows(points, lo, hi, t0, out, one, tag):
     # Flat views and a constant channel count: that loop LLVM vectorises (2-D indexing or a run-time
     # row width keep it scalar).  ``one`` is 1 in the points' dtype (a literal 1.0 would promote
     # float32 to float64).
-    p = points.ravel()
-    o = out.ravel()
+    p = flat(points)
+    o = flat(out)
     width = len(tag)
     x0, y0, d0 = t0[0], t0[1], t0[2]
     inv_d0 = one / d0
     for i in range(lo, hi):
-        _features_at(p, o, i, width, x0, y0, d0, inv_d0, one)
-
-
-@jit(inline="always")
-def _features_at(p, o, i, width, x0, y0, d0, inv_d0, one):
-    x, y, d = p[3 * i], p[3 * i + 1], p[3 * i + 2]
-    inv_d = one / d
-    inv_dd0 = inv_d * inv_d0
-    k = width * i
-    o[k] = x * inv_d - x0 * inv_d0
-    o[k + 1] = y * inv_d - y0 * inv_d0
-    o[k + 2] = d - d0
-    o[k + 3] = d * d0
-    o[k + 4] = x0 * inv_dd0
-    o[k + 5] = y0 * inv_dd0
-    o[k + 6] = inv_d  # = d0/(d d0), without the rounding of the product
-    if width == 8:
-        o[k + 7] = (d - d0) * inv_dd0
+        x, y, d = p[3 * i], p[3 * i + 1], p[3 * i + 2]
+        inv_d = one / d
+        inv_dd0 = inv_d * inv_d0
+        k = width * i
+        o[k] = x * inv_d - x0 * inv_d0
+        o[k + 1] = y * inv_d - y0 * inv_d0
+        o[k + 2] = d - d0
+        o[k + 3] = d * d0
+        o[k + 4] = x0 * inv_dd0
+        o[k + 5] = y0 * inv_dd0
+        o[k + 6] = inv_d  # = d0/(d d0), without the rounding of the product
+        if width == 8:
+            o[k + 7] = (d - d0) * inv_dd0
 
 
 @jit(inline="always")
 def _targets_rows(points, lo, hi, R, t, a0, out, one):
     # ΔABC_i = Rᵀ(x_i − t)/d_i − a_0/d0 of points lo..hi, with a0 = Rᵀ(t0 − t)/d0 precomputed;
     # flat views, as _features_rows, so that the loop vectorises.
-    p = points.ravel()
-    o = out.ravel()
+    p = flat(points)
+    o = flat(out)
     for i in range(lo, hi):
         c0 = p[3 * i] - t[0]
         c1 = p[3 * i + 1] - t[1]
@@ -150,10 +143,11 @@ def _targets_rows(points, lo, hi, R, t, a0, out, one):
         o[3 * i + 2] = (R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2) * inv_d - a0[2]
 
 
-@jit
+@jit(inline="always")
 def _reference_object_coords(R, t, t0):
-    """a_0 / d0 = Rᵀ(t0 − t) / d0, the reference point's term of ΔABC, in t0's dtype."""
-    a0 = np.empty(3, dtype=t0.dtype)
-    for k in range(3):
-        a0[k] = (R[0, k] * (t0[0] - t[0]) + R[1, k] * (t0[1] - t[1]) + R[2, k] * (t0[2] - t[2])) / t0[2]
-    return a0
+    """a_0 / d0 = Rᵀ(t0 − t) / d0, the reference point's term of ΔABC, in t0's dtype, as a 3-tuple."""
+    # Inlined and a tuple, not an array: no kernel or allocation routine to compile on the first sample.
+    dx, dy, dz = t0[0] - t[0], t0[1] - t[1], t0[2] - t[2]
+    return ((R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz) / t0[2],
+            (R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz) / t0[2],
+            (R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz) / t0[2])

@@ -54,9 +54,10 @@ import types
 import warnings
 
 import numba
+import numba.extending
 
 __all__ = ["jit", "jit_parallel", "ParallelKernel", "prange", "NUMBA_VERSION", "threads",
-           "parallel_allowed", "compiled_kernels", "compile_seconds"]
+           "parallel_allowed", "compiled_kernels", "compile_seconds", "flat"]
 
 NUMBA_VERSION: str = numba.__version__
 prange = numba.prange
@@ -177,6 +178,42 @@ def jit_parallel(func=None, **overrides):
     if func is None:
         return lambda f: ParallelKernel(f, options)
     return ParallelKernel(func, options)
+
+
+def _flat_naive(a):
+    """The 1-D view of a C-contiguous array (``a.reshape(-1)``): :func:`flat`'s JIT-off twin and oracle."""
+    return a.reshape(-1)
+
+
+@numba.extending.intrinsic
+def _flat_intrinsic(typingctx, a):
+    # The same view built directly from a's data pointer, size and meminfo.  numba's own
+    # ravel/reshape go through a compiled shape-normalising routine that costs ~0.2 s of the
+    # first sample's compile (issue 19); this emits a few instructions and compiles nothing.
+    if not (isinstance(a, numba.types.Array) and a.layout == "C"):
+        return None  # numba then reports no matching signature
+    sig = a.copy(ndim=1, layout="C")(a)
+
+    def codegen(context, builder, sig, args):
+        from numba.core import cgutils
+        from numba.core.imputils import impl_ret_borrowed
+        from numba.np.arrayobj import make_array, populate_array
+
+        src = make_array(sig.args[0])(context, builder, args[0])
+        dst = make_array(sig.return_type)(context, builder)
+        size = context.get_constant(numba.types.intp, 1)
+        for extent in cgutils.unpack_tuple(builder, src.shape):
+            size = builder.mul(size, extent)
+        populate_array(dst, data=src.data, shape=cgutils.pack_array(builder, [size]),
+                       strides=cgutils.pack_array(builder, [src.itemsize]), itemsize=src.itemsize,
+                       meminfo=src.meminfo, parent=src.parent)
+        return impl_ret_borrowed(context, builder, sig.return_type, dst._getvalue())
+
+    return sig, codegen
+
+
+#: ``flat(a)``: the 1-D view of a C-contiguous array, for kernels (``a.reshape(-1)`` with the JIT off).
+flat = _flat_naive if numba.config.DISABLE_JIT else _flat_intrinsic
 
 
 @contextlib.contextmanager

@@ -119,11 +119,18 @@ def _rotation_check(R):
             g = 0.0
             for k in range(3):
                 g += np.float64(R[k, i]) * np.float64(R[k, j])
-            dev = max(dev, abs(g - (1.0 if i == j else 0.0)))
-    a, b, c = np.float64(R[0, 0]), np.float64(R[0, 1]), np.float64(R[0, 2])
-    d, e, f = np.float64(R[1, 0]), np.float64(R[1, 1]), np.float64(R[1, 2])
-    g, h, i = np.float64(R[2, 0]), np.float64(R[2, 1]), np.float64(R[2, 2])
-    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+            e = abs(g - (1.0 if i == j else 0.0))
+            if e > dev:  # max(dev, e), without compiling numba's max
+                dev = e
+    # det R by its first row's cofactors, R[0, k] (R[1, k+1] R[2, k+2] − R[1, k+2] R[2, k+1]) (indices mod 3):
+    # the terms a(ei − fh), −b(di − fg), c(dh − eg) bit for bit, in a loop (a third of the compiled
+    # code the written-out formula makes).
+    det = 0.0
+    for k in range(3):
+        k1 = k + 1 if k < 2 else 0
+        k2 = k + 2 if k < 1 else k - 1
+        det += np.float64(R[0, k]) * (np.float64(R[1, k1]) * np.float64(R[2, k2])
+                                      - np.float64(R[1, k2]) * np.float64(R[2, k1]))
     return finite, dev, det
 
 

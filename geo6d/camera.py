@@ -103,7 +103,9 @@ def as_intrinsics(K: Any) -> Intrinsics:
 def _backproject(depth, mask, scale, cam, points, pixels):
     # Row-major pixel order.  A plain branch per pixel: measured as fast as
     # branch-free compaction on random masks and twice as fast on object masks.
-    xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points)
+    xs = np.empty(depth.shape[1], points.dtype)
+    ys = np.empty(depth.shape[0], points.dtype)
+    _rays(cam, xs, ys)
     n = 0
     for v in range(depth.shape[0]):
         for u in range(depth.shape[1]):

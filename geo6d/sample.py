@@ -57,18 +57,10 @@ class Sample:
 
 
 @jit(inline="always")
-def _rows(points, lo, hi, t0, R, t, a0, with_pose, inputs, targets, one, tag):
-    # Features and targets of points lo..hi, in two loops: each vectorises on its own.
-    _features_rows(points, lo, hi, t0, inputs, one, tag)
-    if with_pose:
-        _targets_rows(points, lo, hi, R, t, a0, targets, one)
-
-
-@jit(inline="always")
 def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pixels, start, total, sums):
     # Back-project rows v0..v1 (columns u0..u1, the mask's box) into rows start.. of points/pixels and, on the way, sum
     # the points of each MEAN_BLOCK block of rows that lies wholly in this range
-    # (sums[b, :3], and sums[b, 3] = 1 once done), exactly as _column_mean sums it.  A block cut by the range's
+    # (sums[4b:4b+3], and sums[4b+3] = 1 once done), exactly as _column_mean sums it.  A block cut by the range's
     # edges is left to _mean_of_blocks; the range that ends the points (n == total,
     # or total < 0: the range is the whole image) also completes its last block.
     n = start
@@ -88,17 +80,24 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
                 n += 1
                 if n == edge:
                     if first % MEAN_BLOCK == 0:
-                        b = first // MEAN_BLOCK
-                        sums[b, 0], sums[b, 1], sums[b, 2], sums[b, 3] = bx, by, bz, 1.0
+                        _put_block(sums, first // MEAN_BLOCK, bx, by, bz)
                     bx = 0.0
                     by = 0.0
                     bz = 0.0
                     first = edge
                     edge += MEAN_BLOCK
     if (total < 0 or n == total) and n > first and first % MEAN_BLOCK == 0:
-        b = first // MEAN_BLOCK
-        sums[b, 0], sums[b, 1], sums[b, 2], sums[b, 3] = bx, by, bz, 1.0
+        _put_block(sums, first // MEAN_BLOCK, bx, by, bz)
     return n - start
+
+
+@jit(inline="always")
+def _put_block(sums, b, bx, by, bz):
+    k = 4 * b
+    sums[k] = bx
+    sums[k + 1] = by
+    sums[k + 2] = bz
+    sums[k + 3] = 1.0
 
 
 @jit(inline="always")
@@ -109,10 +108,11 @@ def _mean_of_blocks(points, n, sums, t0):
     sy = 0.0
     sz = 0.0
     for b in range(-(-n // MEAN_BLOCK)):
-        if sums[b, 3] != 0:
-            bx, by, bz = sums[b, 0], sums[b, 1], sums[b, 2]
+        if sums[4 * b + 3] != 0:
+            bx, by, bz = sums[4 * b], sums[4 * b + 1], sums[4 * b + 2]
         else:
-            bx, by, bz = _block_sums(points, b * MEAN_BLOCK, min(b * MEAN_BLOCK + MEAN_BLOCK, n))
+            hi = b * MEAN_BLOCK + MEAN_BLOCK
+            bx, by, bz = _block_sums(points, b * MEAN_BLOCK, hi if hi < n else n)  # no min(): one compile less
         sx += bx
         sy += by
         sz += bz
@@ -121,53 +121,66 @@ def _mean_of_blocks(points, n, sums, t0):
     t0[2] = sz / n
 
 
+def _blocks(n_max: int) -> int:
+    """The length of the block-sum table for up to ``n_max`` points (see :func:`_clear_blocks`)."""
+    return 4 * (n_max // MEAN_BLOCK + 1)
+
+
 @jit(inline="always")
-def _block_tables(n_max):
-    # Per MEAN_BLOCK block of rows: its three sums and, in column 3, 1 once they are done (0 before).
-    # One float64 table rather than a table and a bool array: one allocation kernel less to compile.
-    blocks = n_max // MEAN_BLOCK + 1
-    sums = np.empty((blocks, 4))
-    for b in range(blocks):  # a loop, not np.zeros: no parallel region for it, nothing more to compile
-        sums[b, 3] = 0.0
-    return sums
+def _clear_blocks(sums):
+    # Per MEAN_BLOCK block of rows b: its three float64 sums in sums[4b:4b+3] and, in sums[4b+3], 1 once
+    # they are done (0 before).  One flat float64 table (_blocks long): no bool array, no 2-D indexing.
+    for b in range(sums.size // 4):  # a loop, not np.zeros: no parallel region for it, nothing more to compile
+        sums[4 * b + 3] = 0.0
 
 
 @jit
 def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one, tag, box,
-                      pose_tol):
+                      pose_tol, work, sums):
     # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and two
     # passes: back-projection summing the mean's blocks, then features and targets.
     # ``box`` (v0, v1, u0, u1), end exclusive, holds every mask pixel: the scan stays in it.
     # ``pose_tol`` > 0: first the checks of geo6d._validate.pose on R and t (finite, max |RᵀR − I|
     # ≤ pose_tol, det > 0); a failure returns ok False before any work, for the caller to raise
     # that check's error.  Here rather than in a kernel of its own: one compile less on the first call.
-    t0 = np.empty(3, points.dtype)  # np.empty's signature of _rays: one allocation kernel for both
+    # The caller's memory: ``work`` (W + H + 3, the points' dtype) takes the rays, then t0 (its last 3),
+    # ``sums`` (_blocks(len(points)), float64) the mean's block sums.  The kernel allocates nothing:
+    # numba's allocation routines would be the first call's compiles too.  Returns (n, ok).
+    h, w = depth.shape
+    xs, ys, t0 = work[:w], work[w:w + h], work[w + h:w + h + 3]
     t0[0] = t0[1] = t0[2] = 0
     if with_pose and pose_tol > 0:
         finite, dev, det = _rotation_check(R)
         for i in range(3):
             finite = finite and np.isfinite(t[i])
         if not (finite and dev <= pose_tol and det > 0):
-            return 0, t0, False
-    xs, ys = _rays(cam, depth.shape[0], depth.shape[1], points)
-    sums = _block_tables(points.shape[0])
+            return 0, False
+    _rays(cam, xs, ys)
+    _clear_blocks(sums)
     n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
                              sums)
     if n < 3:
-        return n, t0, True
+        return n, True
     _mean_of_blocks(points, n, sums, t0)
-    _rows(points, 0, n, t0, R, t, _reference_object_coords(R, t, t0), with_pose, inputs, targets, one, tag)
-    return n, t0, True
+    # features and targets in two loops (each vectorises on its own), called here rather than through a
+    # shared helper: numba copies an inlined helper's code once more for each level of nesting
+    _features_rows(points, 0, n, t0, inputs, one, tag)
+    if with_pose:
+        _targets_rows(points, 0, n, R, t, _reference_object_coords(R, t, t0), targets, one)
+    return n, True
 
 
 @jit_parallel
 def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points, pixels, inputs, targets, one,
-                               tag, chunks):
+                               tag, chunks, work, sums):
     # The same pipeline with its passes split into ``chunks`` bands (one per thread):
     # (1) count the valid pixels of each band of image rows, (2) back-project each band
     # straight into its final rows, summing the mean's blocks, (3) features and targets
     # of equal point ranges.  The same bits as the serial kernel, whatever ``chunks`` is.
-    h = depth.shape[0]
+    # ``work`` and ``sums`` as for the serial kernel; returns n.
+    h, w = depth.shape
+    xs, ys, t0 = work[:w], work[w:w + h], work[w + h:w + h + 3]
+    t0[0] = t0[1] = t0[2] = 0
     step = -(-h // chunks)
     offsets = np.empty(chunks + 1, dtype=np.int64)
     offsets[0] = 0
@@ -176,21 +189,22 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
     for c in range(chunks):
         offsets[c + 1] += offsets[c]
     n = offsets[chunks]
-    xs, ys = _rays(cam, h, depth.shape[1], points)
-    sums = _block_tables(points.shape[0])
+    _rays(cam, xs, ys)
+    _clear_blocks(sums)
     for c in prange(chunks):
         _backproject_summing(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), 0,
                              depth.shape[1], points, pixels,
                              offsets[c], n, sums)
-    t0 = np.empty(3, points.dtype)
-    t0[0] = t0[1] = t0[2] = 0
     if n < 3:
-        return n, t0
+        return n
     _mean_of_blocks(points, n, sums, t0)
     a0 = _reference_object_coords(R, t, t0)
     for c in prange(chunks):
-        _rows(points, c * n // chunks, (c + 1) * n // chunks, t0, R, t, a0, with_pose, inputs, targets, one, tag)
-    return n, t0
+        lo, hi = c * n // chunks, (c + 1) * n // chunks
+        _features_rows(points, lo, hi, t0, inputs, one, tag)
+        if with_pose:
+            _targets_rows(points, lo, hi, R, t, a0, targets, one)
+    return n
 
 
 class Workspace:
@@ -234,29 +248,40 @@ class Workspace:
 _INT64 = np.dtype(np.int64)
 
 
-def _outputs(n: int, channels: int, dtype: np.dtype, with_pose: bool, workspace: Workspace | None):
+def _outputs(n: int, channels: int, dtype: np.dtype, with_pose: bool, workspace: Workspace | None,
+             work: int = 0, sums: int = 0):
     """(pixels (n, 2) int64, points (n, 3), inputs (n, channels), targets (n or 0, 3)) as views
     of one buffer, the workspace's or a fresh one: one allocation instead of four, which
     would make malloc grow and trim the heap on every crop.  Each view starts on a
-    64-byte offset (the buffer itself is malloc-aligned)."""
+    64-byte offset (the buffer itself is malloc-aligned).  With ``work``/``sums`` > 0 two more:
+    the serial kernel's scratch (``work`` entries in ``dtype``, ``sums`` float64; see
+    :func:`_fused_geo6d_mean`)."""
     size = dtype.itemsize
     o1 = (16 * n + 63) & -64
     o2 = o1 + ((3 * size * n + 63) & -64)
     o3 = o2 + ((channels * size * n + 63) & -64)
     m = n if with_pose else 0
-    total = o3 + 3 * size * m
+    o4 = o3 + ((3 * size * m + 63) & -64)
+    o5 = o4 + 8 * sums
+    total = o5 + size * work if work else o3 + 3 * size * m
     if workspace is None:
         buf = np.empty(total, dtype=np.uint8)
     else:
         with workspace._lock:  # held until the views exist (see Workspace._take)
             buf = workspace._take(total)
-            return _views(buf, n, channels, m, dtype, o1, o2, o3)
-    return _views(buf, n, channels, m, dtype, o1, o2, o3)
+            return _views(buf, n, channels, m, dtype, o1, o2, o3, o4, o5, work, sums)
+    return _views(buf, n, channels, m, dtype, o1, o2, o3, o4, o5, work, sums)
 
 
-def _views(buf, n, channels, m, dtype, o1, o2, o3):
-    return (np.ndarray((n, 2), _INT64, buf, 0), np.ndarray((n, 3), dtype, buf, o1),
-            np.ndarray((n, channels), dtype, buf, o2), np.ndarray((m, 3), dtype, buf, o3))
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _views(buf, n, channels, m, dtype, o1, o2, o3, o4, o5, work, sums):
+    views = (np.ndarray((n, 2), _INT64, buf, 0), np.ndarray((n, 3), dtype, buf, o1),
+             np.ndarray((n, channels), dtype, buf, o2), np.ndarray((m, 3), dtype, buf, o3))
+    if not work:
+        return views
+    return views + (np.ndarray((work,), dtype, buf, o5), np.ndarray((sums,), _FLOAT64, buf, o4))
 
 
 def _check_workspace(workspace: Any) -> None:
@@ -297,22 +322,24 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
         Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
     box, n_max = _mask_box_count(mask)
     names = feature_names("geo6d", exact)
-    pixels, points, inputs, targets = _outputs(n_max, len(names), dtype, with_pose, workspace)
+    h, w = depth.shape
+    pixels, points, inputs, targets, work, sums = _outputs(n_max, len(names), dtype, with_pose, workspace,
+                                                           w + h + 3, _blocks(n_max))
     one = _ONE[dtype]  # the kernels' scalars in the working dtype (one signature per dtype)
     args = (depth, mask, one if scale == 1.0 else dtype.type(scale), cam, Rm, tv, with_pose, points, pixels,
             inputs, targets, one, _CHANNEL_TAGS[len(names)])
-    chunks = min(threads, depth.shape[0]) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() \
-        else 1
+    chunks = min(threads, h) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() else 1
     # the split path scans whole rows in bands (its crops are large: ≥ PARALLEL_MIN_PIXELS mask pixels)
     if chunks > 1:
         if with_pose:
             V.pose(R, t, dtype)  # raises for a bad pose (the serial kernel checks it itself)
-        n, t0 = _fused_geo6d_mean_parallel(*args, chunks)
+        n = _fused_geo6d_mean_parallel(*args, chunks, work, sums)
     else:
-        n, t0, ok = _fused_geo6d_mean(*args, box, V.ROTATION_TOL[dtype] if with_pose else 0.0)
+        n, ok = _fused_geo6d_mean(*args, box, V.ROTATION_TOL[dtype] if with_pose else 0.0, work, sums)
         if not ok:
             V.pose(R, t, dtype)  # raises the check's own error
             raise RuntimeError("geo6d._validate.pose accepted a pose the kernel refused")  # pragma: no cover
+    t0 = work[w + h:]
     if n < MIN_POINTS:
         _too_few(n, mask)
     check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here
@@ -523,15 +550,16 @@ def sample(
 
 @jit_parallel
 def _fused_batch(depths, masks, scale, cam, Rs, ts, with_pose, offsets, points, pixels, inputs, targets,
-                 counts, t0s, one, tag, boxes):
+                 counts, work, sums, one, tag, boxes):
     # Crops in parallel; crop b writes rows offsets[b] .. offsets[b+1] (its mask count).
+    # Each crop's scratch is its row of work and sums (see _fused_geo6d_mean): t0 of crop b is work[b, -3:].
     for b in prange(depths.shape[0]):
         lo, hi = offsets[b], offsets[b + 1]
-        n, t0, _ = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
-                                     points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one, tag,
-                                     (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]), 0.0)  # checked by the caller
+        n, _ = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
+                                 points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one, tag,
+                                 (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]), 0.0,  # checked by the caller
+                                 work[b], sums[b])
         counts[b] = n
-        t0s[b] = t0
 
 
 def _stacked(crops: Sequence[Any]) -> np.ndarray | None:
@@ -568,9 +596,11 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace, split) 
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _outputs(total, len(names), dtype, with_pose, workspace)
     counts = np.empty(B, dtype=np.int64)
-    t0s = np.empty((B, 3), dtype=dtype)
+    work = np.empty((B, D.shape[1] + D.shape[2] + 3), dtype=dtype)
+    sums = np.empty((B, _blocks(int(sizes.max()))))
     (_fused_batch if split else _fused_batch.serial)(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
-                 counts, t0s, dtype.type(1), _CHANNEL_TAGS[len(names)], np.array([_mask_box_count(m)[0] for m in M], dtype=np.int64).reshape(B, 4))
+                 counts, work, sums, dtype.type(1), _CHANNEL_TAGS[len(names)], np.array([_mask_box_count(m)[0] for m in M], dtype=np.int64).reshape(B, 4))
+    t0s = work[:, -3:]
     out = []
     for b in range(B):
         n, lo = int(counts[b]), int(offsets[b])

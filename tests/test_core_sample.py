@@ -169,8 +169,11 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         inp = np.full((n_max, 7), np.nan)
         tgt = np.full((n_max, 3), np.nan)
         cam = geo6d.camera.camera_args(LINEMOD_K)
-        n, t0 = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, (0,) * 7, *extra)[:2]
-        return n, t0, pts[:n], pix[:n], inp[:n], tgt[:n]
+        work = np.full(depth.shape[0] + depth.shape[1] + 3, np.nan)  # the rays, then t0
+        sums = np.full(sample_module._blocks(n_max), np.nan)  # stale scratch: the kernels clear what they read
+        out = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, (0,) * 7, *extra, work, sums)
+        n = out[0] if isinstance(out, tuple) else out
+        return n, work[-3:].copy(), pts[:n], pix[:n], inp[:n], tgt[:n]
 
     box = sample_module._mask_box_count(mask)[0]
     ser = run(sample_module._fused_geo6d_mean, box, 0.0)
@@ -423,18 +426,20 @@ def test_the_quick_result_constructor_builds_a_plain_frozen_sample():
 
 def test_workspace_takes_a_quarter_more_than_a_call_needs():
     """Documented: an allocating Workspace takes n + n // 4 bytes for a call of n bytes, so a crop up to
-    a quarter larger reuses it.  n from the outputs' layout (4 views, each on a 64-byte offset)."""
+    a quarter larger reuses it.  n from the outputs' layout (4 views, each on a 64-byte offset, then the
+    kernel's scratch: 4 float64 block sums per 2048 points and the W + H rays and t0)."""
     depth = np.full((10, 10), 0.8)
     mask = np.ones((10, 10), bool)
     ws = Workspace()
     s = sample(depth, LINEMOD_K, mask, np.eye(3), np.array([0.0, 0.0, 0.8]), workspace=ws)
     n = 100
     up = lambda b: -(-b // 64) * 64  # noqa: E731
-    need = up(16 * n) + up(24 * n) + up(7 * 8 * n) + 24 * n  # pixels, points, inputs, targets (float64)
+    # pixels, points, inputs, targets (float64), block sums, rays + t0
+    need = up(16 * n) + up(24 * n) + up(7 * 8 * n) + up(24 * n) + 8 * 4 + 8 * (10 + 10 + 3)
     assert ws.nbytes == need + need // 4
     del s
     bigger = np.ones((11, 11), bool)  # 121 points: more than fits without the headroom, less than with it
-    big_need = up(16 * 121) + up(24 * 121) + up(56 * 121) + 24 * 121
+    big_need = up(16 * 121) + up(24 * 121) + up(56 * 121) + up(24 * 121) + 8 * 4 + 8 * (11 + 11 + 3)
     assert need < big_need <= need + need // 4
     sample(np.full((11, 11), 0.8), LINEMOD_K, bigger, np.eye(3), np.array([0.0, 0.0, 0.8]), workspace=ws)
     assert ws.nbytes == need + need // 4  # reused, not grown
