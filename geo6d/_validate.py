@@ -106,31 +106,42 @@ def same_length(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
         )
 
 
+@jit(inline="always")
+def _finite(x):
+    # x − x is 0 for a finite x and NaN for ±inf and NaN (IEEE 754; no fastmath, so it is not folded):
+    # np.isfinite's answer without its ufunc machinery, a visible share of the first sample's compile.
+    return x - x == 0
+
+
 @jit(inline="always")  # inlined into _pose_check: one compile on sample()'s first call
 def _rotation_check(R):
-    # One compiled pass over a (3, 3) matrix, in float64: (all finite, max |RᵀR − I|, det R).
-    finite = True
-    for i in range(3):
-        for j in range(3):
-            finite = finite and np.isfinite(R[i, j])
-    dev = 0.0
-    for i in range(3):
-        for j in range(3):
-            g = 0.0
-            for k in range(3):
-                g += np.float64(R[k, i]) * np.float64(R[k, j])
-            e = abs(g - (1.0 if i == j else 0.0))
-            if e > dev:  # max(dev, e), without compiling numba's max
-                dev = e
-    # det R by its first row's cofactors, R[0, k] (R[1, k+1] R[2, k+2] − R[1, k+2] R[2, k+1]) (indices mod 3):
-    # the terms a(ei − fh), −b(di − fg), c(dh − eg) bit for bit, in a loop (a third of the compiled
-    # code the written-out formula makes).
-    det = 0.0
-    for k in range(3):
-        k1 = k + 1 if k < 2 else 0
-        k2 = k + 2 if k < 1 else k - 1
-        det += np.float64(R[0, k]) * (np.float64(R[1, k1]) * np.float64(R[2, k2])
-                                      - np.float64(R[1, k2]) * np.float64(R[2, k1]))
+    # One compiled pass over a (3, 3) matrix, in float64: (all finite, max |RᵀR − I|, det R).  Written
+    # out, not as loops over i, j, k: numba compiles straight-line code in about half the time of the
+    # nested loops (a share of the first sample's compile, issue 19), and the sums are the loops' own:
+    # G_ij = R_0i R_0j + R_1i R_1j + R_2i R_2j in that order, G symmetric, so six entries.
+    a, b, c = np.float64(R[0, 0]), np.float64(R[0, 1]), np.float64(R[0, 2])
+    d, e, f = np.float64(R[1, 0]), np.float64(R[1, 1]), np.float64(R[1, 2])
+    g, h, i = np.float64(R[2, 0]), np.float64(R[2, 1]), np.float64(R[2, 2])
+    # x·0 is 0 for a finite x and NaN for ±inf and NaN, and 0-sums never overflow
+    finite = a * 0.0 + b * 0.0 + c * 0.0 + d * 0.0 + e * 0.0 + f * 0.0 + g * 0.0 + h * 0.0 + i * 0.0 == 0
+    d0 = abs(a * a + d * d + g * g - 1.0)
+    d1 = abs(b * b + e * e + h * h - 1.0)
+    d2 = abs(c * c + f * f + i * i - 1.0)
+    d3 = abs(a * b + d * e + g * h)
+    d4 = abs(a * c + d * f + g * i)
+    d5 = abs(b * c + e * f + h * i)
+    dev = d0  # the largest, by comparisons (numba's max overload is a compile of its own)
+    if d1 > dev:
+        dev = d1
+    if d2 > dev:
+        dev = d2
+    if d3 > dev:
+        dev = d3
+    if d4 > dev:
+        dev = d4
+    if d5 > dev:
+        dev = d5
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     return finite, dev, det
 
 
@@ -167,7 +178,7 @@ def _pose_check(R, t):
     # (both finite, max |RᵀR − I|, det R).
     finite, dev, det = _rotation_check(R)
     for i in range(3):
-        finite = finite and np.isfinite(t[i])
+        finite &= _finite(t[i])
     return finite, dev, det
 
 

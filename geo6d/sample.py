@@ -10,7 +10,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import _validate as V
-from ._validate import _rotation_check
+from ._validate import _finite, _rotation_check
 from ._numba import jit, jit_parallel, parallel_allowed, prange
 from ._numba import threads as numba_threads
 from ._kernels import (_CHANNEL_TAGS, _block_sums, _count_valid, _features_rows, _put_point, _rays,
@@ -152,7 +152,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
     if with_pose and pose_tol > 0:
         finite, dev, det = _rotation_check(R)
         for i in range(3):
-            finite = finite and np.isfinite(t[i])
+            finite &= _finite(t[i])
         if not (finite and dev <= pose_tol and det > 0):
             return 0, False
     _rays(cam, xs, ys)
@@ -362,7 +362,7 @@ def _sample_of(*values) -> Sample:
 #: Frames of at most this many pixels are scanned whole: finding a box costs more than it saves.
 BOX_MIN_PIXELS = 16384
 
-@jit(inline="always")
+@jit
 def _or_words(words):
     # The OR of a 1-D run of words: a reduction without an early exit, which LLVM vectorises
     # (a row of 640 pixels is 80 words, 10 AVX-512 loads).

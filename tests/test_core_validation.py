@@ -152,8 +152,14 @@ def test_rotation_check_agrees_with_numpy(seed, dtype, noise):
     assert dev == pytest.approx(np.abs(M64.T @ M64 - np.eye(3)).max(), rel=1e-12, abs=1e-15)
     assert det == pytest.approx(np.linalg.det(M64), rel=1e-12, abs=1e-15)
     assert rotation_deviation(M) == dev
-    M[rng.integers(3), rng.integers(3)] = np.nan
-    assert not _rotation_check(M)[0]
+    i, j = rng.integers(3), rng.integers(3)
+    for bad in (np.nan, np.inf, -np.inf):  # the finiteness test is x·0 == 0: NaN for these
+        M[i, j] = bad
+        assert not _rotation_check(M)[0]
+    big = np.finfo(dtype).max  # finite, however large: its products overflow, its finiteness does not
+    M[i, j] = big
+    finite, dev, _ = _rotation_check(M)
+    assert finite and dev >= big  # its square, in float64 (inf for float64)
 
 
 def _outcome(fn):
