@@ -70,10 +70,11 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
     by = 0.0
     bz = 0.0
     for v in range(v0, v1):
+        y_ray = ys[v]  # read once per row: the compiler cannot tell that the stores below leave ys alone
         for u in range(u0, u1):
             d = depth[v, u] * scale
             if _valid(mask[v, u], d):
-                x, y = _put_point(points, pixels, n, u, v, xs[u], ys[v], d)
+                x, y = _put_point(points, pixels, n, u, v, xs[u], y_ray, d)
                 bx += np.float64(x)
                 by += np.float64(y)
                 bz += np.float64(d)
