@@ -366,8 +366,9 @@ BOX_MIN_PIXELS = 16384
 @jit
 def _or_words(words):
     # The OR of a 1-D run of words: a reduction without an early exit, which LLVM vectorises
-    # (a row of 640 pixels is 80 words, 10 AVX-512 loads).
-    acc = np.uint64(0)
+    # (a row of 640 pixels is 80 words, 10 AVX-512 loads).  A kernel of its own, not inlined: it is
+    # called from four places, and each inlined copy would be compiled again on the first sample.
+    acc = 0
     for j in range(words.size):
         acc |= words[j]
     return acc
@@ -376,29 +377,31 @@ def _or_words(words):
 @jit(inline="always")
 def _nonzero_bytes(words):
     # How many bytes of the words are nonzero: each byte folded onto its lowest bit, then the eight
-    # bits summed by shifts (no wrapping multiply: the JIT-off path runs it as numpy scalars).
-    lsb = np.uint64(0x0101010101010101)
-    n = np.uint64(0)
+    # bits summed by shifts (no wrapping multiply: the JIT-off path runs it as numpy scalars).  The
+    # words are int64: an arithmetic shift fills the top byte with copies of its own sign bit, which
+    # leaves the question "is this byte nonzero" as it was, and after the mask every value is positive.
+    n = 0
     for j in range(words.size):
         x = words[j]
-        x |= x >> np.uint64(4)
-        x |= x >> np.uint64(2)
-        x |= x >> np.uint64(1)
-        x &= lsb
-        x += x >> np.uint64(32)
-        x += x >> np.uint64(16)
-        x += x >> np.uint64(8)
-        n += x & np.uint64(255)
+        x |= x >> 4
+        x |= x >> 2
+        x |= x >> 1
+        x &= 0x0101010101010101
+        x += x >> 32
+        x += x >> 16
+        x += x >> 8
+        n += x & 255
     return n
 
 
 @jit
 def _box_and_count(words):
     # (v0, v1, u0, u1, count) of the nonzero bytes of a C-contiguous (H, W) uint8 mask, W % 8 == 0, read
-    # as its (H, W/8) little-endian uint64 ``words`` (zeros when none).  Whole rows are OR-ed (vectorised)
+    # as its (H, W/8) little-endian int64 ``words`` (zeros when none).  Whole rows are OR-ed (vectorised)
     # from the top and the bottom until the object's rows; in those, only the words outside the
     # column extent found so far are read; then the edge words give the pixel edges and the box's
-    # words the count (every nonzero byte lies in the box).
+    # words the count (every nonzero byte lies in the box).  int64, not uint64: numba promotes uint64
+    # mixed with int64 to float64, and every uint64 constant is a typed call more to compile.
     H, nw = words.shape
     v0 = 0
     while v0 < H and _or_words(words[v0]) == 0:
@@ -421,21 +424,21 @@ def _box_and_count(words):
             while row[j - 1] == 0:
                 j -= 1
             j1 = j
-    left = np.uint64(0)
-    right = np.uint64(0)
-    n = np.uint64(0)
+    left = 0
+    right = 0
+    n = 0
     for v in range(v0, v1):
         left |= words[v, j0]
         right |= words[v, j1 - 1]
         n += _nonzero_bytes(words[v, j0:j1])
     k = 0  # byte k of a little-endian word is pixel 8j + k
-    while (left >> np.uint64(8 * k)) & np.uint64(255) == 0:
+    while (left >> (8 * k)) & 255 == 0:
         k += 1
     u0 = 8 * j0 + k
     k = 7
-    while (right >> np.uint64(8 * k)) & np.uint64(255) == 0:
+    while (right >> (8 * k)) & 255 == 0:
         k -= 1
-    return v0, v1, u0, 8 * (j1 - 1) + k + 1, np.int64(n)
+    return v0, v1, u0, 8 * (j1 - 1) + k + 1, n
 
 
 def _mask_box_count(mask: np.ndarray) -> tuple[tuple[int, int, int, int], int]:
@@ -446,7 +449,7 @@ def _mask_box_count(mask: np.ndarray) -> tuple[tuple[int, int, int, int], int]:
     if H * W <= BOX_MIN_PIXELS:
         return (0, H, 0, W), int(np.count_nonzero(mask))
     if W % 8 == 0 and sys.byteorder == "little" and mask.flags.c_contiguous:
-        v0, v1, u0, u1, n = _box_and_count(mask.view(np.uint64))
+        v0, v1, u0, u1, n = _box_and_count(mask.view(np.int64))
         return (v0, v1, u0, u1), n
     v0, v1, u0, u1 = (int(x) for x in _mask_box_naive(mask))
     return (v0, v1, u0, u1), int(np.count_nonzero(mask[v0:v1, u0:u1]))
