@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -19,7 +20,7 @@ import time
 
 from numba.core.event import Listener
 
-from .harness import fresh_process_env
+from .harness import archive_tree, fresh_process_env, tree_child
 
 #: The README core snippet's import and first ``sample``, timed (t0, t1, a, b); also run by
 #: scripts/compare_trees.py against older trees, so it names nothing those lack.  In two parts, so
@@ -129,9 +130,48 @@ def run(quick: bool = False) -> dict:
     # where the empty-cache first sample's time went: the process with the median first sample
     mid = sorted(empty, key=lambda r: r["first_sample_s"])[len(empty) // 2]
     return {"processes": n, "bytecode": True, "empty_cache": _stats(empty), "warm_cache": _stats(warm),
+            "first_sample_vs_baseline": versus_baseline(quick),
             "kernels": empty[0]["kernels"],  # what the snippet compiled: the same in every process
             "first_sample_breakdown": {"first_sample_s": mid["first_sample_s"],
                                        "compiling_s": mid["sample_compiling_s"], "passes": mid["compile_passes"]}}
+
+
+#: The tree before issue 19's work on the first sample's compile (the commit before the session that
+#: made the serial kernel allocate nothing and compile no ravel, min/max or isfinite).
+COLD_BASELINE = "7643b6ae903ea9940ab56ba31393bc8c528df076"
+
+#: The first sample in a fresh process with an empty numba cache, for :func:`versus_baseline`; names
+#: nothing the baseline lacks.
+BASELINE_CHILD = SNIPPET + r"""
+print(json.dumps({"geo6d": geo6d.__file__, "first_sample_s": b - a}))
+"""
+
+
+def versus_baseline(quick: bool = False, baseline: str = COLD_BASELINE) -> dict:
+    """The empty-cache first sample of this checkout against ``baseline``'s geo6d, in fresh processes
+    that alternate between the two trees (5 each, 3 when quick), so that the machine's slow spells hit
+    both (its speed drifts 1.4-2x between hours): ``{"baseline", "before_s", "after_s", "ratio" (median
+    after / median before), "ratio_range" (the rounds' after / before, lowest and highest)}``, or
+    ``{"baseline", "skipped": why}`` where this checkout has no git history holding the commit."""
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        old = archive_tree(baseline, Path(tmp) / "before")
+        if old is None:
+            return {"baseline": baseline, "skipped": "no git history holding the baseline commit"}
+        new = Path(__file__).resolve().parents[1]
+        before: list[float] = []
+        after: list[float] = []
+        for i in range(3 if quick else 5):
+            pair = ((before, old), (after, new)) if i % 2 == 0 else ((after, new), (before, old))
+            for out, tree in pair:
+                out.append(tree_child(tree, BASELINE_CHILD)["first_sample_s"])
+    rounds = [a / b for a, b in zip(after, before)]
+    return {"baseline": baseline, "before_s": before, "after_s": after,
+            "ratio": statistics.median(after) / statistics.median(before),
+            "ratio_range": [min(rounds), max(rounds)],
+            "description": "the first sample with an empty numba cache, in fresh processes alternating "
+                           "between the baseline's geo6d and this one"}
 
 
 if __name__ == "__main__":

@@ -361,6 +361,15 @@ def _cold(r: dict, lines: list[str], targets: list[dict]) -> None:
     if r.get("first_sample_breakdown"):
         lines += ["Where the first sample's time goes (empty cache; numba's own pass timings, "
                   "`geo6d._numba.compile_seconds`). " + _compile_split(r["first_sample_breakdown"]), ""]
+    v = r.get("first_sample_vs_baseline")
+    if v is not None and "skipped" in v:
+        lines += [f"The first sample against issue 19's cold-start baseline ({v['baseline'][:7]}): not measured, "
+                  f"{v['skipped']}.", ""]
+    elif v is not None:
+        lines += [f"The first sample against issue 19's cold-start baseline ({v['baseline'][:7]}, the tree "
+                  f"before the work on its compile), {v['description']} ({len(v['after_s'])} each): "
+                  f"{_median(v['before_s']):.2f} s → {_median(v['after_s']):.2f} s, {v['ratio']:.2f}× the time "
+                  f"(rounds {v['ratio_range'][0]:.2f}–{v['ratio_range'][1]:.2f}×).", ""]
     imp = r["empty_cache"]["import_s"]["max"]
     first = r["empty_cache"]["first_sample_s"]["max"]
     _target(targets, "`import geo6d`, empty numba cache (worst process)", imp, f"{imp:.2f} s", ("<=", 0.5),
@@ -485,10 +494,21 @@ def _why_missed(results: dict, targets: dict[str, list[dict]]) -> list[str]:
         notes.append(f"* **The first `geo6d.sample` with an empty numba cache: "
                      f"{cold['empty_cache']['first_sample_s']['max']:.2f} s in the worst process "
                      f"(wanted {wanted(FIRST_SAMPLE)}).** "
-                     + _compile_split(cold["first_sample_breakdown"]))
+                     + _compile_split(cold["first_sample_breakdown"]) + _versus_baseline_note(cold))
     if notes:
         notes = ["## Where a target is missed, and why", ""] + notes + [""]
     return notes
+
+
+def _versus_baseline_note(cold: dict) -> str:
+    """The empty-cache first sample side by side with issue 19's cold-start baseline, where measured: the
+    absolute seconds move with the machine's speed, the alternating ratio much less."""
+    v = cold.get("first_sample_vs_baseline") or {}
+    if "ratio" not in v:
+        return ""
+    return (f" Side by side with the tree before the work on this compile ({v['baseline'][:7]}), alternating fresh "
+            f"processes: {v['ratio']:.2f}× its time ({_median(v['before_s']):.2f} s → {_median(v['after_s']):.2f} s "
+            f"in this run).")
 
 
 def _compile_split(b: dict) -> str:

@@ -272,6 +272,47 @@ def test_step_versus_baseline_alternates_trees_and_renders_its_target(tmp_path, 
     assert "| the study's training step vs" not in text
 
 
+def test_first_sample_versus_baseline_alternates_and_is_reported(tmp_path, monkeypatch):
+    """Issue 19's before/after of the cold first sample: fresh processes alternate between the baseline's
+    tree and this one, starting with each in turn; the ratio is median after / median before, each round's
+    ratio gives the range, and the cold section and the missed target's note say it (a stub child)."""
+    from benchmarks import bench_cold as bc
+
+    order = []
+    before = iter([4.0, 4.4, 3.6, 4.2, 4.0])
+    after = iter([3.0, 3.2, 3.1, 2.9, 3.6])
+
+    def child(tree, code):
+        assert code == bc.BASELINE_CHILD
+        order.append(tree.name)
+        return {"first_sample_s": next(before) if tree.name == "before" else next(after)}
+
+    monkeypatch.setattr(bc, "archive_tree", lambda commit, dest: dest)
+    monkeypatch.setattr(bc, "tree_child", child)
+    v = bc.versus_baseline()
+    assert len(order) == 10 and order[0] == "before" and order[2] != "before"  # pairs alternate who goes first
+    assert sorted(order) == sorted(["before"] * 5 + [order[1]] * 5)
+    assert v["ratio"] == pytest.approx(3.1 / 4.0)
+    # rounds pair the i-th runs of each tree: 3.0/4.0, 3.2/4.4, 3.1/3.6, 2.9/4.2, 3.6/4.0
+    assert v["ratio_range"] == pytest.approx([2.9 / 4.2, 3.6 / 4.0])
+    stats = {k: {"median": x, "min": x, "max": x} for k, x in
+             (("import_s", 0.4), ("first_sample_s", 3.6), ("first_solve_s", 2.0), ("later_sample_s", 1e-3),
+              ("later_solve_s", 1e-3))}
+    cold = {"processes": 3, "empty_cache": stats, "warm_cache": stats, "first_sample_vs_baseline": v,
+            "first_sample_breakdown": {"first_sample_s": 3.5, "compiling_s": 3.0,
+                                       "passes": {"geo6d.sample._k": {"typing": 1.0, "lowering": 1.5, "total": 3.0}}}}
+    render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "cold": cold}, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "4.00 s → 3.10 s, 0.78× the time (rounds 0.69–0.90×)" in text
+    assert "alternating fresh processes: 0.78× its time (4.00 s → 3.10 s in this run)." in text
+    monkeypatch.setattr(bc, "archive_tree", lambda commit, dest: None)
+    cold["first_sample_vs_baseline"] = bc.versus_baseline()
+    render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "cold": cold}, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "cold-start baseline (7643b6a): not measured, no git history holding the baseline commit" in text
+    assert "Side by side with the tree before" not in text
+
+
 def test_archive_tree_and_tree_child_refuse_what_they_cannot_do(tmp_path):
     from benchmarks.harness import archive_tree, tree_child
 
