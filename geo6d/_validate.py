@@ -63,7 +63,7 @@ def float_array(x: Any, name: str, dtype: np.dtype | None = None) -> np.ndarray:
 def _all_finite(flat):
     # One pass, no temporary: np.isfinite(x).all() allocates a bool array as large as x.
     for i in range(flat.shape[0]):
-        if not np.isfinite(flat[i]):
+        if not _finite(flat[i]):
             return False
     return True
 
