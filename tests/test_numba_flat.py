@@ -11,14 +11,14 @@ import pytest
 from geo6d._numba import _flat_naive, flat, jit
 
 
-@jit
+@jit(cache=False)  # no cache files in tests/ (they would travel in the sdist)
 def _flat_and_write(a, k, value):
     p = flat(a)
     p[k] = value  # through the view: visible in a
     return p
 
 
-@jit
+@jit(cache=False)  # no cache files in tests/ (they would travel in the sdist)
 def _flat_sum(a):
     p = flat(a)
     s = 0.0
