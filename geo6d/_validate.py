@@ -108,9 +108,10 @@ def same_length(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
 
 @jit(inline="always")
 def _finite(x):
-    # x − x is 0 for a finite x and NaN for ±inf and NaN (IEEE 754; no fastmath, so it is not folded):
-    # np.isfinite's answer without its ufunc machinery, a visible share of the first sample's compile.
-    return x - x == 0
+    # |x| < inf is False for ±inf and NaN (every comparison with NaN is): np.isfinite's answer without
+    # its ufunc machinery, a visible share of the first sample's compile, and quiet as numpy scalars
+    # (the JIT-off path: no "invalid value" warning, which x − x would raise for inf).
+    return abs(x) < np.inf
 
 
 @jit(inline="always")  # inlined into _pose_check: one compile on sample()'s first call
@@ -122,7 +123,8 @@ def _rotation_check(R):
     a, b, c = np.float64(R[0, 0]), np.float64(R[0, 1]), np.float64(R[0, 2])
     d, e, f = np.float64(R[1, 0]), np.float64(R[1, 1]), np.float64(R[1, 2])
     g, h, i = np.float64(R[2, 0]), np.float64(R[2, 1]), np.float64(R[2, 2])
-    # x·0 is 0 for a finite x and NaN for ±inf and NaN, and 0-sums never overflow
+    # x·0 is 0 for a finite x and NaN for ±inf and NaN, and 0-sums never overflow (one expression,
+    # not nine _finite calls: less to compile; the products below warn for inf with the JIT off anyway)
     finite = a * 0.0 + b * 0.0 + c * 0.0 + d * 0.0 + e * 0.0 + f * 0.0 + g * 0.0 + h * 0.0 + i * 0.0 == 0
     d0 = abs(a * a + d * d + g * g - 1.0)
     d1 = abs(b * b + e * e + h * h - 1.0)

@@ -159,7 +159,7 @@ def test_rotation_check_agrees_with_numpy(seed, dtype, noise):
     big = np.finfo(dtype).max  # finite, however large: its products overflow, its finiteness does not
     M[i, j] = big
     finite, dev, _ = _rotation_check(M)
-    assert finite and dev >= big  # its square, in float64 (inf for float64)
+    assert finite and dev >= float(big)  # its square, in float64 (inf for float64)
 
 
 def _outcome(fn):
