@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 from .harness import write_text_atomic
 
@@ -288,6 +289,16 @@ def _pose(r: dict, lines: list[str], targets: list[dict]) -> None:
     lines.append("")
 
 
+def _against_baseline(v: dict | None, subject: str, measured: Callable[[dict], str]) -> list[str]:
+    """The lines on how ``subject`` compares with its baseline tree (a ``versus_baseline`` result): none
+    without one, "not measured" and why where it was skipped, else ``measured(v)``."""
+    if v is None:
+        return []
+    if "skipped" in v:
+        return [f"{subject} ({v['baseline'][:7]}): not measured, {v['skipped']}.", ""]
+    return [f"{subject} ({v['baseline'][:7]}, {measured(v)}", ""]
+
+
 def _median(xs: list[float]) -> float:
     s = sorted(xs)
     return 0.5 * (s[(len(s) - 1) // 2] + s[len(s) // 2])
@@ -306,15 +317,12 @@ def _training(r: dict, lines: list[str], targets: list[dict]) -> None:
         lines += [f"The study's training step ({d['setup']}): "
                   + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in d["seconds_per_step"].items()) + ".", ""]
     v = r.get("dense_step_vs_baseline")
-    if v is not None and "skipped" in v:
-        lines += [f"The study's step against issue 22's baseline ({v['baseline'][:7]}): not measured, "
-                  f"{v['skipped']}.", ""]
-    elif v is not None:
-        lines += [f"The study's step against issue 22's baseline ({v['baseline'][:7]}, the tree before its "
-                  f"first change), {v['description']} ({len(next(iter(v['after_ms'].values())))} each): "
-                  + "; ".join(f"{row} {_median(v['before_ms'][row]):.0f} → {_median(ms):.0f} ms, "
-                              f"{v['speedup'][row]:.2f}× (rounds {v['speedup_range'][row][0]:.2f}–"
-                              f"{v['speedup_range'][row][1]:.2f}×)" for row, ms in v["after_ms"].items()) + ".", ""]
+    lines += _against_baseline(v, "The study's step against issue 22's baseline", lambda v: (
+        f"the tree before its first change), {v['description']} ({len(next(iter(v['after_ms'].values())))} each): "
+        + "; ".join(f"{row} {_median(v['before_ms'][row]):.0f} → {_median(ms):.0f} ms, "
+                    f"{v['speedup'][row]:.2f}× (rounds {v['speedup_range'][row][0]:.2f}–"
+                    f"{v['speedup_range'][row][1]:.2f}×)" for row, ms in v["after_ms"].items()) + "."))
+    if v is not None and "skipped" not in v:
         worst = min(v["speedup"].values())
         _target(targets, STEP_VS_BASELINE, worst, f"worst row {worst:.2f}×", (">=", 1.5), "×")
     _target(targets, "training step, geo6d vs absolute inputs", over * 100, f"{over * 100:+.1f} %",
@@ -361,15 +369,11 @@ def _cold(r: dict, lines: list[str], targets: list[dict]) -> None:
     if r.get("first_sample_breakdown"):
         lines += ["Where the first sample's time goes (empty cache; numba's own pass timings, "
                   "`geo6d._numba.compile_seconds`). " + _compile_split(r["first_sample_breakdown"]), ""]
-    v = r.get("first_sample_vs_baseline")
-    if v is not None and "skipped" in v:
-        lines += [f"The first sample against issue 19's cold-start baseline ({v['baseline'][:7]}): not measured, "
-                  f"{v['skipped']}.", ""]
-    elif v is not None:
-        lines += [f"The first sample against issue 19's cold-start baseline ({v['baseline'][:7]}, the tree "
-                  f"before the work on its compile), {v['description']} ({len(v['after_s'])} each): "
-                  f"{_median(v['before_s']):.2f} s → {_median(v['after_s']):.2f} s, {v['ratio']:.2f}× the time "
-                  f"(rounds {v['ratio_range'][0]:.2f}–{v['ratio_range'][1]:.2f}×).", ""]
+    lines += _against_baseline(r.get("first_sample_vs_baseline"), "The first sample against issue 19's cold-start "
+                               "baseline", lambda v: (
+        f"the tree before the work on its compile), {v['description']} ({len(v['after_s'])} each): "
+        f"{_median(v['before_s']):.2f} s → {_median(v['after_s']):.2f} s, {v['ratio']:.2f}× the time "
+        f"(rounds {v['ratio_range'][0]:.2f}–{v['ratio_range'][1]:.2f}×)."))
     imp = r["empty_cache"]["import_s"]["max"]
     first = r["empty_cache"]["first_sample_s"]["max"]
     _target(targets, "`import geo6d`, empty numba cache (worst process)", imp, f"{imp:.2f} s", ("<=", 0.5),

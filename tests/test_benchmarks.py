@@ -167,13 +167,20 @@ def test_outermost_compile_seconds_hand_worked():
     assert outermost_seconds(buf, 3.5, 5.0) == pytest.approx(0.5)
 
 
-def test_cold_start_note_splits_the_first_call(tmp_path):
+def _cold_result(**extra) -> dict:
+    """A cold-start result of bench_cold.run's shape, its numbers hand-picked: worst first sample 3.6 s,
+    one kernel ``_k`` compiling 3.0 s of the median process's 3.5 s."""
     stats = {k: {"median": v, "min": v, "max": v} for k, v in
              (("import_s", 0.4), ("first_sample_s", 3.6), ("first_solve_s", 2.0), ("later_sample_s", 1e-3),
               ("later_solve_s", 1e-3))}
-    cold = {"processes": 3, "empty_cache": stats, "warm_cache": stats, "kernels": {"geo6d.sample._k": 1},
+    return {"processes": 3, "empty_cache": stats, "warm_cache": stats,
             "first_sample_breakdown": {"first_sample_s": 3.5, "compiling_s": 3.0,
-                                       "passes": {"geo6d.sample._k": {"typing": 1.0, "lowering": 1.5, "total": 3.0}}}}
+                                       "passes": {"geo6d.sample._k": {"typing": 1.0, "lowering": 1.5, "total": 3.0}}},
+            **extra}
+
+
+def test_cold_start_note_splits_the_first_call(tmp_path):
+    cold = _cold_result(kernels={"geo6d.sample._k": 1})
     render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "cold": cold}, tmp_path)
     text = (tmp_path / "README.md").read_text()
     assert "**The first `geo6d.sample` with an empty numba cache: 3.60 s in the worst process" in text
@@ -295,12 +302,7 @@ def test_first_sample_versus_baseline_alternates_and_is_reported(tmp_path, monke
     assert v["ratio"] == pytest.approx(3.1 / 4.0)
     # rounds pair the i-th runs of each tree: 3.0/4.0, 3.2/4.4, 3.1/3.6, 2.9/4.2, 3.6/4.0
     assert v["ratio_range"] == pytest.approx([2.9 / 4.2, 3.6 / 4.0])
-    stats = {k: {"median": x, "min": x, "max": x} for k, x in
-             (("import_s", 0.4), ("first_sample_s", 3.6), ("first_solve_s", 2.0), ("later_sample_s", 1e-3),
-              ("later_solve_s", 1e-3))}
-    cold = {"processes": 3, "empty_cache": stats, "warm_cache": stats, "first_sample_vs_baseline": v,
-            "first_sample_breakdown": {"first_sample_s": 3.5, "compiling_s": 3.0,
-                                       "passes": {"geo6d.sample._k": {"typing": 1.0, "lowering": 1.5, "total": 3.0}}}}
+    cold = _cold_result(first_sample_vs_baseline=v)
     render_readme({"machine": {"cpu": "test"}, "quick": True, "started": "now", "cold": cold}, tmp_path)
     text = (tmp_path / "README.md").read_text()
     assert "4.00 s → 3.10 s, 0.78× the time (rounds 0.69–0.90×)" in text
