@@ -38,6 +38,10 @@ when no temporary folder is writable either, and says so in one
 ``RuntimeWarning``.  Only geo6d's kernels are affected (numba's
 ``config.CACHE_DIR`` is set only while they are decorated).
 
+Kernel helpers: :data:`flat` is the 1-D view of a C-contiguous array inside a kernel (an intrinsic:
+numba's own ``ravel`` compiles a shape-normalising routine on first use, a visible share of the
+first ``geo6d.sample``'s compile); with the JIT off it is numpy's ``reshape(-1)``.
+
 Kernels are compiled lazily, once per dtype signature: the validated
 wrappers pass only C-contiguous float32 or float64 arrays, so each kernel
 has at most two specialisations.  Setting ``NUMBA_DISABLE_JIT=1`` runs the
