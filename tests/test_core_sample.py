@@ -188,6 +188,39 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("variant", ["parallel", "serial"])
+def test_a_last_block_cut_by_a_band_edge_is_summed_from_the_points(variant):
+    # Two bands of one image row each: row 0 holds points 0..2099, row 1 points 2100..2147, so the last
+    # block of the mean (2048..2147, the last entry of the block table) starts in band 0, which does not
+    # end the points, and ends in band 1, which does not start it: no band sums it, and the mean must
+    # sum it from the points.  The block table arrives stale (NaN, a reused workspace's leftovers), so
+    # the kernel must clear every entry it may read, the last one too.
+    B = sample_module.MEAN_BLOCK
+    w = B + 52
+    depth = np.full((2, w), 0.8)
+    depth[0] += np.linspace(0.0, 0.05, w)
+    mask = np.zeros((2, w), bool)
+    mask[0] = True
+    mask[1, :B + 100 - w] = True
+    n_max = int(np.count_nonzero(mask))
+    assert n_max == B + 100 and n_max % B != 0
+    pix = np.empty((n_max, 2), np.int64)
+    pts = np.empty((n_max, 3))
+    inp = np.empty((n_max, 7))
+    tgt = np.empty((n_max, 3))
+    work = np.full(2 + w + 3, np.nan)
+    sums = np.full(sample_module._blocks(n_max), np.nan)
+    kernel = sample_module._fused_geo6d_mean_parallel
+    kernel = kernel.parallel if variant == "parallel" else kernel.serial
+    cam = geo6d.camera.camera_args(LINEMOD_K)
+    n = kernel(depth, mask, 1.0, cam, np.eye(3), np.array([0.0, 0.0, 0.8]), True, pts, pix, inp, tgt, 1.0,
+               (0,) * 7, 2, work, sums)
+    assert n == n_max
+    want, _ = backproject(depth, LINEMOD_K, mask)
+    np.testing.assert_array_equal(pts, want)
+    np.testing.assert_array_equal(work[-3:], reference_point(want))
+
+
 def test_mean_is_summed_blockwise():
     # The blockwise order is the definition: the float64 mean equals the ordered sum of block sums,
     # and is within a few ulps of math.fsum (exactly rounded) on a long float32 column.
