@@ -114,8 +114,47 @@ def _fallback_cache() -> str | None:
     return _FALLBACK_CACHE
 
 
+#: The modules whose kernels other modules' kernels inline or call (their machine code is copied into
+#: the caller's).  numba stamps a kernel's cache with its own file only, so an edit to one of these
+#: would leave every caller's cached code stale (the old helper, silently: seen when a pose check
+#: edited in _validate.py kept running in sample.py's cached kernel); :func:`_stamp_shared_sources`
+#: adds their contents to every geo6d kernel's stamp.
+SHARED_KERNEL_SOURCES = ("_kernels.py", "_validate.py", "_small_linalg.py", "_numba.py", "metrics/_kernels.py")
+
+
+@functools.lru_cache(maxsize=None)
+def _shared_sources_digest() -> bytes:
+    """sha256 over the contents of :data:`SHARED_KERNEL_SOURCES` (as numba hashes a kernel's own file)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    here = os.path.dirname(os.path.abspath(__file__))
+    for name in SHARED_KERNEL_SOURCES:
+        h.update(name.encode())
+        with open(os.path.join(here, name), "rb") as f:
+            h.update(f.read())
+    return h.digest()
+
+
+def _stamp_shared_sources(disp) -> None:
+    """Make a cached kernel's index depend on the shared kernel sources too: the index file keeps
+    ``(numba's own stamp, digest)``, and a changed digest makes numba recompile (and overwrite) instead of
+    loading.  Quietly nothing where numba's cache internals differ (the kernel keeps numba's own stamp)."""
+    cache_file = getattr(getattr(disp, "_cache", None), "_cache_file", None)
+    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+        cache_file._source_stamp = (cache_file._source_stamp, _shared_sources_digest())
+
+
 def _njit(func, options: dict):
-    """``numba.njit(**options)(func)``; with ``cache=True`` and no writable cache, see the module doc."""
+    """``numba.njit(**options)(func)``; with ``cache=True`` and no writable cache, see the module doc.
+    Cached kernels' indexes also depend on the shared kernel sources (:func:`_stamp_shared_sources`)."""
+    disp = _njit_cached(func, options)
+    if options.get("cache"):
+        _stamp_shared_sources(disp)
+    return disp
+
+
+def _njit_cached(func, options: dict):
     try:
         return numba.njit(**options)(func)
     except RuntimeError as exc:

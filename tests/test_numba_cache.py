@@ -126,7 +126,8 @@ def test_a_call_compiles_only_the_kernels_it_uses():
     assert {k.rsplit(".", 1)[0] for k in first} <= {"geo6d.sample", "geo6d._validate", "geo6d._kernels"}
     # solve_pose adds the solver's kernels and recompiles none of sample's
     added = {k: v for k, v in seen["solve"].items() if k not in first}
-    assert added and all(k.startswith(("geo6d.constraints.", "geo6d._validate.")) for k in added)
+    # (with an empty cache the helpers its kernels call compile as kernels of their own: _small_linalg)
+    assert added and all(k.startswith(("geo6d.constraints.", "geo6d._validate.", "geo6d._small_linalg.")) for k in added)
     assert all(seen["solve"][k] == v for k, v in first.items())
     # float32 input: a second specialisation of the same kernel, nothing else new
     assert seen["float32"][fused] == 2
@@ -168,3 +169,70 @@ def test_compile_seconds_reports_what_this_process_compiled(tmp_path):
         assert 0 < p["typing"] < p["total"] and 0 < p["lowering"] < p["total"]
     assert sum(p["total"] for p in first["passes"].values()) <= first["wall"]
     assert second["passes"] == {}
+
+
+STALE_CHILD = """
+import json
+import numpy as np
+import geo6d
+from geo6d._numba import compile_seconds
+K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+depth = np.zeros((48, 64)); depth[10:30, 20:40] = 0.8
+mask = depth > 0
+geo6d.sample(depth, K, mask, np.eye(3), np.array([0.0, 0.0, 0.8]))
+print(json.dumps({"file": geo6d.__file__, "compiled": "geo6d.sample._fused_geo6d_mean" in compile_seconds()}))
+"""
+
+
+def test_an_edited_shared_helper_recompiles_the_kernels_that_inline_it(tmp_path):
+    """numba stamps a kernel's cache with its own source file; geo6d adds the shared kernel sources
+    (geo6d._numba.SHARED_KERNEL_SOURCES), so that editing a helper another module's kernel inlines
+    (here _validate.py, whose pose check sample's kernel inlines) recompiles that kernel instead of
+    loading its stale code, while editing a module no kernel depends on does not.  On a copy of the
+    package with its own cache folder, in fresh processes."""
+    import json
+
+    site = tmp_path / "site"
+    shutil.copytree(PACKAGE, site / "geo6d", ignore=shutil.ignore_patterns("__pycache__"))
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
+    env.update(PYTHONPATH=str(site), NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+
+    def compiled() -> bool:
+        r = subprocess.run([sys.executable, "-c", STALE_CHILD], env=env, cwd=tmp_path, capture_output=True,
+                           text=True, timeout=600, check=True)
+        out = json.loads(r.stdout.strip().splitlines()[-1])
+        assert out["file"].startswith(str(site))
+        return out["compiled"]
+
+    assert compiled()          # an empty cache: compiles
+    assert not compiled()      # unchanged: loads
+    with open(site / "geo6d" / "_validate.py", "a") as f:
+        f.write("\n# an edit\n")
+    assert compiled()          # a shared helper changed: the inlining kernel is compiled again
+    with open(site / "geo6d" / "cli.py", "a") as f:
+        f.write("\n# an edit\n")
+    assert not compiled()      # no kernel depends on cli.py
+
+
+def test_every_kernel_imported_across_modules_is_in_the_shared_sources():
+    """A kernel module that imports another module's kernel (to inline or call it) copies its code into
+    its own cache: that other module must be in SHARED_KERNEL_SOURCES, or editing it leaves stale code."""
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    from geo6d._numba import SHARED_KERNEL_SOURCES, ParallelKernel
+
+    shared = {str(PACKAGE / name) for name in SHARED_KERNEL_SOURCES}
+    seen = set()
+    for info in pkgutil.walk_packages([str(PACKAGE)], "geo6d."):
+        if info.name.startswith(("geo6d.app", "geo6d.nn", "geo6d.sim", "geo6d.__main__")):
+            continue  # no kernels there (torch, Open3D): importing them adds nothing to check
+        mod = importlib.import_module(info.name)
+        for value in vars(mod).values():
+            if isinstance(value, (CPUDispatcher, ParallelKernel)) and value.py_func.__module__ != info.name:
+                src = importlib.import_module(value.py_func.__module__).__file__
+                seen.add(src)
+                assert src in shared, f"{info.name} uses {value.py_func.__qualname__} from {src}"
+    assert seen  # the check looked at something (sample's helpers from _kernels and _validate at least)
