@@ -20,7 +20,7 @@ import time
 
 from numba.core.event import Listener
 
-from .harness import archive_tree, fresh_process_env, tree_child
+from .harness import NO_BASELINE, alternate_trees, archive_tree, fresh_process_env, tree_child
 
 #: The README core snippet's import and first ``sample``, timed (t0, t1, a, b); also run by
 #: scripts/compare_trees.py against older trees, so it names nothing those lack.  In two parts, so
@@ -140,10 +140,10 @@ def run(quick: bool = False) -> dict:
 #: made the serial kernel allocate nothing and compile no ravel, min/max or isfinite).
 COLD_BASELINE = "7643b6ae903ea9940ab56ba31393bc8c528df076"
 
-#: The first sample in a fresh process with an empty numba cache, for :func:`versus_baseline`; names
-#: nothing the baseline lacks.
+#: The import and first sample in a fresh process with an empty numba cache, for :func:`versus_baseline`
+#: and ``scripts/compare_trees.py --what cold``; names nothing the baseline lacks.
 BASELINE_CHILD = SNIPPET + r"""
-print(json.dumps({"geo6d": geo6d.__file__, "first_sample_s": b - a}))
+print(json.dumps({"geo6d": geo6d.__file__, "import_s": t1 - t0, "first_sample_s": b - a}))
 """
 
 
@@ -153,19 +153,11 @@ def versus_baseline(quick: bool = False, baseline: str = COLD_BASELINE) -> dict:
     both (its speed drifts 1.4-2x between hours): ``{"baseline", "before_s", "after_s", "ratio" (median
     after / median before), "ratio_range" (the rounds' after / before, lowest and highest)}``, or
     ``{"baseline", "skipped": why}`` where this checkout has no git history holding the commit."""
-    from pathlib import Path
-
-    with tempfile.TemporaryDirectory() as tmp:
-        old = archive_tree(baseline, Path(tmp) / "before")
-        if old is None:
-            return {"baseline": baseline, "skipped": "no git history holding the baseline commit"}
-        new = Path(__file__).resolve().parents[1]
-        before: list[float] = []
-        after: list[float] = []
-        for i in range(3 if quick else 5):
-            pair = ((before, old), (after, new)) if i % 2 == 0 else ((after, new), (before, old))
-            for out, tree in pair:
-                out.append(tree_child(tree, BASELINE_CHILD)["first_sample_s"])
+    runs = alternate_trees(baseline, BASELINE_CHILD, 3 if quick else 5, swap=True, archive=archive_tree,
+                           child=tree_child)
+    if runs is None:
+        return {"baseline": baseline, "skipped": NO_BASELINE}
+    before, after = ([r["first_sample_s"] for r in results] for results in runs)
     rounds = [a / b for a, b in zip(after, before)]
     return {"baseline": baseline, "before_s": before, "after_s": after,
             "ratio": statistics.median(after) / statistics.median(before),

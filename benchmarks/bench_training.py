@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import itertools
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
-from .harness import archive_tree, timeit_many, tree_child
+from .harness import NO_BASELINE, alternate_trees, archive_tree, timeit_many, tree_child
 
 #: The tree issue 22 timed the study's step on ("at least 1.5× faster", its item 3): the commit
 #: before the first change made for it (9c9f2e0).
@@ -130,16 +129,13 @@ def versus_baseline(quick: bool = False, baseline: str = STEP_BASELINE) -> dict:
     the machine hits both: ``{"baseline", "before_ms", "after_ms" (lists by row), "speedup" (median
     before / median after, by row), "speedup_range" (the rounds' ratios, lowest and highest)}``,
     or ``{"baseline", "skipped": why}`` where this checkout has no git history holding the commit."""
-    with tempfile.TemporaryDirectory() as tmp:
-        old = archive_tree(baseline, Path(tmp) / "before")
-        if old is None:
-            return {"baseline": baseline, "skipped": "no git history holding the baseline commit"}
-        new = Path(__file__).resolve().parents[1]
-        runs: dict[str, dict[str, list[float]]] = {"before_ms": {}, "after_ms": {}}
-        for _ in range(2 if quick else 3):
-            for key, tree in (("before_ms", old), ("after_ms", new)):
-                for row, ms in tree_child(tree, STEP_CHILD).items():
-                    runs[key].setdefault(row.removesuffix(" ms"), []).append(ms)
+    runs = alternate_trees(baseline, STEP_CHILD, 2 if quick else 3, swap=False, archive=archive_tree,
+                           child=tree_child)
+    if runs is None:
+        return {"baseline": baseline, "skipped": NO_BASELINE}
+    before_runs, after_runs = runs
+    runs = {key: {row.removesuffix(" ms"): [r[row] for r in results] for row in results[0]}
+            for key, results in (("before_ms", before_runs), ("after_ms", after_runs))}
     before = runs["before_ms"]
     speedup = {row: float(np.median(before[row]) / np.median(ms)) for row, ms in runs["after_ms"].items()}
     rounds = {row: [b / a for b, a in zip(before[row], ms)] for row, ms in runs["after_ms"].items()}

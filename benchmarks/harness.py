@@ -145,6 +145,34 @@ def archive_tree(commit: str, dest: Path, paths: tuple[str, ...] = ("geo6d",)) -
     return dest
 
 
+#: What a ``versus_baseline`` result says where the checkout cannot give the baseline's tree.
+NO_BASELINE = "no git history holding the baseline commit"
+
+
+def alternate_trees(baseline: str, code: str, rounds: int, *, swap: bool, archive=None,
+                    child=None) -> tuple[list[dict], list[dict]] | None:
+    """The JSON results of ``code`` run in fresh processes (:func:`tree_child`) against ``baseline``'s
+    geo6d and this checkout's, ``rounds`` times each, alternating so that a slow spell of the machine hits
+    both (``swap``: which tree goes first alternates too): ``(before, after)``, or None where this
+    checkout has no git history holding ``baseline``.  ``archive``/``child`` default to
+    :func:`archive_tree`/:func:`tree_child` (the benchmarks pass their own names, which tests replace)."""
+    import tempfile
+
+    archive = archive or archive_tree
+    child = child or tree_child
+    with tempfile.TemporaryDirectory() as tmp:
+        old = archive(baseline, Path(tmp) / "before")
+        if old is None:
+            return None
+        before: list[dict] = []
+        after: list[dict] = []
+        for i in range(rounds):
+            pair = ((before, old), (after, ROOT))
+            for out, tree in (pair[::-1] if swap and i % 2 else pair):
+                out.append(child(tree, code))
+    return before, after
+
+
 def tree_child(tree: Path, code: str, *, timeout: float = 900, extra_env: dict[str, str] | None = None) -> dict:
     """Run ``code`` in a fresh process with ``tree``'s geo6d first on the path (then this checkout,
     for ``benchmarks``), an empty numba cache and another working folder; the JSON object its last

@@ -148,13 +148,13 @@ def _stamp_shared_sources(disp) -> None:
 def _njit(func, options: dict):
     """``numba.njit(**options)(func)``; with ``cache=True`` and no writable cache, see the module doc.
     Cached kernels' indexes also depend on the shared kernel sources (:func:`_stamp_shared_sources`)."""
-    disp = _njit_cached(func, options)
+    disp = _njit_with_fallback(func, options)
     if options.get("cache"):
         _stamp_shared_sources(disp)
     return disp
 
 
-def _njit_cached(func, options: dict):
+def _njit_with_fallback(func, options: dict):
     try:
         return numba.njit(**options)(func)
     except RuntimeError as exc:

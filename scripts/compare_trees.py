@@ -24,13 +24,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from benchmarks.bench_cold import SNIPPET  # noqa: E402  (the README snippet, timed: one owner)
+from benchmarks.bench_cold import BASELINE_CHILD as COLD  # noqa: E402  (the README snippet, timed: one owner)
 from benchmarks.bench_training import STEP_CHILD as STEP  # noqa: E402
 from benchmarks.harness import tree_child  # noqa: E402
-
-COLD = SNIPPET + r"""
-print(json.dumps({"geo6d": geo6d.__file__, "import_s": t1 - t0, "first_sample_s": b - a}))
-"""
 
 WEIGHTS = r"""
 import hashlib, json, os, sys, tempfile
