@@ -71,6 +71,12 @@ def test_tiny_study_end_to_end(tiny):
     assert len(table_rows) == len(set(table_rows))  # one table per quantity: no row twice
     assert f"{PAPER_LMO['(4) + t0/(D·d0)']:.1f}" in md and "not comparable" in md and "Paired difference" in md
     assert md.strip() == render_markdown(doc).strip()
+    # which code trained the runs: every run's record, and the header says so (geo6d._provenance)
+    from geo6d._provenance import describe, source
+
+    here = describe(source())
+    assert json.loads((tmp / "out/runs/full/1-offset-xyd/seed0/study_eval.json").read_text())["source"] == source()
+    assert doc["source"] == {"tables": source(), "runs": [here]} and f"threads); runs trained by {here}. The paper" in md
     assert {c["claim"] for c in doc["claims"]} >= {"offset inputs beat absolute inputs (Table 5, row 1)"}
     for png in ("loss_balance.png", "accuracy_threshold.png"):
         assert (tmp / "out" / png).stat().st_size > 10_000

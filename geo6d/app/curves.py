@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _provenance
+from .._provenance import run_sources, trained_by
 from .study import (BASELINE, SCENARIOS, SPLIT_LABELS, StudyConfig, interval_text, map_jobs, paired_cells,
                     resolved_data, slug, train_config, verdict_text)
 
@@ -109,7 +111,8 @@ def curve_job(spec: dict) -> dict:
             correct = r["correct"]
             per[split] = {"acc": float(correct.mean()), "correct": "".join("1" if c else "0" for c in correct),
                           "n": int(correct.size), "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
-        atomic_write_text(path, json.dumps({"key": key, "splits": per, "seconds": time.perf_counter() - t0}))
+        atomic_write_text(path, json.dumps({"key": key, "splits": per, "seconds": time.perf_counter() - t0,
+                                            "source": _provenance.source()}))  # the code of this leg
         out[steps] = per
     return out
 
@@ -162,13 +165,27 @@ def run_curves(cfg: StudyConfig, budgets=BUDGETS, *, progress: bool = True, verb
                "n": {s: len(splits[s]) for s in splits},
                "results": _collect(cfg, {(row, s): runs[(trained_row(row), s)] for row in cfg.rows for s in cfg.seeds},
                                    done, report),
-               "seconds": time.perf_counter() - t_start}
+               "seconds": time.perf_counter() - t_start,
+               "source": {"tables": _provenance.source(),
+                          "runs": _run_sources([j["train"]["out_dir"] for j in jobs], done)}}
         atomic_write_text(out / "results.json", json.dumps(doc, indent=1, default=list))
         atomic_write_text(out / "results.md", render_curves(doc) + "\n")
         _plot(doc, out / "curves.png")
     if bar is not None:
         bar.close()
     return doc
+
+
+def _run_sources(run_dirs, budgets) -> list[str]:
+    """Which code trained the evaluated points: their records' ``source`` (geo6d._provenance)."""
+    records = []
+    for d in run_dirs:
+        for b in budgets:
+            try:
+                records.append(json.loads((Path(d) / f"curve_{b}.json").read_text()))
+            except (OSError, ValueError):
+                records.append({})  # missing or unreadable: counted as not recorded
+    return run_sources(records)
 
 
 def _collect(cfg: StudyConfig, runs: dict, budgets, report) -> dict:
@@ -200,7 +217,8 @@ def render_curves(doc: dict) -> str:
              f"{SCENARIOS[cfg['scenarios'][0]]:.0%} data, seeds {list(cfg['seeds'])}, batch {cfg['batch_size']}, "
              f"lr {cfg['lr']:g} (cosine over {doc['budgets'][-1]} steps), λ_geo {cfg['lambda_geo']:g}; each point is "
              f"the run of {doc['budgets'][-1]} steps stopped there"
-             + ("." if budgets == doc["budgets"] else f" (evaluated so far: {budgets} of {doc['budgets']})."), ""]
+             + ("" if budgets == doc["budgets"] else f" (evaluated so far: {budgets} of {doc['budgets']})")
+             + trained_by(doc.get("source"), "; ") + ".", ""]
     for split in splits:
         lines += [f"**{SPLIT_LABELS[split]}** (N={doc['n'][split]}): mean accuracy (%) ± sd over seeds; "
                   f"Δ to {BASELINE}, paired 95 % interval", "",

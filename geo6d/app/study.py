@@ -47,6 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from .._io import save_figure
+from .. import _provenance
+from .._provenance import run_sources, trained_by
 from .._progress import progress_bar
 from ..nn.regressor import ABLATIONS, INFERENCE_ONLY, SAME_AS, TABLE5
 
@@ -262,6 +264,7 @@ def run_job(spec: dict) -> dict:
                           "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
         out[source] = per
     out["seconds"] = time.perf_counter() - t0
+    out["source"] = _provenance.source()  # the code that trained and evaluated this run
     atomic_write_text(done, json.dumps(out))
     return out
 
@@ -423,6 +426,7 @@ def run_study(cfg: StudyConfig | None = None, *, progress: bool = True, verbose:
                    "runs": len(jobs), "tune_runs": n_tune,
                    "run_seconds_mean": float(np.mean([r["seconds"] for r in runs.values()])) if runs else 0.0},
         "machine": _machine(cfg),
+        "source": {"tables": _provenance.source(), "runs": run_sources(runs.values())},
     }
     md = render_markdown(doc)
     atomic_write_text(out / "results.json", json.dumps(doc, indent=1, default=list))
@@ -544,8 +548,8 @@ def render_markdown(doc: dict) -> str:
         f"runs in {t['seconds']:.0f} s wall ({t['data_seconds']:.0f} s of it loading or rendering the data; "
         f"{t['run_seconds_mean']:.0f} s per run; device {doc['machine']['device']}"
         f"{', ' + doc['machine']['gpu'] if doc['machine'].get('gpu') else ''}, {doc['machine']['workers']} workers × "
-        f"{doc['machine']['threads']} threads). The paper column is the paper's LM-O result (Uni6Dv2 host, real "
-        "data): printed for reference, not comparable.", ""]
+        f"{doc['machine']['threads']} threads){trained_by(doc.get('source'), '; ')}. The paper column is the paper's LM-O result (Uni6Dv2 "
+        "host, real data): printed for reference, not comparable.", ""]
     # one table per quantity, a "data" column for the scenario: no row is printed twice
     data = {"low_data": "10 %", "full": "all"}
     lines += [f"Data: {'; '.join(f'{data[sc]} = {SCENARIO_LABELS[sc]}' for sc in cfg['scenarios'])}.", "",
