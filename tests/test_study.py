@@ -183,6 +183,25 @@ def test_render_readme_between_markers(tiny, tmp_path):
         render_readme(tmp / "out" / "results.json", tmp / "out" / "results.md")
 
 
+def test_the_committed_rerun_comparison_is_the_rendering_of_the_two_full_studies():
+    """docs/study/vs-9839c40.md pairs the committed full study with the one it replaced (read from git
+    history: the older results.json is not kept as a file)."""
+    import shutil
+    import subprocess
+
+    from geo6d.app.study import compare_markdown
+
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    old = subprocess.run(["git", "-C", str(ROOT), "show", "9839c40:docs/study/results.json"], capture_output=True,
+                         text=True)
+    if old.returncode != 0:
+        pytest.skip("no git history holding commit 9839c40 (a shallow clone or an installed copy)")
+    new = json.loads((ROOT / "docs" / "study" / "results.json").read_text())
+    assert (ROOT / "docs" / "study" / "vs-9839c40.md").read_text() == (
+        compare_markdown(new, json.loads(old.stdout), "5be528a", "9839c40") + "\n")
+
+
 def test_readme_study_section_is_the_rendering_of_the_committed_results():
     results = ROOT / "docs" / "study" / "results.json"
     if not results.is_file():
