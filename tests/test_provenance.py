@@ -71,12 +71,10 @@ def test_words_for_records_with_and_without_provenance():
         "runs trained by not recorded, tables by geo6d 0.1.0 at bbbbbbb + local changes")
 
 
-torch = pytest.importorskip("torch")
-
-
-def test_study_and_curve_records_carry_the_code_that_trained_them(tmp_path, monkeypatch):
-    """run_job's and curve_job's records hold source(); the curve's document lists them and its
-    header says so; a record from before provenance is reported as not recorded."""
+def test_curve_records_carry_the_code_that_trained_them(tmp_path, monkeypatch):
+    """curve_job's records hold source(); the curve's document lists them and its header says so; a
+    record from before provenance is reported as not recorded (the study's records: tests/test_study.py)."""
+    pytest.importorskip("torch")
     from geo6d.app.curves import render_curves, run_curves
     from tests.test_curves import _cfg
 

@@ -76,7 +76,8 @@ def test_tiny_study_end_to_end(tiny):
 
     here = describe(source())
     assert json.loads((tmp / "out/runs/full/1-offset-xyd/seed0/study_eval.json").read_text())["source"] == source()
-    assert doc["source"] == {"tables": source(), "runs": [here]} and f"threads); runs trained by {here}. The paper" in md
+    assert doc["source"] == {"tables": source(), "runs": [here]}
+    assert f"threads); runs trained by {here}. The paper" in md
     assert {c["claim"] for c in doc["claims"]} >= {"offset inputs beat absolute inputs (Table 5, row 1)"}
     for png in ("loss_balance.png", "accuracy_threshold.png"):
         assert (tmp / "out" / png).stat().st_size > 10_000

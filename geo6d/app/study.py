@@ -548,8 +548,8 @@ def render_markdown(doc: dict) -> str:
         f"runs in {t['seconds']:.0f} s wall ({t['data_seconds']:.0f} s of it loading or rendering the data; "
         f"{t['run_seconds_mean']:.0f} s per run; device {doc['machine']['device']}"
         f"{', ' + doc['machine']['gpu'] if doc['machine'].get('gpu') else ''}, {doc['machine']['workers']} workers × "
-        f"{doc['machine']['threads']} threads){trained_by(doc.get('source'), '; ')}. The paper column is the paper's LM-O result (Uni6Dv2 "
-        "host, real data): printed for reference, not comparable.", ""]
+        f"{doc['machine']['threads']} threads){trained_by(doc.get('source'), '; ')}. The paper column is the "
+        "paper's LM-O result (Uni6Dv2 host, real data): printed for reference, not comparable.", ""]
     # one table per quantity, a "data" column for the scenario: no row is printed twice
     data = {"low_data": "10 %", "full": "all"}
     lines += [f"Data: {'; '.join(f'{data[sc]} = {SCENARIO_LABELS[sc]}' for sc in cfg['scenarios'])}.", "",
