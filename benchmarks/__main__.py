@@ -5,7 +5,7 @@
     python -m benchmarks --only features,pose
     python -m benchmarks --render-readme README.md   # the main README's section, from the files (no run)
 
-Each full (not ``--quick``) run also appends its target values to ``history.json`` (when, which CPU),
+Each full (not ``--quick``) run also appends its target values to ``history.json`` (when, which CPU, which code),
 so the tables give the range every recorded run saw, not one run's figure.
 """
 from __future__ import annotations
@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 
 import json
+
+from geo6d import _provenance
 
 from .harness import machine, write_json_atomic
 from .render import README_MARKERS, history_entry, readme_section, render_readme
@@ -53,6 +55,7 @@ def main(argv=None) -> int:
         print(f"[bench] {name} ...", flush=True)
         mod = importlib.import_module(f"benchmarks.bench_{name}")
         results[name] = mod.run(quick=args.quick)
+        results.setdefault("sources", {})[name] = _provenance.source()  # the code this module measured
         print(f"[bench] {name} done in {time.perf_counter() - t0:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out / "results.json", results)

@@ -73,6 +73,36 @@ def test_targets_show_the_range_of_every_recorded_run(tmp_path):
     assert "| one run | – |" in (tmp_path / "README.md").read_text()
 
 
+def test_the_code_each_module_measured_is_recorded_and_named(tmp_path, monkeypatch):
+    """results.json keeps geo6d._provenance.source() per module that ran (a partial run merges the
+    older modules' with theirs); history entries and the README header name it ("not recorded" before)."""
+    import benchmarks.__main__ as bench
+    from benchmarks.render import code_text, history_entry
+
+    a = {"version": "0.1.0", "commit": "a" * 40, "dirty": False}
+    b = {"version": "0.1.0", "commit": "b" * 40, "dirty": True}
+    res = fake_results(1.5e-3, 5e-5)
+    assert code_text(res) == "not recorded" and history_entry(res, ["features"])["code"] == ["not recorded"]
+    res["sources"] = {"features": a}
+    render_readme(res, tmp_path)
+    assert "on now; code measured: geo6d 0.1.0 at aaaaaaa." in (tmp_path / "README.md").read_text()
+    assert history_entry(res, ["features"])["code"] == ["geo6d 0.1.0 at aaaaaaa"]
+    res["pose"], res["sources"]["pose"] = {"rows": []}, b
+    assert code_text(res) == "geo6d 0.1.0 at aaaaaaa (features); geo6d 0.1.0 at bbbbbbb + local changes (pose)"
+    # the runner records it: a partial run of one stub module over the committed-looking results
+    out = tmp_path / "bench"
+    out.mkdir()
+    (out / "results.json").write_text(json.dumps({**fake_results(1.5e-3, 5e-5), "machine": bench.machine()}))
+    stub = type("M", (), {"run": staticmethod(lambda quick: {"rows": []})})
+    monkeypatch.setattr(bench.importlib, "import_module", lambda name: stub)
+    monkeypatch.setattr(bench._provenance, "source", lambda: dict(b))
+    monkeypatch.setattr(bench, "render_readme", lambda *a, **k: None)
+    assert bench.main(["--only", "pose", "--quick", "--out", str(out)]) == 0
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["sources"] == {"pose": b} and "features" in saved  # the merged module: not recorded
+    assert code_text(saved) == "geo6d 0.1.0 at bbbbbbb + local changes (pose); not recorded (features)"
+
+
 def test_readme_names_the_batches_where_open3d_wins(tmp_path):
     def row(b, ours, o3d):
         return {"b": b, "n": 500, "seconds": {"geo6d": ours, "open3d loop": o3d, "numpy SVD loop": 1.0}}
