@@ -26,7 +26,10 @@ def source() -> dict:
     """``{"version", "commit", "dirty"}`` of the imported geo6d: ``commit`` the checkout's HEAD
     (None outside a git checkout, e.g. an installed wheel), ``dirty`` whether the package's files
     differ from it (None where unknown)."""
-    head = _git("rev-parse", "HEAD")
+    # the package's own files must be tracked: a copy installed in a virtual environment inside some
+    # other project's checkout would otherwise report that project's commit
+    tracked = _git("ls-files", "--", "__init__.py")
+    head = _git("rev-parse", "HEAD") if tracked and tracked.strip() else None
     commit = head.strip() if head and head.strip() else None
     status = _git("status", "--porcelain", "--untracked-files=no", "--", ".") if commit else None
     return {"version": __version__, "commit": commit, "dirty": None if status is None else bool(status.strip())}

@@ -23,6 +23,7 @@ def repo(tmp_path, monkeypatch):
     """A git checkout holding one committed package file, which P.PACKAGE points at."""
     pkg = tmp_path / "repo" / "pkg"
     pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
     (pkg / "mod.py").write_text("x = 1\n")
     _git(tmp_path / "repo", "init", "-q")
     _git(tmp_path / "repo", "add", ".")
@@ -40,6 +41,18 @@ def test_the_commit_is_head_and_changes_to_the_package_make_it_dirty(repo):
     (repo / "mod.py").write_text("x = 2\n")
     assert P.source() == {"version": geo6d.__version__, "commit": head, "dirty": True}
     assert P.describe(P.source()) == f"geo6d {geo6d.__version__} at {head[:7]} + local changes"
+
+
+@needs_git
+def test_a_copy_inside_another_projects_checkout_is_not_that_projects_commit(repo, monkeypatch):
+    """An installed copy under an untracked (ignored) folder of some other checkout, such as a virtual
+    environment in a user's project: git answers for the project, which did not produce geo6d."""
+    site = repo.parent / ".venv" / "site-packages" / "geo6d"
+    site.mkdir(parents=True)
+    (site / "__init__.py").write_text("")
+    (repo.parent / ".gitignore").write_text(".venv/\n")
+    monkeypatch.setattr(P, "PACKAGE", site)
+    assert P.source() == {"version": geo6d.__version__, "commit": None, "dirty": None}
 
 
 @needs_git
