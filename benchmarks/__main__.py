@@ -50,12 +50,13 @@ def main(argv=None) -> int:
         old = json.loads(previous.read_text())
         if old.get("machine") == results["machine"]:
             results = {**old, **{k: results[k] for k in ("quick", "started")}}
+    code = _provenance.source()  # once: the code does not change during the run
     for name in only:
         t0 = time.perf_counter()
         print(f"[bench] {name} ...", flush=True)
         mod = importlib.import_module(f"benchmarks.bench_{name}")
         results[name] = mod.run(quick=args.quick)
-        results.setdefault("sources", {})[name] = _provenance.source()  # the code this module measured
+        results.setdefault("sources", {})[name] = code  # the code this module measured
         print(f"[bench] {name} done in {time.perf_counter() - t0:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(args.out / "results.json", results)

@@ -44,7 +44,7 @@ def describe(src: dict | None) -> str:
     if src.get("commit"):
         text += f" at {src['commit'][:7]}" + (" + local changes" if src.get("dirty") else "")
     else:
-        text += " (not a git checkout)"
+        text += " (commit unknown: no git, or not a checkout that tracks it)"
     return text
 
 

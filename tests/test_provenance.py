@@ -60,7 +60,7 @@ def test_outside_a_checkout_the_commit_is_unknown(tmp_path, monkeypatch):
     monkeypatch.setattr(P, "PACKAGE", tmp_path)
     src = P.source()
     assert src == {"version": geo6d.__version__, "commit": None, "dirty": None}
-    assert P.describe(src) == f"geo6d {geo6d.__version__} (not a git checkout)"
+    assert P.describe(src) == f"geo6d {geo6d.__version__} (commit unknown: no git, or not a checkout that tracks it)"
 
 
 def test_without_git_the_commit_is_unknown(monkeypatch):
