@@ -55,6 +55,12 @@ TARGETS = {
     "geo6d/readers/instances.py": ["tests/test_slips_instances.py", "tests/test_bop.py", "tests/test_ycbv.py"],
     # the ray caster and its float64 hits
     "geo6d/sim/render.py": ["tests/test_slips_render.py", "tests/test_render.py"],
+    # the paired bootstrap behind every verdict of the study and the curves
+    "geo6d/app/stats.py": ["tests/test_stats.py"],
+    # which code produced a committed result
+    "geo6d/_provenance.py": ["tests/test_provenance.py"],
+    # the learning curves: budgets, resumption, the verdict-by-budget table
+    "geo6d/app/curves.py": ["tests/test_curves.py"],
 }
 
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.

@@ -77,3 +77,31 @@ def test_curve_configuration_errors(tmp_path):
     assert main(["study", "--curve", "2", "--scenarios", "low_data", "full"]) == 2  # one scenario per curve
     # --scenarios full: the same curve on all the training data
     assert curve_config((2, 5), scenarios=("full",)).scenarios == ("full",)
+    with pytest.raises(ValueError, match="expected a fixed 'lr' and 'lambda_geo'"):
+        curve_config((2, 5), lambda_geo=None)
+    with pytest.raises(ValueError, match="expected a fixed 'lr' and 'lambda_geo'"):
+        curve_config((2, 5), lr=None)
+
+
+def test_the_default_curve_is_issue_22s_schedule():
+    # issue 22: the key rows, 3 seeds, 10 % data, every split evaluated at 200, 400, 1000, 2000 and 4000 steps
+    # of one schedule (steps = the largest budget) with lr and λ fixed for every row
+    from geo6d.app.curves import BUDGETS, CURVE_ROWS
+
+    assert BUDGETS == (200, 400, 1000, 2000, 4000)
+    cfg = curve_config()
+    assert cfg.steps == 4000 and cfg.seeds == (0, 1, 2) and cfg.scenarios == ("low_data",)
+    assert cfg.rows == CURVE_ROWS == (BASELINE, "(2) + Geo head ΔABC", "(4) + t0/(D·d0)",
+                                      "allocentric offset XYD + Geo ΔABC", "allocentric (4)")
+    assert cfg.lr is not None and cfg.lambda_geo is not None
+
+
+def test_the_curves_lr_and_lambda_are_the_committed_quick_studys_tuning():
+    from pathlib import Path
+
+    from geo6d.app.curves import CURVE_LAMBDA, CURVE_LR
+
+    quick = Path(__file__).resolve().parents[1] / "docs" / "study" / "quick" / "results.json"
+    tuning = json.loads(quick.read_text())["tuning"]
+    assert (CURVE_LR, CURVE_LAMBDA) == (tuning["lr"], tuning["lambda_geo"])
+    assert (curve_config().lr, curve_config().lambda_geo) == (CURVE_LR, CURVE_LAMBDA)

@@ -57,3 +57,30 @@ def test_bad_input_is_named():
         paired_bootstrap([[np.nan]], [[0.0]])
     with pytest.raises(ValueError, match="n_boot"):
         paired_bootstrap([1.0], [0.0], n_boot=10)
+
+
+def test_an_interval_that_touches_zero_is_not_resolved():
+    # per-seed differences 0 and 0.2, constant over instances: replicates 0, 0.1, 0.2 with probabilities
+    # 1/4, 1/2, 1/4, so the 95 % interval is exactly [0, 0.2]: it does not exclude 0
+    a = np.array([[0.5] * 4, [0.7] * 4])
+    b = np.array([[0.5] * 4, [0.5] * 4])
+    d = paired_bootstrap(a, b, n_boot=4000)
+    assert d.lo == 0.0 and d.hi == pytest.approx(0.2) and d.verdict == "unresolved"
+    mirrored = paired_bootstrap(b, a, n_boot=4000)
+    assert mirrored.hi == 0.0 and mirrored.lo == pytest.approx(-0.2) and mirrored.verdict == "unresolved"
+
+
+def test_an_interval_across_zero_is_not_resolved_with_enough_seeds():
+    # per-seed differences −0.1 and +0.1: the interval [−0.1, +0.1] holds 0 whatever the seed count
+    a = np.array([[0.4] * 4, [0.6] * 4])
+    b = np.full((2, 4), 0.5)
+    d = paired_bootstrap(a, b, n_boot=4000)
+    assert d.lo == pytest.approx(-0.1) and d.hi == pytest.approx(0.1)
+    assert d.n_seeds == 2 and d.verdict == "unresolved"
+
+
+@pytest.mark.parametrize("bad, why", [(np.ones((2, 3, 1)), "shape \\(2, 3, 1\\)"), (np.ones((0, 3)), "shape \\(0, 3\\)"),
+                                      (np.ones((2, 0)), "shape \\(2, 0\\)")])
+def test_arrays_that_are_not_seeds_by_instances_are_refused(bad, why):
+    with pytest.raises(ValueError, match=f"expected 'a' as a finite \\(seeds, instances\\) array, got {why}"):
+        paired_bootstrap(bad, bad)

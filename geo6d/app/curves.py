@@ -35,15 +35,18 @@ CURVE_ROWS = ("(1) offset XYD", "(2) + Geo head ΔABC", "(4) + t0/(D·d0)", "all
               "allocentric (4)")
 #: Step budgets at which every run is evaluated.
 BUDGETS = (200, 400, 1000, 2000, 4000)
+#: lr and λ_geo of every curve run: what the committed quick study (docs/study/quick) tuned on val
+#: (a test ties them), so that the curves share the studies' schedule rather than one of their own.
+CURVE_LR, CURVE_LAMBDA = 3e-3, 1.0
 
 
 def curve_config(budgets=BUDGETS, **over) -> StudyConfig:
     """The study configuration of a curve: :data:`CURVE_ROWS`, 3 seeds, 10 % data, ``steps =
-    max(budgets)``, lr and λ fixed to the quick study's tuned values (3e-3, 0.1): one schedule for
-    every row."""
+    max(budgets)``, lr and λ fixed to the quick study's tuned values (:data:`CURVE_LR`,
+    :data:`CURVE_LAMBDA`): one schedule for every row."""
     budgets = _budgets(budgets)
-    base = dict(rows=CURVE_ROWS, seeds=(0, 1, 2), scenarios=("low_data",), steps=budgets[-1], lr=3e-3,
-                lambda_geo=0.1, out_dir="runs/curves")
+    base = dict(rows=CURVE_ROWS, seeds=(0, 1, 2), scenarios=("low_data",), steps=budgets[-1], lr=CURVE_LR,
+                lambda_geo=CURVE_LAMBDA, out_dir="runs/curves")
     cfg = StudyConfig(**{**base, **over})
     if cfg.steps != budgets[-1]:
         raise ValueError(f"expected 'steps' = the largest budget ({budgets[-1]}), got {cfg.steps}")
