@@ -96,6 +96,11 @@ EQUIVALENT = {
     ("geo6d/sim/render.py", "if min_incidence > 0:", ">", ">="):
         "with min_incidence = 0 the extra filter keeps cos >= 0, true of every pixel (cos = abs(n·ω), 0 on "
         "background): the same pixels are kept",
+    ("geo6d/_provenance.py", "r = subprocess.run([\"git\", \"-C\", str(PACKAGE), *args], capture_output=True, "
+     "text=True, timeout=30)", "30", "31"):
+        "the limit on a git call that hangs: only a git that answers after 30 s and before 31 s could tell",
+    ("geo6d/app/curves.py", "workers=cfg.workers if cfg.benchmark == \"lmo_like\" else 1)", "1", "2"):
+        "load_benchmark uses its rendering workers for lmo_like only: the other benchmarks ignore the value",
 }
 
 #: Survivors that are not equivalent but have no test yet, with the reason (rendered beside them;
@@ -106,6 +111,12 @@ OPEN = {
         "observable only through Workspace.nbytes and how often the memory grows; the 25 % headroom is a "
         "performance choice no docstring states, so a test could only read the number back from the code "
         "(documenting it in Workspace would give a test its meaning)",
+    ("geo6d/app/curves.py", "fig, axes = plt.subplots(1, len(splits), figsize=(4.2 * len(splits), 3.6), squeeze=False)",
+     "3.6", "5.4"):
+        "the picture's height: presentation only, checked by looking at curves.png (a test could only read the "
+        "number back)",
+    ("geo6d/app/curves.py", "ax.plot(budgets, acc.mean(1), \"o-\", color=f\"C{i}\", label=row, lw=1.5, ms=3)", "3", "4"):
+        "the markers' size: presentation only, checked by looking at curves.png",
 }
 
 _CMP = {ast.Lt: "<=", ast.LtE: "<", ast.Gt: ">=", ast.GtE: ">", ast.Eq: "!=", ast.NotEq: "=="}
@@ -200,7 +211,8 @@ def draw(module: str, n: int, seed: int = 0) -> list[dict]:
 def _scratch() -> Path:
     # beside the repository, so that tests finding ../shared/data from their own path still find it
     d = Path(tempfile.mkdtemp(prefix=".geo6d-mutate-", dir=ROOT.parent))
-    for name in ("geo6d", "verification", "tests", "setup.cfg", "pyproject.toml"):
+    # docs/: tests that tie code to a committed result read it (e.g. the curves' lr and λ)
+    for name in ("geo6d", "verification", "tests", "docs", "setup.cfg", "pyproject.toml"):
         src = ROOT / name
         if src.is_dir():
             shutil.copytree(src, d / name, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))

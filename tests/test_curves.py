@@ -25,14 +25,16 @@ def _cfg(tmp, budgets, **over):
 
 def test_curve_end_to_end_and_resumable(tmp_path):
     # 10 % of 40 crops = 4 = one batch per epoch: budgets 2, 5 steps = epochs 2, 5
-    cfg = _cfg(tmp_path, (2, 5))
-    doc = run_curves(cfg, (2, 5), progress=False, verbose=False)
-    assert doc["budgets"] == [2, 5] and doc["splits"] == ["test", "gap_lateral", "gap_depth"]
+    # three budgets: the middle point resumes from the first (its training stops there, not at the end)
+    cfg = _cfg(tmp_path, (2, 3, 5))
+    doc = run_curves(cfg, (2, 3, 5), progress=False, verbose=False)
+    assert doc["budgets"] == [2, 3, 5] and doc["splits"] == ["test", "gap_lateral", "gap_depth"]
     run = tmp_path / "out" / "runs" / "4-plus-t0-dxd0" / "seed1"
     hist = json.loads((run / "metrics.json").read_text())
     assert len(hist) == 5 and json.loads((run / "config.json").read_text())["epochs"] == 5  # one schedule: 5 steps
     assert [h["lr"] for h in hist] == sorted([h["lr"] for h in hist], reverse=True)  # cosine over all 5
-    for b in (2, 5):
+    for b in (2, 3, 5):
+        assert json.loads((run / f"curve_{b}.json").read_text())["epoch"] == b  # evaluated where it stopped
         rec = json.loads((run / f"curve_{b}.json").read_text())["splits"]["test"]
         cell = doc["results"][str(b)]["(4) + t0/(D·d0)"]["test"]
         assert cell["correct"][1] == rec["correct"] and cell["acc"][1] == pytest.approx(rec["acc"])
@@ -46,8 +48,33 @@ def test_curve_end_to_end_and_resumable(tmp_path):
     # resumable: a record is read back, not retrained (the checkpoint does not move)
     ck = run / "checkpoint.pt"
     before = ck.stat().st_mtime_ns
-    again = run_curves(cfg, (2, 5), progress=False, verbose=False)
+    again = run_curves(cfg, (2, 3, 5), progress=False, verbose=False)
     assert ck.stat().st_mtime_ns == before and again["results"] == doc["results"]
+
+
+def _tiny_doc(tmp_path):
+    cfg = _cfg(tmp_path, (2,))
+    return run_curves(cfg, (2,), progress=False, verbose=False)
+
+
+def test_the_tables_and_the_plot_show_percent_by_hand(tmp_path):
+    doc = _tiny_doc(tmp_path)
+    cell = doc["results"]["2"]["(4) + t0/(D·d0)"]["test"]
+    cell["acc"] = [0.25, 0.5]  # mean 37.5 %, sd (ddof 1) 17.68 %
+    row = next(line for line in render_curves(doc).splitlines() if line.startswith("| (4) + t0/(D·d0) | "))
+    assert row.startswith("| (4) + t0/(D·d0) | 37.5 ± 17.7<br>")
+    from geo6d.app.curves import _figure
+
+    fig = _figure(doc)
+    try:
+        lines = fig.axes[0].get_lines()  # the in-distribution panel, one line per row
+        assert [ln.get_label() for ln in lines] == list(ROWS)
+        assert lines[1].get_ydata().tolist() == [37.5]
+        assert lines[0].get_ydata().tolist() == [100 * np.mean(doc["results"]["2"][BASELINE]["test"]["acc"])]
+    finally:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
 
 
 def test_a_killed_curve_goes_on_and_the_point_is_the_run_stopped_there(tmp_path):
@@ -105,3 +132,15 @@ def test_the_curves_lr_and_lambda_are_the_committed_quick_studys_tuning():
     tuning = json.loads(quick.read_text())["tuning"]
     assert (CURVE_LR, CURVE_LAMBDA) == (tuning["lr"], tuning["lambda_geo"])
     assert (curve_config().lr, curve_config().lambda_geo) == (CURVE_LR, CURVE_LAMBDA)
+
+
+def test_a_curve_run_uses_the_torch_threads_it_is_given(tmp_path):
+    # workers=1 runs inline: the job sets this process's torch threads to the run's 'threads'
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        run_curves(_cfg(tmp_path, (2,), threads=2, rows=(BASELINE,), seeds=(0,)), (2,), progress=False,
+                   verbose=False)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

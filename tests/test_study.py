@@ -119,6 +119,25 @@ def test_config_errors_and_quick_definition():
     assert args.quick and args.seeds == [0, 1] and args.rows == [BASELINE] and args.steps == 20
 
 
+@pytest.mark.parametrize("flags, changed", [((), {}), (("--rotation", "6d"), {"rotation": "6d"}),
+                                            (("--input-scaling", "raw"), {"input_scaling": "raw"}),
+                                            (("--host", "global", "--rotation", "quaternion"),
+                                             {"host": "global", "rotation": "quaternion"})])
+def test_the_study_command_changes_only_the_host_settings_it_is_given(monkeypatch, flags, changed):
+    # the side studies (docs/study/quick-6d, quick-raw) are `geo6d study --quick` with one host setting changed
+    import geo6d.app.study as study
+
+    seen = []
+    monkeypatch.setattr(study, "run_study", lambda cfg, **kw: seen.append(cfg) or
+                        {"markdown": "", "out_dir": cfg.out_dir, "seconds": 0.0})
+    assert cli.main(["study", "--quick", "--lmo-root", "", *flags]) == 0
+    assert seen[0].model == {**StudyConfig.quick().model, **changed}
+    assert seen[0].rows == StudyConfig.quick().rows and seen[0].steps == StudyConfig.quick().steps
+    with pytest.raises(SystemExit) as e:  # argparse's own one-line error, naming the choices
+        cli.main(["study", "--quick", "--rotation", "euler"])
+    assert e.value.code == 2
+
+
 def test_the_study_host_is_the_standardised_quaternion_dense_host_and_the_curves_resume_on_it():
     from geo6d.app.curves import curve_config
     from geo6d.nn.head import ModelConfig

@@ -114,7 +114,9 @@ def curve_job(spec: dict) -> dict:
             correct = r["correct"]
             per[split] = {"acc": float(correct.mean()), "correct": "".join("1" if c else "0" for c in correct),
                           "n": int(correct.size), "rot_part": r["rot_part"], "trans_part": r["trans_part"]}
-        atomic_write_text(path, json.dumps({"key": key, "splits": per, "seconds": time.perf_counter() - t0,
+        epoch = len(res["history"])  # the resumed history included: the epoch this point was evaluated at
+        atomic_write_text(path, json.dumps({"key": key, "splits": per, "epoch": epoch,
+                                            "seconds": time.perf_counter() - t0,
                                             "source": _provenance.source()}))  # the code of this leg
         out[steps] = per
     return out
@@ -250,6 +252,18 @@ def render_curves(doc: dict) -> str:
 
 
 def _plot(doc: dict, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = _figure(doc)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def _figure(doc: dict):
+    """The curves' figure: per split, each row's mean accuracy (%) over seeds at each budget, with the
+    seeds' range as a band."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -269,7 +283,4 @@ def _plot(doc: dict, path: Path) -> None:
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    return fig

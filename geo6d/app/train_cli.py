@@ -255,8 +255,11 @@ def _cmd_study(args) -> int:
         over["scenarios"] = tuple(args.scenarios)
     if args.out:
         over["out_dir"] = args.out
-    if args.host:
-        over["model"] = {**StudyConfig().model, "host": args.host}
+    # the host's settings that a side study changes (one at a time: docs/study/quick-6d, quick-raw)
+    model = {k: v for k, v in (("host", args.host), ("rotation", args.rotation),
+                               ("input_scaling", args.input_scaling)) if v is not None}
+    if model:
+        over["model"] = {**StudyConfig().model, **model}
     if args.curve is not None:
         from .curves import BUDGETS, curve_config
 
@@ -353,6 +356,9 @@ def register(subparsers) -> None:
     s.add_argument("--lr", type=float, help="fix the learning rate (default: tuned on val)")
     s.add_argument("--lambda-geo", type=float, help="fix λ_geo (default: tuned on val)")
     s.add_argument("--host", choices=HOSTS, help="default dense")
+    s.add_argument("--rotation", choices=REPRESENTATIONS, help="the host's rotation (default: the host's own, "
+                   "quaternion for dense)")
+    s.add_argument("--input-scaling", choices=SCALINGS, help="the host's input scaling (default standardised)")
     s.add_argument("--n-train", type=int)
     s.add_argument("--lmo-root", help="the LM-O folder (default: $GEO6D_DATA/lmo or ../shared/data/lmo; '' = none)")
     s.add_argument("--workers", type=int, help="training processes (default 2)")
