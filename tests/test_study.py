@@ -181,12 +181,24 @@ def test_compare_pairs_two_studies_run_by_run_and_refuses_unpaired_ones(tiny):
         compare_markdown(unpaired, doc, "a", "b")
 
 
+#: The commit whose docs/study/quick is the quaternion side of docs/study/quick-6d/vs-quaternion.md: the
+#: quick study trained by the same code as quick-6d (docs/study/quick was rerun by later code since).
+QUICK_OF_QUICK_6D = "0d32536"
+
+
 def test_the_committed_rotation_comparison_is_the_rendering_of_its_two_studies():
+    import subprocess
+
     from geo6d.app.study import compare_markdown
 
     docs = ROOT / "docs" / "study"
-    a, b = (json.loads((docs / d / "results.json").read_text()) for d in ("quick-6d", "quick"))
-    assert (docs / "quick-6d" / "vs-quaternion.md").read_text() == compare_markdown(a, b, "6D", "quaternion") + "\n"
+    old = subprocess.run(["git", "-C", str(ROOT), "show", f"{QUICK_OF_QUICK_6D}:docs/study/quick/results.json"],
+                         capture_output=True, text=True)
+    if old.returncode != 0:
+        pytest.skip(f"no git history holding commit {QUICK_OF_QUICK_6D} (a shallow clone or an installed copy)")
+    a = json.loads((docs / "quick-6d" / "results.json").read_text())
+    assert (docs / "quick-6d" / "vs-quaternion.md").read_text() == compare_markdown(
+        a, json.loads(old.stdout), "6D", "quaternion") + "\n"
 
 
 def test_render_readme_between_markers(tiny, tmp_path):
