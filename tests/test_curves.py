@@ -135,7 +135,7 @@ def test_the_curves_lr_and_lambda_are_the_committed_quick_studys_tuning():
 
 
 def test_a_curve_run_uses_the_torch_threads_it_is_given(tmp_path):
-    # workers=1 runs inline: the job sets this process's torch threads to the run's 'threads'
+    # workers=1 runs inline: training sets this process's torch threads to the run's 'threads'
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(1)

@@ -72,8 +72,6 @@ def curve_job(spec: dict) -> dict:
     ``splits``, ``source`` (pose source).  Returns ``{steps: {split: {"acc", "correct", "n"}}}``.
     Budgets go in increasing order, across calls too (:func:`run_curves` passes one at a time).
     """
-    import torch
-
     from geo6d._io import atomic_write_text
     from geo6d.sim.synthetic import load_benchmark
 
@@ -82,7 +80,6 @@ def curve_job(spec: dict) -> dict:
 
     tc = TrainConfig.from_dict(spec["train"])
     run_dir = Path(tc.out_dir)
-    torch.set_num_threads(int(tc.threads or 1))
     data = None
     out = {}
     for steps, epochs in spec["budgets"]:
