@@ -117,6 +117,10 @@ OPEN = {
         "number back)",
     ("geo6d/app/curves.py", "ax.plot(budgets, acc.mean(1), \"o-\", color=f\"C{i}\", label=row, lw=1.5, ms=3)", "3", "4"):
         "the markers' size: presentation only, checked by looking at curves.png",
+    ("geo6d/app/curves.py", "ax.grid(True, which=\"both\", alpha=0.3)", "0.3", "0.44999999999999996"):
+        "the grid's opacity: presentation only, checked by looking at curves.png",
+    ("geo6d/app/curves.py", "axes[0][0].legend(fontsize=7)", "0", "1"):
+        "which panel carries the legend: presentation only, checked by looking at curves.png",
 }
 
 _CMP = {ast.Lt: "<=", ast.LtE: "<", ast.Gt: ">=", ast.GtE: ">", ast.Eq: "!=", ast.NotEq: "=="}
