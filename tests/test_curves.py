@@ -144,3 +144,28 @@ def test_a_curve_run_uses_the_torch_threads_it_is_given(tmp_path):
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_comparing_two_curves_counts_and_lists_the_verdicts_that_differ(tmp_path):
+    import copy
+
+    from geo6d.app.curves import compare_curves
+
+    doc = _tiny_doc(tmp_path)
+    n_cells = len(doc["splits"])  # one budget, one row besides the baseline
+    same = compare_curves(doc, doc, "new", "old")
+    assert f"**{n_cells} of {n_cells} the same, 0 opposite**" in same and "| steps |" not in same
+    other = copy.deepcopy(doc)
+    cell = other["results"]["2"]["(4) + t0/(D·d0)"]["test"]["vs_baseline"]
+    flipped = {"better": "worse", "worse": "better", "unresolved": "better"}[cell["verdict"]]
+    cell.update(verdict=flipped, mean=0.5 if flipped == "better" else -0.5, lo=0.25 if flipped == "better" else -0.75,
+                hi=0.75 if flipped == "better" else -0.25)
+    out = compare_curves(other, doc, "new", "old")
+    opposite = int(doc["results"]["2"]["(4) + t0/(D·d0)"]["test"]["vs_baseline"]["verdict"] != "unresolved")
+    assert f"**{n_cells - 1} of {n_cells} the same, {opposite} opposite**" in out
+    line = next(x for x in out.splitlines() if x.startswith("| 2 | (4) + t0/(D·d0) |"))
+    assert line.endswith(f"| {'supported **+50.0 [+25.0, +75.0]**' if flipped == 'better' else 'contradicted **-50.0 [-75.0, -25.0]**'} |")
+    seeds = copy.deepcopy(doc)
+    seeds["config"]["seeds"] = [7, 8]
+    with pytest.raises(ValueError, match="expected two curves of the same seeds"):
+        compare_curves(seeds, doc)

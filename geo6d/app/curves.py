@@ -28,7 +28,7 @@ from .._provenance import run_sources, trained_by
 from .study import (BASELINE, SCENARIOS, SPLIT_LABELS, StudyConfig, interval_text, map_jobs, paired_cells,
                     resolved_data, slug, train_config, verdict_text)
 
-__all__ = ["CURVE_ROWS", "BUDGETS", "curve_config", "run_curves", "curve_job", "render_curves"]
+__all__ = ["CURVE_ROWS", "BUDGETS", "curve_config", "run_curves", "curve_job", "render_curves", "compare_curves"]
 
 #: The rows issue 22 follows: the baseline, the Geo head, the full method, and both allocentric rows.
 CURVE_ROWS = ("(1) offset XYD", "(2) + Geo head ΔABC", "(4) + t0/(D·d0)", "allocentric offset XYD + Geo ΔABC",
@@ -245,6 +245,46 @@ def render_curves(doc: dict) -> str:
             v = [verdict_text(res[str(b)][row][split]["vs_baseline"]) for b in budgets]
             flips = sum(1 for a, b in zip(v, v[1:]) if a != b)
             lines.append(f"| {row} | {SPLIT_LABELS[split]} | " + " | ".join(v) + f" | {flips} |")
+    return "\n".join(lines)
+
+
+def compare_curves(a: dict, b: dict, label_a: str = "a", label_b: str = "b") -> str:
+    """Markdown: how the verdicts (vs the baseline) of curve ``a`` differ from curve ``b``'s, at every
+    budget, row and split both evaluated: a count of the same, the opposite (supported ↔ contradicted)
+    and the others, and a table of each verdict that differs with both intervals.  Two curves of one
+    design (data, seeds, rows; other code, lr or λ) — the question is whether a verdict depends on
+    what changed between them; their accuracies are not paired run by run here."""
+    ca, cb = a["config"], b["config"]
+    for key in ("benchmark", "seeds", "scenarios"):
+        if list(ca[key]) != list(cb[key]):
+            raise ValueError(f"expected two curves of the same {key}, got {ca[key]} and {cb[key]}")
+    budgets = [x for x in a.get("evaluated", a["budgets"]) if x in b.get("evaluated", b["budgets"])]
+    rows = [r for r in ca["rows"] if r != BASELINE and r in cb["rows"]]
+    splits = [s for s in a["splits"] if s in b["splits"]]
+    same = opposite = 0
+    differ = []
+    for x in budgets:
+        for row in rows:
+            for split in splits:
+                da = a["results"][str(x)][row][split]["vs_baseline"]
+                db = b["results"][str(x)][row][split]["vs_baseline"]
+                if da["verdict"] == db["verdict"]:
+                    same += 1
+                    continue
+                opposite += {da["verdict"], db["verdict"]} == {"better", "worse"}
+                differ.append(f"| {x} | {row} | {SPLIT_LABELS[split]} | {verdict_text(db)} {interval_text(db)} | "
+                              f"{verdict_text(da)} {interval_text(da)} |")
+    total = len(budgets) * len(rows) * len(splits)
+
+    def setting(c):
+        return f"lr {c['lr']:g}, λ_geo {c['lambda_geo']:g}"
+
+    lines = [f"Verdicts vs {BASELINE} of the learning curve {label_a} ({setting(ca)}{trained_by(a.get('source'), ', ')}) "
+             f"against {label_b} ({setting(cb)}{trained_by(b.get('source'), ', ')}), at budgets {budgets}: "
+             f"**{same} of {total} the same, {opposite} opposite** (supported ↔ contradicted), "
+             f"{total - same - opposite} between resolved and not.", ""]
+    if differ:
+        lines += [f"| steps | row | split | {label_b} | {label_a} |", "|---|---|---|---|---|", *differ]
     return "\n".join(lines)
 
 
