@@ -169,3 +169,20 @@ def test_comparing_two_curves_counts_and_lists_the_verdicts_that_differ(tmp_path
     seeds["config"]["seeds"] = [7, 8]
     with pytest.raises(ValueError, match="expected two curves of the same seeds"):
         compare_curves(seeds, doc)
+
+
+def test_the_committed_curve_comparison_is_the_rendering_of_the_two_curves():
+    """docs/curves/vs-06aea02.md: the committed curve against the one it replaced (read from git history)."""
+    import subprocess
+    from pathlib import Path
+
+    from geo6d.app.curves import compare_curves
+
+    root = Path(__file__).resolve().parents[1]
+    old = subprocess.run(["git", "-C", str(root), "show", "06aea02:docs/curves/results.json"], capture_output=True,
+                         text=True)
+    if old.returncode != 0:
+        pytest.skip("no git history holding commit 06aea02 (a shallow clone or an installed copy)")
+    new = json.loads((root / "docs" / "curves" / "results.json").read_text())
+    assert (root / "docs" / "curves" / "vs-06aea02.md").read_text() == (
+        compare_curves(new, json.loads(old.stdout), "this run", "06aea02") + "\n")
