@@ -1,10 +1,13 @@
-"""The paired difference of two studies that differ in one setting (issue 22: the host's rotation).
+"""Two studies, or two learning curves, of one design that differ in one setting.
 
     python scripts/compare_studies.py A/results.json B/results.json --labels 6D quaternion --out F.md
 
-Both ``results.json`` must come from ``geo6d study`` runs of one benchmark, data, seeds and budget
-(``geo6d.app.study.compare_markdown`` refuses others); ``--out`` is written atomically, and a test
-checks that each committed comparison is the rendering of its two documents.
+Two ``geo6d study`` results (one benchmark, data, seeds and budget; ``geo6d.app.study.compare_markdown``
+refuses others): their paired difference row by row (issue 22: the host's rotation).  Two
+``geo6d study --curve`` results (one benchmark, seeds and scenario; ``geo6d.app.curves.compare_curves``):
+how the verdicts at each budget differ (issue 22: does a verdict depend on the code, lr or λ).
+``--out`` is written atomically, and a test checks that each committed comparison is the rendering
+of its two documents.
 """
 from __future__ import annotations
 
@@ -25,10 +28,15 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     from geo6d._io import atomic_write_text
+    from geo6d.app.curves import compare_curves
     from geo6d.app.study import compare_markdown
 
     try:
-        text = compare_markdown(json.loads(args.a.read_text()), json.loads(args.b.read_text()), *args.labels)
+        a, b = json.loads(args.a.read_text()), json.loads(args.b.read_text())
+        curves = ["budgets" in d for d in (a, b)]
+        if curves[0] != curves[1]:
+            raise ValueError("expected two studies or two learning curves, got one of each")
+        text = (compare_curves if curves[0] else compare_markdown)(a, b, *args.labels)
     except (OSError, ValueError, KeyError) as exc:
         print(f"compare_studies: {exc}", file=sys.stderr)
         return 2

@@ -57,6 +57,27 @@ def scenes(draw, n_points: int = 64):
 
 
 @pytest.fixture(scope="session")
+def committed_text():
+    """``committed_text(rev, path)``: the text of the repository's ``path`` at commit ``rev`` (an older
+    committed result the tests compare against: not kept as a file); skips without git or that history
+    (a shallow clone, an installed copy)."""
+    import shutil
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+
+    def show(rev: str, path: str) -> str:
+        if shutil.which("git") is None:
+            pytest.skip("git is not installed")
+        r = subprocess.run(["git", "-C", str(root), "show", f"{rev}:{path}"], capture_output=True, text=True)
+        if r.returncode != 0:
+            pytest.skip(f"no git history holding commit {rev} (a shallow clone or an installed copy)")
+        return r.stdout
+
+    return show
+
+
+@pytest.fixture(scope="session")
 def data_dir() -> Path:
     if not DATA_DIR.is_dir():
         pytest.skip(f"real test data not found at {DATA_DIR}")

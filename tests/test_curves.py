@@ -171,18 +171,33 @@ def test_comparing_two_curves_counts_and_lists_the_verdicts_that_differ(tmp_path
         compare_curves(seeds, doc)
 
 
-def test_the_committed_curve_comparison_is_the_rendering_of_the_two_curves():
+def test_the_committed_curve_comparison_is_the_rendering_of_the_two_curves(committed_text):
     """docs/curves/vs-06aea02.md: the committed curve against the one it replaced (read from git history)."""
-    import subprocess
+    from pathlib import Path
+
+    from geo6d.app.curves import compare_curves
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "curves"
+    old = json.loads(committed_text("06aea02", "docs/curves/results.json"))
+    new = json.loads((docs / "results.json").read_text())
+    assert (docs / "vs-06aea02.md").read_text() == compare_curves(new, old, "this run", "06aea02") + "\n"
+
+
+def test_the_comparison_script_takes_two_studies_or_two_curves(tmp_path, capsys):
+    import importlib.util
     from pathlib import Path
 
     from geo6d.app.curves import compare_curves
 
     root = Path(__file__).resolve().parents[1]
-    old = subprocess.run(["git", "-C", str(root), "show", "06aea02:docs/curves/results.json"], capture_output=True,
-                         text=True)
-    if old.returncode != 0:
-        pytest.skip("no git history holding commit 06aea02 (a shallow clone or an installed copy)")
-    new = json.loads((root / "docs" / "curves" / "results.json").read_text())
-    assert (root / "docs" / "curves" / "vs-06aea02.md").read_text() == (
-        compare_curves(new, json.loads(old.stdout), "this run", "06aea02") + "\n")
+    spec = importlib.util.spec_from_file_location("compare_studies", root / "scripts" / "compare_studies.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    doc = _tiny_doc(tmp_path)
+    (tmp_path / "c.json").write_text(json.dumps(doc))
+    out = tmp_path / "vs.md"
+    assert script.main([str(tmp_path / "c.json"), str(tmp_path / "c.json"), "--labels", "x", "y", "--out", str(out)]) == 0
+    assert out.read_text() == compare_curves(doc, doc, "x", "y") + "\n"
+    study = root / "docs" / "study" / "results.json"
+    assert script.main([str(tmp_path / "c.json"), str(study)]) == 2
+    assert "expected two studies or two learning curves, got one of each" in capsys.readouterr().err

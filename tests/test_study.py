@@ -186,19 +186,13 @@ def test_compare_pairs_two_studies_run_by_run_and_refuses_unpaired_ones(tiny):
 QUICK_OF_QUICK_6D = "0d32536"
 
 
-def test_the_committed_rotation_comparison_is_the_rendering_of_its_two_studies():
-    import subprocess
-
+def test_the_committed_rotation_comparison_is_the_rendering_of_its_two_studies(committed_text):
     from geo6d.app.study import compare_markdown
 
     docs = ROOT / "docs" / "study"
-    old = subprocess.run(["git", "-C", str(ROOT), "show", f"{QUICK_OF_QUICK_6D}:docs/study/quick/results.json"],
-                         capture_output=True, text=True)
-    if old.returncode != 0:
-        pytest.skip(f"no git history holding commit {QUICK_OF_QUICK_6D} (a shallow clone or an installed copy)")
+    old = json.loads(committed_text(QUICK_OF_QUICK_6D, "docs/study/quick/results.json"))
     a = json.loads((docs / "quick-6d" / "results.json").read_text())
-    assert (docs / "quick-6d" / "vs-quaternion.md").read_text() == compare_markdown(
-        a, json.loads(old.stdout), "6D", "quaternion") + "\n"
+    assert (docs / "quick-6d" / "vs-quaternion.md").read_text() == compare_markdown(a, old, "6D", "quaternion") + "\n"
 
 
 def test_render_readme_between_markers(tiny, tmp_path):
@@ -215,23 +209,15 @@ def test_render_readme_between_markers(tiny, tmp_path):
         render_readme(tmp / "out" / "results.json", tmp / "out" / "results.md")
 
 
-def test_the_committed_rerun_comparison_is_the_rendering_of_the_two_full_studies():
+def test_the_committed_rerun_comparison_is_the_rendering_of_the_two_full_studies(committed_text):
     """docs/study/vs-9839c40.md pairs the committed full study with the one it replaced (read from git
     history: the older results.json is not kept as a file)."""
-    import shutil
-    import subprocess
-
     from geo6d.app.study import compare_markdown
 
-    if shutil.which("git") is None:
-        pytest.skip("git is not installed")
-    old = subprocess.run(["git", "-C", str(ROOT), "show", "9839c40:docs/study/results.json"], capture_output=True,
-                         text=True)
-    if old.returncode != 0:
-        pytest.skip("no git history holding commit 9839c40 (a shallow clone or an installed copy)")
+    old = json.loads(committed_text("9839c40", "docs/study/results.json"))
     new = json.loads((ROOT / "docs" / "study" / "results.json").read_text())
     assert (ROOT / "docs" / "study" / "vs-9839c40.md").read_text() == (
-        compare_markdown(new, json.loads(old.stdout), "5be528a", "9839c40") + "\n")
+        compare_markdown(new, old, "5be528a", "9839c40") + "\n")
 
 
 def test_readme_study_section_is_the_rendering_of_the_committed_results():
