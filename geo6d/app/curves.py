@@ -252,8 +252,9 @@ def compare_curves(a: dict, b: dict, label_a: str = "a", label_b: str = "b") -> 
     """Markdown: how the verdicts (vs the baseline) of curve ``a`` differ from curve ``b``'s, at every
     budget, row and split both evaluated: a count of the same, the opposite (supported ↔ contradicted)
     and the others, and a table of each verdict that differs with both intervals.  Two curves of one
-    design (data, seeds, rows; other code, lr or λ) — the question is whether a verdict depends on
-    what changed between them; their accuracies are not paired run by run here."""
+    benchmark, seeds and scenario (refused otherwise; the rows, splits and budgets both have are
+    compared), trained by other code or with another lr or λ: the question is whether a verdict
+    depends on what changed between them; their accuracies are not paired run by run here."""
     ca, cb = a["config"], b["config"]
     for key in ("benchmark", "seeds", "scenarios"):
         if list(ca[key]) != list(cb[key]):
