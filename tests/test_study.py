@@ -181,18 +181,15 @@ def test_compare_pairs_two_studies_run_by_run_and_refuses_unpaired_ones(tiny):
         compare_markdown(unpaired, doc, "a", "b")
 
 
-#: The commit whose docs/study/quick is the quaternion side of docs/study/quick-6d/vs-quaternion.md: the
-#: quick study trained by the same code as quick-6d (docs/study/quick was rerun by later code since).
-QUICK_OF_QUICK_6D = "0d32536"
-
-
-def test_the_committed_rotation_comparison_is_the_rendering_of_its_two_studies(committed_text):
+def test_the_committed_side_study_comparisons_are_the_renderings_of_their_two_studies():
     from geo6d.app.study import compare_markdown
 
     docs = ROOT / "docs" / "study"
-    old = json.loads(committed_text(QUICK_OF_QUICK_6D, "docs/study/quick/results.json"))
-    a = json.loads((docs / "quick-6d" / "results.json").read_text())
-    assert (docs / "quick-6d" / "vs-quaternion.md").read_text() == compare_markdown(a, old, "6D", "quaternion") + "\n"
+    a, b = (json.loads((docs / d / "results.json").read_text()) for d in ("quick-6d", "quick"))
+    assert (docs / "quick-6d" / "vs-quaternion.md").read_text() == compare_markdown(a, b, "6D", "quaternion") + "\n"
+    raw = json.loads((docs / "quick-raw" / "results.json").read_text())
+    assert (docs / "quick-raw" / "vs-standardised.md").read_text() == (
+        compare_markdown(raw, b, "raw", "standardised") + "\n")
 
 
 def test_render_readme_between_markers(tiny, tmp_path):
