@@ -215,8 +215,8 @@ def draw(module: str, n: int, seed: int = 0) -> list[dict]:
 def _scratch() -> Path:
     # beside the repository, so that tests finding ../shared/data from their own path still find it
     d = Path(tempfile.mkdtemp(prefix=".geo6d-mutate-", dir=ROOT.parent))
-    # docs/: tests that tie code to a committed result read it (e.g. the curves' lr and λ)
-    for name in ("geo6d", "verification", "tests", "docs", "setup.cfg", "pyproject.toml"):
+    # docs/ and scripts/: tests that tie code to a committed result, or run a script, read them
+    for name in ("geo6d", "verification", "tests", "docs", "scripts", "setup.cfg", "pyproject.toml"):
         src = ROOT / name
         if src.is_dir():
             shutil.copytree(src, d / name, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
