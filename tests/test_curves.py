@@ -58,11 +58,16 @@ def _tiny_doc(tmp_path):
 
 
 def test_the_tables_and_the_plot_show_percent_by_hand(tmp_path):
+    import copy
+
     doc = _tiny_doc(tmp_path)
     cell = doc["results"]["2"]["(4) + t0/(D·d0)"]["test"]
     cell["acc"] = [0.25, 0.5]  # mean 37.5 %, sd (ddof 1) 17.68 %
     row = next(line for line in render_curves(doc).splitlines() if line.startswith("| (4) + t0/(D·d0) | "))
     assert row.startswith("| (4) + t0/(D·d0) | 37.5 ± 17.7<br>")
+    one_seed = copy.deepcopy(doc)
+    one_seed["results"]["2"][BASELINE]["test"]["acc"] = [0.25]  # one seed: no spread to print
+    assert f"| {BASELINE} | 25.0 |" in render_curves(one_seed).splitlines()
     from geo6d.app.curves import _figure
 
     fig = _figure(doc)
