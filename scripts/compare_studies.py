@@ -26,17 +26,21 @@ def main(argv=None) -> int:
     ap.add_argument("b", type=Path)
     ap.add_argument("--labels", nargs=2, default=["a", "b"], metavar=("A", "B"))
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--claims", action="store_true", help="two studies of any budget: count the paper's claims "
+                    "whose verdicts agree (geo6d.app.study.claim_agreement)")
     args = ap.parse_args(argv)
     from geo6d._io import atomic_write_text
     from geo6d.app.curves import compare_curves
-    from geo6d.app.study import compare_markdown
+    from geo6d.app.study import claim_agreement, compare_markdown
 
     try:
         a, b = json.loads(args.a.read_text()), json.loads(args.b.read_text())
         curves = ["budgets" in d for d in (a, b)]
         if curves[0] != curves[1]:
             raise ValueError("expected two studies or two learning curves, got one of each")
-        text = (compare_curves if curves[0] else compare_markdown)(a, b, *args.labels)
+        if args.claims and curves[0]:
+            raise ValueError("expected two studies with --claims, got two learning curves")
+        text = (claim_agreement if args.claims else compare_curves if curves[0] else compare_markdown)(a, b, *args.labels)
     except (OSError, ValueError, KeyError) as exc:
         print(f"compare_studies: {exc}", file=sys.stderr)
         return 2

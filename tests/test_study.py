@@ -243,3 +243,18 @@ def test_a_changed_configuration_is_refused_before_training(tiny):
     with pytest.raises(ValueError, match="choose another --out"):
         run_study(changed, progress=False, verbose=False)
     assert ck.stat().st_mtime_ns == before  # nothing saved was touched
+
+
+def test_claim_agreement_counts_same_and_opposite_verdicts_by_hand():
+    from geo6d.app.study import claim_agreement
+
+    def doc(*verdicts):
+        return {"claims": [{"claim": "c", "scenario": "low_data",
+                            "splits": {f"s{i}": {"verdict": v} for i, v in enumerate(verdicts)}}]}
+
+    a = doc("better", "worse", "unresolved", "better")
+    b = doc("better", "better", "better", "unresolved")
+    assert claim_agreement(a, b, "x", "y") == ("Claim verdicts of x against y: 1 of 4 the same, 1 opposite "
+                                               "(supported ↔ contradicted), 2 between resolved and not.")
+    assert "3 of 3 the same" in claim_agreement(doc("better", "worse", "unresolved"), a)  # only shared splits
+    assert "0 of 0" in claim_agreement(a, {"claims": []})

@@ -607,6 +607,24 @@ def _data_key(cfg: dict) -> str:
     return kind.from_dict(dict(cfg.get("data") or {})).key()
 
 
+def claim_agreement(doc_a: dict, doc_b: dict, label_a: str = "a", label_b: str = "b") -> str:
+    """One line: how many of the paper's claims (per claim, data scenario and split both studies hold)
+    get the same verdict in ``doc_a`` and ``doc_b``, and how many the opposite (supported ↔
+    contradicted).  Any two studies, of any budget (the quick study against the full one)."""
+    other = {(c["claim"], c["scenario"]): c["splits"] for c in doc_b["claims"]}
+    same = opposite = total = 0
+    for c in doc_a["claims"]:
+        splits = other.get((c["claim"], c["scenario"]), {})
+        for split, d in c["splits"].items():
+            if split in splits:
+                total += 1
+                pair = {d["verdict"], splits[split]["verdict"]}
+                same += len(pair) == 1
+                opposite += pair == {"better", "worse"}
+    return (f"Claim verdicts of {label_a} against {label_b}: {same} of {total} the same, {opposite} opposite "
+            f"(supported ↔ contradicted), {total - same - opposite} between resolved and not.")
+
+
 def compare_markdown(doc_a: dict, doc_b: dict, label_a: str, label_b: str, *, n_boot: int = 10000) -> str:
     """The paired difference ``a − b`` of every row two studies share, split by split: two
     ``results.json`` documents of one benchmark, data, seeds, scenarios and budget that differ in
