@@ -84,3 +84,31 @@ def test_an_interval_across_zero_is_not_resolved_with_enough_seeds():
 def test_arrays_that_are_not_seeds_by_instances_are_refused(bad, why):
     with pytest.raises(ValueError, match=f"expected 'a' as a finite \\(seeds, instances\\) array, got {why}"):
         paired_bootstrap(bad, bad)
+
+
+def test_the_kept_weights_give_the_intervals_of_fresh_draws():
+    # The replicates' weights are kept per (seed, shapes): the intervals must be those of weights drawn
+    # afresh (the stream of the docstring: seed counts, then instance counts), whichever cell came first.
+    from geo6d.app import stats
+
+    g = np.random.default_rng(3)
+    cells = [(g.uniform(size=(3, 57)) < p, g.uniform(size=(3, 57)) < 0.5) for p in (0.4, 0.6)]
+    stats._weights.cache_clear()
+    kept = [paired_bootstrap(a, b, n_boot=500, seed=7) for a, b in cells]
+    assert stats._weights.cache_info().hits == 1  # the second cell reused the first one's draws
+    for (a, b), d in zip(cells, kept):
+        rng = np.random.default_rng(7)
+        ws = rng.multinomial(3, np.full(3, 1 / 3), size=500) / 3
+        wi = rng.multinomial(57, np.full(57, 1 / 57), size=500) / 57
+        reps = (ws * (wi @ (a.astype(float) - b).T)).sum(1)
+        lo, hi = np.quantile(reps, [0.025, 0.975], method="inverted_cdf")
+        assert (d.lo, d.hi) == (lo, hi)
+    ws, wi = stats._weights(7, 3, 57, 500, True)
+    assert not ws.flags.writeable and not wi.flags.writeable  # no caller can change a later interval
+    # too large to keep: drawn afresh, the same numbers
+    big = stats._WEIGHTS_CACHED_BYTES
+    try:
+        stats._WEIGHTS_CACHED_BYTES = 0
+        assert paired_bootstrap(*cells[0], n_boot=500, seed=7) == kept[0]
+    finally:
+        stats._WEIGHTS_CACHED_BYTES = big

@@ -12,6 +12,7 @@ the replicates.  A difference is called real only when its interval excludes 0
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -87,11 +88,10 @@ def paired_bootstrap(a, b, *, level: float = 0.95, n_boot: int = 10000, seed: in
     n_boot = int(n_boot)
     d = A - B
     S, N = d.shape
-    rng = np.random.default_rng(seed)
-    # multinomial counts = sampling with replacement, without materialising the indices
-    ws = rng.multinomial(S, np.full(S, 1.0 / S), size=n_boot) / S  # (n_boot, S)
-    if resample_instances and N > 1:
-        wi = rng.multinomial(N, np.full(N, 1.0 / N), size=n_boot) / N  # (n_boot, N)
+    resample = bool(resample_instances) and N > 1
+    draw = _weights if n_boot * (S + N) * 8 <= _WEIGHTS_CACHED_BYTES else _weights.__wrapped__
+    ws, wi = draw(int(seed), S, N, n_boot, resample)
+    if resample:
         per_seed = wi @ d.T  # (n_boot, S): each seed's mean difference on the drawn instances
     else:
         per_seed = np.broadcast_to(d.mean(1), (n_boot, S))
@@ -99,3 +99,23 @@ def paired_bootstrap(a, b, *, level: float = 0.95, n_boot: int = 10000, seed: in
     alpha = (1.0 - float(level)) / 2
     lo, hi = np.quantile(reps, [alpha, 1.0 - alpha], method="inverted_cdf")
     return PairedDifference(float(d.mean()), float(lo), float(hi), float(level), S, N, n_boot)
+
+
+#: Largest weight table (bytes) that :func:`_weights` keeps.
+_WEIGHTS_CACHED_BYTES = 64 << 20
+
+
+@functools.lru_cache(maxsize=8)
+def _weights(seed: int, S: int, N: int, n_boot: int, resample: bool):
+    """The replicates' seed weights (n_boot, S) and instance weights (n_boot, N) or None: multinomial
+    counts (sampling with replacement without materialising the indices), drawn from ``seed`` alone.
+    They depend on the shapes, not on the data, so every cell of a table of one split shape shares
+    them: kept (read-only, a few tables) because drawing them is nearly all of an interval's cost
+    (0.2 s for 10,000 replicates of 400 instances); the same numbers as drawing them again."""
+    rng = np.random.default_rng(seed)
+    ws = rng.multinomial(S, np.full(S, 1.0 / S), size=n_boot) / S
+    wi = rng.multinomial(N, np.full(N, 1.0 / N), size=n_boot) / N if resample else None
+    for w in (ws, wi):
+        if w is not None:
+            w.setflags(write=False)
+    return ws, wi
