@@ -101,6 +101,9 @@ EQUIVALENT = {
         "the limit on a git call that hangs: only a git that answers after 30 s and before 31 s could tell",
     ("geo6d/app/curves.py", "workers=cfg.workers if cfg.benchmark == \"lmo_like\" else 1)", "1", "2"):
         "load_benchmark uses its rendering workers for lmo_like only: the other benchmarks ignore the value",
+    ("geo6d/app/stats.py", "_WEIGHTS_CACHED_BYTES = 64 << 20", "64", "65"):
+        "the memory bound of the kept weight tables: which tables are kept, not any interval (kept or drawn "
+        "afresh they are the same numbers, tested); the bound itself is tested at its edge",
 }
 
 #: Survivors that are not equivalent but have no test yet, with the reason (rendered beside them;

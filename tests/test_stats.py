@@ -112,3 +112,24 @@ def test_the_kept_weights_give_the_intervals_of_fresh_draws():
         assert paired_bootstrap(*cells[0], n_boot=500, seed=7) == kept[0]
     finally:
         stats._WEIGHTS_CACHED_BYTES = big
+
+
+def test_weight_tables_are_kept_up_to_the_byte_limit_and_no_further():
+    from geo6d.app import stats
+
+    a, b = np.eye(3, 57), np.zeros((3, 57))
+    size = 500 * (3 + 57) * 8  # both tables' float64 bytes
+    big = stats._WEIGHTS_CACHED_BYTES
+    try:
+        for limit, kept in ((size, True), (size - 1, False)):
+            stats._weights.cache_clear()
+            stats._WEIGHTS_CACHED_BYTES = limit
+            paired_bootstrap(a, b, n_boot=500)
+            assert (stats._weights.cache_info().currsize == 1) is kept, limit
+    finally:
+        stats._WEIGHTS_CACHED_BYTES = big
+
+
+def test_the_fewest_replicates_allowed():
+    d = paired_bootstrap([[1, 0]] * 2, [[0, 0]] * 2, n_boot=100)
+    assert d.n_boot == 100 and 0 <= d.lo <= d.mean <= d.hi <= 1
