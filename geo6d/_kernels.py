@@ -41,14 +41,15 @@ def _valid(m, d):
 
 @jit(inline="always")
 def _put_point(points, pixels, n, u, v, x_ray, y_ray, d):
-    # Row n: [(u − cx)/fx · d, (v − cy)/fy · d, d] and (u, v); returns (x, y).
+    # Row n: [(u − cx)/fx · d, (v − cy)/fy · d, d] and (u, v); returns (x, y).  ``points`` and ``pixels``
+    # are flat views (``flat``) of the (N, 3) and (N, 2) arrays: one index to compute per store, not two.
     x = x_ray * d
     y = y_ray * d
-    points[n, 0] = x
-    points[n, 1] = y
-    points[n, 2] = d
-    pixels[n, 0] = u
-    pixels[n, 1] = v
+    points[3 * n] = x
+    points[3 * n + 1] = y
+    points[3 * n + 2] = d
+    pixels[2 * n] = u
+    pixels[2 * n + 1] = v
     return x, y
 
 

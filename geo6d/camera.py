@@ -24,7 +24,7 @@ import numpy as np
 
 from . import _validate as V
 from ._kernels import _put_point, _rays, _valid
-from ._numba import jit
+from ._numba import flat, jit
 
 __all__ = ["Intrinsics", "backproject", "project", "LINEMOD_K", "LINEMOD_IMAGE_SIZE", "MAX_CROP_DEPTH_M",
            "as_intrinsics", "camera_args", "depth_dtype", "check_metres"]
@@ -107,11 +107,13 @@ def _backproject(depth, mask, scale, cam, points, pixels):
     ys = np.empty(depth.shape[0], points.dtype)
     _rays(cam, xs, ys)
     n = 0
+    pf = flat(points)
+    qf = flat(pixels)
     for v in range(depth.shape[0]):
         for u in range(depth.shape[1]):
             d = depth[v, u] * scale
             if _valid(mask[v, u], d):
-                _put_point(points, pixels, n, u, v, xs[u], ys[v], d)
+                _put_point(pf, qf, n, u, v, xs[u], ys[v], d)
                 n += 1
     return n
 

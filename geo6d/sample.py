@@ -11,7 +11,7 @@ import numpy as np
 
 from . import _validate as V
 from ._validate import _finite, _rotation_check
-from ._numba import jit, jit_parallel, parallel_allowed, prange
+from ._numba import flat, jit, jit_parallel, parallel_allowed, prange
 from ._numba import threads as numba_threads
 from ._kernels import (_CHANNEL_TAGS, _block_sums, _count_valid, _features_rows, _put_point, _rays,
                        _reference_object_coords, _targets_rows, _valid)
@@ -69,12 +69,16 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
     bx = 0.0
     by = 0.0
     bz = 0.0
-    for v in range(v0, v1):
+    pf = flat(points)
+    qf = flat(pixels)
+    # Unsigned row and column indices: the compiler cannot tell that the box's bounds are ≥ 0, and with
+    # signed ones it wraps every depth, mask and ray load for negative indices (16k points: 154 → 139 µs).
+    for v in range(np.uint64(v0), np.uint64(v1)):
         y_ray = ys[v]  # read once per row: the compiler cannot tell that the stores below leave ys alone
-        for u in range(u0, u1):
+        for u in range(np.uint64(u0), np.uint64(u1)):
             d = depth[v, u] * scale
             if _valid(mask[v, u], d):
-                x, y = _put_point(points, pixels, n, u, v, xs[u], y_ray, d)
+                x, y = _put_point(pf, qf, n, u, v, xs[u], y_ray, d)
                 bx += np.float64(x)
                 by += np.float64(y)
                 bz += np.float64(d)
