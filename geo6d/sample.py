@@ -72,7 +72,7 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
     pf = flat(points)
     qf = flat(pixels)
     # Unsigned row and column indices: the compiler cannot tell that the box's bounds are ≥ 0, and with
-    # signed ones it wraps every depth, mask and ray load for negative indices (16k points: 154 → 139 µs).
+    # signed ones it wraps every depth, mask and ray load for negative indices (benchmarks: --only features).
     for v in range(np.uint64(v0), np.uint64(v1)):
         y_ray = ys[v]  # read once per row: the compiler cannot tell that the stores below leave ys alone
         for u in range(np.uint64(u0), np.uint64(u1)):
