@@ -44,7 +44,10 @@ first ``geo6d.sample``'s compile); with the JIT off it is numpy's ``reshape(-1)`
 
 Kernels are compiled lazily, once per dtype signature: the validated
 wrappers pass only C-contiguous float32 or float64 arrays, so each kernel
-has at most two specialisations.  Setting ``NUMBA_DISABLE_JIT=1`` runs the
+has at most two specialisations.  numba also types an array's read-only flag:
+:func:`kernel_array` gives the small arguments (poses, cameras) one type whatever
+the caller's flags, so that a read-only ``R`` (``LINEMOD_K``, a frozen record) does not compile
+the same kernel again.  Setting ``NUMBA_DISABLE_JIT=1`` runs the
 very same kernels as plain Python (the test suite does this once in CI).
 """
 from __future__ import annotations
@@ -61,7 +64,7 @@ import numba
 import numba.extending
 
 __all__ = ["jit", "jit_parallel", "ParallelKernel", "prange", "NUMBA_VERSION", "threads",
-           "parallel_allowed", "compiled_kernels", "compile_seconds", "flat"]
+           "parallel_allowed", "compiled_kernels", "compile_seconds", "flat", "kernel_array"]
 
 NUMBA_VERSION: str = numba.__version__
 prange = numba.prange
@@ -253,6 +256,15 @@ def _flat_intrinsic(typingctx, a):
         return impl_ret_borrowed(context, builder, sig.return_type, dst._getvalue())
 
     return sig, codegen
+
+
+def kernel_array(a):
+    """``a`` itself where it is writable and C-contiguous, else a C-contiguous copy: numba compiles a
+    specialisation per layout and read-only flag, so a read-only or strided argument would compile the
+    same kernel once more on first use (seconds).  For small arguments (a copy costs nanoseconds),
+    not for images."""
+    flags = a.flags
+    return a if flags.writeable and flags.c_contiguous else a.copy(order="C")
 
 
 #: ``flat(a)``: the 1-D view of a C-contiguous array, for kernels (``a.reshape(-1)`` with the JIT off).

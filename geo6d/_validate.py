@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ._numba import jit
+from ._numba import jit, kernel_array
 
 FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
@@ -149,12 +149,12 @@ def _rotation_check(R):
 
 def rotation_deviation(R: np.ndarray) -> float:
     """max |RᵀR − I| over the entries (the size of the departure from O(3))."""
-    return float(_rotation_check(np.ascontiguousarray(R, dtype=np.float64))[1])
+    return float(_rotation_check(kernel_array(np.ascontiguousarray(R, dtype=np.float64)))[1])
 
 
 def rotation(x: Any, name: str, dtype: np.dtype, tol: float | None = None) -> np.ndarray:
     """(3, 3) proper rotation (finite, orthonormal within ``tol``, det +1)."""
-    arr = float_array(x, name, dtype)
+    arr = kernel_array(float_array(x, name, dtype))
     if arr.shape != (3, 3):
         raise ValueError(f"expected '{name}' of shape (3, 3), got shape {arr.shape}")
     finite, dev, det = _rotation_check(arr)
@@ -187,7 +187,7 @@ def _pose_check(R, t):
 def pose(R: Any, t: Any, dtype: np.dtype, tol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(rotation(R, "R", dtype, tol), vector3(t, "t", dtype))``, checked in one compiled call when
     both pass (a per-crop saving); anything that fails goes through those two, for their errors."""
-    Rm, tv = float_array(R, "R", dtype), float_array(t, "t", dtype)
+    Rm, tv = kernel_array(float_array(R, "R", dtype)), kernel_array(float_array(t, "t", dtype))
     if Rm.shape == (3, 3) and tv.shape == (3,):
         finite, dev, det = _pose_check(Rm, tv)
         if finite and dev <= (ROTATION_TOL[Rm.dtype] if tol is None else tol) and det > 0:

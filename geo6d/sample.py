@@ -11,7 +11,7 @@ import numpy as np
 
 from . import _validate as V
 from ._validate import _finite, _rotation_check
-from ._numba import flat, jit, jit_parallel, parallel_allowed, prange
+from ._numba import flat, jit, jit_parallel, kernel_array, parallel_allowed, prange
 from ._numba import threads as numba_threads
 from ._kernels import (_CHANNEL_TAGS, _block_sums, _count_valid, _features_rows, _put_point, _rays,
                        _reference_object_coords, _targets_rows, _valid)
@@ -320,7 +320,7 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     depth, mask, dtype, cam, scale = _prepare(depth, mask, K, depth_scale)
     with_pose = R is not None
     if with_pose:
-        Rm, tv = V.float_array(R, "R", dtype), V.float_array(t, "t", dtype)
+        Rm, tv = kernel_array(V.float_array(R, "R", dtype)), kernel_array(V.float_array(t, "t", dtype))
         if Rm.shape != (3, 3) or tv.shape != (3,):
             V.pose(R, t, dtype)  # raises, naming the shape
     else:
@@ -591,12 +591,11 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace, split) 
     D, M, dtype, cam, scale = _prepare(D, M, K, depth_scale)
     with_pose = Rs is not None
     if with_pose:
-        Rb, _ = V.rotations(np.asarray(Rs), "Rs", dtype)
-        tb, _ = V.vectors3(np.asarray(ts), "ts", dtype)
+        Rb, tb = kernel_array(V.rotations(np.asarray(Rs), "Rs", dtype)[0]), kernel_array(V.vectors3(np.asarray(ts), "ts", dtype)[0])
         if Rb.shape[0] != B or tb.shape[0] != B:
             raise ValueError(f"expected {B} poses, got {Rb.shape[0]} rotations and {tb.shape[0]} translations")
     else:
-        Rb, tb = np.broadcast_to(np.eye(3, dtype=dtype), (B, 3, 3)), np.zeros((B, 3), dtype=dtype)
+        Rb, tb = np.tile(np.eye(3, dtype=dtype), (B, 1, 1)), np.zeros((B, 3), dtype=dtype)  # writable: see kernel_array
     sizes = np.count_nonzero(M.reshape(B, -1), axis=1)
     offsets = np.zeros(B + 1, dtype=np.int64)
     np.cumsum(sizes, out=offsets[1:])

@@ -16,7 +16,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import geo6d
 
@@ -236,3 +238,60 @@ def test_every_kernel_imported_across_modules_is_in_the_shared_sources():
                 seen.add(src)
                 assert src in shared, f"{info.name} uses {value.py_func.__qualname__} from {src}"
     assert seen  # the check looked at something (sample's helpers from _kernels and _validate at least)
+
+
+def _signatures(dispatcher) -> int:
+    return len(dispatcher.signatures)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_read_only_or_strided_poses_and_cameras_compile_nothing_new(dtype):
+    """Issue 19: numba types an array's read-only flag and layout, so a read-only R (a frozen record,
+    ``LINEMOD_K``) or a transposed one would compile the very same kernel again (seconds on first
+    use).  Such arguments reach the kernels as writable C-contiguous arrays: after the writable call,
+    the others add no specialisation, and the results are the same."""
+    import sys as _sys
+
+    import geo6d
+    from geo6d.camera import LINEMOD_K
+    from geo6d.metrics import mspd, mssd
+
+    S = _sys.modules["geo6d.sample"]
+    bop19 = _sys.modules["geo6d.metrics.bop19"]
+    V = _sys.modules["geo6d._validate"]
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(0.8, 1.2, (24, 24)).astype(dtype)
+    mask = rng.uniform(size=depth.shape) < 0.7
+    R = Rotation.random(random_state=3).as_matrix().astype(dtype)
+    t = np.array([0.01, -0.02, 1.0], dtype)
+    read_only, strided_R = R.copy(), np.asfortranarray(R)
+    read_only.flags.writeable = False
+    t_ro = t.copy()
+    t_ro.flags.writeable = False
+    K = np.array(LINEMOD_K)  # writable
+
+    ref = geo6d.sample(depth, K, mask, R, t)
+    batch = geo6d.sample_batch([depth, depth], K, [mask, mask], [R, R], [t, t])
+    geo6d.sample_batch([depth, depth], K, [mask, mask])  # no pose: identity rotations
+    pts = rng.uniform(-0.05, 0.05, (50, 3))
+    errs = (mssd(R, t, R, t + 0.001, pts, np.eye(4)[None]), mspd(R, t, R, t + 0.001, pts, np.eye(4)[None], K))
+    V.rotation(R, "R", np.dtype(dtype))
+    V.pose(R, t, np.dtype(dtype))
+    counts = [_signatures(d) for d in (S._fused_geo6d_mean, S._fused_batch.serial, bop19._min_max_kernel,
+                                       V._rotation_check, V._pose_check)]
+
+    for Ra, ta in ((read_only, t_ro), (strided_R, t)):
+        s = geo6d.sample(depth, K, mask, Ra, ta)
+        np.testing.assert_array_equal(s.targets, ref.targets)
+        b = geo6d.sample_batch([depth, depth], K, [mask, mask], np.stack([Ra.T, Ra.T]).transpose(0, 2, 1),
+                               [ta, ta])  # a strided batch
+        np.testing.assert_array_equal(b[1].targets, batch[1].targets)
+        V.rotation(Ra, "R", np.dtype(dtype))
+        V.pose(Ra, ta, np.dtype(dtype))
+    ro_batch = np.stack([R, R])
+    ro_batch.flags.writeable = False
+    geo6d.sample_batch([depth, depth], K, [mask, mask], ro_batch, [t, t])
+    assert (mssd(read_only, t_ro, R, t + 0.001, pts, np.eye(4)[None]),
+            mspd(read_only, t_ro, R, t + 0.001, pts, np.eye(4)[None], LINEMOD_K)) == errs
+    assert [_signatures(d) for d in (S._fused_geo6d_mean, S._fused_batch.serial, bop19._min_max_kernel,
+                                     V._rotation_check, V._pose_check)] == counts

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from geo6d import _validate as _v
-from geo6d._numba import jit
+from geo6d._numba import jit, kernel_array
 from geo6d.metrics._checks import error_array, finish, poses
 
 __all__ = [
@@ -164,7 +164,7 @@ def _intrinsics(K: Any, B: int) -> np.ndarray:
     if np.any(Km[:, 2] != np.array([0.0, 0.0, 1.0])) or np.any(Km[:, 0, 0] <= 0) or np.any(Km[:, 1, 1] <= 0):
         raise ValueError("expected 'K' as [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
                          f"got {Km[0].tolist()}")
-    return np.ascontiguousarray(np.broadcast_to(Km, (B, 3, 3)))
+    return kernel_array(np.ascontiguousarray(np.broadcast_to(Km, (B, 3, 3))))  # LINEMOD_K is read-only
 
 
 # --------------------------------------------------------------------------- MSSD, MSPD
