@@ -154,10 +154,10 @@ def rotation_deviation(R: np.ndarray) -> float:
 
 def rotation(x: Any, name: str, dtype: np.dtype, tol: float | None = None) -> np.ndarray:
     """(3, 3) proper rotation (finite, orthonormal within ``tol``, det +1)."""
-    arr = kernel_array(float_array(x, name, dtype))
+    arr = float_array(x, name, dtype)
     if arr.shape != (3, 3):
         raise ValueError(f"expected '{name}' of shape (3, 3), got shape {arr.shape}")
-    finite, dev, det = _rotation_check(arr)
+    finite, dev, det = _rotation_check(kernel_array(arr))
     if not finite:
         require_finite(arr, name)  # raises, counting the bad entries
     tol = ROTATION_TOL[np.dtype(dtype)] if tol is None else tol
@@ -187,9 +187,9 @@ def _pose_check(R, t):
 def pose(R: Any, t: Any, dtype: np.dtype, tol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(rotation(R, "R", dtype, tol), vector3(t, "t", dtype))``, checked in one compiled call when
     both pass (a per-crop saving); anything that fails goes through those two, for their errors."""
-    Rm, tv = kernel_array(float_array(R, "R", dtype)), kernel_array(float_array(t, "t", dtype))
+    Rm, tv = float_array(R, "R", dtype), float_array(t, "t", dtype)
     if Rm.shape == (3, 3) and tv.shape == (3,):
-        finite, dev, det = _pose_check(Rm, tv)
+        finite, dev, det = _pose_check(kernel_array(Rm), kernel_array(tv))
         if finite and dev <= (ROTATION_TOL[Rm.dtype] if tol is None else tol) and det > 0:
             return Rm, tv
     return rotation(R, "R", dtype, tol), vector3(t, "t", dtype)
