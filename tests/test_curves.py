@@ -176,16 +176,18 @@ def test_comparing_two_curves_counts_and_lists_the_verdicts_that_differ(tmp_path
         compare_curves(seeds, doc)
 
 
-def test_the_committed_curve_comparison_is_the_rendering_of_the_two_curves(committed_text):
-    """docs/curves/vs-06aea02.md: the committed curve against the one it replaced (read from git history)."""
+@pytest.mark.parametrize("folder, rev", [("curves", "06aea02"), ("curves-full", "75fbea6")])
+def test_the_committed_curve_comparison_is_the_rendering_of_the_two_curves(committed_text, folder, rev):
+    """docs/curves/vs-06aea02.md, docs/curves-full/vs-75fbea6.md: each committed curve against the one it
+    replaced (read from git history)."""
     from pathlib import Path
 
     from geo6d.app.curves import compare_curves
 
-    docs = Path(__file__).resolve().parents[1] / "docs" / "curves"
-    old = json.loads(committed_text("06aea02", "docs/curves/results.json"))
+    docs = Path(__file__).resolve().parents[1] / "docs" / folder
+    old = json.loads(committed_text(rev, f"docs/{folder}/results.json"))
     new = json.loads((docs / "results.json").read_text())
-    assert (docs / "vs-06aea02.md").read_text() == compare_curves(new, old, "this run", "06aea02") + "\n"
+    assert (docs / f"vs-{rev}.md").read_text() == compare_curves(new, old, "this run", rev) + "\n"
 
 
 def test_the_comparison_script_takes_two_studies_or_two_curves(tmp_path, capsys):
