@@ -42,14 +42,17 @@ def _valid(m, d):
 @jit(inline="always")
 def _put_point(points, pixels, n, u, v, x_ray, y_ray, d):
     # Row n: [(u − cx)/fx · d, (v − cy)/fy · d, d] and (u, v); returns (x, y).  ``points`` and ``pixels``
-    # are flat views (``flat``) of the (N, 3) and (N, 2) arrays: one index to compute per store, not two.
+    # are flat views (``flat``) of the (N, 3) and (N, 2) arrays: one index to compute per store, not two,
+    # and unsigned, so that no store is wrapped for a negative index (n ≥ 0; the compiler cannot tell).
     x = x_ray * d
     y = y_ray * d
-    points[3 * n] = x
-    points[3 * n + 1] = y
-    points[3 * n + 2] = d
-    pixels[2 * n] = u
-    pixels[2 * n + 1] = v
+    i = np.uint64(3 * n)
+    j = np.uint64(2 * n)
+    points[i] = x
+    points[i + np.uint64(1)] = y
+    points[i + np.uint64(2)] = d
+    pixels[j] = u
+    pixels[j + np.uint64(1)] = v
     return x, y
 
 
