@@ -591,7 +591,8 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace, split) 
     D, M, dtype, cam, scale = _prepare(D, M, K, depth_scale)
     with_pose = Rs is not None
     if with_pose:
-        Rb, tb = kernel_array(V.rotations(np.asarray(Rs), "Rs", dtype)[0]), kernel_array(V.vectors3(np.asarray(ts), "ts", dtype)[0])
+        Rb = kernel_array(V.rotations(np.asarray(Rs), "Rs", dtype)[0])
+        tb = kernel_array(V.vectors3(np.asarray(ts), "ts", dtype)[0])
         if Rb.shape[0] != B or tb.shape[0] != B:
             raise ValueError(f"expected {B} poses, got {Rb.shape[0]} rotations and {tb.shape[0]} translations")
     else:

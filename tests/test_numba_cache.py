@@ -240,10 +240,6 @@ def test_every_kernel_imported_across_modules_is_in_the_shared_sources():
     assert seen  # the check looked at something (sample's helpers from _kernels and _validate at least)
 
 
-def _signatures(dispatcher) -> int:
-    return len(dispatcher.signatures)
-
-
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_read_only_or_strided_poses_and_cameras_compile_nothing_new(dtype):
     """Issue 19: numba types an array's read-only flag and layout, so a read-only R (a frozen record,
@@ -277,8 +273,8 @@ def test_read_only_or_strided_poses_and_cameras_compile_nothing_new(dtype):
     errs = (mssd(R, t, R, t + 0.001, pts, np.eye(4)[None]), mspd(R, t, R, t + 0.001, pts, np.eye(4)[None], K))
     V.rotation(R, "R", np.dtype(dtype))
     V.pose(R, t, np.dtype(dtype))
-    counts = [_signatures(d) for d in (S._fused_geo6d_mean, S._fused_batch.serial, bop19._min_max_kernel,
-                                       V._rotation_check, V._pose_check)]
+    kernels = (S._fused_geo6d_mean, S._fused_batch.serial, bop19._min_max_kernel, V._rotation_check, V._pose_check)
+    counts = [len(k.signatures) for k in kernels]
 
     for Ra, ta in ((read_only, t_ro), (strided_R, t)):
         s = geo6d.sample(depth, K, mask, Ra, ta)
@@ -293,5 +289,4 @@ def test_read_only_or_strided_poses_and_cameras_compile_nothing_new(dtype):
     geo6d.sample_batch([depth, depth], K, [mask, mask], ro_batch, [t, t])
     assert (mssd(read_only, t_ro, R, t + 0.001, pts, np.eye(4)[None]),
             mspd(read_only, t_ro, R, t + 0.001, pts, np.eye(4)[None], LINEMOD_K)) == errs
-    assert [_signatures(d) for d in (S._fused_geo6d_mean, S._fused_batch.serial, bop19._min_max_kernel,
-                                     V._rotation_check, V._pose_check)] == counts
+    assert [len(k.signatures) for k in kernels] == counts
