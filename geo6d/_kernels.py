@@ -67,15 +67,16 @@ def _count_valid(depth, mask, scale, v0, v1):
 
 
 @jit(inline="always")
-def _rays(cam, xs, ys):
-    # xs[u] = (u − cx)/fx and ys[v] = (v − cy)/fy for cam = (fx, fy, cx, cy), computed
+def _rays(cam, xs, ys, u0, u1, v0, v1):
+    # xs[u] = (u − cx)/fx for u0 ≤ u < u1 and ys[v] = (v − cy)/fy for v0 ≤ v < v1 (the columns and rows
+    # scanned: a full frame's are mostly outside an object's box), cam = (fx, fy, cx, cy), computed
     # in float64 and rounded once to the arrays' dtype (the points', as numpy's astype would), so
     # float32 images are then processed in float32 arithmetic throughout.  The caller allocates
     # them (sample's serial kernel allocates nothing: no allocation routine to compile on first use).
     fx, fy, cx, cy = cam
-    for u in range(xs.size):
+    for u in range(u0, u1):
         xs[u] = (u - cx) / fx
-    for v in range(ys.size):
+    for v in range(v0, v1):
         ys[v] = (v - cy) / fy
 
 

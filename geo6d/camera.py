@@ -105,7 +105,7 @@ def _backproject(depth, mask, scale, cam, points, pixels):
     # branch-free compaction on random masks and twice as fast on object masks.
     xs = np.empty(depth.shape[1], points.dtype)
     ys = np.empty(depth.shape[0], points.dtype)
-    _rays(cam, xs, ys)
+    _rays(cam, xs, ys, 0, xs.size, 0, ys.size)
     n = 0
     pf = flat(points)
     qf = flat(pixels)

@@ -160,7 +160,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
             finite &= _finite(t[i])
         if not (finite and dev <= pose_tol and det > 0):
             return 0, False
-    _rays(cam, xs, ys)
+    _rays(cam, xs, ys, box[2], box[3], box[0], box[1])
     _clear_blocks(sums)
     n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
                              sums)
@@ -194,7 +194,7 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
     for c in range(chunks):
         offsets[c + 1] += offsets[c]
     n = offsets[chunks]
-    _rays(cam, xs, ys)
+    _rays(cam, xs, ys, 0, w, 0, h)
     _clear_blocks(sums)
     for c in prange(chunks):
         _backproject_summing(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), 0,
