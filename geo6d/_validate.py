@@ -233,6 +233,17 @@ def vectors3(x: Any, name: str, dtype: np.dtype | None = None) -> tuple[np.ndarr
     return np.ascontiguousarray(arr), batched
 
 
+def kernel_float_array(x: Any, name: str, dtype: np.dtype) -> np.ndarray:
+    """:func:`float_array` of ``x`` in ``dtype`` as a kernel argument (``geo6d._numba.kernel_array``):
+    ``x`` itself when it is already a writable C-contiguous ndarray of that dtype (a per-crop pose
+    then costs two attribute checks, not a conversion)."""
+    if type(x) is np.ndarray and x.dtype == dtype:
+        flags = x.flags
+        if flags.writeable and flags.c_contiguous:
+            return x
+    return kernel_array(float_array(x, name, dtype))
+
+
 def positive_int(x: Any, name: str) -> int:
     """An integer ≥ 1 (bools and non-integral floats are refused)."""
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):

@@ -83,14 +83,19 @@ def _matrix_camera(K: Any) -> tuple[float, float, float, float]:
         K = V.float_array(K, "K", np.float64)
     if K.shape != (3, 3):
         raise ValueError(f"expected 'K' of shape (3, 3), got shape {K.shape}")
-    (fx, s, cx), (z, fy, cy), last = K.tolist()  # Python floats: cheap per-crop checks
-    if not all(map(math.isfinite, (fx, s, cx, z, fy, cy, *last))):
+    (fx, s, cx), (z, fy, cy), (a, b, c) = K.tolist()  # Python floats: cheap per-crop checks
+    # A sum of the nine is finite if they all are, save where it overflows: only then, or for a
+    # non-finite entry, is each entry tested (a check of nine per crop, in one addition chain).
+    if not math.isfinite(fx + s + cx + z + fy + cy + a + b + c) and not all(
+            map(math.isfinite, (fx, s, cx, z, fy, cy, a, b, c))):
         raise ValueError(f"expected finite values in 'K', got {K.tolist()}")
-    if s != 0 or z != 0 or last != [0.0, 0.0, 1.0]:
+    if s or z or a or b or c != 1.0:
         raise ValueError(
             "expected 'K' = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (zero skew), "
             f"got {K.tolist()}"
         )
+    if fx > 0 and fy > 0:
+        return fx, fy, cx, cy
     return V.positive_scalar(fx, "fx"), V.positive_scalar(fy, "fy"), cx, cy
 
 

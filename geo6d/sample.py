@@ -106,6 +106,14 @@ def _put_block(sums, b, bx, by, bz):
 
 
 @jit(inline="always")
+def _translation_target(t, t0, dt):
+    # Δt = t − t0 in the points' dtype, as numpy's t − t0 (three statements, no loop: less to compile).
+    dt[0] = t[0] - t0[0]
+    dt[1] = t[1] - t0[1]
+    dt[2] = t[2] - t0[2]
+
+
+@jit(inline="always")
 def _mean_of_blocks(points, n, sums, t0):
     # t0 = the blockwise mean of points[:n] (_column_mean's order), from the block sums
     # the back-projection left, summing here the blocks it could not.
@@ -148,7 +156,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
     # ``pose_tol`` > 0: first the checks of geo6d._validate.pose on R and t (finite, max |RᵀR − I|
     # ≤ pose_tol, det > 0); a failure returns ok False before any work, for the caller to raise
     # that check's error.  Here rather than in a kernel of its own: one compile less on the first call.
-    # The caller's memory: ``work`` (W + H + 3, the points' dtype) takes the rays, then t0 (its last 3),
+    # The caller's memory: ``work`` (W + H + 6, the points' dtype) takes the rays, then t0 and Δt = t − t0,
     # ``sums`` (_blocks(len(points)), float64) the mean's block sums.  The kernel allocates nothing:
     # numba's allocation routines would be the first call's compiles too.  Returns (n, ok).
     h, w = depth.shape
@@ -172,6 +180,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
     _features_rows(points, 0, n, t0, inputs, one, tag)
     if with_pose:
         _targets_rows(points, 0, n, R, t, _reference_object_coords(R, t, t0), targets, one)
+        _translation_target(t, t0, work[w + h + 3:w + h + 6])
     return n, True
 
 
@@ -203,6 +212,8 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
     if n < 3:
         return n
     _mean_of_blocks(points, n, sums, t0)
+    if with_pose:
+        _translation_target(t, t0, work[w + h + 3:w + h + 6])
     a0 = _reference_object_coords(R, t, t0)
     for c in prange(chunks):
         lo, hi = c * n // chunks, (c + 1) * n // chunks
@@ -301,6 +312,8 @@ PARALLEL_MIN_PIXELS = 8192
 
 
 _ONE = {np.dtype(np.float32): np.float32(1), np.dtype(np.float64): np.float64(1)}
+_BOOL = np.dtype(np.bool_)  # a dtype compared with a dtype: a type object is converted on every comparison
+_GEO6D_NAMES = {exact: feature_names("geo6d", exact) for exact in (False, True)}  # the fused path's channels
 
 
 def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float):
@@ -315,21 +328,21 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     if not (isinstance(depth, np.ndarray) and depth.ndim == 2 and depth.dtype.kind in "fiu"):
         return None
     mask = np.asarray(mask)
-    if mask.dtype != np.bool_ or mask.shape != depth.shape:
+    if mask.dtype != _BOOL or mask.shape != depth.shape:
         return None
     depth, mask, dtype, cam, scale = _prepare(depth, mask, K, depth_scale)
     with_pose = R is not None
     if with_pose:
-        Rm, tv = kernel_array(V.float_array(R, "R", dtype)), kernel_array(V.float_array(t, "t", dtype))
+        Rm, tv = V.kernel_float_array(R, "R", dtype), V.kernel_float_array(t, "t", dtype)
         if Rm.shape != (3, 3) or tv.shape != (3,):
             V.pose(R, t, dtype)  # raises, naming the shape
-    else:
-        Rm, tv = np.eye(3, dtype=dtype), np.zeros(3, dtype=dtype)
+    else:  # never read without a pose (zeros, not np.eye: a microsecond less per call); writable: see kernel_array
+        Rm, tv = np.zeros((3, 3), dtype=dtype), np.zeros(3, dtype=dtype)
     box, n_max = _mask_box_count(mask)
-    names = feature_names("geo6d", exact)
+    names = _GEO6D_NAMES[bool(exact)]
     h, w = depth.shape
     pixels, points, inputs, targets, work, sums = _outputs(n_max, len(names), dtype, with_pose, workspace,
-                                                           w + h + 3, _blocks(n_max))
+                                                           w + h + 6, _blocks(n_max))
     one = _ONE[dtype]  # the kernels' scalars in the working dtype (one signature per dtype)
     args = (depth, mask, one if scale == 1.0 else dtype.type(scale), cam, Rm, tv, with_pose, points, pixels,
             inputs, targets, one, _CHANNEL_TAGS[len(names)])
@@ -344,12 +357,12 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
         if not ok:
             V.pose(R, t, dtype)  # raises the check's own error
             raise RuntimeError("geo6d._validate.pose accepted a pose the kernel refused")  # pragma: no cover
-    t0 = work[w + h:]
+    t0 = work[w + h:w + h + 3]
     if n < MIN_POINTS:
         _too_few(n, mask)
     check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here
     return _sample_of(points[:n], pixels[:n], t0, inputs[:n], names,
-                      targets[:n] if with_pose else None, (tv - t0) if with_pose else None,
+                      targets[:n] if with_pose else None, work[w + h + 3:] if with_pose else None,
                       Rm if with_pose else None, tv if with_pose else None, "geo6d", "mean")
 
 
@@ -533,7 +546,8 @@ def sample(
     if mask is None:
         raise ValueError("expected an object 'mask' of the depth's shape, got None")
     _check_workspace(workspace)
-    threads = V.positive_int(threads, "threads")
+    if type(threads) is not int or threads < 1:  # the default, 1, skips a call (bools go on and are refused)
+        threads = V.positive_int(threads, "threads")
     if kind == "geo6d" and strategy == "mean":
         fast = _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads)
         if fast is not None:
@@ -560,7 +574,8 @@ def sample(
 def _fused_batch(depths, masks, scale, cam, Rs, ts, with_pose, offsets, points, pixels, inputs, targets,
                  counts, work, sums, one, tag, boxes):
     # Crops in parallel; crop b writes rows offsets[b] .. offsets[b+1] (its mask count).
-    # Each crop's scratch is its row of work and sums (see _fused_geo6d_mean): t0 of crop b is work[b, -3:].
+    # Each crop's scratch is its row of work and sums (see _fused_geo6d_mean): t0 of crop b is work[b, -6:-3],
+    # its Δt work[b, -3:].
     for b in prange(depths.shape[0]):
         lo, hi = offsets[b], offsets[b + 1]
         n, _ = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
@@ -604,11 +619,11 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace, split) 
     names = feature_names("geo6d", exact)
     pixels, points, inputs, targets = _outputs(total, len(names), dtype, with_pose, workspace)
     counts = np.empty(B, dtype=np.int64)
-    work = np.empty((B, D.shape[1] + D.shape[2] + 3), dtype=dtype)
+    work = np.empty((B, D.shape[1] + D.shape[2] + 6), dtype=dtype)
     sums = np.empty((B, _blocks(int(sizes.max()))))
     (_fused_batch if split else _fused_batch.serial)(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
                  counts, work, sums, dtype.type(1), _CHANNEL_TAGS[len(names)], np.array([_mask_box_count(m)[0] for m in M], dtype=np.int64).reshape(B, 4))
-    t0s = work[:, -3:]
+    t0s, dts = work[:, -6:-3], work[:, -3:]
     out = []
     for b in range(B):
         n, lo = int(counts[b]), int(offsets[b])
@@ -620,7 +635,7 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace, split) 
         t0 = t0s[b]
         check_metres(float(t0[2]), scale, f"'depths[{b}]'")
         out.append(Sample(points[sl], pixels[sl], t0, inputs[sl], names,
-                          targets[sl] if with_pose else None, (tb[b] - t0) if with_pose else None,
+                          targets[sl] if with_pose else None, dts[b] if with_pose else None,
                           Rb[b] if with_pose else None, tb[b] if with_pose else None, "geo6d", "mean"))
     return out
 

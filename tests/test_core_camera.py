@@ -4,6 +4,7 @@ from hypothesis import given, strategies as st
 
 import geo6d
 from geo6d import Intrinsics, backproject, project
+from geo6d.camera import camera_args
 from oracles import backproject_naive
 from conftest import LINEMOD_K, DTYPES
 
@@ -47,10 +48,24 @@ def test_intrinsics_roundtrip_matrix():
     (np.array([[1.0, 0.1, 0], [0, 1, 0], [0, 0, 1]]), "zero skew"),
     (np.array([[-1.0, 0, 0], [0, 1, 0], [0, 0, 1]]), "positive 'fx'"),
     (np.array([[1.0, 0, np.nan], [0, 1, 0], [0, 0, 1]]), "finite"),
+    (np.array([[1.0, 0, np.inf], [0, 1, -np.inf], [0, 0, 1]]), "finite"),  # a sum of inf and -inf is NaN
+    (np.array([[1.0, 0, 0], [0, 1, 0], [0, np.inf, 1]]), "finite"),
+    (np.array([[1.0, 0, 0], [0, 1, 0], [0, 0, 2]]), "zero skew"),
+    (np.array([[1.0, 0, 0], [0.5, 1, 0], [0, 0, 1]]), "zero skew"),
+    (np.array([[1.0, 0, 0], [0, 0.0, 0], [0, 0, 1]]), "positive 'fy'"),
 ])
 def test_intrinsics_rejects(bad, match):
     with pytest.raises(ValueError, match=match):
         Intrinsics.from_matrix(bad)
+    with pytest.raises(ValueError, match=match):
+        camera_args(bad)
+
+
+def test_intrinsics_accept_huge_finite_entries():
+    """The finiteness check sums the nine entries: a sum that overflows to inf while every entry is
+    finite is still accepted (then tested entry by entry)."""
+    K = np.array([[1e308, 0, 1e308], [0, 1e308, 1e308], [0, 0, 1]])
+    assert camera_args(K) == (1e308, 1e308, 1e308, 1e308)
 
 
 def test_backproject_hand_worked_pixel():

@@ -169,11 +169,11 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         inp = np.full((n_max, 7), np.nan)
         tgt = np.full((n_max, 3), np.nan)
         cam = geo6d.camera.camera_args(LINEMOD_K)
-        work = np.full(depth.shape[0] + depth.shape[1] + 3, np.nan)  # the rays, then t0
+        work = np.full(depth.shape[0] + depth.shape[1] + 6, np.nan)  # the rays, then t0 and Δt
         sums = np.full(sample_module._blocks(n_max), np.nan)  # stale scratch: the kernels clear what they read
         out = kernel(depth, mask, 1.0, cam, Rm, tv, True, pts, pix, inp, tgt, 1.0, (0,) * 7, *extra, work, sums)
         n = out[0] if isinstance(out, tuple) else out
-        return n, work[-3:].copy(), pts[:n], pix[:n], inp[:n], tgt[:n]
+        return n, work[-6:-3].copy(), work[-3:].copy(), pts[:n], pix[:n], inp[:n], tgt[:n]
 
     box = sample_module._mask_box_count(mask)[0]
     ser = run(sample_module._fused_geo6d_mean, box, 0.0)
@@ -184,6 +184,7 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
     pts, _ = backproject(depth, LINEMOD_K, mask)
     assert par[0] == ser[0] == len(pts)
     np.testing.assert_array_equal(ser[1], reference_point(pts))
+    np.testing.assert_array_equal(ser[2], tv - ser[1])  # Δt, numpy's own subtraction
     for a, b in zip(ser[1:], par[1:]):
         np.testing.assert_array_equal(a, b)
 
@@ -208,7 +209,7 @@ def test_a_last_block_cut_by_a_band_edge_is_summed_from_the_points(variant):
     pts = np.empty((n_max, 3))
     inp = np.empty((n_max, 7))
     tgt = np.empty((n_max, 3))
-    work = np.full(2 + w + 3, np.nan)
+    work = np.full(2 + w + 6, np.nan)
     sums = np.full(sample_module._blocks(n_max), np.nan)
     kernel = sample_module._fused_geo6d_mean_parallel
     kernel = kernel.parallel if variant == "parallel" else kernel.serial
@@ -218,7 +219,8 @@ def test_a_last_block_cut_by_a_band_edge_is_summed_from_the_points(variant):
     assert n == n_max
     want, _ = backproject(depth, LINEMOD_K, mask)
     np.testing.assert_array_equal(pts, want)
-    np.testing.assert_array_equal(work[-3:], reference_point(want))
+    np.testing.assert_array_equal(work[-6:-3], reference_point(want))
+    np.testing.assert_array_equal(work[-3:], np.array([0.0, 0.0, 0.8]) - work[-6:-3])
 
 
 def test_mean_is_summed_blockwise():
@@ -460,19 +462,19 @@ def test_the_quick_result_constructor_builds_a_plain_frozen_sample():
 def test_workspace_takes_a_quarter_more_than_a_call_needs():
     """Documented: an allocating Workspace takes n + n // 4 bytes for a call of n bytes, so a crop up to
     a quarter larger reuses it.  n from the outputs' layout (4 views, each on a 64-byte offset, then the
-    kernel's scratch: 4 float64 block sums per 2048 points and the W + H rays and t0)."""
+    kernel's scratch: 4 float64 block sums per 2048 points and the W + H rays, t0 and Δt)."""
     depth = np.full((10, 10), 0.8)
     mask = np.ones((10, 10), bool)
     ws = Workspace()
     s = sample(depth, LINEMOD_K, mask, np.eye(3), np.array([0.0, 0.0, 0.8]), workspace=ws)
     n = 100
     up = lambda b: -(-b // 64) * 64  # noqa: E731
-    # pixels, points, inputs, targets (float64), block sums, rays + t0
-    need = up(16 * n) + up(24 * n) + up(7 * 8 * n) + up(24 * n) + 8 * 4 + 8 * (10 + 10 + 3)
+    # pixels, points, inputs, targets (float64), block sums, rays + t0 + Δt
+    need = up(16 * n) + up(24 * n) + up(7 * 8 * n) + up(24 * n) + 8 * 4 + 8 * (10 + 10 + 6)
     assert ws.nbytes == need + need // 4
     del s
     bigger = np.ones((11, 11), bool)  # 121 points: more than fits without the headroom, less than with it
-    big_need = up(16 * 121) + up(24 * 121) + up(56 * 121) + up(24 * 121) + 8 * 4 + 8 * (11 + 11 + 3)
+    big_need = up(16 * 121) + up(24 * 121) + up(56 * 121) + up(24 * 121) + 8 * 4 + 8 * (11 + 11 + 6)
     assert need < big_need <= need + need // 4
     sample(np.full((11, 11), 0.8), LINEMOD_K, bigger, np.eye(3), np.array([0.0, 0.0, 0.8]), workspace=ws)
     assert ws.nbytes == need + need // 4  # reused, not grown
