@@ -4,8 +4,8 @@ Geo6D inputs (7 channels) and ΔABC targets, float32, N valid points.
 Implementations compared in the same run:
 
 * ``geo6d``   — ``geo6d.sample`` (the fused numba path; serial by default)
-* ``geo6d, threads=2`` — ``geo6d.sample(..., threads=2)``: crops of ≥ 8192 mask
-  pixels split over both cores
+* ``geo6d, threads=2`` — ``geo6d.sample(..., threads=2)``: crops of ≥
+  ``geo6d.PARALLEL_MIN_PIXELS`` mask pixels split over both cores (smaller ones serial)
 * ``numpy``   — the plain vectorised numpy a user would write (below)
 * ``torch``   — the same in torch on the CPU (all its threads)
 * ``floor``   — the memory floor: ``np.copy`` of a buffer the size of the
@@ -106,7 +106,8 @@ def run(quick: bool = False) -> dict:
             "floor": lambda: src.copy(),
         }, repeat=21, min_time=0.05)
         rows.append({"n": n, "bytes_in": in_bytes, "bytes_out": out_bytes, "seconds": times})
-    return {"rows": rows, "fixed": run_fixed(), "batch": run_batch(quick), "contention": run_contention()}
+    return {"rows": rows, "fixed": run_fixed(), "batch": run_batch(quick), "contention": run_contention(),
+            "parallel_min_pixels": geo6d.PARALLEL_MIN_PIXELS}
 
 
 def run_fixed() -> dict:

@@ -163,7 +163,8 @@ def _features(r: dict, lines: list[str], targets: list[dict]) -> None:
     lines += ["## Feature extraction, one crop (float32)", "",
               "Back-projection + reference point (mean) + 7 Geo6D input channels + ΔABC targets. "
               "`geo6d` is the default call (serial); "
-              f"`{PAR}` splits crops of ≥ 8192 mask pixels over both cores.", "",
+              f"`{PAR}` splits crops of ≥ {r.get('parallel_min_pixels', 8192)} mask pixels over both cores (smaller ones "
+              "run serial).", "",
               "| N | " + " | ".join(impls) + " | numpy / geo6d | numpy / threads=2 | torch / geo6d | geo6d / floor "
               "| threads=2 / floor |",
               "|---:|" + "---:|" * (len(impls) + 5)]
@@ -452,6 +453,7 @@ def _why_missed(results: dict, targets: dict[str, list[dict]]) -> list[str]:
                 f"object): at 1k points that is most of the call. The ratio grows with N: "
                 f"{r(65_536, 'numpy', 'geo6d'):.1f}× at 64k, {r(262_144, 'numpy', 'geo6d'):.1f}× at 256k.")
         if missed(FLOOR_16K):
+            pmin = results["features"].get("parallel_min_pixels", 8192)  # runs before it recorded it: 8192
             notes.append(
                 f"* **Feature extraction vs the memory floor at 16k: {r(16_384, PAR, 'floor'):.1f}× with threads=2, "
                 f"{r(16_384, 'geo6d', 'floor'):.1f}× for the default serial call (wanted {wanted(FLOOR_16K)}).** At this size the floor "
@@ -460,7 +462,9 @@ def _why_missed(results: dict, targets: dict[str, list[dict]]) -> list[str]:
                 "pixels are valid), a loop no compiler vectorises; the feature and target loops after it "
                 "are vectorised (packed divisions and products). Out of cache the gap closes: "
                 f"{r(65_536, PAR, 'floor'):.1f}× at 64k, {r(262_144, PAR, 'floor'):.1f}× at 256k."
-                + ("" if r(16_384, "geo6d", PAR) > 1 else
+                + (f" At 16k `threads=2` runs serial: the crop is below `geo6d.PARALLEL_MIN_PIXELS` "
+                   f"({pmin}), the size from which the split paid in every run measured."
+                   if 16_384 < pmin else "" if r(16_384, "geo6d", PAR) > 1 else
                    f" In this run the thread split did not pay at 16k (serial / threads=2: "
                    f"{r(16_384, 'geo6d', PAR):.2f}×; {r(65_536, 'geo6d', PAR):.2f}× at 64k, "
                    f"{r(262_144, 'geo6d', PAR):.2f}× at 256k): a split crop finishes when its slower "

@@ -306,9 +306,10 @@ def _check_workspace(workspace: Any) -> None:
 
 
 #: Fewest mask pixels for which ``sample(..., threads=n)`` splits a crop: below it
-#: the split cannot pay for waking the threads of a parallel region (the crossover
-#: varies between machines and with their load: ``python -m benchmarks --only features``).
-PARALLEL_MIN_PIXELS = 8192
+#: the split does not reliably pay for waking the threads of its three parallel regions.
+#: Measured on 2-core VMs (``python -m benchmarks --only features``, and in-process runs):
+#: threads=2 against serial 0.66–0.96× at 8k points, 0.83–1.10× at 16k, 1.28–1.33× at 32k.
+PARALLEL_MIN_PIXELS = 32768
 
 
 _ONE = {np.dtype(np.float32): np.float32(1), np.dtype(np.float64): np.float64(1)}

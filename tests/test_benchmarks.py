@@ -125,6 +125,11 @@ def test_readme_says_when_the_thread_split_did_not_pay(tmp_path):
     seconds["geo6d, threads=2"] = 2e-4  # slower than the serial 1.6e-4
     render_readme(res, tmp_path)
     assert "did not pay at 16k (serial / threads=2: 0.80×" in (tmp_path / "README.md").read_text()
+    res["features"]["parallel_min_pixels"] = 32768  # a run whose 16k crop is below the split's threshold
+    render_readme(res, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "did not pay" not in text and "At 16k `threads=2` runs serial" in text and "(32768)" in text
+    assert "splits crops of ≥ 32768 mask pixels" in text
 
 
 def test_readme_renders_the_compile_rows(tmp_path):

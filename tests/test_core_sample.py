@@ -103,8 +103,43 @@ sample_module = importlib.import_module("geo6d.sample")  # geo6d.sample is also 
 FIELDS = ("points", "pixels", "t0", "inputs", "targets", "translation_target")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _split_from_8192():
+    # These tests split crops of about 13k mask pixels (quick also with the JIT off): the split's bits
+    # must not depend on where the calibrated threshold lies (the threshold's own test is below).
+    # Module scope: hypothesis refuses function-scoped fixtures in its tests.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sample_module, "PARALLEL_MIN_PIXELS", 8192)
+        yield
+
+
+def test_threads_split_only_crops_of_at_least_parallel_min_pixels(monkeypatch):
+    """sample(..., threads=2) runs the split kernel from PARALLEL_MIN_PIXELS mask pixels on, the serial
+    one below (issue 20: a split that does not pay must not be taken), in a process that may split."""
+    if not sample_module.parallel_allowed():
+        pytest.skip("no parallel kernels in this process (forked after import)")
+    depth, mask, R, t = big_crop(0, np.float32)
+    n = int(np.count_nonzero(mask))
+    calls = []
+    real = sample_module._fused_geo6d_mean_parallel
+
+    def spy(*args):
+        calls.append(args[-3])  # the chunk count
+        return real(*args)
+
+    monkeypatch.setattr(sample_module, "_fused_geo6d_mean_parallel", spy)
+    monkeypatch.setattr(sample_module, "PARALLEL_MIN_PIXELS", n + 1)
+    below = sample(depth, LINEMOD_K, mask, R, t, threads=2)
+    assert calls == []
+    monkeypatch.setattr(sample_module, "PARALLEL_MIN_PIXELS", n)
+    at = sample(depth, LINEMOD_K, mask, R, t, threads=2)
+    assert calls == [2]
+    assert_same_sample(below, at)
+    assert geo6d.PARALLEL_MIN_PIXELS == 32768  # the calibrated value the README and benchmarks cite
+
+
 def big_crop(seed, dtype, shape=(120, 160)):
-    # ≥ PARALLEL_MIN_PIXELS mask pixels, so sample() splits the crop over threads
+    # ≥ PARALLEL_MIN_PIXELS mask pixels (as _split_from_8192 sets it), so sample() splits the crop over threads
     rng = np.random.default_rng(seed)
     depth = rng.uniform(0.5, 1.5, shape).astype(dtype)
     depth[rng.random(shape) < 0.1] = 0
