@@ -362,8 +362,12 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     if n < MIN_POINTS:
         _too_few(n, mask)
     check_metres(float(t0[2]), scale)  # t0 is the mean point: the check costs nothing here
-    return _sample_of(points[:n], pixels[:n], t0, inputs[:n], names,
-                      targets[:n] if with_pose else None, work[w + h + 3:] if with_pose else None,
+    if n < n_max:  # pixels without valid depth: the outputs' first n rows (else they are whole already)
+        points, pixels, inputs = points[:n], pixels[:n], inputs[:n]
+        if with_pose:
+            targets = targets[:n]
+    return _sample_of(points, pixels, t0, inputs, names,
+                      targets if with_pose else None, work[w + h + 3:] if with_pose else None,
                       Rm if with_pose else None, tv if with_pose else None, "geo6d", "mean")
 
 
