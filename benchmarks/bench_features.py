@@ -23,9 +23,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import geo6d
+from geo6d._kernels import _CHANNEL_TAGS, _features_rows
+from geo6d._numba import flat, jit
 from geo6d.camera import LINEMOD_K
 
 from .harness import timeit_many
+from .render import LAYOUT_COLUMNS, LAYOUT_ROWS
 
 SIZES = (1_024, 4_096, 16_384, 65_536, 262_144)
 K = LINEMOD_K.copy()
@@ -107,7 +110,51 @@ def run(quick: bool = False) -> dict:
         }, repeat=21, min_time=0.05)
         rows.append({"n": n, "bytes_in": in_bytes, "bytes_out": out_bytes, "seconds": times})
     return {"rows": rows, "fixed": run_fixed(), "batch": run_batch(quick), "contention": run_contention(),
-            "parallel_min_pixels": geo6d.PARALLEL_MIN_PIXELS}
+            "layout": run_layout(), "parallel_min_pixels": geo6d.PARALLEL_MIN_PIXELS}
+
+
+@jit
+def _features_row_major(points, t0, out, one, tag):
+    # geo6d's own feature loop (inlined, as in sample's kernel) over all points into (N, 7).
+    _features_rows(points, 0, points.shape[0], t0, out, one, tag)
+
+
+@jit
+def _features_columns(points, t0, out, one):
+    # The same arithmetic, in the same order, into 7 separate columns: out is (7, N), a layout the
+    # API does not have; its contiguous stores show what the interleaved (N, 7) stores cost.
+    p = flat(points)
+    x0, y0, d0 = t0[0], t0[1], t0[2]
+    inv_d0 = one / d0
+    for i in range(points.shape[0]):
+        x, y, d = p[3 * i], p[3 * i + 1], p[3 * i + 2]
+        inv_d = one / d
+        inv_dd0 = inv_d * inv_d0
+        out[0, i] = x * inv_d - x0 * inv_d0
+        out[1, i] = y * inv_d - y0 * inv_d0
+        out[2, i] = d - d0
+        out[3, i] = d * d0
+        out[4, i] = x0 * inv_dd0
+        out[5, i] = y0 * inv_dd0
+        out[6, i] = inv_d
+
+
+def run_layout(n: int = 16_384) -> dict:
+    """The feature loop alone on one crop's points (float32, one thread): into geo6d's row-major
+    (N, 7) inputs against the same arithmetic into 7 separate columns (equal values, checked), to
+    measure what the interleaved stores of the row-major layout cost."""
+    depth, mask, R, t = make_crop(n)
+    s = geo6d.sample(depth, K, mask, R, t)
+    one = np.float32(1)
+    rows, cols = np.empty((s.n_points, 7), np.float32), np.empty((7, s.n_points), np.float32)
+    _features_row_major(s.points, s.t0, rows, one, _CHANNEL_TAGS[7])
+    _features_columns(s.points, s.t0, cols, one)
+    if not (np.array_equal(rows, s.inputs) and np.array_equal(cols.T, rows)):
+        raise RuntimeError("the layout benchmark's two loops do not compute sample's inputs")
+    return {"n": int(s.n_points), "seconds": timeit_many({
+        LAYOUT_ROWS: lambda: _features_row_major(s.points, s.t0, rows, one, _CHANNEL_TAGS[7]),
+        LAYOUT_COLUMNS: lambda: _features_columns(s.points, s.t0, cols, one),
+    }, repeat=21, min_time=0.05)}
 
 
 def run_fixed() -> dict:

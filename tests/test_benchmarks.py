@@ -356,3 +356,16 @@ def test_archive_tree_and_tree_child_refuse_what_they_cannot_do(tmp_path):
     assert archive_tree("0" * 40, tmp_path / "x") is None  # no such commit
     with pytest.raises(RuntimeError, match="did not import geo6d from"):
         tree_child(tmp_path, "import json, geo6d; print(json.dumps({'geo6d': geo6d.__file__}))")
+
+
+def test_floor_note_cites_the_layout_measurement(tmp_path):
+    """The missed floor target's note gives the feature loop's time into the row-major (N, 7) inputs and
+    into 7 separate columns, from the run's own layout measurement; without one it says neither."""
+    res = fake_results(1e-3, 2e-5)  # floor missed: 1.6e-4 / 2e-5 = 8×
+    render_readme(res, tmp_path)
+    assert "separate columns" not in (tmp_path / "README.md").read_text()
+    res["features"]["layout"] = {"n": 16_384, "seconds": {"row-major (N, 7), geo6d's loop": 3.6e-5,
+                                                         "7 columns, the same arithmetic": 1.2e-5}}
+    render_readme(res, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "36 µs into the (N, 7) inputs, 12 µs for the same arithmetic into 7 separate columns (3.0×)" in text
