@@ -419,7 +419,9 @@ def _loader(r: dict, lines: list[str], targets: list[dict]) -> None:
         ratio_ff = ff["full_s"] / ff["crop_s"]
         lines += ["", f"`geo6d.sample` on each instance's full-frame 640×480 mask: {_us(ff['full_s'] / ff['instances'])} "
                   f"per instance, against {_us(ff['crop_s'] / ff['instances'])} on its bounding-box crop "
-                  f"({ratio_ff:.2f}×, {ff['instances']} instances; the scan follows the mask's box)."]
+                  f"({ratio_ff:.2f}×, {ff['instances']} instances; the scan follows the mask's box)"
+                  + (f"; on the sensor's uint16 frame with `depth_scale`, {_us(ff['full_uint16_s'] / ff['instances'])} "
+                     "(only the box is converted to float)." if "full_uint16_s" in ff else ".")]
         _target(targets, "sample on a full-frame mask vs its crop (LM-O)", ratio_ff, f"{ratio_ff:.2f}×",
                 ("<=", 1.3), "×")
     lines.append("")

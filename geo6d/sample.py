@@ -57,7 +57,7 @@ class Sample:
 
 
 @jit(inline="always")
-def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pixels, start, total, sums):
+def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pixels, start, total, sums, dv, du):
     # Back-project rows v0..v1 (columns u0..u1, the mask's box) into rows start.. of points/pixels and, on the way, sum
     # the points of each MEAN_BLOCK block of rows that lies wholly in this range
     # (sums[4b:4b+3], and sums[4b+3] = 1 once done), exactly as _column_mean sums it.  A block cut by the range's
@@ -71,12 +71,16 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
     bz = 0.0
     pf = flat(points)
     qf = flat(pixels)
-    # Unsigned row and column indices: the compiler cannot tell that the box's bounds are ≥ 0, and with
-    # signed ones it wraps every depth, mask and ray load for negative indices (benchmarks: --only features).
+    # Pixel (u, v)'s depth is depth[v − dv, u − du]: the caller may pass the box alone (dv, du = v0, u0), converted
+    # from sensor integers, instead of the whole frame.  Unsigned row and column indices: the compiler cannot
+    # tell that the box's bounds are ≥ 0, and with signed ones it wraps every depth, mask and ray load for
+    # negative indices (benchmarks: --only features).
+    dv_ = np.uint64(dv)
+    du_ = np.uint64(du)
     for v in range(np.uint64(v0), np.uint64(v1)):
         y_ray = ys[v]  # read once per row: the compiler cannot tell that the stores below leave ys alone
         for u in range(np.uint64(u0), np.uint64(u1)):
-            d = depth[v, u] * scale
+            d = depth[v - dv_, u - du_] * scale
             if _valid(mask[v, u], d):
                 x, y = _put_point(pf, qf, n, u, v, xs[u], y_ray, d)
                 bx += np.float64(x)
@@ -106,11 +110,12 @@ def _put_block(sums, b, bx, by, bz):
 
 
 @jit(inline="always")
-def _translation_target(t, t0, dt):
-    # Δt = t − t0 in the points' dtype, as numpy's t − t0 (three statements, no loop: less to compile).
-    dt[0] = t[0] - t0[0]
-    dt[1] = t[1] - t0[1]
-    dt[2] = t[2] - t0[2]
+def _translation_target(t, t0, work, k):
+    # Δt = t − t0 into work[k:k + 3], in the points' dtype, as numpy's t − t0 (three statements at
+    # offsets, no loop and no slice: less to compile on the first call).
+    work[k] = t[0] - t0[0]
+    work[k + 1] = t[1] - t0[1]
+    work[k + 2] = t[2] - t0[2]
 
 
 @jit(inline="always")
@@ -152,14 +157,16 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
                       pose_tol, work, sums):
     # The default pipeline (kind "geo6d", strategy "mean") in one compiled call and two
     # passes: back-projection summing the mean's blocks, then features and targets.
-    # ``box`` (v0, v1, u0, u1), end exclusive, holds every mask pixel: the scan stays in it.
+    # ``box`` (v0, v1, u0, u1, dv, du): rows v0..v1 and columns u0..u1, end exclusive, hold every mask pixel,
+    # and the scan stays in them; pixel (u, v)'s depth is depth[v − dv, u − du] (``depth`` may be the box
+    # alone, dv, du = v0, u0; ``mask`` is the whole frame, whose shape the rays and ``work`` follow).
     # ``pose_tol`` > 0: first the checks of geo6d._validate.pose on R and t (finite, max |RᵀR − I|
     # ≤ pose_tol, det > 0); a failure returns ok False before any work, for the caller to raise
     # that check's error.  Here rather than in a kernel of its own: one compile less on the first call.
     # The caller's memory: ``work`` (W + H + 6, the points' dtype) takes the rays, then t0 and Δt = t − t0,
     # ``sums`` (_blocks(len(points)), float64) the mean's block sums.  The kernel allocates nothing:
     # numba's allocation routines would be the first call's compiles too.  Returns (n, ok).
-    h, w = depth.shape
+    h, w = mask.shape
     xs, ys, t0 = work[:w], work[w:w + h], work[w + h:w + h + 3]
     t0[0] = t0[1] = t0[2] = 0
     if with_pose and pose_tol > 0:
@@ -171,7 +178,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
     _rays(cam, xs, ys, box[2], box[3], box[0], box[1])
     _clear_blocks(sums)
     n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
-                             sums)
+                             sums, box[4], box[5])
     if n < 3:
         return n, True
     _mean_of_blocks(points, n, sums, t0)
@@ -180,7 +187,7 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
     _features_rows(points, 0, n, t0, inputs, one, tag)
     if with_pose:
         _targets_rows(points, 0, n, R, t, _reference_object_coords(R, t, t0), targets, one)
-        _translation_target(t, t0, work[w + h + 3:w + h + 6])
+        _translation_target(t, t0, work, w + h + 3)
     return n, True
 
 
@@ -208,12 +215,12 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
     for c in prange(chunks):
         _backproject_summing(depth, mask, scale, xs, ys, min(c * step, h), min(c * step + step, h), 0,
                              depth.shape[1], points, pixels,
-                             offsets[c], n, sums)
+                             offsets[c], n, sums, 0, 0)
     if n < 3:
         return n
     _mean_of_blocks(points, n, sums, t0)
     if with_pose:
-        _translation_target(t, t0, work[w + h + 3:w + h + 6])
+        _translation_target(t, t0, work, w + h + 3)
     a0 = _reference_object_coords(R, t, t0)
     for c in prange(chunks):
         lo, hi = c * n // chunks, (c + 1) * n // chunks
@@ -317,10 +324,11 @@ _BOOL = np.dtype(np.bool_)  # a dtype compared with a dtype: a type object is co
 _GEO6D_NAMES = {exact: feature_names("geo6d", exact) for exact in (False, True)}  # the fused path's channels
 
 
-def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float):
-    """Depth in its working dtype and the mask, both C-contiguous; (fx, fy, cx, cy); scale."""
+def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float, convert: bool = True):
+    """Depth in its working dtype (as given with ``convert`` False) and the mask, both C-contiguous;
+    (fx, fy, cx, cy); scale."""
     dtype = depth_dtype(depth)
-    return (np.ascontiguousarray(depth, dtype=dtype), np.ascontiguousarray(mask), dtype,
+    return (np.ascontiguousarray(depth, dtype=dtype) if convert else depth, np.ascontiguousarray(mask), dtype,
             camera_args(K), V.positive_scalar(depth_scale, "depth_scale"))
 
 
@@ -331,7 +339,7 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     mask = np.asarray(mask)
     if mask.dtype != _BOOL or mask.shape != depth.shape:
         return None
-    depth, mask, dtype, cam, scale = _prepare(depth, mask, K, depth_scale)
+    depth, mask, dtype, cam, scale = _prepare(depth, mask, K, depth_scale, convert=False)  # converted below
     with_pose = R is not None
     if with_pose:
         Rm, tv = V.kernel_float_array(R, "R", dtype), V.kernel_float_array(t, "t", dtype)
@@ -345,9 +353,18 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     pixels, points, inputs, targets, work, sums = _outputs(n_max, len(names), dtype, with_pose, workspace,
                                                            w + h + 6, _blocks(n_max))
     one = _ONE[dtype]  # the kernels' scalars in the working dtype (one signature per dtype)
+    chunks = min(threads, h) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() else 1
+    if depth.dtype == dtype and depth.flags.c_contiguous:
+        box += (0, 0)
+    elif chunks == 1:
+        # Sensor integers (or a strided view): the serial kernel reads the box only, so only the box is
+        # converted, not the frame (a 640×480 uint16 frame's conversion cost more than the sample).
+        v0, v1, u0, u1 = box
+        depth, box = np.ascontiguousarray(depth[v0:v1, u0:u1], dtype=dtype), (v0, v1, u0, u1, v0, u0)
+    else:
+        depth, box = np.ascontiguousarray(depth, dtype=dtype), box + (0, 0)
     args = (depth, mask, one if scale == 1.0 else dtype.type(scale), cam, Rm, tv, with_pose, points, pixels,
             inputs, targets, one, _CHANNEL_TAGS[len(names)])
-    chunks = min(threads, h) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() else 1
     # the split path scans whole rows in bands (its crops are large: ≥ PARALLEL_MIN_PIXELS mask pixels)
     if chunks > 1:
         if with_pose:
@@ -585,7 +602,7 @@ def _fused_batch(depths, masks, scale, cam, Rs, ts, with_pose, offsets, points, 
         lo, hi = offsets[b], offsets[b + 1]
         n, _ = _fused_geo6d_mean(depths[b], masks[b], scale, cam, Rs[b], ts[b], with_pose,
                                  points[lo:hi], pixels[lo:hi], inputs[lo:hi], targets[lo:hi], one, tag,
-                                 (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]), 0.0,  # checked by the caller
+                                 (boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3], 0, 0), 0.0,  # checked by the caller
                                  work[b], sums[b])
         counts[b] = n
 

@@ -369,3 +369,19 @@ def test_floor_note_cites_the_layout_measurement(tmp_path):
     render_readme(res, tmp_path)
     text = (tmp_path / "README.md").read_text()
     assert "36 µs into the (N, 7) inputs, 12 µs for the same arithmetic into 7 separate columns (3.0×)" in text
+
+
+def test_loader_section_renders_the_uint16_full_frame(tmp_path):
+    """The loader section gives the full-frame call on the sensor's uint16 depth when the run measured
+    it, and reads as before for runs that did not."""
+    loader = {"items": 8, "epochs": 3, "frame_decode_s": 0.02,
+              "items_per_s": {"PoseDataset, 0 workers": [200.0, 190.0, 210.0]},
+              "full_frame_vs_crop": {"instances": 8, "full_s": 8 * 40e-6, "crop_s": 8 * 31e-6}}
+    res = {"machine": {"cpu": "test"}, "quick": True, "started": "now", "loader": loader}
+    render_readme(res, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "40 µs per instance, against 31 µs on its bounding-box crop (1.29×, 8 instances; the scan follows the mask's box)." in text
+    loader["full_frame_vs_crop"]["full_uint16_s"] = 8 * 44e-6
+    render_readme(res, tmp_path)
+    assert "; on the sensor's uint16 frame with `depth_scale`, 44 µs (only the box is converted to float)." in (
+        tmp_path / "README.md").read_text()

@@ -211,9 +211,9 @@ def test_parallel_kernel_is_independent_of_the_chunking(chunks, layout):
         return n, work[-6:-3].copy(), work[-3:].copy(), pts[:n], pix[:n], inp[:n], tgt[:n]
 
     box = sample_module._mask_box_count(mask)[0]
-    ser = run(sample_module._fused_geo6d_mean, box, 0.0)
+    ser = run(sample_module._fused_geo6d_mean, box + (0, 0), 0.0)
     par = run(sample_module._fused_geo6d_mean_parallel, chunks)
-    whole = run(sample_module._fused_geo6d_mean, (0, mask.shape[0], 0, mask.shape[1]), 0.0)
+    whole = run(sample_module._fused_geo6d_mean, (0, mask.shape[0], 0, mask.shape[1], 0, 0), 0.0)
     for a, b in zip(ser, whole):  # the box is only where to look: scanning the frame gives the same bits
         np.testing.assert_array_equal(a, b)
     pts, _ = backproject(depth, LINEMOD_K, mask)
@@ -551,3 +551,31 @@ def test_the_kernels_pose_check_raises_the_validators_errors(dtype, case):
             assert case == "barely"
             s = sample(depth, LINEMOD_K, mask, R, t, threads=threads)
             assert s.targets.shape == (side * side, 3) and s.R.dtype == dtype
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_sensor_integers_and_strided_depth_convert_the_box_only(threads, monkeypatch):
+    """Issue 20: sample() on a uint16 frame (with depth_scale) or a strided float view converts only
+    the mask's box for the serial kernel (the split one converts the frame): the very same bits as on
+    the frame converted whole by numpy first, the pixels in the frame's coordinates."""
+    rng = np.random.default_rng(4)
+    raw = np.zeros((240, 320), np.uint16)  # more than BOX_MIN_PIXELS: the box is found and scanned
+    raw[60:150, 100:210] = rng.integers(5000, 9000, (90, 110))
+    raw[rng.random(raw.shape) < 0.05] = 0  # holes
+    mask = raw > 0
+    mask[60:70, 100:120] = False
+    monkeypatch.setattr(sample_module, "PARALLEL_MIN_PIXELS", 1000)  # threads=2 takes the split here
+    R, t = Rotation.random(random_state=4).as_matrix(), np.array([0.01, -0.02, 0.8])
+    metres = raw.astype(np.float64)  # what _prepare would have converted, scaled by the kernel
+    got = sample(raw, LINEMOD_K, mask, R, t, depth_scale=1e-4, threads=threads)
+    want = sample(metres, LINEMOD_K, mask, R, t, depth_scale=1e-4, threads=threads)
+    assert_same_sample(got, want)
+    assert got.pixels[:, 0].min() >= 100 and got.pixels[:, 1].min() >= 60  # the frame's coordinates
+    np.testing.assert_array_equal(got.points, backproject(raw, LINEMOD_K, mask, 1e-4)[0])
+    for dtype in DTYPES:  # a strided view (every other column of a wider frame) of float depth
+        wide = np.zeros((240, 640), dtype)
+        wide[:, ::2] = (raw * 1e-4).astype(dtype)
+        view = wide[:, ::2]
+        assert not view.flags.c_contiguous
+        assert_same_sample(sample(view, LINEMOD_K, mask, R, t, threads=threads),
+                           sample(np.ascontiguousarray(view), LINEMOD_K, mask, R, t, threads=threads))
