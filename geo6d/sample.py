@@ -75,12 +75,15 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
     # from sensor integers, instead of the whole frame.  Unsigned row and column indices: the compiler cannot
     # tell that the box's bounds are ≥ 0, and with signed ones it wraps every depth, mask and ray load for
     # negative indices (benchmarks: --only features).
-    dv_ = np.uint64(dv)
+    # A flat index into depth: a 2-D index with the offsets cost an eighth of a 16k crop's time.
+    df = flat(depth)
+    dw = np.uint64(depth.shape[1])
     du_ = np.uint64(du)
     for v in range(np.uint64(v0), np.uint64(v1)):
         y_ray = ys[v]  # read once per row: the compiler cannot tell that the stores below leave ys alone
+        row = (v - np.uint64(dv)) * dw  # depth's row of pixel row v
         for u in range(np.uint64(u0), np.uint64(u1)):
-            d = depth[v - dv_, u - du_] * scale
+            d = df[row + u - du_] * scale  # (row + u) − du ≥ 0: no wrap-around (u ≥ u0 ≥ du)
             if _valid(mask[v, u], d):
                 x, y = _put_point(pf, qf, n, u, v, xs[u], y_ray, d)
                 bx += np.float64(x)
