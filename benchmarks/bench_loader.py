@@ -102,7 +102,9 @@ def run(quick: bool = False) -> dict:
 def _full_frame_vs_crop(bop, K, scale, repeat) -> dict:
     """``geo6d.sample`` of each instance on its 640×480 mask against the same call on the mask's
     bounding-box crop (principal point moved), interleaved; the median per instance and their sum.
-    Also the full-frame call on the sensor's own uint16 depth with ``depth_scale`` (``full_uint16_s``)."""
+    Also the full-frame call on the sensor's own uint16 depth with ``depth_scale`` (``full_uint16_s``),
+    and the search for the mask's box alone (``box_s``: the word scan of the whole frame's mask)."""
+    from geo6d.sample import _mask_box_count
     from PIL import Image
 
     from geo6d.readers.images import read_depth, read_mask
@@ -114,7 +116,7 @@ def _full_frame_vs_crop(bop, K, scale, repeat) -> dict:
     depth = read_depth(FRAME / "depth" / "000003.png", scale, "depth_scale")
     with Image.open(FRAME / "depth" / "000003.png") as im:
         raw = np.asarray(im, dtype=np.uint16)
-    full_s = crop_s = u16_s = 0.0
+    full_s = crop_s = u16_s = box_s = 0.0
     n = 0
     for g in bop.gt(2, 3):
         path = FRAME / "mask_visib_derived" / f"000003_{g.gt_index:06d}.png"
@@ -133,10 +135,12 @@ def _full_frame_vs_crop(bop, K, scale, repeat) -> dict:
                                       geo6d.sample(depth, K, m, g.R, g.t).points)
         t = timeit_many({"full": lambda: geo6d.sample(depth, K, m, g.R, g.t),
                          "crop": lambda: geo6d.sample(dc, Kc, mc, g.R, g.t),
-                         "full, uint16": lambda: geo6d.sample(raw, K, m, g.R, g.t, depth_scale=scale)},
+                         "full, uint16": lambda: geo6d.sample(raw, K, m, g.R, g.t, depth_scale=scale),
+                         "box": lambda: _mask_box_count(m)},
                         repeat=max(repeat, 9))
         full_s += t["full"]
         crop_s += t["crop"]
         u16_s += t["full, uint16"]
+        box_s += t["box"]
         n += 1
-    return {"instances": n, "full_s": full_s, "crop_s": crop_s, "full_uint16_s": u16_s}
+    return {"instances": n, "full_s": full_s, "crop_s": crop_s, "full_uint16_s": u16_s, "box_s": box_s}

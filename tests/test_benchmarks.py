@@ -385,3 +385,17 @@ def test_loader_section_renders_the_uint16_full_frame(tmp_path):
     render_readme(res, tmp_path)
     assert "; on the sensor's uint16 frame with `depth_scale`, 44 µs (only the box is converted to float)." in (
         tmp_path / "README.md").read_text()
+
+
+def test_full_frame_note_gives_the_box_search_share(tmp_path):
+    """A missed full-frame target is explained with the run's own box-search time; a met one is not."""
+    loader = {"items": 8, "epochs": 3, "frame_decode_s": 0.02,
+              "items_per_s": {"PoseDataset, 0 workers": [200.0, 190.0, 210.0]},
+              "full_frame_vs_crop": {"instances": 8, "full_s": 8 * 44e-6, "crop_s": 8 * 33e-6, "box_s": 8 * 6e-6}}
+    res = {"machine": {"cpu": "test"}, "quick": True, "started": "now", "loader": loader}
+    render_readme(res, tmp_path)
+    text = (tmp_path / "README.md").read_text()
+    assert "The full-frame call takes 11 µs more per instance, of which finding the mask's box takes 6 µs" in text
+    loader["full_frame_vs_crop"]["full_s"] = 8 * 40e-6  # 1.21×: met, no note
+    render_readme(res, tmp_path)
+    assert "finding the mask's box" not in (tmp_path / "README.md").read_text()
