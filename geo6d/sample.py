@@ -317,14 +317,15 @@ def _check_workspace(workspace: Any) -> None:
 
 #: Fewest mask pixels for which ``sample(..., threads=n)`` splits a crop: below it
 #: the split does not reliably pay for waking the threads of its three parallel regions.
-#: Measured on 2-core VMs (``python -m benchmarks --only features``, and in-process runs):
-#: threads=2 against serial 0.66–0.96× at 8k points, 0.83–1.10× at 16k, 1.28–1.33× at 32k.
+#: Measured on a 2-core VM (``python scripts/thread_crossover.py``, three runs): threads=2 against
+#: serial 0.66–0.96× at 8k points, 0.83–1.10× at 16k, 1.25–1.33× at 32k.
 PARALLEL_MIN_PIXELS = 32768
 
 
 _ONE = {np.dtype(np.float32): np.float32(1), np.dtype(np.float64): np.float64(1)}
 _BOOL = np.dtype(np.bool_)  # a dtype compared with a dtype: a type object is converted on every comparison
 _GEO6D_NAMES = {exact: feature_names("geo6d", exact) for exact in (False, True)}  # the fused path's channels
+_WORK_TAIL = 6  # the kernels' work after the W + H rays: t0, then Δt (see _fused_geo6d_mean)
 
 
 def _prepare(depth: np.ndarray, mask: np.ndarray, K: Any, depth_scale: float, convert: bool = True):
@@ -354,7 +355,7 @@ def _fast_sample(depth, K, mask, R, t, depth_scale, exact, workspace, threads) -
     names = _GEO6D_NAMES[bool(exact)]
     h, w = depth.shape
     pixels, points, inputs, targets, work, sums = _outputs(n_max, len(names), dtype, with_pose, workspace,
-                                                           w + h + 6, _blocks(n_max))
+                                                           w + h + _WORK_TAIL, _blocks(n_max))
     one = _ONE[dtype]  # the kernels' scalars in the working dtype (one signature per dtype)
     chunks = min(threads, h) if threads > 1 and n_max >= PARALLEL_MIN_PIXELS and parallel_allowed() else 1
     if depth.dtype == dtype and depth.flags.c_contiguous:
@@ -641,10 +642,10 @@ def _batch_fast(depths, K, masks, Rs, ts, depth_scale, exact, workspace, split) 
     offsets = np.zeros(B + 1, dtype=np.int64)
     np.cumsum(sizes, out=offsets[1:])
     total = int(offsets[-1])
-    names = feature_names("geo6d", exact)
+    names = _GEO6D_NAMES[bool(exact)]
     pixels, points, inputs, targets = _outputs(total, len(names), dtype, with_pose, workspace)
     counts = np.empty(B, dtype=np.int64)
-    work = np.empty((B, D.shape[1] + D.shape[2] + 6), dtype=dtype)
+    work = np.empty((B, D.shape[1] + D.shape[2] + _WORK_TAIL), dtype=dtype)
     sums = np.empty((B, _blocks(int(sizes.max()))))
     (_fused_batch if split else _fused_batch.serial)(D, M, dtype.type(scale), cam, Rb, tb, with_pose, offsets, points, pixels, inputs, targets,
                  counts, work, sums, dtype.type(1), _CHANNEL_TAGS[len(names)], np.array([_mask_box_count(m)[0] for m in M], dtype=np.int64).reshape(B, 4))
