@@ -406,17 +406,6 @@ def _sample_of(*values) -> Sample:
 #: Frames of at most this many pixels are scanned whole: finding a box costs more than it saves.
 BOX_MIN_PIXELS = 16384
 
-@jit
-def _or_words(words):
-    # The OR of a 1-D run of words: a reduction without an early exit, which LLVM vectorises
-    # (a row of 640 pixels is 80 words, 10 AVX-512 loads).  A kernel of its own, not inlined: it is
-    # called from four places, and each inlined copy would be compiled again on the first sample.
-    acc = 0
-    for j in range(words.size):
-        acc |= words[j]
-    return acc
-
-
 @jit(inline="always")
 def _nonzero_bytes(words):
     # How many bytes of the words are nonzero: each byte folded onto its lowest bit, then the eight
@@ -438,42 +427,42 @@ def _nonzero_bytes(words):
 
 
 @jit
-def _box_and_count(words):
+def _box_and_count(words, cols):
     # (v0, v1, u0, u1, count) of the nonzero bytes of a C-contiguous (H, W) uint8 mask, W % 8 == 0, read
-    # as its (H, W/8) little-endian int64 ``words`` (zeros when none).  Whole rows are OR-ed (vectorised)
-    # from the top and the bottom until the object's rows; in those, only the words outside the
-    # column extent found so far are read; then the edge words give the pixel edges and the box's
-    # words the count (every nonzero byte lies in the box).  int64, not uint64: numba promotes uint64
-    # mixed with int64 to float64, and every uint64 constant is a typed call more to compile.
+    # as its (H, W/8) little-endian int64 ``words`` (zeros when none); ``cols`` (W/8 zeros) takes the OR
+    # of the object's rows.  One pass: each row OR-ed (a reduction LLVM vectorises), and only a row with
+    # a pixel OR-ed into ``cols``; then the edge words of ``cols`` give the pixel edges and the box's
+    # words the count (every nonzero byte lies in the box).  The pass is two plain loops, with no slices
+    # and no kernel calls: this kernel is a share of the first sample's compile (issue 19) and compiles
+    # in about 0.6 of the time of the former scan, which read rows from both ends and then only the words
+    # outside the extent found so far (the same speed: either reads the frame once).  int64, not uint64:
+    # numba promotes uint64 mixed with int64 to float64, and every uint64 constant is a typed call more.
     H, nw = words.shape
-    v0 = 0
-    while v0 < H and _or_words(words[v0]) == 0:
-        v0 += 1
-    if v0 == H:
+    v0 = H
+    v1 = 0
+    for v in range(H):
+        acc = 0
+        for j in range(nw):
+            acc |= words[v, j]
+        if acc != 0:
+            for j in range(nw):
+                cols[j] |= words[v, j]
+            if v0 == H:
+                v0 = v
+            v1 = v + 1
+    if v1 == 0:
         return 0, 0, 0, 0, 0
-    v1 = H
-    while _or_words(words[v1 - 1]) == 0:
-        v1 -= 1
-    j0, j1 = nw, 0  # the words' column extent, end exclusive
-    for v in range(v0, v1):
-        row = words[v]
-        if _or_words(row[:j0]) != 0:
-            j = 0
-            while row[j] == 0:
-                j += 1
-            j0 = j
-        if _or_words(row[j1:]) != 0:
-            j = nw
-            while row[j - 1] == 0:
-                j -= 1
-            j1 = j
-    left = 0
-    right = 0
+    j0 = 0  # the words' column extent, end exclusive
+    while cols[j0] == 0:
+        j0 += 1
+    j1 = nw
+    while cols[j1 - 1] == 0:
+        j1 -= 1
     n = 0
     for v in range(v0, v1):
-        left |= words[v, j0]
-        right |= words[v, j1 - 1]
         n += _nonzero_bytes(words[v, j0:j1])
+    left = cols[j0]
+    right = cols[j1 - 1]
     k = 0  # byte k of a little-endian word is pixel 8j + k
     while (left >> (8 * k)) & 255 == 0:
         k += 1
@@ -492,7 +481,7 @@ def _mask_box_count(mask: np.ndarray) -> tuple[tuple[int, int, int, int], int]:
     if H * W <= BOX_MIN_PIXELS:
         return (0, H, 0, W), int(np.count_nonzero(mask))
     if W % 8 == 0 and sys.byteorder == "little" and mask.flags.c_contiguous:
-        v0, v1, u0, u1, n = _box_and_count(mask.view(np.int64))
+        v0, v1, u0, u1, n = _box_and_count(mask.view(np.int64), np.zeros(W // 8, np.int64))
         return (v0, v1, u0, u1), n
     v0, v1, u0, u1 = (int(x) for x in _mask_box_naive(mask))
     return (v0, v1, u0, u1), int(np.count_nonzero(mask[v0:v1, u0:u1]))
