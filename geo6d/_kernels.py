@@ -59,7 +59,7 @@ def _put_point(points, pixels, n, u, v, x_ray, y_ray, d):
 @jit
 def _count_valid(depth, mask, scale, v0, v1):
     """Pixels of rows v0..v1 with a mask and valid depth."""
-    n = 0
+    n = np.int64(0)
     for v in range(v0, v1):
         for u in range(depth.shape[1]):
             n += _valid(mask[v, u], depth[v, u] * scale)

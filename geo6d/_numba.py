@@ -49,6 +49,13 @@ has at most two specialisations.  numba also types an array's read-only flag:
 the caller's flags, so that a read-only ``R`` (``LINEMOD_K``, a frozen record) does not compile
 the same kernel again.  Setting ``NUMBA_DISABLE_JIT=1`` runs the
 very same kernels as plain Python (the test suite does this once in CI).
+
+Loop-carried integers and flags start as ``np.int64(0)`` / ``np.bool_(False)``, not ``0`` / ``False``
+(``tests/test_kernel_typing.py`` checks every kernel): numba types a bare literal as its own
+literal type, and a counter that starts as ``Literal[int](0)`` and becomes ``int64`` in the loop
+makes type inference pass over the whole kernel once more per loop level (its typing rounds:
+four instead of two for ``sample``'s kernel, 0.2 s each of the first sample's compile, issue 19).
+The same holds for a literal passed to an inlined helper's loop-carried argument.
 """
 from __future__ import annotations
 

@@ -29,7 +29,7 @@ def _sym_eigvals(A, out):
     n = A.shape[0]
     a = A.copy()
     for _ in range(MAX_SWEEPS):
-        rotated = False
+        rotated = np.bool_(False)
         for p in range(n - 1):
             for q in range(p + 1, n):
                 apq = a[p, q]

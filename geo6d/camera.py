@@ -111,7 +111,7 @@ def _backproject(depth, mask, scale, cam, points, pixels):
     xs = np.empty(depth.shape[1], points.dtype)
     ys = np.empty(depth.shape[0], points.dtype)
     _rays(cam, xs, ys, 0, xs.size, 0, ys.size)
-    n = 0
+    n = np.int64(0)
     pf = flat(points)
     qf = flat(pixels)
     for v in range(depth.shape[0]):

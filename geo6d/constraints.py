@@ -513,7 +513,7 @@ def _uncertainty_sums(pts, ref, q, w, R, t):
 def _symmetric(upper, n):
     """The symmetric n×n matrix whose upper triangle, row by row, is the tuple ``upper``."""
     M = np.empty((n, n))
-    k = 0
+    k = np.int64(0)
     for a in range(n):
         for b in range(a, n):
             M[a, b] = M[b, a] = upper[k]

@@ -63,8 +63,8 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
     # (sums[4b:4b+3], and sums[4b+3] = 1 once done), exactly as _column_mean sums it.  A block cut by the range's
     # edges is left to _mean_of_blocks; the range that ends the points (n == total,
     # or total < 0: the range is the whole image) also completes its last block.
-    n = start
-    first = start  # the first row of the block being summed
+    n = np.int64(start)  # not the literal 0 the serial kernel passes (geo6d._numba: typing rounds)
+    first = n  # the first row of the block being summed
     edge = (start // MEAN_BLOCK + 1) * MEAN_BLOCK
     bx = 0.0
     by = 0.0
@@ -412,7 +412,7 @@ def _nonzero_bytes(words):
     # bits summed by shifts (no wrapping multiply: the JIT-off path runs it as numpy scalars).  The
     # words are int64: an arithmetic shift fills the top byte with copies of its own sign bit, which
     # leaves the question "is this byte nonzero" as it was, and after the mask every value is positive.
-    n = 0
+    n = np.int64(0)
     for j in range(words.size):
         x = words[j]
         x |= x >> 4
@@ -439,9 +439,9 @@ def _box_and_count(words, cols):
     # numba promotes uint64 mixed with int64 to float64, and every uint64 constant is a typed call more.
     H, nw = words.shape
     v0 = H
-    v1 = 0
+    v1 = np.int64(0)
     for v in range(H):
-        acc = 0
+        acc = np.int64(0)
         for j in range(nw):
             acc |= words[v, j]
         if acc != 0:
@@ -452,22 +452,22 @@ def _box_and_count(words, cols):
             v1 = v + 1
     if v1 == 0:
         return 0, 0, 0, 0, 0
-    j0 = 0  # the words' column extent, end exclusive
+    j0 = np.int64(0)  # the words' column extent, end exclusive
     while cols[j0] == 0:
         j0 += 1
     j1 = nw
     while cols[j1 - 1] == 0:
         j1 -= 1
-    n = 0
+    n = np.int64(0)
     for v in range(v0, v1):
         n += _nonzero_bytes(words[v, j0:j1])
     left = cols[j0]
     right = cols[j1 - 1]
-    k = 0  # byte k of a little-endian word is pixel 8j + k
+    k = np.int64(0)  # byte k of a little-endian word is pixel 8j + k
     while (left >> (8 * k)) & 255 == 0:
         k += 1
     u0 = 8 * j0 + k
-    k = 7
+    k = np.int64(7)
     while (right >> (8 * k)) & 255 == 0:
         k -= 1
     return v0, v1, u0, 8 * (j1 - 1) + k + 1, n

@@ -74,10 +74,10 @@ def _build_kdtree(pts, leaf_size):
     perm = np.arange(m).astype(np.int64)
 
     todo = np.empty(max_nodes, dtype=np.int64)
-    n_nodes = 1
+    n_nodes = np.int64(1)
     start[0] = 0
     end[0] = m
-    n_todo = 1
+    n_todo = np.int64(1)
     todo[0] = 0
     while n_todo > 0:
         n_todo -= 1
@@ -97,7 +97,7 @@ def _build_kdtree(pts, leaf_size):
                     hi[node, k] = v
         if e - s <= leaf_size:
             continue
-        dim = 0
+        dim = np.int64(0)
         width = hi[node, 0] - lo[node, 0]
         for k in range(1, 3):
             w = hi[node, k] - lo[node, k]
@@ -179,10 +179,9 @@ def _nn_search(qx, qy, qz, best, besti, tp, lo, hi, start, end, left, right, sta
     ``best`` is a squared distance already achieved by point ``besti`` (or
     inf / -1).  Returns the final (best squared distance, tree index).
     """
-    top = 0
     stack[0] = 0
     stack_lb[0] = _box_dist2(qx, qy, qz, lo, hi, 0)
-    top = 1
+    top = np.int64(1)
     while top > 0:
         top -= 1
         node = stack[top]
@@ -260,7 +259,7 @@ def _hybrid_nn(qx, qy, qz, best, besti, gp, origin, inv_h, dims, offsets, t2g,
     ly = _cell(qy - r - my, oy, inv_h, ny)
     hy = _cell(qy + r + my, oy, inv_h, ny)
     if (hx - lx + 1) * (hy - ly + 1) > max_columns:
-        b2, ti = _nn_search(qx, qy, qz, best, -1, tp, lo, hi, start, end, left, right,
+        b2, ti = _nn_search(qx, qy, qz, best, np.int64(-1), tp, lo, hi, start, end, left, right,
                             stack, stack_lb)
         if ti >= 0:
             return b2, t2g[ti]
@@ -288,7 +287,7 @@ def _nearest_kernel(queries, gp, origin, inv_h, dims, offsets, t2g, tp, lo, hi, 
     for c in prange(n_chunks):
         stack = np.empty(_STACK, dtype=np.int64)
         stack_lb = np.empty(_STACK, dtype=np.float64)
-        prev = 0
+        prev = np.int64(0)
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
             qx = queries[i, 0]; qy = queries[i, 1]; qz = queries[i, 2]
             dx = qx - gp[prev, 0]; dy = qy - gp[prev, 1]; dz = qz - gp[prev, 2]
@@ -317,9 +316,9 @@ def _gather_ball(cx, cy, cz, r2, tp, lo, hi, start, end, left, right, stack, buf
 
     Returns the count, or cap + 1 as soon as more than ``cap`` points qualify.
     """
-    n = 0
+    n = np.int64(0)
     stack[0] = 0
-    top = 1
+    top = np.int64(1)
     while top > 0:
         top -= 1
         node = stack[top]
@@ -374,7 +373,7 @@ def _cell_candidates(c, origin, h, dims, tp, lo, hi, start, end, left, right, ca
     rho2 = wx * wx + wy * wy + wz * wz
     rho = np.sqrt(rho2)
     scale = abs(zx) + abs(zy) + abs(zz) + h
-    d2, _ = _nn_search(zx, zy, zz, np.inf, -1, tp, lo, hi, start, end, left, right,
+    d2, _ = _nn_search(zx, zy, zz, np.inf, np.int64(-1), tp, lo, hi, start, end, left, right,
                        stack, stack_lb)
     r = (np.sqrt(d2) + 2.0 * rho) * (1.0 + 1e-9) + 1e-9 * scale
     n = _gather_ball(zx, zy, zz, r * r, tp, lo, hi, start, end, left, right, stack, buf,
@@ -388,7 +387,7 @@ def _cell_candidates(c, origin, h, dims, tp, lo, hi, start, end, left, right, ca
         dz = tp[i, 2] - zz
         key[j] = dx * dx + dy * dy + dz * dz
     order = np.argsort(key[:n], kind="mergesort")
-    k = 0
+    k = np.int64(0)
     for jj in range(n):
         i = buf[order[jj]]
         px = tp[i, 0] - zx
@@ -396,7 +395,7 @@ def _cell_candidates(c, origin, h, dims, tp, lo, hi, start, end, left, right, ca
         pz = tp[i, 2] - zz
         a = px * px + py * py + pz * pz
         ra = np.sqrt(a)
-        dominated = False
+        dominated = np.bool_(False)
         for t in range(k):
             q = keep[t]
             qx = tp[q, 0] - zx
@@ -646,7 +645,7 @@ def _vocap_kernel(d, max_threshold):
     (mrec[i] - mrec[i-1]) * mpre[i]; returned unnormalised (0 when k = 0).
     """
     n = d.shape[0]
-    k = 0
+    k = np.int64(0)
     while k < n and np.isfinite(d[k]):
         k += 1
     if k == 0:

@@ -89,7 +89,7 @@ def _min_max_kernel(Re, te, Rg, tg, SR, St, K, pts, project, out):
     r = np.empty((3, 3))
     c = np.empty(3)
     for k in range(B):
-        ok = True
+        ok = np.bool_(True)
         for i in range(N):
             for a in range(3):
                 e[i, a] = Re[k, a, 0] * pts[i, 0] + Re[k, a, 1] * pts[i, 1] + Re[k, a, 2] * pts[i, 2] + te[k, a]
