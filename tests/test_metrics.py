@@ -774,3 +774,19 @@ def test_real_lmo_diameter_matches_bop_models_info():
         d = M.diameter(v)
         assert d == pytest.approx(pdist(v).max(), rel=1e-15)
         assert d == pytest.approx(info[obj]["diameter"], abs=1.0)  # mm; BOP rounds / resamples
+
+
+@SETTINGS
+@given(n=st.sampled_from([0, 1, 2, 31, 32, 33, 63, 64, 65, 100, 257, 1000]), levels=st.integers(1, 40),
+       seed=st.integers(0, 2 ** 32 - 1))
+def test_argsort_stable_is_numpys_stable_argsort(n, levels, seed):
+    """The kd-tree's and candidate lists' sort (issue 19: numba's mergesort compiled 1.5 s on first use)
+    against numpy's stable argsort: the unique stable permutation, with many ties (``levels`` distinct
+    keys), -0.0 beside 0.0 and ±inf, at sizes around the insertion runs and the merge widths."""
+    rng = np.random.default_rng(seed)
+    keys = rng.integers(0, levels, n).astype(np.float64) - levels // 2
+    if n > 4:
+        keys[rng.integers(0, n, 3)] = [-0.0, np.inf, -np.inf]
+    order, tmp = np.full(n, -7, np.int64), np.full(n, -7, np.int64)
+    K._argsort_stable(keys, order, tmp)
+    np.testing.assert_array_equal(order, np.argsort(keys, kind="stable"))

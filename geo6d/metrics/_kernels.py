@@ -50,6 +50,51 @@ _GATHER = 16
 #: Candidate-grid build: cells per parallel work item (scratch arrays are allocated per item).
 _CELL_BLOCK = 64
 
+#: :func:`_argsort_stable`: runs of this many keys are insertion-sorted before the merges.
+_SORT_RUN = 32
+
+
+@jit
+def _argsort_stable(keys, order, tmp):
+    """``order[:] = np.argsort(keys, kind="stable")`` for 1-D float64 ``keys`` without NaN (the kernels'
+    keys are coordinates and squared distances of validated points); ``order``, ``tmp``: int64 of the
+    same length.  A bottom-up merge sort: runs of _SORT_RUN by insertion, then merges between the two
+    buffers, each keeping the left run's key first on ties, so the permutation is the unique stable one,
+    numpy's own.  Written here because numba's ``np.argsort(kind="mergesort")`` compiled its sort
+    routine in 1.5 s on the first ADD-S of a process with an empty cache (issue 19); this compiles in a fifth of that."""
+    n = keys.size
+    for lo in range(0, n, _SORT_RUN):
+        hi = lo + _SORT_RUN if lo + _SORT_RUN < n else n
+        for i in range(lo, hi):
+            key = keys[i]
+            j = i
+            while j > lo and keys[order[j - 1]] > key:  # strict: an equal key stays after
+                order[j] = order[j - 1]
+                j -= 1
+            order[j] = i
+    src, dst = order, tmp
+    in_tmp = np.bool_(False)
+    width = np.int64(_SORT_RUN)
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = lo + width if lo + width < n else n
+            hi = lo + 2 * width if lo + 2 * width < n else n
+            i, j = lo, mid
+            for k in range(lo, hi):
+                if j < hi and (i >= mid or keys[src[j]] < keys[src[i]]):
+                    dst[k] = src[j]
+                    j += 1
+                else:
+                    dst[k] = src[i]
+                    i += 1
+        src, dst = dst, src
+        in_tmp = not in_tmp
+        width *= 2
+    if in_tmp:
+        for k in range(n):
+            order[k] = tmp[k]
+
+
 #: Depth of the traversal stack: a median-split tree over 2**40 points has depth < 40
 #: and the stack holds at most one pending sibling per level (plus the root).
 _STACK = 128
@@ -109,7 +154,8 @@ def _build_kdtree(pts, leaf_size):
         keys = np.empty(e - s, dtype=np.float64)
         for i in range(s, e):
             keys[i - s] = pts[perm[i], dim]
-        order = np.argsort(keys, kind="mergesort")  # stable: deterministic trees
+        order = np.empty(e - s, dtype=np.int64)
+        _argsort_stable(keys, order, np.empty(e - s, dtype=np.int64))  # stable: deterministic trees
         seg = perm[s:e].copy()
         for i in range(e - s):
             perm[s + i] = seg[order[i]]
@@ -386,7 +432,8 @@ def _cell_candidates(c, origin, h, dims, tp, lo, hi, start, end, left, right, ca
         dy = tp[i, 1] - zy
         dz = tp[i, 2] - zz
         key[j] = dx * dx + dy * dy + dz * dz
-    order = np.argsort(key[:n], kind="mergesort")
+    order = np.empty(n, dtype=np.int64)
+    _argsort_stable(key[:n], order, np.empty(n, dtype=np.int64))
     k = np.int64(0)
     for jj in range(n):
         i = buf[order[jj]]
