@@ -12,7 +12,7 @@ compile).  The policy (geo6d._numba): such variables start as ``np.int64(0)`` / 
 * A dynamic check: the first sample's two kernels, compiled afresh (no cache), reach their types in
   two rounds (one to type, one to find nothing changed), counted in numba's own inference.  This
   also catches a literal passed to an inlined helper's loop-carried argument, which the static check
-  cannot see.
+  cannot see.  ``scripts/typing_rounds.py`` counts the rounds of every kernel a whole pytest run compiles.
 """
 from __future__ import annotations
 
