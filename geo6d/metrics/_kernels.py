@@ -114,9 +114,16 @@ def _build_kdtree(pts, leaf_size):
     hi = np.empty((max_nodes, 3), dtype=np.float64)
     start = np.empty(max_nodes, dtype=np.int64)
     end = np.empty(max_nodes, dtype=np.int64)
-    left = np.full(max_nodes, -1, dtype=np.int64)
-    right = np.full(max_nodes, -1, dtype=np.int64)
-    perm = np.arange(m).astype(np.int64)
+    left = np.empty(max_nodes, dtype=np.int64)
+    right = np.empty(max_nodes, dtype=np.int64)
+    perm = np.empty(m, dtype=np.int64)
+    # loops, not np.full / np.arange().astype / a slice's copy(): routines less to compile on the first
+    # ADD-S (with the argsort below, this kernel's compile went from 3.0-3.5 s to 1.4-1.5 s)
+    for i in range(max_nodes):
+        left[i] = -1
+        right[i] = -1
+    for i in range(m):
+        perm[i] = i
 
     todo = np.empty(max_nodes, dtype=np.int64)
     n_nodes = np.int64(1)
@@ -156,7 +163,9 @@ def _build_kdtree(pts, leaf_size):
             keys[i - s] = pts[perm[i], dim]
         order = np.empty(e - s, dtype=np.int64)
         _argsort_stable(keys, order, np.empty(e - s, dtype=np.int64))  # stable: deterministic trees
-        seg = perm[s:e].copy()
+        seg = np.empty(e - s, dtype=np.int64)
+        for i in range(e - s):
+            seg[i] = perm[s + i]
         for i in range(e - s):
             perm[s + i] = seg[order[i]]
         mid = (s + e) // 2
