@@ -162,8 +162,8 @@ def _build_kdtree(pts, leaf_size):
         for i in range(s, e):
             keys[i - s] = pts[perm[i], dim]
         order = np.empty(e - s, dtype=np.int64)
-        _argsort_stable(keys, order, np.empty(e - s, dtype=np.int64))  # stable: deterministic trees
-        seg = np.empty(e - s, dtype=np.int64)
+        seg = np.empty(e - s, dtype=np.int64)  # the sort's scratch, then the node's slice of perm
+        _argsort_stable(keys, order, seg)  # stable: deterministic trees
         for i in range(e - s):
             seg[i] = perm[s + i]
         for i in range(e - s):
