@@ -39,6 +39,11 @@ def _valid(m, d):
     return m & (d > 0) & (d < np.inf)
 
 
+#: The unsigned offsets of :func:`_put_point`'s stores: a global constant is one statement for numba to
+#: type and lower, ``np.uint64(1)`` four (a share of the first sample's compile, issue 19).
+_U1, _U2 = np.uint64(1), np.uint64(2)
+
+
 @jit(inline="always")
 def _put_point(points, pixels, n, u, v, x_ray, y_ray, d):
     # Row n: [(u − cx)/fx · d, (v − cy)/fy · d, d] and (u, v); returns (x, y).  ``points`` and ``pixels``
@@ -49,10 +54,10 @@ def _put_point(points, pixels, n, u, v, x_ray, y_ray, d):
     i = np.uint64(3 * n)
     j = np.uint64(2 * n)
     points[i] = x
-    points[i + np.uint64(1)] = y
-    points[i + np.uint64(2)] = d
+    points[i + _U1] = y
+    points[i + _U2] = d
     pixels[j] = u
-    pixels[j + np.uint64(1)] = v
+    pixels[j + _U1] = v
     return x, y
 
 
@@ -89,10 +94,11 @@ def _block_sums(points, lo, hi):
     sx = 0.0
     sy = 0.0
     sz = 0.0
+    f64 = np.float64  # named once (less to compile)
     for i in range(lo, hi):
-        sx += np.float64(points[i, 0])
-        sy += np.float64(points[i, 1])
-        sz += np.float64(points[i, 2])
+        sx += f64(points[i, 0])
+        sy += f64(points[i, 1])
+        sz += f64(points[i, 2])
     return sx, sy, sz
 
 
@@ -114,10 +120,14 @@ def _features_rows(points, lo, hi, t0, out, one, tag):
     p = flat(points)
     o = flat(out)
     width = len(tag)
-    x0, y0, d0 = t0[0], t0[1], t0[2]
+    x0 = t0[0]  # one statement each: a tuple built and unpacked is more to compile (issue 19)
+    y0 = t0[1]
+    d0 = t0[2]
     inv_d0 = one / d0
     for i in range(lo, hi):
-        x, y, d = p[3 * i], p[3 * i + 1], p[3 * i + 2]
+        x = p[3 * i]
+        y = p[3 * i + 1]
+        d = p[3 * i + 2]
         inv_d = one / d
         inv_dd0 = inv_d * inv_d0
         k = width * i
@@ -135,24 +145,30 @@ def _features_rows(points, lo, hi, t0, out, one, tag):
 @jit(inline="always")
 def _targets_rows(points, lo, hi, R, t, a0, out, one):
     # ΔABC_i = Rᵀ(x_i − t)/d_i − a_0/d0 of points lo..hi, with a0 = Rᵀ(t0 − t)/d0 precomputed;
-    # flat views, as _features_rows, so that the loop vectorises.
+    # flat views, as _features_rows, so that the loop vectorises (R's too: r[3i + j] = R[i, j], a constant
+    # index where R[i, j] is a tuple built and indexed, less to compile).
     p = flat(points)
     o = flat(out)
+    r = flat(R)
     for i in range(lo, hi):
         c0 = p[3 * i] - t[0]
         c1 = p[3 * i + 1] - t[1]
         c2 = p[3 * i + 2] - t[2]
         inv_d = one / p[3 * i + 2]
-        o[3 * i] = (R[0, 0] * c0 + R[1, 0] * c1 + R[2, 0] * c2) * inv_d - a0[0]
-        o[3 * i + 1] = (R[0, 1] * c0 + R[1, 1] * c1 + R[2, 1] * c2) * inv_d - a0[1]
-        o[3 * i + 2] = (R[0, 2] * c0 + R[1, 2] * c1 + R[2, 2] * c2) * inv_d - a0[2]
+        o[3 * i] = (r[0] * c0 + r[3] * c1 + r[6] * c2) * inv_d - a0[0]
+        o[3 * i + 1] = (r[1] * c0 + r[4] * c1 + r[7] * c2) * inv_d - a0[1]
+        o[3 * i + 2] = (r[2] * c0 + r[5] * c1 + r[8] * c2) * inv_d - a0[2]
 
 
 @jit(inline="always")
 def _reference_object_coords(R, t, t0):
     """a_0 / d0 = Rᵀ(t0 − t) / d0, the reference point's term of ΔABC, in t0's dtype, as a 3-tuple."""
-    # Inlined and a tuple, not an array: no kernel or allocation routine to compile on the first sample.
-    dx, dy, dz = t0[0] - t[0], t0[1] - t[1], t0[2] - t[2]
-    return ((R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz) / t0[2],
-            (R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz) / t0[2],
-            (R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz) / t0[2])
+    # Inlined and a tuple, not an array: no kernel or allocation routine to compile on the first sample;
+    # R read flat (C-contiguous, as _targets_rows).
+    r = flat(R)
+    dx = t0[0] - t[0]
+    dy = t0[1] - t[1]
+    dz = t0[2] - t[2]
+    return ((r[0] * dx + r[3] * dy + r[6] * dz) / t0[2],
+            (r[1] * dx + r[4] * dy + r[7] * dz) / t0[2],
+            (r[2] * dx + r[5] * dy + r[8] * dz) / t0[2])

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ._numba import jit, kernel_array
+from ._numba import flat, jit, kernel_array
 
 FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
@@ -114,15 +114,26 @@ def _finite(x):
     return abs(x) < np.inf
 
 
+@jit(inline="always")
+def _finite3(t):
+    # Whether the three entries of t are finite: t·0 is 0 for a finite entry and NaN for ±inf and NaN, and
+    # a sum of zeros never overflows (one expression: no loop of _finite calls to compile).
+    return t[0] * 0.0 + t[1] * 0.0 + t[2] * 0.0 == 0
+
+
 @jit(inline="always")  # inlined into _pose_check: one compile on sample()'s first call
 def _rotation_check(R):
-    # One compiled pass over a (3, 3) matrix, in float64: (all finite, max |RᵀR − I|, det R).  Written
-    # out, not as loops over i, j, k: numba compiles straight-line code in about half the time of the
-    # nested loops (a share of the first sample's compile, issue 19), and the sums are the loops' own:
-    # G_ij = R_0i R_0j + R_1i R_1j + R_2i R_2j in that order, G symmetric, so six entries.
-    a, b, c = np.float64(R[0, 0]), np.float64(R[0, 1]), np.float64(R[0, 2])
-    d, e, f = np.float64(R[1, 0]), np.float64(R[1, 1]), np.float64(R[1, 2])
-    g, h, i = np.float64(R[2, 0]), np.float64(R[2, 1]), np.float64(R[2, 2])
+    # One compiled pass over a C-contiguous (3, 3) matrix, in float64: (all finite, max |RᵀR − I|, det R).
+    # Written out, not as loops over i, j, k: numba compiles straight-line code in about half the time of
+    # the nested loops (a share of the first sample's compile, issue 19), and the sums are the loops' own:
+    # G_ij = R_0i R_0j + R_1i R_1j + R_2i R_2j in that order, G symmetric, so six entries.  Read through
+    # the flat view with np.float64 named once: each R[i, j] would be a tuple built and indexed, and each
+    # np.float64 a global looked up, a dozen statements more per entry for numba to type and lower.
+    r = flat(R)
+    f64 = np.float64
+    a, b, c = f64(r[0]), f64(r[1]), f64(r[2])
+    d, e, f = f64(r[3]), f64(r[4]), f64(r[5])
+    g, h, i = f64(r[6]), f64(r[7]), f64(r[8])
     # x·0 is 0 for a finite x and NaN for ±inf and NaN, and 0-sums never overflow (one expression,
     # not nine _finite calls: less to compile; the products below warn for inf with the JIT off anyway)
     finite = a * 0.0 + b * 0.0 + c * 0.0 + d * 0.0 + e * 0.0 + f * 0.0 + g * 0.0 + h * 0.0 + i * 0.0 == 0
@@ -179,9 +190,7 @@ def _pose_check(R, t):
     # rotation()'s and vector3()'s checks of a (3, 3) R and a (3,) t in one compiled call:
     # (both finite, max |RᵀR − I|, det R).
     finite, dev, det = _rotation_check(R)
-    for i in range(3):
-        finite &= _finite(t[i])
-    return finite, dev, det
+    return finite and _finite3(t), dev, det
 
 
 def pose(R: Any, t: Any, dtype: np.dtype, tol: float | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import _validate as V
-from ._validate import _finite, _rotation_check
+from ._validate import _finite3, _rotation_check
 from ._numba import flat, jit, jit_parallel, kernel_array, parallel_allowed, prange
 from ._numba import threads as numba_threads
 from ._kernels import (_CHANNEL_TAGS, _block_sums, _count_valid, _features_rows, _put_point, _rays,
@@ -77,18 +77,19 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
     # negative indices (benchmarks: --only features).
     # A flat index into depth: a 2-D index with the offsets cost an eighth of a 16k crop's time.
     df = flat(depth)
-    dw = np.uint64(depth.shape[1])
-    du_ = np.uint64(du)
-    for v in range(np.uint64(v0), np.uint64(v1)):
+    u64, f64 = np.uint64, np.float64  # named once: each np.<type> is a global and an attribute to compile
+    dw = u64(depth.shape[1])
+    du_ = u64(du)
+    for v in range(u64(v0), u64(v1)):
         y_ray = ys[v]  # read once per row: the compiler cannot tell that the stores below leave ys alone
-        row = (v - np.uint64(dv)) * dw  # depth's row of pixel row v
-        for u in range(np.uint64(u0), np.uint64(u1)):
+        row = (v - u64(dv)) * dw  # depth's row of pixel row v
+        for u in range(u64(u0), u64(u1)):
             d = df[row + u - du_] * scale  # (row + u) − du ≥ 0: no wrap-around (u ≥ u0 ≥ du)
             if _valid(mask[v, u], d):
                 x, y = _put_point(pf, qf, n, u, v, xs[u], y_ray, d)
-                bx += np.float64(x)
-                by += np.float64(y)
-                bz += np.float64(d)
+                bx += f64(x)
+                by += f64(y)
+                bz += f64(d)
                 n += 1
                 if n == edge:
                     if first % MEAN_BLOCK == 0:
@@ -130,7 +131,9 @@ def _mean_of_blocks(points, n, sums, t0):
     sz = 0.0
     for b in range(-(-n // MEAN_BLOCK)):
         if sums[4 * b + 3] != 0:
-            bx, by, bz = sums[4 * b], sums[4 * b + 1], sums[4 * b + 2]
+            bx = sums[4 * b]  # one statement each: a tuple built and unpacked is more to compile
+            by = sums[4 * b + 1]
+            bz = sums[4 * b + 2]
         else:
             hi = b * MEAN_BLOCK + MEAN_BLOCK
             bx, by, bz = _block_sums(points, b * MEAN_BLOCK, hi if hi < n else n)  # no min(): one compile less
@@ -170,13 +173,13 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
     # ``sums`` (_blocks(len(points)), float64) the mean's block sums.  The kernel allocates nothing:
     # numba's allocation routines would be the first call's compiles too.  Returns (n, ok).
     h, w = mask.shape
-    xs, ys, t0 = work[:w], work[w:w + h], work[w + h:w + h + 3]
+    xs = work[:w]
+    ys = work[w:w + h]
+    t0 = work[w + h:w + h + 3]
     t0[0] = t0[1] = t0[2] = 0
     if with_pose and pose_tol > 0:
         finite, dev, det = _rotation_check(R)
-        for i in range(3):
-            finite &= _finite(t[i])
-        if not (finite and dev <= pose_tol and det > 0):
+        if not (finite and _finite3(t) and dev <= pose_tol and det > 0):
             return 0, False
     _rays(cam, xs, ys, box[2], box[3], box[0], box[1])
     _clear_blocks(sums)
@@ -203,7 +206,9 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
     # of equal point ranges.  The same bits as the serial kernel, whatever ``chunks`` is.
     # ``work`` and ``sums`` as for the serial kernel; returns n.
     h, w = depth.shape
-    xs, ys, t0 = work[:w], work[w:w + h], work[w + h:w + h + 3]
+    xs = work[:w]
+    ys = work[w:w + h]
+    t0 = work[w + h:w + h + 3]
     t0[0] = t0[1] = t0[2] = 0
     step = -(-h // chunks)
     offsets = np.empty(chunks + 1, dtype=np.int64)

@@ -162,6 +162,21 @@ def test_rotation_check_agrees_with_numpy(seed, dtype, noise):
     assert finite and dev >= float(big)  # its square, in float64 (inf for float64)
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_finite3_flags_each_non_finite_entry(dtype):
+    # sample()'s kernel and _pose_check test t with it: t·0 summed, 0 for finite entries however large
+    from geo6d._validate import _finite3
+
+    big = np.finfo(dtype).max
+    assert _finite3(np.array([big, -big, 0.0], dtype))
+    for i in range(3):
+        for bad in (np.nan, np.inf, -np.inf):
+            t = np.array([0.1, -2.0, 3.0], dtype)
+            t[i] = bad
+            with np.errstate(invalid="ignore"):  # inf·0 warns as numpy scalars (the JIT-off run)
+                assert not _finite3(t)
+
+
 def _outcome(fn):
     try:
         return ("ok", [a.copy() for a in fn()])
