@@ -66,14 +66,26 @@ def timeit_many(fns: dict[str, Callable[[], Any]], *, repeat: int = 15, min_time
     return {name: float(np.median(v)) for name, v in samples.items()}
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+def cpu_model(cpuinfo: str | None = None) -> str:
+    """The CPU as the history counts models: its name and, from ``/proc/cpuinfo`` (or the text given),
+    family, model and whether it has AVX-512.  A VM may name every host CPU alike ("AMD EPYC" for Milan
+    and Turin, twice as fast), so the name alone would pool different machines into one model."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        if not line.strip():
+            break  # the first processor's block describes the machine
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name") or platform.processor() or "unknown"
+    if "cpu family" not in fields or "model" not in fields:
+        return name
+    avx512 = ", AVX-512" if "avx512f" in fields.get("flags", "").split() else ""
+    return f"{name} (family {fields['cpu family']}, model {fields['model']}{avx512})"
 
 
 def machine() -> dict:

@@ -399,3 +399,17 @@ def test_full_frame_note_gives_the_box_search_share(tmp_path):
     loader["full_frame_vs_crop"]["full_s"] = 8 * 40e-6  # 1.21×: met, no note
     render_readme(res, tmp_path)
     assert "finding the mask's box" not in (tmp_path / "README.md").read_text()
+
+
+def test_cpu_model_tells_hosts_of_one_name_apart():
+    # A VM names Milan and Turin hosts alike ("AMD EPYC"): the history must count them as two models.
+    from benchmarks.harness import cpu_model
+
+    def info(family, model, flags):
+        return (f"processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: {family}\nmodel\t\t: {model}\n"
+                f"model name\t: AMD EPYC\nflags\t\t: {flags}\n\nprocessor\t: 1\ncpu family\t: 99\n")
+
+    milan, turin = cpu_model(info(25, 1, "fpu sse2 avx2")), cpu_model(info(26, 2, "fpu avx2 avx512f avx512bw"))
+    assert milan == "AMD EPYC (family 25, model 1)"
+    assert turin == "AMD EPYC (family 26, model 2, AVX-512)"
+    assert cpu_model("model name\t: Some CPU\n") == "Some CPU"  # no family/model given: the name alone
