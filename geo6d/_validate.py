@@ -98,14 +98,6 @@ def vector3(x: Any, name: str, dtype: np.dtype) -> np.ndarray:
     return require_finite(arr, name)
 
 
-def same_length(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
-    if a.shape[0] != b.shape[0]:
-        raise ValueError(
-            f"expected '{name_a}' and '{name_b}' to have the same length, "
-            f"got {a.shape[0]} and {b.shape[0]}"
-        )
-
-
 @jit(inline="always")
 def _finite(x):
     # |x| < inf is False for ±inf and NaN (every comparison with NaN is): np.isfinite's answer without

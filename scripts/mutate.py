@@ -61,11 +61,23 @@ TARGETS = {
     "geo6d/_provenance.py": ["tests/test_provenance.py"],
     # the learning curves: budgets, resumption, the verdict-by-budget table
     "geo6d/app/curves.py": ["tests/test_curves.py"],
+    # the shared per-pixel and per-point kernels (back-projection, rays, the mean's blocks, the Geo6D rows)
+    "geo6d/_kernels.py": ["tests/test_core_camera.py", "tests/test_core_constraints.py", "tests/test_core_reference.py",
+                          "tests/test_core_sample.py"],
+    # the validators and the compiled pose checks (finite, max |RᵀR − I|, det) every public call runs
+    "geo6d/_validate.py": ["tests/test_core_validation.py", "tests/test_core_sample.py"],
 }
 
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.
 #: Keyed by the source text, not the line number, so that edits elsewhere do not orphan them.
 EQUIVALENT = {
+    ("geo6d/sample.py", "t0 = work[w + h:w + h + 3]", "3", "4"):
+        "the split kernel's own view of t0: every helper reads and writes its first three entries only, and the "
+        "caller reads t0 from work itself (a fourth entry in the view is never touched)",
+    ("geo6d/sample.py", "Rb, tb = np.tile(np.eye(3, dtype=dtype), (B, 1, 1)), np.zeros((B, 3), dtype=dtype)  # writable: "
+     "see kernel_array", "1", "2"):
+        "the rotations of a batch without poses are never read (the kernel's with_pose is False and the samples' "
+        "R is None): only their type, which any shape keeps, reaches the kernel",
     ("geo6d/sample.py", "return n - start", "-", "+"):
         "every caller that reads the count passes start = 0 (the parallel kernel takes its counts from its "
         "own first pass and ignores this one)",

@@ -89,6 +89,20 @@ def test_batched_kernel_path_equals_sample(with_pose, dtype):
     assert sample_batch([], LINEMOD_K, []) == []
 
 
+def test_batch_pose_count_error_names_both_counts_and_a_stack_is_used_as_is():
+    # Three crops: one (3, 3) rotation or one (3,) translation has the right len() (3), so only the
+    # batched path's check of the validated arrays can tell that it is one pose, not three.
+    crops = [crop(k, np.float64, shape=(32, 40)) for k in range(3)]
+    depths, masks, Rs, ts = map(list, zip(*crops))
+    with pytest.raises(ValueError, match=r"expected 3 poses, got 1 rotations and 3 translations"):
+        sample_batch(depths, LINEMOD_K, masks, Rs[0], np.stack(ts))
+    with pytest.raises(ValueError, match=r"expected 3 poses, got 3 rotations and 1 translations"):
+        sample_batch(depths, LINEMOD_K, masks, np.stack(Rs), ts[0])
+    stack = np.stack(depths)  # a (B, H, W) array is the batch as it is: no copy of the crops
+    assert sample_module._stacked(stack) is stack
+    assert sample_module._stacked(depths) is not None and sample_module._stacked(depths).shape == stack.shape
+
+
 # --- the parallel single-crop kernel, the fork guard, the workspace ---------------------------------------
 
 import importlib
@@ -177,6 +191,28 @@ def test_parallel_crop_equals_serial_and_step_by_step(seed, dtype, exact, with_p
     np.testing.assert_array_equal(par.inputs, camera_features(pts, t0, exact=exact))
     if with_pose:
         np.testing.assert_array_equal(par.targets, object_targets(pts, R, t, t0))
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("scale, raw", [(1e-3, "smallest_subnormal"), (4.0, "half_max")])
+def test_split_counts_what_the_scan_keeps_when_scaling_underflows_or_overflows(dtype, scale, raw):
+    """The split path counts each band's valid pixels first (_count_valid), with the scan's own rule on
+    the scaled depth, 0 < depth·depth_scale < inf: a raw depth that scaling takes to 0 (a subnormal times
+    1e-3) or to inf (half the largest float times 4) is dropped by both, so the split equals the serial
+    call and keeps exactly the pixels numpy's product keeps."""
+    depth, mask, R, t = big_crop(5, dtype)
+    raw_depth = (depth / dtype(scale)).astype(dtype)
+    bad = np.finfo(dtype).smallest_subnormal if raw == "smallest_subnormal" else np.finfo(dtype).max / 2
+    where = np.flatnonzero(mask & (depth > 0) & np.isfinite(depth))[::97]
+    raw_depth.flat[where] = bad
+    with np.errstate(over="ignore"):
+        scaled = raw_depth * dtype(scale)
+    keep = mask & (scaled > 0) & (scaled < np.inf)
+    assert not keep.flat[where].any() and len(where) > 10
+    par = sample(raw_depth, LINEMOD_K, mask, R, t, depth_scale=scale, threads=2)
+    ser = sample(raw_depth, LINEMOD_K, mask, R, t, depth_scale=scale)
+    assert_same_sample(par, ser)
+    assert par.n_points == np.count_nonzero(keep)
 
 
 @pytest.mark.parametrize("chunks", [2, 3, 7, 120])

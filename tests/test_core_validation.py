@@ -177,6 +177,28 @@ def test_finite3_flags_each_non_finite_entry(dtype):
                 assert not _finite3(t)
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_a_valid_pose_passes_in_the_one_compiled_check(dtype, monkeypatch):
+    # pose() checks R and t in one compiled call and runs rotation()/vector3() only to raise: a valid
+    # pose, with det R on either side of 1 by rounding, must not reach them (a per-crop saving).
+    from geo6d import _validate as V
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("pose() took the slow path for a valid pose")
+
+    monkeypatch.setattr(V, "rotation", refuse)
+    monkeypatch.setattr(V, "vector3", refuse)
+    dets = []
+    for seed in range(60):
+        R = Rotation.random(random_state=seed).as_matrix().astype(dtype)
+        t = np.array([0.1, -0.2, 1.0], dtype)
+        Rm, tv = V.pose(R, t, np.dtype(dtype))
+        np.testing.assert_array_equal(Rm, R)
+        np.testing.assert_array_equal(tv, t)
+        dets.append(np.linalg.det(R.astype(np.float64)))
+    assert min(dets) < 1 < max(dets)
+
+
 def _outcome(fn):
     try:
         return ("ok", [a.copy() for a in fn()])
