@@ -113,9 +113,11 @@ def _fmt(v: float, unit: str) -> str:
     return f"{v:.2f}{unit}"
 
 
-def targets_table(targets: dict[str, list[dict]], history: list[dict]) -> list[str]:
+def targets_table(targets: dict[str, list[dict]], history: list[dict], cpu: str | None = None) -> list[str]:
     """The targets with this run's value, its verdict and the range every recorded full run gave
-    (``history``: benchmarks/history.json; quick runs are not counted)."""
+    (``history``: benchmarks/history.json; quick runs are not counted).  Where the runs come from more
+    than one CPU model, "met in" also counts the runs on this run's CPU (``cpu``): a target met on one
+    host and missed on another reads as such, not as one rate over both."""
     runs = [h for h in history if not h.get("quick")]
     lines = ["| target | wanted | this run | verdict | seen: range over runs (runs, CPU models) | met in |",
              "|---|---|---|---|---|---|"]
@@ -127,6 +129,9 @@ def targets_table(targets: dict[str, list[dict]], history: list[dict]) -> list[s
                 spread = (f"{_fmt(min(vals), t['unit'])} – {_fmt(max(vals), t['unit'])} "
                           f"({len(seen)}, {len({c for _, c in seen})})")
                 met = f"{sum(meets(t['rule'], v) for v in vals)} of {len(vals)} runs"
+                here = [v for v, c in seen if c == cpu]
+                if len({c for _, c in seen}) > 1 and here:
+                    met += f"; this CPU: {sum(meets(t['rule'], v) for v in here)} of {len(here)}"
             else:
                 spread, met = "one run", "–"
             lines.append(f"| {t['name']} | {t['wanted']} | {t['shown']} | {_verdict(t['ok'])} | {spread} | {met} |")
@@ -145,7 +150,7 @@ def readme_section(results: dict, history: list[dict]) -> str:
         "and in how many of them the target was met (each run's value under the target's own rule; runs "
         "before a change to the code it measures count too). "
         "Every table, and why each missed target is missed: [`benchmarks/README.md`](benchmarks/README.md).", ""]
-        + targets_table(targets, history))
+        + targets_table(targets, history, results["machine"].get("cpu")))
 
 
 PAR = "geo6d, threads=2"
@@ -608,7 +613,7 @@ def render_readme(results: dict, out: Path, history: list[dict] | None = None) -
              "Machine: " + ", ".join(f"{k} {v}" for k, v in m.items() if k != "blas") + ".", "",
              "![scaling](scaling.png)", ""]
     body, targets = collect(results)
-    table = ["## Targets (issues 7, 19, 20)", ""] + targets_table(targets, history or [])
+    table = ["## Targets (issues 7, 19, 20)", ""] + targets_table(targets, history or [], m.get("cpu"))
     text = "\n".join(lines + table + [""] + _why_missed(results, targets) + body) + "\n"
     write_text_atomic(out / "README.md", text)
     _plot(results, out)

@@ -66,9 +66,16 @@ def test_targets_show_the_range_of_every_recorded_run(tmp_path):
                if line.startswith("| features N=16k vs numpy"))
     assert row.split("|")[3].strip().startswith("9.4×") and row.split("|")[5].strip() == "5.00× – 15.00× (3, 2)"
     # the target's own rule (≥ 8×) applied to every recorded value: 9.4× and 15× meet it, 5× does not
-    assert row.split("|")[6].strip() == "2 of 3 runs"
+    assert row.split("|")[6].strip() == "2 of 3 runs"  # this run's CPU ("test") is none of the runs'
     section = readme_section(runs[0], history)
     assert "the 3 full runs recorded" in section and "(2 CPU models)" in section and row in section
+    for cpu, met in (("A", "2 of 2"), ("B", "0 of 1")):  # A's runs gave 9.4× and 15×, B's 5×
+        here = {**runs[0], "machine": {"cpu": cpu}}
+        render_readme(here, tmp_path, history)
+        row = next(line for line in (tmp_path / "README.md").read_text().splitlines()
+                   if line.startswith("| features N=16k vs numpy"))
+        assert row.split("|")[6].strip() == f"2 of 3 runs; this CPU: {met}"
+        assert f"this CPU: {met} |" in readme_section(here, history)
     render_readme(runs[0], tmp_path, [])
     assert "| one run | – |" in (tmp_path / "README.md").read_text()
 
