@@ -61,7 +61,7 @@ def _backproject_summing(depth, mask, scale, xs, ys, v0, v1, u0, u1, points, pix
     # Back-project rows v0..v1 (columns u0..u1, the mask's box) into rows start.. of points/pixels and, on the way, sum
     # the points of each MEAN_BLOCK block of rows that lies wholly in this range
     # (sums[4b:4b+3], and sums[4b+3] = 1 once done), exactly as _column_mean sums it.  A block cut by the range's
-    # edges is left to _mean_of_blocks; the range that ends the points (n == total,
+    # edges is left to _complete_blocks; the range that ends the points (n == total,
     # or total < 0: the range is the whole image) also completes its last block.
     n = np.int64(start)  # not the literal 0 the serial kernel passes (geo6d._numba: typing rounds)
     first = n  # the first row of the block being summed
@@ -123,23 +123,28 @@ def _translation_target(t, t0, work, k):
 
 
 @jit(inline="always")
-def _mean_of_blocks(points, n, sums, t0):
-    # t0 = the blockwise mean of points[:n] (_column_mean's order), from the block sums
-    # the back-projection left, summing here the blocks it could not.
+def _complete_blocks(points, n, sums):
+    # Sum into the table the blocks of points[:n] that the back-projection could not (flag 0: a block cut
+    # by a band's edges, only in the split kernel), each as _block_sums sums it.
+    for b in range(-(-n // MEAN_BLOCK)):
+        if sums[4 * b + 3] == 0:
+            hi = b * MEAN_BLOCK + MEAN_BLOCK
+            bx, by, bz = _block_sums(points, b * MEAN_BLOCK, hi if hi < n else n)  # no min(): one compile less
+            _put_block(sums, b, bx, by, bz)
+
+
+@jit(inline="always")
+def _mean_of_sums(n, sums, t0):
+    # t0 = the blockwise mean of n points (_column_mean's order) from their complete block-sum table: the
+    # blocks' float64 sums added in block order.  The serial kernel's back-projection completes every block
+    # (its one range is the whole image), so it needs no _complete_blocks: less to compile on the first call.
     sx = 0.0
     sy = 0.0
     sz = 0.0
     for b in range(-(-n // MEAN_BLOCK)):
-        if sums[4 * b + 3] != 0:
-            bx = sums[4 * b]  # one statement each: a tuple built and unpacked is more to compile
-            by = sums[4 * b + 1]
-            bz = sums[4 * b + 2]
-        else:
-            hi = b * MEAN_BLOCK + MEAN_BLOCK
-            bx, by, bz = _block_sums(points, b * MEAN_BLOCK, hi if hi < n else n)  # no min(): one compile less
-        sx += bx
-        sy += by
-        sz += bz
+        sx += sums[4 * b]
+        sy += sums[4 * b + 1]
+        sz += sums[4 * b + 2]
     t0[0] = sx / n
     t0[1] = sy / n
     t0[2] = sz / n
@@ -182,12 +187,12 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
         if not (finite and _finite3(t) and dev <= pose_tol and det > 0):
             return 0, False
     _rays(cam, xs, ys, box[2], box[3], box[0], box[1])
-    _clear_blocks(sums)
+    # one range, the whole image: the back-projection writes every block of the table (no flags to clear)
     n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
                              sums, box[4], box[5])
     if n < 3:
         return n, True
-    _mean_of_blocks(points, n, sums, t0)
+    _mean_of_sums(n, sums, t0)
     # features and targets in two loops (each vectorises on its own), called here rather than through a
     # shared helper: numba copies an inlined helper's code once more for each level of nesting
     _features_rows(points, 0, n, t0, inputs, one, tag)
@@ -226,7 +231,8 @@ def _fused_geo6d_mean_parallel(depth, mask, scale, cam, R, t, with_pose, points,
                              offsets[c], n, sums, 0, 0)
     if n < 3:
         return n
-    _mean_of_blocks(points, n, sums, t0)
+    _complete_blocks(points, n, sums)
+    _mean_of_sums(n, sums, t0)
     if with_pose:
         _translation_target(t, t0, work, w + h + 3)
     a0 = _reference_object_coords(R, t, t0)
