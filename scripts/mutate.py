@@ -71,6 +71,16 @@ TARGETS = {
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.
 #: Keyed by the source text, not the line number, so that edits elsewhere do not orphan them.
 EQUIVALENT = {
+    ("geo6d/sample.py", "if not (finite and _finite3(t) and dev <= pose_tol and det > 0):", ">", ">="):
+        "det R = 0 cannot pass dev <= pose_tol: |det R|^2 = det(RᵀR), within 3·pose_tol of 1 when RᵀR is within "
+        "pose_tol of I, so det > 0 and det >= 0 accept the same matrices",
+    ("geo6d/sample.py", "lo, hi = offsets[b], offsets[b + 1]", "1", "2"):
+        "hi is only the capacity handed to crop b's kernel, which writes its own count of rows (at most "
+        "offsets[b + 1] - lo) from lo: a larger end is never written or read",
+    ("geo6d/sample.py", "Rb, tb = np.tile(np.eye(3, dtype=dtype), (B, 1, 1)), np.zeros((B, 3), dtype=dtype)  # writable: "
+     "see kernel_array", "3", "4"):
+        "the rotations of a batch without poses are never read (the kernel's with_pose is False and the samples' "
+        "R is None): only their type, which any shape keeps, reaches the kernel",
     ("geo6d/sample.py", "t0 = work[w + h:w + h + 3]", "3", "4"):
         "the split kernel's own view of t0: every helper reads and writes its first three entries only, and the "
         "caller reads t0 from work itself (a fourth entry in the view is never touched)",

@@ -89,6 +89,24 @@ def test_batched_kernel_path_equals_sample(with_pose, dtype):
     assert sample_batch([], LINEMOD_K, []) == []
 
 
+def test_an_int_threads_skips_its_validation_call(monkeypatch):
+    # A share of sample()'s fixed cost: an int threads >= 1 (the default 1) is taken as it is; anything else
+    # (a bool, 0, a float) goes to positive_int, which names the argument.
+    from geo6d import _validate as V
+
+    def called(*args, **kwargs):
+        raise AssertionError("positive_int was called")
+
+    depth, mask, R, t = crop(1, np.float64)
+    monkeypatch.setattr(V, "positive_int", called)
+    sample(depth, LINEMOD_K, mask, R, t)
+    sample(depth, LINEMOD_K, mask, R, t, threads=1)
+    sample(depth, LINEMOD_K, mask, R, t, threads=2)
+    for bad in (True, 0, 1.0):
+        with pytest.raises(AssertionError, match="positive_int was called"):
+            sample(depth, LINEMOD_K, mask, R, t, threads=bad)
+
+
 def test_batch_pose_count_error_names_both_counts_and_a_stack_is_used_as_is():
     # Three crops: one (3, 3) rotation or one (3,) translation has the right len() (3), so only the
     # batched path's check of the validated arrays can tell that it is one pose, not three.
