@@ -68,6 +68,12 @@ TARGETS = {
     "geo6d/_validate.py": ["tests/test_core_validation.py", "tests/test_core_sample.py"],
 }
 
+#: The batch's placeholder rotations without poses, whose shape no test can see (two constants of its line).
+_NO_POSE_ROTATIONS = ("geo6d/sample.py", "Rb, tb = np.tile(np.eye(3, dtype=dtype), (B, 1, 1)), "
+                      "np.zeros((B, 3), dtype=dtype)  # writable: see kernel_array")
+_NO_POSE_ROTATIONS_WHY = ("the rotations of a batch without poses are never read (the kernel's with_pose is False and "
+                          "the samples' R is None): only their type, which any shape keeps, reaches the kernel")
+
 #: Survivors no test can tell apart from the original: (module, source line stripped, old, new) → why.
 #: Keyed by the source text, not the line number, so that edits elsewhere do not orphan them.
 EQUIVALENT = {
@@ -77,17 +83,11 @@ EQUIVALENT = {
     ("geo6d/sample.py", "lo, hi = offsets[b], offsets[b + 1]", "1", "2"):
         "hi is only the capacity handed to crop b's kernel, which writes its own count of rows (at most "
         "offsets[b + 1] - lo) from lo: a larger end is never written or read",
-    ("geo6d/sample.py", "Rb, tb = np.tile(np.eye(3, dtype=dtype), (B, 1, 1)), np.zeros((B, 3), dtype=dtype)  # writable: "
-     "see kernel_array", "3", "4"):
-        "the rotations of a batch without poses are never read (the kernel's with_pose is False and the samples' "
-        "R is None): only their type, which any shape keeps, reaches the kernel",
+    (*_NO_POSE_ROTATIONS, "3", "4"): _NO_POSE_ROTATIONS_WHY,
     ("geo6d/sample.py", "t0 = work[w + h:w + h + 3]", "3", "4"):
         "the split kernel's own view of t0: every helper reads and writes its first three entries only, and the "
         "caller reads t0 from work itself (a fourth entry in the view is never touched)",
-    ("geo6d/sample.py", "Rb, tb = np.tile(np.eye(3, dtype=dtype), (B, 1, 1)), np.zeros((B, 3), dtype=dtype)  # writable: "
-     "see kernel_array", "1", "2"):
-        "the rotations of a batch without poses are never read (the kernel's with_pose is False and the samples' "
-        "R is None): only their type, which any shape keeps, reaches the kernel",
+    (*_NO_POSE_ROTATIONS, "1", "2"): _NO_POSE_ROTATIONS_WHY,
     ("geo6d/sample.py", "return n - start", "-", "+"):
         "every caller that reads the count passes start = 0 (the parallel kernel takes its counts from its "
         "own first pass and ignores this one)",
