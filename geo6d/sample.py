@@ -137,7 +137,7 @@ def _complete_blocks(points, n, sums):
 def _mean_of_sums(n, sums, t0):
     # t0 = the blockwise mean of n points (_column_mean's order) from their complete block-sum table: the
     # blocks' float64 sums added in block order.  The serial kernel's back-projection completes every block
-    # (its one range is the whole image), so it needs no _complete_blocks: less to compile on the first call.
+    # (its one range holds every point), so it needs no _complete_blocks: less to compile on the first call.
     sx = 0.0
     sy = 0.0
     sz = 0.0
@@ -187,7 +187,8 @@ def _fused_geo6d_mean(depth, mask, scale, cam, R, t, with_pose, points, pixels, 
         if not (finite and _finite3(t) and dev <= pose_tol and det > 0):
             return 0, False
     _rays(cam, xs, ys, box[2], box[3], box[0], box[1])
-    # one range, the whole image: the back-projection writes every block of the table (no flags to clear)
+    # one range that holds every point (total −1): the back-projection writes every block of the table itself
+    # (no flags to clear or read)
     n = _backproject_summing(depth, mask, scale, xs, ys, box[0], box[1], box[2], box[3], points, pixels, 0, -1,
                              sums, box[4], box[5])
     if n < 3:
