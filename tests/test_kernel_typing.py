@@ -168,3 +168,30 @@ def test_the_first_samples_kernels_type_in_two_rounds(monkeypatch):
         fresh = numba.njit(nogil=True, error_model="numpy")(disp.py_func)  # no cache: compiled here
         fresh.compile(sig)
         assert rounds.get(disp.py_func.__name__) == 2, rounds
+
+
+def _helper_of_two_statements(x):
+    return x + 1.0
+
+
+def test_kernel_statements_attributes_an_inlined_helper_to_its_source():
+    # scripts/kernel_statements.py: each typed-IR statement counted under the function its source line is in,
+    # an inlined helper's under the helper (its body: the add and the return), Dels apart.
+    import numba
+
+    from scripts.kernel_statements import statements
+
+    if numba.config.DISABLE_JIT:
+        pytest.skip("no IR without the JIT")
+    helper = numba.njit(inline="always")(_helper_of_two_statements)
+
+    def kernel(x):
+        y = helper(x)
+        return y * 2.0
+
+    k = numba.njit(kernel)  # no cache: the IR exists only when compiled here
+    assert k(1.5) == 5.0
+    per_function, kinds, dels = statements(k)
+    mine = {name.split(":", 1)[1]: n for name, n in per_function.items() if name.startswith("test_kernel_typing.py:")}
+    assert set(mine) >= {"kernel", "_helper_of_two_statements"}
+    assert mine["_helper_of_two_statements"] >= 2 and kinds["expr.binop"] == 2 and dels > 0
